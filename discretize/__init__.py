@@ -1,0 +1,18 @@
+"""Grids and schemes: the second-order characteristic kernel scheme, its CasADi Functions and
+compiled evaluation, and the public kernel solvers."""
+
+from ._compiled import CompiledKernelFunctions as CompiledKernelFunctions
+from ._compiled import build_kernel_functions as build_kernel_functions
+from ._goursat import GoursatScheme as GoursatScheme
+from ._goursat import GridError as GridError
+from ._goursat import check_grid_size as check_grid_size
+from ._goursat import lagrange_weights as lagrange_weights
+from ._goursat import march_numpy as march_numpy
+from ._kernels import BACKENDS as BACKENDS
+from ._kernels import KernelRateSolution as KernelRateSolution
+from ._kernels import KernelSolution as KernelSolution
+from ._kernels import KernelSolver as KernelSolver
+from ._kernels import inverse_kernels as inverse_kernels
+from ._kernels import solve_kernel_rates as solve_kernel_rates
+from ._kernels import solve_kernels as solve_kernels
+from ._kernels import triangle_view as triangle_view

@@ -1,0 +1,297 @@
+"""Public kernel solvers: backstepping kernels, their time derivative and the inverse kernels."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from numpy.lib.stride_tricks import as_strided
+from numpy.typing import NDArray
+from scipy.linalg import solve_triangular
+
+from hyperno.symbolic import (
+    KernelForm,
+    ParameterRates,
+    Plant2x2,
+    check_kernel_form,
+)
+
+from ._compiled import CompiledKernelFunctions
+from ._goursat import GoursatScheme, check_grid_size, march_numpy
+
+Backend = Literal["compiled", "numpy"]
+BACKENDS: tuple[str, ...] = ("compiled", "numpy")
+
+
+def check_backend(backend: str) -> Backend:
+    """Return ``backend`` if known, else raise a ``ValueError`` naming the choices."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}.")
+    return backend  # type: ignore[return-value]
+
+
+def triangle_view(flat: NDArray[np.float64], N: int) -> NDArray[np.float64]:
+    """Zero-copy read-only view ``K[i, j]``, shape (N+1, N+1), of rows in storage order.
+
+    Row ``i`` of the storage holds ``K(x_i, xi_{i-k})`` at position ``N - k`` and NaN past the
+    row's end, so ``K[i, j] = flat[N + i N + j]``; above the diagonal this reads the NaN padding
+    of the next row.
+    """
+    n = N + 1
+    if flat.shape != (n * n,):
+        raise ValueError(f"expected a flat array of {n * n} values, got shape {flat.shape}")
+    s = flat.strides[0]
+    view = as_strided(flat[N:], shape=(n, n), strides=(N * s, s), writeable=False)
+    return view
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(lam: float, mu: float, N: int, form: str, with_rates: bool,
+              cache_dir: str | None) -> CompiledKernelFunctions:
+    scheme = GoursatScheme(lam, mu, N, form)  # type: ignore[arg-type]
+    return CompiledKernelFunctions(scheme, with_rates, Path(cache_dir) if cache_dir else None)
+
+
+@functools.lru_cache(maxsize=16)
+def _scheme(lam: float, mu: float, N: int, form: str) -> GoursatScheme:
+    return GoursatScheme(lam, mu, N, form)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class KernelSolver:
+    """Exact kernel solver for fixed ``(lam, mu, N)``; the coefficients and ``r`` vary per call.
+
+    Compiled Functions are built once per solver (and cached on disk across processes).
+
+    Parameters
+    ----------
+    lam, mu : float
+        Transport speeds (> 0).
+    N : int
+        Number of grid intervals (>= 2).
+    kernel_form : {"corrected", "as_printed"}
+    backend : {"compiled", "numpy"}
+    cache_dir : path, optional
+        Directory of compiled libraries.
+    """
+
+    lam: float
+    mu: float
+    N: int
+    kernel_form: KernelForm = "corrected"
+    backend: Backend = "compiled"
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        Plant2x2(lam=self.lam, mu=self.mu)  # validates lam, mu
+        object.__setattr__(self, "N", check_grid_size(self.N))
+        check_kernel_form(self.kernel_form)
+        check_backend(self.backend)
+        if self.cache_dir is not None:
+            object.__setattr__(self, "cache_dir", str(self.cache_dir))
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """Grid ``x_i = i / N``, shape (N+1,)."""
+        return np.linspace(0.0, 1.0, self.N + 1)
+
+    @property
+    def scheme(self) -> GoursatScheme:
+        return _scheme(float(self.lam), float(self.mu), self.N, self.kernel_form)
+
+    def _functions(self, with_rates: bool) -> CompiledKernelFunctions:
+        return _compiled(float(self.lam), float(self.mu), self.N, self.kernel_form, with_rates,
+                         self.cache_dir)
+
+    def triangle(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
+                 r_t: float = 0.0) -> list[NDArray[np.float64]]:
+        """Kernel matrices ``K[i, j]`` (views, NaN above the diagonal) from sampled coefficients.
+
+        Parameters
+        ----------
+        c : ndarray, shape (4, N+1)
+            ``c1 .. c4`` on the grid (1/s).
+        r : float
+        ct : ndarray, shape (4, N+1), optional
+            Coefficient rates; adds the time-differentiated kernels to the result.
+        r_t : float
+
+        Returns
+        -------
+        list of ndarray, each (N+1, N+1)
+            ``[Ku, Km]`` or ``[Ku, Km, Ku_t, Km_t]``.
+        """
+        with_rates = ct is not None
+        if self.backend == "compiled":
+            flat = self._functions(with_rates).triangle(c, r, ct, r_t)
+        else:
+            flat, _ = march_numpy(self.scheme, c, r, ct, r_t)
+        return [triangle_view(f, self.N) for f in flat]
+
+    def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
+             r_t: float = 0.0) -> list[NDArray[np.float64]]:
+        """Control gains ``K(1, xi_j)``: ``[Ku(1, .), Km(1, .)]`` (and rates), each (N+1,)."""
+        with_rates = ct is not None
+        if self.backend == "compiled":
+            return self._functions(with_rates).gain(c, r, ct, r_t)
+        _, state = march_numpy(self.scheme, c, r, ct, r_t)
+        idx = [0, 1, 8, 9] if with_rates else [0, 1]
+        return [state[j][::-1].copy() for j in idx]
+
+
+@dataclass(frozen=True, eq=False)
+class KernelSolution:
+    """Backstepping kernels on the triangle grid.
+
+    Attributes
+    ----------
+    x : ndarray, shape (N+1,)
+        Grid ``x_i = i/N`` of the unit interval.
+    Ku, Km : ndarray, shape (N+1, N+1)
+        ``K[i, j] = K(x_i, xi_j)`` for ``j <= i``, NaN above the diagonal (read-only views).
+    plant : Plant2x2
+    kernel_form : str
+    backend : str
+    """
+
+    x: NDArray[np.float64]
+    Ku: NDArray[np.float64]
+    Km: NDArray[np.float64]
+    plant: Plant2x2
+    kernel_form: str
+    backend: str
+
+    @property
+    def N(self) -> int:
+        return self.x.size - 1
+
+    @property
+    def gains(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(Ku(1, xi), Km(1, xi))``, each shape (N+1,)."""
+        return self.Ku[-1].copy(), self.Km[-1].copy()
+
+
+@dataclass(frozen=True, eq=False)
+class KernelRateSolution(KernelSolution):
+    """Kernels and their time derivative in the direction of given parameter rates.
+
+    Attributes
+    ----------
+    Ku_t, Km_t : ndarray, shape (N+1, N+1)
+        Time derivatives (1/s times the kernels' unit), NaN above the diagonal.
+    rates : ParameterRates
+    """
+
+    Ku_t: NDArray[np.float64] = None  # type: ignore[assignment]
+    Km_t: NDArray[np.float64] = None  # type: ignore[assignment]
+    rates: ParameterRates | None = None
+
+
+def _solver(plant: Plant2x2, N: int, kernel_form: str, backend: str,
+            cache_dir: str | Path | None) -> KernelSolver:
+    if not isinstance(plant, Plant2x2):
+        raise TypeError(f"plant must be a Plant2x2; got {type(plant).__name__}.")
+    return KernelSolver(plant.lam, plant.mu, check_grid_size(N), kernel_form,  # type: ignore[arg-type]
+                        backend, None if cache_dir is None else str(cache_dir))  # type: ignore[arg-type]
+
+
+def solve_kernels(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "corrected",
+                  backend: Backend = "compiled",
+                  cache_dir: str | Path | None = None) -> KernelSolution:
+    r"""Solve the backstepping kernel equations (ERRATA item 1) on the triangle.
+
+    .. math::
+
+        \mu K^u_x = \lambda K^u_\xi + (c_1(\xi) - c_4(x)) K^u + c_3(\xi) K^m, \quad
+        \mu K^m_x = -\mu K^m_\xi + c_2(\xi) K^u + (c_4(\xi) - c_4(x)) K^m,
+
+        K^u(x, x) = -c_3(x)/(\lambda + \mu), \qquad K^m(x, 0) = \lambda r K^u(x, 0)/\mu.
+
+    Parameters
+    ----------
+    plant : Plant2x2
+    N : int
+        Grid intervals (>= 2); the scheme is second order in ``1/N``.
+    kernel_form : {"corrected", "as_printed"}
+        ``"as_printed"`` is the paper's eq. (kernel_1), wrong for non-constant ``c4``.
+    backend : {"compiled", "numpy"}
+        Generated C (compiled once, cached on disk) or plain numpy; same answers.
+    cache_dir : path, optional
+        Directory of compiled libraries (default ``$HYPERNO_CACHE_DIR`` or ``~/.cache/hyperno``).
+
+    Returns
+    -------
+    KernelSolution
+        ``.x`` (N+1,), ``.Ku`` and ``.Km`` (N+1, N+1).
+    """
+    solver = _solver(plant, N, kernel_form, backend, cache_dir)
+    x = solver.x
+    Ku, Km = solver.triangle(plant.sample(x), plant.r)
+    return KernelSolution(x=x, Ku=Ku, Km=Km, plant=plant, kernel_form=kernel_form, backend=backend)
+
+
+def solve_kernel_rates(plant: Plant2x2, rates: ParameterRates, N: int, *,
+                       kernel_form: KernelForm = "corrected", backend: Backend = "compiled",
+                       cache_dir: str | Path | None = None) -> KernelRateSolution:
+    r"""Kernels and their time derivatives, solving the corrected eq. (B2a) directly.
+
+    .. math::
+
+        \mu K^u_{tx} - \lambda K^u_{t\xi} = (c_1(\xi) - c_4(x)) K^u_t + c_3(\xi) K^m_t
+            + (c_{1t}(\xi) - c_{4t}(x)) K^u + c_{3t}(\xi) K^m,
+
+        \mu K^m_{tx} + \mu K^m_{t\xi} = c_2(\xi) K^u_t + (c_4(\xi) - c_4(x)) K^m_t
+            + c_{2t}(\xi) K^u + (c_{4t}(\xi) - c_{4t}(x)) K^m,
+
+        K^u_t(x, x) = -\frac{c_{3t}(x)}{\lambda + \mu}, \qquad
+        K^m_t(x, 0) = \frac{\lambda r}{\mu} K^u_t(x, 0) + \frac{\lambda \dot r}{\mu} K^u(x, 0).
+
+    Parameters are those of :func:`solve_kernels` plus ``rates``; returns a
+    :class:`KernelRateSolution`.
+    """
+    if not isinstance(rates, ParameterRates):
+        raise TypeError(f"rates must be a ParameterRates; got {type(rates).__name__}.")
+    solver = _solver(plant, N, kernel_form, backend, cache_dir)
+    x = solver.x
+    Ku, Km, Kut, Kmt = solver.triangle(plant.sample(x), plant.r, rates.sample(x), rates.r_t)
+    return KernelRateSolution(x=x, Ku=Ku, Km=Km, plant=plant, kernel_form=kernel_form,
+                              backend=backend, Ku_t=Kut, Km_t=Kmt, rates=rates)
+
+
+def inverse_kernels(sol: KernelSolution) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""Kernels of the inverse backstepping transformation.
+
+    With :math:`z = \hat m - \int_0^x K^u \hat u - \int_0^x K^m \hat m`, the inverse
+    :math:`\hat m = z + \int_0^x L^u w + \int_0^x L^m z` has the resolvent kernels
+
+    .. math::
+
+        L^u(x, \xi) = K^u(x, \xi) + \int_\xi^x K^m(x, s) L^u(s, \xi) ds, \qquad
+        L^m(x, \xi) = K^m(x, \xi) + \int_\xi^x K^m(x, s) L^m(s, \xi) ds,
+
+    solved column by column with the trapezoidal rule (second order), all columns at once as one
+    lower-triangular system.
+
+    Returns
+    -------
+    (Lu, Lm) : ndarrays, shape (N+1, N+1)
+        NaN above the diagonal.
+    """
+    N = sol.N
+    h = 1.0 / N
+    lower = np.tri(N + 1, dtype=bool)
+    Ku = np.where(lower, sol.Ku, 0.0)
+    Km = np.where(lower, sol.Km, 0.0)
+    W = h * Km
+    W[np.diag_indices(N + 1)] *= 0.5  # trapezoid end weight at s = x
+    A = np.eye(N + 1) - W
+    out = []
+    for K in (Ku, Km):
+        # Lower end s = xi has weight h/2 and L(xi, xi) = K(xi, xi): move it to the right side.
+        rhs = K - 0.5 * h * Km * np.diag(K)[None, :]
+        L = solve_triangular(A, rhs, lower=True, check_finite=False)
+        out.append(np.where(lower, L, np.nan))
+    return out[0], out[1]

@@ -1,0 +1,1 @@
+"""Datasets, DeepONet models and training of the parameter-to-kernel operator (not yet built)."""

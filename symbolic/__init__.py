@@ -1,0 +1,22 @@
+"""CasADi expressions of the models: kernel equations (corrected and as printed), their time
+derivative, problem definitions, and C code generation with an on-disk cache."""
+
+from ._codegen import CompiledLibrary as CompiledLibrary
+from ._codegen import CompilerError as CompilerError
+from ._codegen import compile_functions as compile_functions
+from ._codegen import default_cache_dir as default_cache_dir
+from ._codegen import find_compiler as find_compiler
+from ._codegen import generate_c as generate_c
+from ._kernel_equations import KERNEL_FORMS as KERNEL_FORMS
+from ._kernel_equations import KernelForm as KernelForm
+from ._kernel_equations import check_kernel_form as check_kernel_form
+from ._kernel_equations import kernel_boundary as kernel_boundary
+from ._kernel_equations import kernel_equations as kernel_equations
+from ._kernel_equations import kernel_rate_equations as kernel_rate_equations
+from ._kernel_equations import kernel_rate_rhs as kernel_rate_rhs
+from ._kernel_equations import kernel_rhs as kernel_rhs
+from ._plant import Coefficient as Coefficient
+from ._plant import ParameterRates as ParameterRates
+from ._plant import Plant2x2 as Plant2x2
+from ._plant import PlantParameterError as PlantParameterError
+from ._plant import sample_coefficient as sample_coefficient

@@ -1,0 +1,195 @@
+"""Problem definitions: the general 2x2 linear hyperbolic plant and parameter rates."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Union
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Coefficient = Union[float, Callable[[NDArray[np.float64]], ArrayLike], ArrayLike]
+"""A spatial coefficient on [0, 1]: a constant, a vectorised callable ``f(x)``, or samples.
+
+Samples are an array of length ``M + 1`` taken on the uniform grid ``x = linspace(0, 1, M + 1)``;
+they are resampled with a cubic spline when a solver uses another grid.
+"""
+
+
+class PlantParameterError(ValueError):
+    """A plant or rate parameter is out of its allowed range; the message names the field."""
+
+
+def _check_positive_finite(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise PlantParameterError(
+            f"{name} must be a real number in (0, inf); got {value!r} of type {type(value).__name__}."
+        )
+    v = float(value)
+    if not math.isfinite(v) or v <= 0.0:
+        raise PlantParameterError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
+    return v
+
+
+def _check_finite(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise PlantParameterError(
+            f"{name} must be a finite real number; got {value!r} of type {type(value).__name__}."
+        )
+    v = float(value)
+    if not math.isfinite(v):
+        raise PlantParameterError(f"{name} = {v!r} is out of range; it must be finite.")
+    return v
+
+
+def _check_coefficient(name: str, value: object) -> Coefficient:
+    if callable(value):
+        return value
+    if isinstance(value, bool):
+        raise PlantParameterError(f"{name} must be a number, a callable or an array; got a bool.")
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "fiu":
+        raise PlantParameterError(
+            f"{name} must be a real number, a callable on [0, 1] or a 1-D array of samples; "
+            f"got {value!r}."
+        )
+    if arr.ndim == 0:
+        return _check_finite(name, float(arr))
+    if arr.ndim != 1 or arr.size < 2:
+        raise PlantParameterError(
+            f"{name} samples must be a 1-D array of length >= 2 on linspace(0, 1, M + 1); "
+            f"got shape {arr.shape}."
+        )
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise PlantParameterError(f"{name} samples must be finite; entry {bad} is {arr[bad]!r}.")
+    arr.setflags(write=False)
+    return arr
+
+
+def sample_coefficient(name: str, value: Coefficient, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Sample a coefficient on grid points.
+
+    Parameters
+    ----------
+    name : str
+        Field name, used in error messages.
+    value : Coefficient
+        Constant, callable or samples on a uniform grid of [0, 1].
+    x : ndarray, shape (n,)
+        Points in [0, 1] (dimensionless, the unit interval).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        The coefficient at ``x``; raises :class:`PlantParameterError` if not finite.
+    """
+    if callable(value):
+        try:
+            out = np.asarray(value(x), dtype=np.float64)
+        except Exception as exc:  # the user's callable failed: say which field
+            raise PlantParameterError(f"{name}(x) raised {type(exc).__name__}: {exc}") from exc
+        if out.ndim == 0:
+            out = np.full_like(x, float(out))
+        if out.shape != x.shape:
+            raise PlantParameterError(
+                f"{name}(x) must return an array of shape {x.shape} (or a scalar); "
+                f"got shape {out.shape}."
+            )
+    elif np.ndim(value) == 0:
+        out = np.full_like(x, float(value))
+    else:
+        samples = np.asarray(value, dtype=np.float64)
+        grid = np.linspace(0.0, 1.0, samples.size)
+        if samples.size == x.size and np.allclose(grid, x, rtol=0, atol=1e-14):
+            out = samples.copy()
+        elif samples.size >= 4:
+            from scipy.interpolate import CubicSpline
+
+            out = CubicSpline(grid, samples)(x)
+        else:
+            out = np.interp(x, grid, samples)
+    if not np.all(np.isfinite(out)):
+        bad = int(np.flatnonzero(~np.isfinite(out))[0])
+        raise PlantParameterError(
+            f"{name}(x) must be finite on [0, 1]; it is {out[bad]!r} at x = {x[bad]:.6g}."
+        )
+    return out
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Plant2x2:
+    r"""The 2x2 linear hyperbolic plant of the paper's eq. (3) on the unit interval.
+
+    .. math::
+
+        u_t + \lambda u_x = c_1(x) u + c_2(x) m, \qquad
+        m_t - \mu m_x = c_3(x) u + c_4(x) m, \qquad
+        u(0, t) = r\, m(0, t), \qquad m(1, t) = U(t).
+
+    Parameters
+    ----------
+    lam, mu : float
+        Transport speeds (1/s on the unit interval), finite and > 0.
+    c1, c2, c3, c4 : Coefficient
+        In-domain coupling coefficients (1/s): constants, callables on [0, 1], or samples.
+    r : float
+        Boundary coefficient at x = 0 (dimensionless), finite.
+    """
+
+    lam: float
+    mu: float
+    c1: Coefficient = 0.0
+    c2: Coefficient = 0.0
+    c3: Coefficient = 0.0
+    c4: Coefficient = 0.0
+    r: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lam", _check_positive_finite("lam", self.lam))
+        object.__setattr__(self, "mu", _check_positive_finite("mu", self.mu))
+        object.__setattr__(self, "r", _check_finite("r", self.r))
+        for name in ("c1", "c2", "c3", "c4"):
+            object.__setattr__(self, name, _check_coefficient(name, getattr(self, name)))
+
+    def sample(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Coefficients on the points ``x``.
+
+        Returns
+        -------
+        ndarray, shape (4, n)
+            Rows ``c1(x), c2(x), c3(x), c4(x)`` in 1/s.
+        """
+        return np.stack([sample_coefficient(n, getattr(self, n), x) for n in ("c1", "c2", "c3", "c4")])
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ParameterRates:
+    r"""Time derivatives of the plant parameters, the direction of the kernels' time derivative.
+
+    Parameters
+    ----------
+    c1_t, c2_t, c3_t, c4_t : Coefficient
+        :math:`\partial_t \hat c_i(x, t)` (1/s^2) as constants, callables or samples.
+    r_t : float
+        :math:`\dot{\hat r}(t)` (1/s), finite.
+    """
+
+    c1_t: Coefficient = 0.0
+    c2_t: Coefficient = 0.0
+    c3_t: Coefficient = 0.0
+    c4_t: Coefficient = 0.0
+    r_t: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "r_t", _check_finite("r_t", self.r_t))
+        for name in ("c1_t", "c2_t", "c3_t", "c4_t"):
+            object.__setattr__(self, name, _check_coefficient(name, getattr(self, name)))
+
+    def sample(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Rates on the points ``x``; shape (4, n), rows ``c1_t .. c4_t``."""
+        names = ("c1_t", "c2_t", "c3_t", "c4_t")
+        return np.stack([sample_coefficient(n, getattr(self, n), x) for n in names])

@@ -1,0 +1,3 @@
+"""Bounds, certificates and proof checks built on the exact solvers."""
+
+from ._closed_form import arz_type_kernels as arz_type_kernels
