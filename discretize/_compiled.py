@@ -24,15 +24,82 @@ def function_names(scheme: GoursatScheme, with_rates: bool) -> tuple[str, str]:
     return f"hyperno_{tag}", f"hyperno_{tag}_gain"
 
 
+def row_blocks(n: int, max_blocks: int = 16, min_block: int = 16) -> list[tuple[int, int]]:
+    """Split rows ``0 .. n-1`` into at most ``max_blocks`` consecutive blocks ``(a, b)``."""
+    size = max(min_block, -(-n // max_blocks))
+    return [(a, min(a + size, n)) for a in range(0, n, size)]
+
+
+def _step_function(scheme: GoursatScheme, with_rates: bool, length: int,
+                   outputs: bool) -> ca.Function:
+    """One row step on state vectors of ``length`` entries, as an MX Function."""
+    n_state = len(scheme.state_names(with_rates))
+    S = ca.MX.sym("S", n_state * length)
+    u = ca.MX.sym("u", len(scheme.row_input_names(with_rates)))
+    state = ca.vertsplit(S, [j * length for j in range(n_state + 1)])
+    new_state, outs = row_step(CASADI_OPS, scheme, state, ca.vertsplit(u), with_rates, length)
+    res = [ca.vertcat(*new_state)] + (list(outs) if outputs else [])
+    return ca.Function(f"row_step_{'out_' if outputs else ''}L{length}", [S, u], res)
+
+
+def _grow_state(S: ca.MX, scheme: GoursatScheme, with_rates: bool, old: int, new: int) -> ca.MX:
+    """Pad every state vector from ``old`` to ``new`` entries (zeros; NaN for the pad marker)."""
+    names = scheme.state_names(with_rates)
+    parts = ca.vertsplit(S, [j * old for j in range(len(names) + 1)])
+    fill = {name: (np.nan if name == "P" else 0.0) for name in names}
+    return ca.vertcat(*[ca.vertcat(p, ca.DM(np.full(new - old, fill[name])))
+                        for name, p in zip(names, parts)])
+
+
+def _march(scheme: GoursatScheme, with_rates: bool, U: ca.MX, outputs: bool,
+           nested: bool) -> tuple[ca.MX, list[ca.MX]]:
+    """March all rows of the scheme over the per-row inputs ``U`` (one column per row).
+
+    Rows are grouped in blocks (:func:`row_blocks`); block ``(a, b)`` marches state vectors of
+    length ``b`` only, since rows ``i < b`` touch positions ``k <= i`` (this halves the work of
+    the padded triangle). With ``nested`` each block is a Function calling its row step ``b - a``
+    times and the top level calls the blocks; otherwise the top level calls the row steps
+    directly, which saves one copy of the stacked outputs.
+    """
+    x = ca.DM(np.concatenate([v[:0] for v in initial_state(scheme, with_rates)]))
+    length = 0
+    ys: list[list[ca.MX]] = []
+    for a, b in row_blocks(scheme.n):
+        x = _grow_state(x, scheme, with_rates, length, b)
+        length = b
+        step = _step_function(scheme, with_rates, b, outputs)
+        if nested:
+            xb = ca.MX.sym("x", step.sparsity_in(0))
+            Ub = ca.MX.sym("U", step.size1_in(1), b - a)
+            xi, yb = xb, []
+            for i in range(b - a):
+                res = step.call([xi, Ub[:, i]])
+                xi, yb = res[0], yb + [res[1:]]
+            stacked = [ca.horzcat(*[y[j] for y in yb]) for j in range(step.n_out() - 1)]
+            block = ca.Function(f"rows_{a}_{b}", [xb, Ub], [xi, *stacked])
+            res = block.call([x, U[:, a:b]])
+            x, ys = res[0], ys + [res[1:]]
+        else:
+            for i in range(a, b):
+                res = step.call([x, U[:, i]])
+                x, ys = res[0], ys + [res[1:]]
+    n_y = len(ys[0]) if ys else 0
+    return x, [ca.horzcat(*[y[j] for y in ys]) for j in range(n_y)]
+
+
 def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
                            names: tuple[str, str] | None = None) -> tuple[ca.Function, ca.Function]:
-    """The scheme as two CasADi Functions with loop structure.
+    """The scheme as two CasADi Functions.
 
     Both take ``c1, c2, c3, c4`` (each ``(n,)``, 1/s) and ``r`` (and, with rates, ``c1_t .. c4_t``
     and ``r_t``). The triangle Function returns the stacked rows of each kernel, an ``(n, n)``
     matrix in storage order (see ``row_step``); the gain Function returns only
-    ``K(1, xi_j)``, each ``(n,)``. The rows are a ``fold`` of one row step written with ``MX``
-    vector operations, so the generated C is a loop whose size does not grow with the grid.
+    ``K(1, xi_j)``, each ``(n,)``.
+
+    A row step is a Function of ``MX`` vector operations (each a loop in the generated C) and the
+    rows are calls of it (see :func:`_march`). CasADi's own ``fold`` is not used: in CasADi 3.8
+    it is a ``mapaccum`` that keeps the whole history of the state, ``8 (N+1)^2`` numbers here,
+    which made the N = 1000 solve 3x slower and its construction take 30 s.
     """
     n = scheme.n
     tri_name, gain_name = names or function_names(scheme, with_rates)
@@ -47,21 +114,12 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
         in_names += [*RATE_NAMES, "r_t"]
     U = ca.horzcat(*row_inputs(CASADI_OPS, scheme, tuple(c), r,
                                tuple(ct) if ct else None, r_t)).T
-    n_state = len(scheme.state_names(with_rates))
-    S = ca.MX.sym("S", n_state * n)
-    u = ca.MX.sym("u", U.shape[0])
-    state = ca.vertsplit(S, [j * n for j in range(n_state + 1)])
-    new_state, outs = row_step(CASADI_OPS, scheme, state, ca.vertsplit(u), with_rates)
-    S_new = ca.vertcat(*new_state)
-    S0 = ca.DM(np.concatenate(initial_state(scheme, with_rates)))
-
-    step = ca.Function("row_step", [S, u], [S_new, *outs])
-    res = step.fold(n)(S0, U)
     out_names = ["Ku", "Km"] + (["Ku_t", "Km_t"] if with_rates else [])
-    triangle = ca.Function(tri_name, inputs, list(res[1:]), in_names, out_names)
 
-    step_gain = ca.Function("row_step_gain", [S, u], [S_new])
-    S_end = step_gain.fold(n)(S0, U)
+    _, stacked = _march(scheme, with_rates, U, outputs=True, nested=True)
+    triangle = ca.Function(tri_name, inputs, stacked, in_names, out_names)
+
+    S_end, _ = _march(scheme, with_rates, U, outputs=False, nested=True)
     kernels_end = [S_end[j * n:(j + 1) * n][::-1] for j in ([0, 1, 8, 9] if with_rates else [0, 1])]
     gain = ca.Function(gain_name, inputs, kernels_end, in_names, [o + "_1" for o in out_names])
     return triangle, gain
@@ -125,10 +183,14 @@ class CompiledKernelFunctions:
 
     def triangle(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
                  r_t: float = 0.0) -> list[NDArray[np.float64]]:
-        """Stacked kernel rows in storage order, one flat ``(n * n,)`` array per kernel."""
-        n = self.scheme.n
-        outs = [np.empty(n * n) for _ in range(4 if self.with_rates else 2)]
-        return self._tri(self._args(c, r, ct, r_t), outs)
+        """Stacked kernel rows, one flat ``(N + n * n,)`` array per kernel (``N`` NaN first; see
+        ``triangle_view``)."""
+        N, n = self.scheme.N, self.scheme.n
+        outs = [np.empty(N + n * n) for _ in range(4 if self.with_rates else 2)]
+        for o in outs:
+            o[:N] = np.nan
+        self._tri(self._args(c, r, ct, r_t), [o[N:] for o in outs])
+        return outs
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
              r_t: float = 0.0) -> list[NDArray[np.float64]]:

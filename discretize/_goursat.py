@@ -11,6 +11,8 @@ to ``N + 1`` entries. In these coordinates every stencil has the same offsets in
   fully upwind three-point (Beam-Warming) stencil, which is stable for any fractional shift in
   [0, 2), so the scheme is stable for every ratio :math:`\lambda/\mu`, including
   :math:`\lambda = \mu` where the feet fall exactly on nodes.
+* Rows are stored in this ``k`` order, NaN past their end; a strided view with a negative
+  stride in ``j`` turns the stacked rows into ``K[i, j]`` without a copy.
 * The first ``nk = floor(theta) + 3`` positions next to the diagonal are integrated directly from
   the diagonal, where :math:`K^u` is given and :math:`K^m` follows from a quadrature along it.
 * :math:`K^m(x, 0)` is imposed at position ``k = i``, found with a one-hot mask that moves with
@@ -156,6 +158,10 @@ class _NumpyOps:
         return v
 
     @staticmethod
+    def nan(size: int) -> NDArray[np.float64]:
+        return np.full(size, np.nan)
+
+    @staticmethod
     def interp(scheme: GoursatScheme, k: int, v: NDArray[np.float64]) -> NDArray[np.float64]:
         return (scheme.diag_wts[k] * v[scheme.diag_idx[k]]).sum(axis=-1)
 
@@ -174,6 +180,10 @@ class _CasadiOps:
     @staticmethod
     def const(v: NDArray[np.float64]) -> Any:
         return ca.DM(v)
+
+    @staticmethod
+    def nan(size: int) -> Any:
+        return ca.MX(ca.DM.nan(size, 1))  # a uniform constant: generated as one fill
 
     @staticmethod
     def interp(scheme: GoursatScheme, k: int, v: Any) -> Any:
@@ -243,15 +253,16 @@ def _shift_in(ops: Any, new: Any, old: Any, n: int) -> Any:
     return ops.cat(new, old[0:n - 1])
 
 
-def _upwind(scheme: GoursatScheme, G: Any) -> Any:
-    """Beam-Warming interpolation of ``G`` (previous row) at the K^u feet of positions k >= nk."""
-    n, m = scheme.n, scheme.m
+def _upwind(scheme: GoursatScheme, G: Any, n: int) -> Any:
+    """Beam-Warming interpolation of ``G`` (previous row, length ``n``) at the K^u feet of the
+    positions k >= nk."""
+    m = scheme.m
     w0, w1, w2 = scheme.bw
     return (w0 * G[2:n - 1 - m] + w1 * G[1:n - 2 - m] + w2 * G[0:n - 3 - m])
 
 
 def row_step(ops: Any, scheme: GoursatScheme, state: list[Any], u: list[Any],
-             with_rates: bool) -> tuple[list[Any], list[Any]]:
+             with_rates: bool, length: int | None = None) -> tuple[list[Any], list[Any]]:
     """Advance the kernel rows by one grid row.
 
     Parameters
@@ -265,19 +276,24 @@ def row_step(ops: Any, scheme: GoursatScheme, state: list[Any], u: list[Any],
         This row's inputs, as named by :meth:`GoursatScheme.row_input_names`.
     with_rates : bool
         Also march the time-differentiated system.
+    length : int, optional
+        Length of the state vectors (default ``n``). Rows ``i < length`` only touch positions
+        ``k <= i``, so early rows can be marched on shorter vectors; the outputs are still of
+        length ``n``, with NaN in front.
 
     Returns
     -------
     (new_state, outputs)
-        ``outputs`` are the new rows of Ku, Km (and Ku_t, Km_t) in storage order: reversed
-        (position ``N - k``) with NaN at the padding, so that a strided view of the stacked rows is
-        the kernel matrix ``K[i, j]``.
+        ``outputs`` are the new rows of Ku, Km (and Ku_t, Km_t) in storage order: position
+        ``k = i - j``, NaN at the padding ``k > i``, so that a strided view of the stacked rows is
+        the kernel matrix ``K[i, j]`` (see ``triangle_view``).
     """
-    n, q, nk = scheme.n, scheme.q, scheme.nk
+    n = scheme.n if length is None else int(length)
+    q, nk = scheme.q, min(scheme.nk, n)
     corrected = scheme.form == "corrected"
-    nb = len(ROW_INPUTS_BASE) + nk
+    nb = len(ROW_INPUTS_BASE) + scheme.nk
     c1x, c2x, c3x, c4x, first, rho = u[:6]
-    Adiag = u[6:nb]
+    Adiag = u[6:6 + nk]
     Kuo, Kmo, W1o, W2o, W3o, W4o, Mo, Po = state[:8]
 
     # Previous row: trapezoid half-steps at the feet.
@@ -295,12 +311,12 @@ def row_step(ops: Any, scheme: GoursatScheme, state: list[Any], u: list[Any],
     def foot(Adiag_: list[Any], G_: Any) -> Any:
         parts = list(Adiag_)
         if n > nk:
-            parts.append(_upwind(scheme, G_))
+            parts.append(_upwind(scheme, G_, n))
         return ops.cat(*parts)
 
     A = foot(Adiag, G)
     # Implicit trapezoid at the new point: [a11 a12; a21 a22] [Ku; Km] = [A; rhs2].
-    Qv = ops.const(scheme.Q)
+    Qv = ops.const(scheme.Q[:n])
     c4_here = W4[0] if corrected else W4
     a11 = 1 - Qv * (W1 - c4_here)
     a12 = -Qv * W3
@@ -312,11 +328,16 @@ def row_step(ops: Any, scheme: GoursatScheme, state: list[Any], u: list[Any],
     Ku = (A * a22 - a12 * rhs2) * idet
     Km = (a11 * rhs2 - a21 * A) * idet
     new_state = [Ku, Km, W1, W2, W3, W4, M, P]
-    outputs = [(Ku + P)[::-1], (Km + P)[::-1]]
+    nan_tail = [ops.nan(scheme.n - n)] if n < scheme.n else []
+
+    def stored(K: Any) -> Any:
+        return ops.cat(K + P, *nan_tail) if nan_tail else K + P
+
+    outputs = [stored(Ku), stored(Km)]
 
     if with_rates:
         c1t, c2t, c3t, c4t, rho_t = u[nb:nb + 5]
-        Atdiag = u[nb + 5:]
+        Atdiag = u[nb + 5:nb + 5 + nk]
         Kuto, Kmto, Wt1o, Wt2o, Wt3o, Wt4o = state[8:14]
         Fuo_t, Fmo_t = _rate_rhs((Kuto, Kmto), (Kuo, Kmo), (W1o, W2o, W3o, W4o),
                                  (Wt1o, Wt2o, Wt3o, Wt4o), scheme.form)
@@ -331,7 +352,7 @@ def row_step(ops: Any, scheme: GoursatScheme, state: list[Any], u: list[Any],
         Kut = (r1 * a22 - a12 * r2) * idet
         Kmt = (a11 * r2 - a21 * r1) * idet
         new_state += [Kut, Kmt, Wt1, Wt2, Wt3, Wt4]
-        outputs += [(Kut + P)[::-1], (Kmt + P)[::-1]]
+        outputs += [stored(Kut), stored(Kmt)]
     return new_state, outputs
 
 
@@ -358,17 +379,19 @@ def march_numpy(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
     Returns
     -------
     (flat, final_state)
-        ``flat`` holds one array of shape ``(n * n,)`` per kernel in storage order (see
-        :func:`row_step`); ``final_state`` is the state after the last row.
+        ``flat`` holds one array of shape ``(N + n * n,)`` per kernel: ``N`` NaN, then the rows in
+        storage order (see :func:`row_step` and ``triangle_view``); ``final_state`` is the state
+        after the last row.
     """
     with_rates = ct is not None
     U = np.stack(row_inputs(NUMPY_OPS, scheme, tuple(c), r,
                             tuple(ct) if with_rates else None, r_t))
     state = initial_state(scheme, with_rates)
     n = scheme.n
-    flat = [np.empty(n * n) for _ in range(4 if with_rates else 2)]
+    N = scheme.N
+    flat = [np.full(N + n * n, np.nan) for _ in range(4 if with_rates else 2)]
     for i in range(n):
         state, outs = row_step(NUMPY_OPS, scheme, state, list(U[:, i]), with_rates)
         for buf, o in zip(flat, outs):
-            buf[i * n:(i + 1) * n] = o
+            buf[N + i * n:N + (i + 1) * n] = o
     return flat, state

@@ -36,16 +36,16 @@ def check_backend(backend: str) -> Backend:
 def triangle_view(flat: NDArray[np.float64], N: int) -> NDArray[np.float64]:
     """Zero-copy read-only view ``K[i, j]``, shape (N+1, N+1), of rows in storage order.
 
-    Row ``i`` of the storage holds ``K(x_i, xi_{i-k})`` at position ``N - k`` and NaN past the
-    row's end, so ``K[i, j] = flat[N + i N + j]``; above the diagonal this reads the NaN padding
-    of the next row.
+    ``flat`` holds ``N`` NaN followed by the rows, row ``i`` holding ``K(x_i, xi_{i-k})`` at
+    position ``k`` and NaN past its end. So ``K[i, j] = flat[N + i (N + 2) - j]``, a view with
+    strides ``(N + 2, -1)``; above the diagonal it reads the NaN padding of the previous row
+    (or, in row 0, the leading NaN).
     """
     n = N + 1
-    if flat.shape != (n * n,):
-        raise ValueError(f"expected a flat array of {n * n} values, got shape {flat.shape}")
+    if flat.shape != (N + n * n,):
+        raise ValueError(f"expected a flat array of {N + n * n} values, got shape {flat.shape}")
     s = flat.strides[0]
-    view = as_strided(flat[N:], shape=(n, n), strides=(N * s, s), writeable=False)
-    return view
+    return as_strided(flat[N:], shape=(n, n), strides=((n + 1) * s, -s), writeable=False)
 
 
 @functools.lru_cache(maxsize=16)
