@@ -12,6 +12,7 @@ from ._kernels import BACKENDS as BACKENDS
 from ._kernels import KernelRateSolution as KernelRateSolution
 from ._kernels import KernelSolution as KernelSolution
 from ._kernels import KernelSolver as KernelSolver
+from ._kernels import apply_volterra as apply_volterra
 from ._kernels import inverse_kernels as inverse_kernels
 from ._kernels import solve_kernel_rates as solve_kernel_rates
 from ._kernels import solve_kernels as solve_kernels

@@ -96,7 +96,7 @@ class KernelSolver:
     @property
     def x(self) -> NDArray[np.float64]:
         """Grid ``x_i = i / N``, shape (N+1,)."""
-        return np.linspace(0.0, 1.0, self.N + 1)
+        return np.arange(self.N + 1) / self.N
 
     @property
     def scheme(self) -> GoursatScheme:
@@ -259,6 +259,29 @@ def solve_kernel_rates(plant: Plant2x2, rates: ParameterRates, N: int, *,
     Ku, Km, Kut, Kmt = solver.triangle(plant.sample(x), plant.r, rates.sample(x), rates.r_t)
     return KernelRateSolution(x=x, Ku=Ku, Km=Km, plant=plant, kernel_form=kernel_form,
                               backend=backend, Ku_t=Kut, Km_t=Kmt, rates=rates)
+
+
+def apply_volterra(K: NDArray[np.float64], f: NDArray[np.float64]) -> NDArray[np.float64]:
+    r"""Trapezoidal :math:`\int_0^{x_i} K(x_i, \xi) f(\xi) d\xi` for every grid point.
+
+    Parameters
+    ----------
+    K : ndarray, shape (N+1, N+1)
+        Kernel ``K[i, j]``, used for ``j <= i`` only.
+    f : ndarray, shape (N+1,) or (N+1, m)
+        Function values on the grid.
+
+    Returns
+    -------
+    ndarray, shape of ``f``
+    """
+    N = K.shape[0] - 1
+    h = 1.0 / N
+    W = np.where(np.tri(N + 1, dtype=bool), K, 0.0) * h
+    W[:, 0] *= 0.5
+    W[np.diag_indices(N + 1)] *= 0.5
+    W[0, 0] = 0.0
+    return W @ f
 
 
 def inverse_kernels(sol: KernelSolution) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

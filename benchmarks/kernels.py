@@ -1,0 +1,96 @@
+"""Benchmark of the kernel solver: compiled C against plain numpy, and the cost of compiling.
+
+Run ``python benchmarks/kernels.py`` for the full table (N up to 2000) or ``--smoke`` for the tiny
+CI version. Timings are the best of several repetitions measured in this run; the ratios compare
+numbers taken minutes apart on the same machine. Append the printed table to
+``benchmarks/RESULTS.md`` with the date and the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import tempfile
+import time
+from datetime import date
+
+import numpy as np
+
+from hyperno import paper_2x2_plant
+from hyperno.discretize import CompiledKernelFunctions, GoursatScheme, march_numpy
+
+TARGETS = {"tri_1000_ms": 5.0, "tri_100_us": 100.0, "compile_1000_s": 20.0}
+
+
+def best(fn, reps: int) -> tuple[float, float]:
+    """Best and median wall time of ``fn()`` over ``reps`` calls, in seconds."""
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times), statistics.median(times)
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--smoke", action="store_true", help="tiny run for CI")
+    args = ap.parse_args()
+    sizes = [20, 50] if args.smoke else [20, 50, 100, 200, 500, 1000, 2000]
+    plant = paper_2x2_plant()
+    print(f"# kernel solver benchmark, {date.today()}, {cpu_name()}, "
+          f"{platform.python_implementation()} {platform.python_version()}")
+    print("| N | compile s | C source kB | cache load s | compiled triangle | compiled gain "
+          "| numpy triangle | numpy / compiled |")
+    print("|---|---|---|---|---|---|---|---|")
+    results = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for N in sizes:
+            scheme = GoursatScheme(1.0, 1.0, N)
+            x = np.arange(N + 1) / N
+            c = plant.sample(x)
+            t = time.perf_counter()
+            fns = CompiledKernelFunctions(scheme, False, cache_dir=cache)
+            compile_s = time.perf_counter() - t
+            t = time.perf_counter()
+            CompiledKernelFunctions(scheme, False, cache_dir=cache)
+            load_s = time.perf_counter() - t
+            reps = 3 if args.smoke else max(5, min(2000, int(2e5 / N**1.5)))
+            tri, _ = best(lambda: fns.triangle(c, plant.r), reps)
+            gain, _ = best(lambda: fns.gain(c, plant.r), reps)
+            nreps = 2 if N >= 1000 else max(2, reps // 20)
+            npy, _ = best(lambda: march_numpy(scheme, c, plant.r), nreps)
+            results[N] = (tri, gain, compile_s)
+
+            def fmt(s: float) -> str:
+                return f"{s * 1e6:.1f} us" if s < 1e-3 else f"{s * 1e3:.2f} ms"
+
+            print(f"| {N} | {compile_s:.2f} | {fns.library.source_bytes / 1e3:.0f} | "
+                  f"{load_s:.3f} | {fmt(tri)} | {fmt(gain)} | {fmt(npy)} | {npy / tri:.0f}x |")
+    if not args.smoke:
+        tri1000, _, comp1000 = results[1000]
+        tri100 = results[100][0]
+        checks = [
+            ("triangle N=1000 <= 5 ms", tri1000 * 1e3, TARGETS["tri_1000_ms"]),
+            ("triangle N=100 <= 100 us", tri100 * 1e6, TARGETS["tri_100_us"]),
+            ("compile N=1000 <= 20 s", comp1000, TARGETS["compile_1000_s"]),
+        ]
+        for name, value, target in checks:
+            verdict = "met" if value <= target else f"MISSED by {value / target:.1f}x"
+            print(f"target {name}: measured {value:.3g} -> {verdict}")
+
+
+if __name__ == "__main__":
+    main()
