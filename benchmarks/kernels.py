@@ -68,10 +68,10 @@ def main() -> None:
             CompiledKernelFunctions(scheme, False, cache_dir=cache)
             load_s = time.perf_counter() - t
             reps = 3 if args.smoke else max(5, min(2000, int(2e5 / N**1.5)))
-            tri, _ = best(lambda: fns.triangle(c, plant.r), reps)
-            gain, _ = best(lambda: fns.gain(c, plant.r), reps)
+            tri, _ = best(lambda f=fns, c=c: f.triangle(c, plant.r), reps)
+            gain, _ = best(lambda f=fns, c=c: f.gain(c, plant.r), reps)
             nreps = 2 if N >= 1000 else max(2, reps // 20)
-            npy, _ = best(lambda: march_numpy(scheme, c, plant.r), nreps)
+            npy, _ = best(lambda s=scheme, c=c: march_numpy(s, c, plant.r), nreps)
             results[N] = (tri, gain, compile_s)
 
             def fmt(s: float) -> str:

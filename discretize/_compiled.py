@@ -48,7 +48,7 @@ def _grow_state(S: ca.MX, scheme: GoursatScheme, with_rates: bool, old: int, new
     parts = ca.vertsplit(S, [j * old for j in range(len(names) + 1)])
     fill = {name: (np.nan if name == "P" else 0.0) for name in names}
     return ca.vertcat(*[ca.vertcat(p, ca.DM(np.full(new - old, fill[name])))
-                        for name, p in zip(names, parts)])
+                        for name, p in zip(names, parts, strict=False)])
 
 
 def _march(scheme: GoursatScheme, with_rates: bool, U: ca.MX, outputs: bool,

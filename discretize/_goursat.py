@@ -392,6 +392,6 @@ def march_numpy(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
     flat = [np.full(N + n * n, np.nan) for _ in range(4 if with_rates else 2)]
     for i in range(n):
         state, outs = row_step(NUMPY_OPS, scheme, state, list(U[:, i]), with_rates)
-        for buf, o in zip(flat, outs):
+        for buf, o in zip(flat, outs, strict=True):
             buf[N + i * n:N + (i + 1) * n] = o
     return flat, state

@@ -1,8 +1,8 @@
-"""C code generation for CasADi Functions, compiled with the system C compiler and cached on disk.
+"""C code generation for CasADi Functions, compiled with the system C compiler, cached on disk.
 
-One explicit call, :func:`compile_function`, writes the C source, hashes it together with the compiler
-and its flags, compiles it with ``subprocess.run(..., check=True)`` into a shared library whose
-file name carries that hash, and loads it back with ``casadi.external``. A stale library can never
+One explicit call, :func:`compile_functions`, writes the C source, hashes it together with the
+compiler and its flags, compiles it with ``subprocess.run(..., check=True)`` into a shared library
+whose file name carries that hash, and loads it back with ``casadi.external``. A stale library can never
 be loaded for a new source, and a library is moved into place atomically, so an interrupted
 compilation leaves nothing behind. The cache directory is safe to delete.
 """
@@ -88,9 +88,10 @@ class CompiledLibrary:
     """True if this call ran the compiler, False if the library came from the cache."""
 
 
-def compile_functions(functions: list[ca.Function], name: str, *, cache_dir: Path | str | None = None,
-                      flags: tuple[str, ...] = DEFAULT_FLAGS,
-                      compiler: str | None = None) -> tuple[dict[str, ca.Function], CompiledLibrary]:
+def compile_functions(
+    functions: list[ca.Function], name: str, *, cache_dir: Path | str | None = None,
+    flags: tuple[str, ...] = DEFAULT_FLAGS, compiler: str | None = None,
+) -> tuple[dict[str, ca.Function], CompiledLibrary]:
     """Generate, compile (or fetch from the cache) and load CasADi Functions.
 
     Parameters

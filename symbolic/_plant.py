@@ -5,15 +5,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-Coefficient = Union[float, Callable[[NDArray[np.float64]], ArrayLike], ArrayLike]
+Coefficient = float | Callable[[NDArray[np.float64]], ArrayLike] | ArrayLike
 """A spatial coefficient on [0, 1]: a constant, a vectorised callable ``f(x)``, or samples.
 
-Samples are an array of length ``M + 1`` taken on the uniform grid ``x = linspace(0, 1, M + 1)``;
+Samples are an array of length ``M + 1`` on the uniform grid ``x = linspace(0, 1, M + 1)``;
 they are resampled with a cubic spline when a solver uses another grid.
 """
 
@@ -25,7 +24,8 @@ class PlantParameterError(ValueError):
 def _check_positive_finite(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise PlantParameterError(
-            f"{name} must be a real number in (0, inf); got {value!r} of type {type(value).__name__}."
+            f"{name} must be a real number in (0, inf); "
+            f"got {value!r} of type {type(value).__name__}."
         )
     v = float(value)
     if not math.isfinite(v) or v <= 0.0:
@@ -70,7 +70,8 @@ def _check_coefficient(name: str, value: object) -> Coefficient:
     return arr
 
 
-def sample_coefficient(name: str, value: Coefficient, x: NDArray[np.float64]) -> NDArray[np.float64]:
+def sample_coefficient(name: str, value: Coefficient,
+                       x: NDArray[np.float64]) -> NDArray[np.float64]:
     """Sample a coefficient on grid points.
 
     Parameters
@@ -163,7 +164,8 @@ class Plant2x2:
         ndarray, shape (4, n)
             Rows ``c1(x), c2(x), c3(x), c4(x)`` in 1/s.
         """
-        return np.stack([sample_coefficient(n, getattr(self, n), x) for n in ("c1", "c2", "c3", "c4")])
+        names = ("c1", "c2", "c3", "c4")
+        return np.stack([sample_coefficient(n, getattr(self, n), x) for n in names])
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -59,7 +59,7 @@ def test_convergence_order_all_coefficients(lam: float, mu: float) -> None:
     sols = [solve_kernel_rates(plant, rates, N, backend="numpy") for N in (50, 100, 200, 400)]
     for name in ("Ku", "Km", "Ku_t", "Km_t"):
         diffs = []
-        for coarse, fine in zip(sols[:-1], sols[1:]):
+        for coarse, fine in zip(sols[:-1], sols[1:], strict=True):
             a, b = getattr(coarse, name), getattr(fine, name)[::2, ::2]
             diffs.append(np.abs(a - b)[lower(coarse.N)].max())
         orders = np.log2(np.array(diffs[:-1]) / np.array(diffs[1:]))
@@ -143,7 +143,7 @@ def test_rates_match_forward_mode_of_discrete_solver() -> None:
     outs = tri(*args)
     fwd = tri.forward(1)(*args, *outs, *[ca.DM(ci) for ci in ct], rates.r_t)
     L = lower(N)
-    for got, want in zip(fwd, (direct.Ku_t, direct.Km_t)):
+    for got, want in zip(fwd, (direct.Ku_t, direct.Km_t), strict=True):
         flat = np.concatenate([np.full(N, np.nan), np.array(got).ravel(order="F")])
         K_t = triangle_view(flat, N)
         assert np.abs(K_t - want)[L].max() <= 1e-10 * np.abs(want[L]).max()

@@ -34,8 +34,7 @@ def test_bad_coefficient_names_the_field(value: object, fragment: str) -> None:
 
 
 def test_callable_coefficient_checked_on_sampling() -> None:
-    p = Plant2x2(lam=1.0, mu=1.0, c3=lambda x: 1.0 / (x - 0.5) if np.ndim(x) == 0 else 1 / (x - x),
-                 r=0.0)
+    p = Plant2x2(lam=1.0, mu=1.0, c3=lambda x: np.where(x > 0.5, np.inf, x), r=0.0)
     with pytest.raises(PlantParameterError, match="c3"):
         p.sample(np.linspace(0, 1, 11))
     p = Plant2x2(lam=1.0, mu=1.0, c1=lambda x: np.ones(3), r=0.0)

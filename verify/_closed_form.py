@@ -6,8 +6,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 
-def arz_type_kernels(x: NDArray[np.float64], xi: NDArray[np.float64], *, lam: float, mu: float,
-                     r: float, C: float, b: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def arz_type_kernels(
+    x: NDArray[np.float64], xi: NDArray[np.float64], *, lam: float, mu: float, r: float,
+    C: float, b: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     r"""Exact kernels for :math:`c_3(x) = C e^{-b x}`, :math:`c_1 = c_2 = c_4 = 0`.
 
     With :math:`c_2 = c_4 = 0` the kernel :math:`K^m` is constant along diagonals,
