@@ -2,8 +2,8 @@
 
 One explicit call, :func:`compile_functions`, writes the C source, hashes it together with the
 compiler and its flags, compiles it with ``subprocess.run(..., check=True)`` into a shared library
-whose file name carries that hash, and loads it back with ``casadi.external``. A stale library can never
-be loaded for a new source, and a library is moved into place atomically, so an interrupted
+whose file name carries that hash, and loads it back with ``casadi.external``. A stale library can
+never be loaded for a new source, and a library is moved into place atomically, so an interrupted
 compilation leaves nothing behind. The cache directory is safe to delete.
 """
 
