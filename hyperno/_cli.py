@@ -99,6 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import logging
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("hyperno").setLevel(logging.INFO)  # say when a solver is being compiled
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 

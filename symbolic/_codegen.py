@@ -130,7 +130,8 @@ def compile_functions(
             fd, tmp_lib = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=cache)
             os.close(fd)
             cmd = [cc, *flags, "-shared", "-fPIC", str(src), "-o", tmp_lib, "-lm"]
-            log.info("compiling %s (%d bytes of C): %s", name, len(source), " ".join(cmd))
+            log.info("compiling %s (%d kB of C, cached afterwards under %s)", name,
+                     len(source) // 1000, cache)
             try:
                 proc = subprocess.run(cmd, capture_output=True, text=True)
                 if proc.returncode != 0:
