@@ -17,3 +17,15 @@ from ._kernels import inverse_kernels as inverse_kernels
 from ._kernels import solve_kernel_rates as solve_kernel_rates
 from ._kernels import solve_kernels as solve_kernels
 from ._kernels import triangle_view as triangle_view
+from ._closed_loop import AdaptationOptions as AdaptationOptions
+from ._closed_loop import AdaptiveBackstepping as AdaptiveBackstepping
+from ._closed_loop import Backstepping as Backstepping
+from ._closed_loop import ExactKernels as ExactKernels
+from ._closed_loop import KernelProvider as KernelProvider
+from ._closed_loop import OpenLoop as OpenLoop
+from ._closed_loop import SimulationBlowUp as SimulationBlowUp
+from ._closed_loop import SimulationResult as SimulationResult
+from ._closed_loop import simulate as simulate
+from ._transport import SCHEMES as SCHEMES
+from ._transport import CFLError as CFLError
+from ._transport import TransportScheme as TransportScheme

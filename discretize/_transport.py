@@ -1,0 +1,90 @@
+"""Schemes for the 2x2 transport system on the node grid ``x_i = i/N``, and time steppers.
+
+A scheme declares its ``order`` and ``cfl_limit`` and provides the upwind derivative of a field
+moving right (inflow at x = 0) and of one moving left (inflow at x = 1). Boundary nodes are
+algebraic (set by boundary conditions), so the derivatives there are returned as zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class CFLError(ValueError):
+    """The time step violates the scheme's CFL condition."""
+
+
+@dataclass(frozen=True)
+class TransportScheme:
+    """A method-of-lines scheme: spatial order, stable CFL number and Runge-Kutta stages.
+
+    Attributes
+    ----------
+    name : str
+    order : int
+        Spatial order of accuracy of the upwind differences.
+    cfl_limit : float
+        Largest stable ``max(lam, mu) * dt / dx``.
+    stages : int
+        1 = forward Euler, 4 = classical RK4.
+    """
+
+    name: str
+    order: int
+    cfl_limit: float
+    stages: int
+
+    def d_right(self, v: NDArray[np.float64], dx: float) -> NDArray[np.float64]:
+        """Upwind :math:`v_x` for a field moving right; zero at node 0."""
+        out = np.zeros_like(v)
+        if self.order == 1:
+            out[1:] = (v[1:] - v[:-1]) / dx
+        else:
+            out[1] = (v[1] - v[0]) / dx
+            out[2:] = (3 * v[2:] - 4 * v[1:-1] + v[:-2]) / (2 * dx)
+        return out
+
+    def d_left(self, v: NDArray[np.float64], dx: float) -> NDArray[np.float64]:
+        """Upwind :math:`v_x` for a field moving left; zero at the last node."""
+        out = np.zeros_like(v)
+        if self.order == 1:
+            out[:-1] = (v[1:] - v[:-1]) / dx
+        else:
+            out[-2] = (v[-1] - v[-2]) / dx
+            out[:-2] = (-3 * v[:-2] + 4 * v[1:-1] - v[2:]) / (2 * dx)
+        return out
+
+    def check_cfl(self, speed: float, dt: float, dx: float) -> float:
+        """Return the CFL number, or raise :class:`CFLError` with the largest stable ``dt``."""
+        cfl = speed * dt / dx
+        if cfl > self.cfl_limit:
+            raise CFLError(
+                f"CFL = {cfl:.3g} > {self.cfl_limit:g} for the {self.name} scheme "
+                f"(max speed {speed:g}, dx = {dx:.3g}); use dt <= "
+                f"{self.cfl_limit * dx / speed:.3g} or a coarser grid."
+            )
+        return cfl
+
+
+SCHEMES: dict[str, TransportScheme] = {
+    # The paper's "first order finite difference scheme": upwind differences, forward Euler.
+    "upwind1": TransportScheme("upwind1", order=1, cfl_limit=1.0, stages=1),
+    # Second-order upwind differences with RK4; stable for CFL below ~0.69 (the RK4 region
+    # against the symbol (3 - 4 e^{-i t} + e^{-2 i t})/2), kept at 0.6.
+    "upwind2": TransportScheme("upwind2", order=2, cfl_limit=0.6, stages=4),
+}
+
+
+def get_scheme(name: str) -> TransportScheme:
+    """The scheme called ``name``; raises a ``ValueError`` listing the choices."""
+    if name not in SCHEMES:
+        raise ValueError(f"scheme must be one of {tuple(SCHEMES)}; got {name!r}.")
+    return SCHEMES[name]
+
+
+def trapezoid(f: NDArray[np.float64], dx: float) -> float:
+    """Trapezoidal integral over the grid (last axis)."""
+    return float(dx * (f.sum(axis=-1) - 0.5 * (f[..., 0] + f[..., -1])))
