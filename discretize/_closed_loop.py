@@ -25,7 +25,6 @@ recomputed from the current estimates by a :class:`KernelProvider`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -34,8 +33,10 @@ from numpy.typing import NDArray
 
 from hyperno.symbolic import Coefficient, Plant2x2, sample_coefficient
 
+from ._goursat import check_grid_size
+from ._identifier import AdaptationOptions, PassiveIdentifier
 from ._kernels import KernelSolver
-from ._transport import get_scheme, trapezoid
+from ._transport import TransportScheme, get_scheme, trapezoid
 
 
 class SimulationBlowUp(RuntimeError):
@@ -70,45 +71,6 @@ class ExactKernels:
               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         Ku, Km = self.solver.gain(c, r)
         return Ku, Km
-
-
-@dataclass(frozen=True, kw_only=True)
-class AdaptationOptions:
-    """Design gains, bounds and initial estimates of the identifier and the update laws."""
-
-    weight: float = 1.0
-    """Lyapunov weight :math:`\\gamma_w` of :math:`e^{\\mp\\gamma_w x}` in the update laws."""
-    gains: tuple[float, float, float, float, float] = (5.0, 5.0, 5.0, 5.0, 5.0)
-    """Update gains :math:`\\gamma_1 .. \\gamma_5` for :math:`\\hat c_1 .. \\hat c_4, \\hat r`."""
-    identifier_gain: float = 1.0
-    """:math:`\\rho_I > 0` of the identifier's damping term."""
-    c_bounds: tuple[float, float, float, float] = (5.0, 5.0, 5.0, 5.0)
-    """Bounds :math:`\\bar c_i` of the projection (must exceed the true sup norms)."""
-    r_bound: float = 10.0
-    """Bound :math:`\\bar r` of the projection."""
-    c_hat0: tuple[Coefficient, Coefficient, Coefficient, Coefficient] = (0.0, 0.0, 0.0, 0.0)
-    """Initial estimates :math:`\\hat c_i(x, 0)`."""
-    r_hat0: float = 0.0
-    """Initial estimate :math:`\\hat r(0)`."""
-    adapt: tuple[bool, bool, bool, bool, bool] = (True, True, True, True, True)
-    """Which of ``c1 .. c4, r`` are estimated; the others stay at their initial estimate."""
-
-    def __post_init__(self) -> None:
-        def positive(name: str, v: float) -> None:
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
-
-        positive("weight", self.weight)
-        positive("identifier_gain", self.identifier_gain)
-        positive("r_bound", self.r_bound)
-        if len(self.gains) != 5 or len(self.c_bounds) != 4 or len(self.adapt) != 5:
-            raise ValueError("gains needs 5 values, c_bounds 4 and adapt 5.")
-        for i, g in enumerate(self.gains):
-            positive(f"gains[{i}]", g)
-        for i, b in enumerate(self.c_bounds):
-            positive(f"c_bounds[{i}]", b)
-        if abs(self.r_hat0) > self.r_bound:
-            raise ValueError(f"r_hat0 = {self.r_hat0} exceeds r_bound = {self.r_bound}.")
 
 
 @dataclass(frozen=True)
@@ -179,26 +141,6 @@ class SimulationResult:
                                                                               strict=True)]))
 
 
-def _proj(tau: NDArray[np.float64], hat: NDArray[np.float64], bound: float
-          ) -> NDArray[np.float64]:
-    """Projection operator: zero where |hat| >= bound and hat * tau >= 0, else tau."""
-    return np.where((np.abs(hat) >= bound) & (hat * tau >= 0), 0.0, tau)
-
-
-def _damp(state: dict, rho: float, dt: float, dx: float) -> None:
-    """Exact flow of the identifier's damping :math:`e_t = -\rho_I \|\varpi\|^2 e` over ``dt``
-    (Lie splitting), stable for any state size."""
-    w2 = trapezoid(state["u"] ** 2 + state["m"] ** 2, dx)
-    decay = np.exp(-rho * w2 * dt)
-    state["uh"] = state["u"] - decay * (state["u"] - state["uh"])
-    state["mh"] = state["m"] - decay * (state["m"] - state["mh"])
-
-
-def _as_profile(name: str, value: Coefficient | Callable, x: NDArray[np.float64]
-                ) -> NDArray[np.float64]:
-    return sample_coefficient(name, value, x)
-
-
 def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N: int,
              u0: Coefficient, m0: Coefficient, scheme: str = "upwind2",
              record_every: int = 1, delay: float = 0.0, blowup: float = 1e6) -> SimulationResult:
@@ -229,12 +171,91 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     -------
     SimulationResult
     """
-    from ._goursat import check_grid_size
+    N, sch, n_steps, n_delay = check_run(N, scheme, T, dt, record_every, delay)
+    check_controller(controller)
+    dx = 1.0 / N
+    lam, mu = plant.lam, plant.mu
+    sch.check_cfl(max(lam, mu), dt, dx)
+    x = np.arange(N + 1) / N
+    c = plant.sample(x)
+    r = plant.r
+    adaptive = isinstance(controller, AdaptiveBackstepping)
+    provider = resolve_provider(controller, lam, mu, N)
+    ident = PassiveIdentifier(lam, mu, x, sch, controller.options) if adaptive else None
 
+    def bc(s: dict, Uin: float) -> None:
+        s["m"][-1] = Uin
+        s["u"][0] = r * s["m"][0]
+        if ident is not None:
+            ident.apply_bc(s["id"], s["u"], s["m"], Uin)
+
+    def rhs(s: dict) -> dict:
+        us, ms = s["u"], s["m"]
+        d = {"u": -lam * sch.d_right(us, dx) + c[0] * us + c[1] * ms,
+             "m": mu * sch.d_left(ms, dx) + c[2] * us + c[3] * ms}
+        d["u"][0] = 0.0
+        d["m"][-1] = 0.0
+        if ident is not None:
+            d["id"] = ident.rates(s["id"], us, ms)
+        return d
+
+    def axpy(s: dict, a: float, d: dict) -> dict:
+        out = {k: s[k] + a * d[k] for k in ("u", "m")}
+        if ident is not None:
+            out["id"] = {k: s["id"][k] + a * d["id"][k] for k in s["id"]}
+        return out
+
+    def control(s: dict, gain: tuple | None) -> float:
+        if gain is None:
+            return 0.0
+        if ident is not None:
+            return trapezoid(gain[0] * s["id"]["uh"] + gain[1] * s["id"]["mh"], dx)
+        return trapezoid(gain[0] * s["u"] + gain[1] * s["m"], dx)
+
+    state: dict = {"u": sample_coefficient("u0", u0, x).copy(),
+                   "m": sample_coefficient("m0", m0, x).copy()}
+    if ident is not None:
+        state["id"] = ident.initial_state()
+    gain = provider.gains(c, r) if isinstance(controller, Backstepping) else None
+    U_hist = [0.0] * (n_delay + 1)
+    rec = Recorder(adaptive)
+    norm0 = np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx))
+    for n in range(n_steps + 1):
+        t = n * dt
+        if ident is not None and n % controller.kernel_every == 0:
+            gain = provider.gains(state["id"]["ch"], state["id"]["rh"])
+        U_hist.append(control(state, gain))
+        U_app = U_hist[-1 - n_delay]
+        bc(state, U_app)
+        if n % record_every == 0 or n == n_steps:
+            V1 = ident.lyapunov(state["id"], state["u"], state["m"], c, r) if ident else None
+            rec.add(t, state["u"], state["m"], U_app, gain, state.get("id"), V1)
+        if n == n_steps:
+            break
+        if sch.stages == 1:
+            state = axpy(state, dt, rhs(state))
+        else:
+            ks = [rhs(state)]
+            for a in (0.5, 0.5, 1.0):
+                s = axpy(state, a * dt, ks[-1])
+                bc(s, control(s, gain) if n_delay == 0 else U_app)
+                ks.append(rhs(s))
+            for k, w in zip(ks, (1, 2, 2, 1), strict=True):
+                state = axpy(state, w * dt / 6, k)
+        if ident is not None:
+            ident.damp(state["id"], state["u"], state["m"], dt)
+        check_blowup(np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx)), norm0, blowup,
+                     t + dt)
+    return rec.result(x, controller.name, scheme)
+
+
+def check_run(N: int, scheme: str, T: float, dt: float, record_every: int, delay: float
+              ) -> tuple[int, TransportScheme, int, int]:
+    """Validate the run arguments; return ``(N, scheme, n_steps, n_delay)``."""
     N = check_grid_size(N)
     sch = get_scheme(scheme)
     for name, v in (("T", T), ("dt", dt)):
-        if not (np.isfinite(v) and v > 0):
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
             raise ValueError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
     if dt > T:
         raise ValueError(f"dt = {dt} is larger than T = {T}.")
@@ -245,154 +266,68 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     n_delay = int(round(delay / dt))
     if abs(n_delay * dt - delay) > 1e-9 * max(1.0, delay):
         raise ValueError(f"delay = {delay} must be a multiple of dt = {dt}.")
+    return N, sch, int(round(T / dt)), n_delay
+
+
+def check_controller(controller: object) -> None:
+    """Raise ``TypeError`` unless ``controller`` is one of the controllers."""
     if not isinstance(controller, (OpenLoop, Backstepping, AdaptiveBackstepping)):
         raise TypeError(f"controller must be OpenLoop, Backstepping or AdaptiveBackstepping; "
                         f"got {type(controller).__name__}.")
-    dx = 1.0 / N
-    lam, mu = plant.lam, plant.mu
-    sch.check_cfl(max(lam, mu), dt, dx)
-    x = np.arange(N + 1) / N
-    c = plant.sample(x)
-    r = plant.r
-    n_steps = int(round(T / dt))
 
-    adaptive = isinstance(controller, AdaptiveBackstepping)
-    provider = getattr(controller, "provider", None)
-    if not isinstance(controller, OpenLoop) and provider is None:
-        provider = ExactKernels.for_grid(lam, mu, N)
-    if provider is not None and not isinstance(provider, KernelProvider):
+
+def resolve_provider(controller: Controller, lam: float, mu: float, N: int
+                     ) -> KernelProvider | None:
+    """The controller's kernel provider, defaulting to the exact compiled solver on the grid."""
+    if isinstance(controller, OpenLoop):
+        return None
+    provider = controller.provider or ExactKernels.for_grid(lam, mu, N)
+    if not isinstance(provider, KernelProvider):
         raise TypeError("provider must have a gains(c, r) method (see KernelProvider).")
+    return provider
 
-    u = _as_profile("u0", u0, x).copy()
-    m = _as_profile("m0", m0, x).copy()
-    if adaptive:
-        opt = controller.options
-        ch = np.stack([_as_profile(f"c_hat0[{i}]", v, x) for i, v in enumerate(opt.c_hat0)])
-        rh = float(opt.r_hat0)
-        bounds = np.array(opt.c_bounds)
-        if np.any(np.abs(ch).max(axis=1) > bounds):
-            raise ValueError("c_hat0 violates c_bounds: the initial estimates must lie within "
-                             "the projection bounds.")
-        g = np.array(opt.gains)
-        mask = np.array(opt.adapt, dtype=float)
-        ew_minus, ew_plus = np.exp(-opt.weight * x), np.exp(opt.weight * x)
-        uh, mh = np.zeros_like(u), np.zeros_like(m)
-    gains = provider.gains(c, r) if isinstance(controller, Backstepping) else None
 
-    def control(state: dict, gain: tuple | None) -> float:
-        if gain is None:
-            return 0.0
-        a, b = (state["uh"], state["mh"]) if adaptive else (state["u"], state["m"])
-        return trapezoid(gain[0] * a + gain[1] * b, dx)
-
-    def apply_bc(state: dict, Uin: float) -> None:
-        state["m"][-1] = Uin
-        state["u"][0] = r * state["m"][0]
-        if adaptive:
-            m_0 = state["m"][0]
-            state["mh"][-1] = Uin
-            state["uh"][0] = (state["rh"] * m_0 + state["u"][0] * m_0**2) / (1 + m_0**2)
-
-    def rhs(state: dict) -> dict:
-        us, ms = state["u"], state["m"]
-        d = {"u": -lam * sch.d_right(us, dx) + c[0] * us + c[1] * ms,
-             "m": mu * sch.d_left(ms, dx) + c[2] * us + c[3] * ms}
-        d["u"][0] = 0.0
-        d["m"][-1] = 0.0
-        if adaptive:
-            uhs, mhs, chs = state["uh"], state["mh"], state["ch"]
-            e1, e2 = us - uhs, ms - mhs
-            # The damping rho_I e ||w||^2 is stiff for large states; it is applied exactly after
-            # each step (see _damp), so it is not part of the explicit right-hand side.
-            d["uh"] = -lam * sch.d_right(uhs, dx) + chs[0] * us + chs[1] * ms
-            d["mh"] = mu * sch.d_left(mhs, dx) + chs[2] * us + chs[3] * ms
-            d["uh"][0] = 0.0
-            d["mh"][-1] = 0.0
-            taus = np.stack([g[0] * ew_minus * e1 * us, g[1] * ew_minus * e1 * ms,
-                             g[2] * ew_plus * e2 * us, g[3] * ew_plus * e2 * ms])
-            d["ch"] = mask[:4, None] * _proj(taus, chs, bounds[:, None])
-            tau_r = g[4] * e1[0] * ms[0]
-            d["rh"] = mask[4] * float(_proj(np.array(tau_r), np.array(state["rh"]),
-                                            opt.r_bound))
-        return d
-
-    state: dict = {"u": u, "m": m}
-    if adaptive:
-        state.update(uh=uh, mh=mh, ch=ch, rh=rh)
-    U_hist = [0.0] * (n_delay + 1)
-
-    rec: dict[str, list] = {k: [] for k in ("t", "u", "m", "U", "uh", "mh", "ch", "rh", "Ku1",
-                                            "Km1", "V1")}
-
-    def V1(state: dict) -> float:
-        e1, e2 = state["u"] - state["uh"], state["m"] - state["mh"]
-        val = trapezoid(ew_minus * e1**2, dx) + trapezoid(ew_plus * e2**2, dx)
-        for i in range(4):
-            if opt.adapt[i]:
-                val += trapezoid((c[i] - state["ch"][i]) ** 2, dx) / g[i]
-        if opt.adapt[4]:
-            val += lam / (2 * g[4]) * (r - state["rh"]) ** 2
-        return val
-
-    def record(t: float, Uapp: float, gain: tuple | None) -> None:
-        rec["t"].append(t)
-        rec["u"].append(state["u"].copy())
-        rec["m"].append(state["m"].copy())
-        rec["U"].append(Uapp)
-        if gain is not None:
-            rec["Ku1"].append(np.array(gain[0], copy=True))
-            rec["Km1"].append(np.array(gain[1], copy=True))
-        if adaptive:
-            rec["uh"].append(state["uh"].copy())
-            rec["mh"].append(state["mh"].copy())
-            rec["ch"].append(state["ch"].copy())
-            rec["rh"].append(state["rh"])
-            rec["V1"].append(V1(state))
-
-    norm0 = np.sqrt(trapezoid(u**2 + m**2, dx))
+def check_blowup(norm: float, norm0: float, blowup: float, t: float) -> None:
+    """Raise :class:`SimulationBlowUp` if ``norm`` is not finite or beyond the limit."""
     limit = blowup * (1.0 + norm0)
-    gain = gains
-    for n in range(n_steps + 1):
-        t = n * dt
-        if adaptive and n % controller.kernel_every == 0:
-            gain = provider.gains(state["ch"], state["rh"])
-        U_now = control(state, gain)
-        U_hist.append(U_now)
-        U_app = U_hist[-1 - n_delay]
-        apply_bc(state, U_app)
-        if n % record_every == 0 or n == n_steps:
-            record(t, U_app, gain)
-        if n == n_steps:
-            break
-        if sch.stages == 1:
-            d = rhs(state)
-            state = {k: state[k] + dt * d[k] for k in state}
-        else:
-            k1 = rhs(state)
-            stages = [k1]
-            for a in (0.5, 0.5, 1.0):
-                s = {k: state[k] + a * dt * stages[-1][k] for k in state}
-                apply_bc(s, control(s, gain) if n_delay == 0 else U_app)
-                stages.append(rhs(s))
-            state = {k: state[k] + dt / 6 * (stages[0][k] + 2 * stages[1][k] + 2 * stages[2][k]
-                                              + stages[3][k]) for k in state}
-        if adaptive:
-            _damp(state, opt.identifier_gain, dt, dx)
-            # discrete projection: keep the estimates inside their bounds
-            np.clip(state["ch"], -bounds[:, None], bounds[:, None], out=state["ch"])
-            state["rh"] = float(np.clip(state["rh"], -opt.r_bound, opt.r_bound))
-        nrm = np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx))
-        if not np.isfinite(nrm) or nrm > limit:
-            raise SimulationBlowUp(
-                f"the state norm reached {nrm:.3g} at t = {t + dt:.4g} s (initial norm "
-                f"{norm0:.3g}, limit {limit:.3g}); the closed loop is unstable or the scheme is "
-                f"(try scheme='upwind1' or a smaller dt)."
-            )
+    if not np.isfinite(norm) or norm > limit:
+        raise SimulationBlowUp(
+            f"the state norm reached {norm:.3g} at t = {t:.4g} s (initial norm {norm0:.3g}, "
+            f"limit {limit:.3g}): the closed loop is unstable, or the scheme is "
+            "(try another scheme or a smaller dt)."
+        )
 
-    def arr(key: str) -> NDArray[np.float64] | None:
-        return np.array(rec[key]) if rec[key] else None
 
-    return SimulationResult(t=np.array(rec["t"]), x=x, u=arr("u"), m=arr("m"), U=arr("U"),
-                            controller=controller.name, scheme=scheme, u_hat=arr("uh"),
-                            m_hat=arr("mh"), c_hat=arr("ch"), r_hat=arr("rh"), Ku1=arr("Ku1"),
-                            Km1=arr("Km1"), V1=arr("V1"))
+class Recorder:
+    """Collects the recorded samples of a run."""
+
+    def __init__(self, adaptive: bool) -> None:
+        self.adaptive = adaptive
+        self.data: dict[str, list] = {k: [] for k in ("t", "u", "m", "U", "uh", "mh", "ch", "rh",
+                                                      "Ku1", "Km1", "V1")}
+
+    def add(self, t: float, u: NDArray[np.float64], m: NDArray[np.float64], U: float,
+            gain: tuple | None, ident: dict | None, V1: float | None) -> None:
+        d = self.data
+        d["t"].append(t)
+        d["u"].append(np.array(u, copy=True))
+        d["m"].append(np.array(m, copy=True))
+        d["U"].append(U)
+        if gain is not None:
+            d["Ku1"].append(np.array(gain[0], copy=True))
+            d["Km1"].append(np.array(gain[1], copy=True))
+        if ident is not None:
+            d["uh"].append(ident["uh"].copy())
+            d["mh"].append(ident["mh"].copy())
+            d["ch"].append(ident["ch"].copy())
+            d["rh"].append(ident["rh"])
+            d["V1"].append(V1)
+
+    def result(self, x: NDArray[np.float64], controller: str, scheme: str) -> SimulationResult:
+        def arr(key: str) -> NDArray[np.float64] | None:
+            return np.array(self.data[key]) if self.data[key] else None
+
+        return SimulationResult(t=np.array(self.data["t"]), x=x, u=arr("u"), m=arr("m"),
+                                U=arr("U"), controller=controller, scheme=scheme,
+                                u_hat=arr("uh"), m_hat=arr("mh"), c_hat=arr("ch"),
+                                r_hat=arr("rh"), Ku1=arr("Ku1"), Km1=arr("Km1"), V1=arr("V1"))
