@@ -1,6 +1,9 @@
 """Grids and schemes: the second-order characteristic kernel scheme, its CasADi Functions and
 compiled evaluation, and the public kernel solvers."""
 
+from ._arz_fv import ARZResult as ARZResult
+from ._arz_fv import arz_adaptation as arz_adaptation
+from ._arz_fv import simulate_arz as simulate_arz
 from ._closed_loop import AdaptiveBackstepping as AdaptiveBackstepping
 from ._closed_loop import Backstepping as Backstepping
 from ._closed_loop import ExactKernels as ExactKernels

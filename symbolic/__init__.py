@@ -1,6 +1,11 @@
 """CasADi expressions of the models: kernel equations (corrected and as printed), their time
 derivative, problem definitions, and C code generation with an on-disk cache."""
 
+from ._arz import ARZ as ARZ
+from ._arz import kmh as kmh
+from ._arz import paper_arz as paper_arz
+from ._arz import to_veh_per_km as to_veh_per_km
+from ._arz import veh_per_km as veh_per_km
 from ._codegen import CompiledLibrary as CompiledLibrary
 from ._codegen import CompilerError as CompilerError
 from ._codegen import compile_functions as compile_functions

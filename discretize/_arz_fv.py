@@ -1,0 +1,216 @@
+r"""Nonlinear ARZ on [0, L]: a conservative finite-volume scheme and its closed loop.
+
+Conservative variables :math:`(\rho, y = \rho w)`, :math:`w = v + p(\rho)`, with flux
+:math:`(\rho v, y v)`, the Rusanov (local Lax-Friedrichs) flux, forward Euler (first order,
+density-positive for CFL <= 1) and the relaxation :math:`w_t = (v_m - w)/\tau` applied by its exact
+flow (Lie splitting). Boundaries by ghost cells: at x = 0 the outgoing speed ``v`` is copied from
+the first cell and :math:`\rho = q^*/v` (constant inflow flux); at x = L the outgoing ``w`` is
+copied from the last cell and :math:`v = v^* + U` (the speed limit).
+
+The controller measures (rho, v) in every cell, maps them to :math:`(u_1, m_1)` (ERRATA item 3),
+interpolates to the nodes of the unit interval and acts through ``U``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hyperno.symbolic import ARZ, Coefficient, sample_coefficient
+
+from ._closed_loop import (
+    AdaptiveBackstepping,
+    Backstepping,
+    Controller,
+    Recorder,
+    SimulationResult,
+    check_blowup,
+    check_controller,
+    check_run,
+    resolve_provider,
+)
+from ._identifier import AdaptationOptions, PassiveIdentifier
+from ._transport import CFLError, trapezoid
+
+
+@dataclass(frozen=True, eq=False)
+class ARZResult:
+    """A run of the nonlinear ARZ model.
+
+    Attributes
+    ----------
+    t : (n_t,) s
+    x : (M,) cell centres (m)
+    rho, v : (n_t, M) density (veh/m) and speed (m/s)
+    loop : SimulationResult
+        The controller's view on the unit-interval nodes: ``u``, ``m`` are the measured
+        :math:`u_1, m_1`, ``U`` the speed-limit offset (m/s), plus estimates and gains.
+    """
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    rho: NDArray[np.float64]
+    v: NDArray[np.float64]
+    loop: SimulationResult
+
+    def deviation(self, arz: ARZ) -> NDArray[np.float64]:
+        """Relative L2 distance from equilibrium over time:
+        :math:`\\|\\rho - \\rho^*\\|/(\\rho^* \\sqrt L) + \\|v - v^*\\|/(v^* \\sqrt L)`."""
+        dx = self.x[1] - self.x[0]
+        L = dx * self.x.size
+        dr = np.sqrt(((self.rho - arz.rho_star) ** 2).sum(axis=1) * dx / L) / arz.rho_star
+        dv = np.sqrt(((self.v - arz.v_star) ** 2).sum(axis=1) * dx / L) / arz.v_star
+        return dr + dv
+
+
+def arz_adaptation(arz: ARZ, tau_guess: float, **kw: object) -> AdaptationOptions:
+    """Options that estimate only :math:`c(x)` (eq. lawc), starting from the kernel of a guessed
+    relaxation time; ``r = r0`` is known. Extra keywords go to :class:`AdaptationOptions`."""
+    L = arz.length
+    c_guess = arz.c(L * np.linspace(0, 1, 201), tau_guess)
+    bound = 2.0 * max(np.abs(c_guess).max(), abs(arz.c(np.zeros(1))[0]))
+    opts: dict = dict(adapt=(False, False, True, False, False), r_hat0=arz.r0,
+                      r_bound=abs(arz.r0) + 1.0, c_bounds=(1.0, 1.0, bound, 1.0),
+                      c_hat0=(0.0, 0.0, c_guess, 0.0), gains=(1.0, 1.0, 1e-3, 1.0, 1.0))
+    opts.update(kw)
+    return AdaptationOptions(**opts)
+
+
+def _cells_to_nodes(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Cell averages (M,) to the M+1 cell faces: midpoints inside, linear extrapolation at ends."""
+    out = np.empty(values.size + 1)
+    out[1:-1] = 0.5 * (values[1:] + values[:-1])
+    out[0] = 1.5 * values[0] - 0.5 * values[1]
+    out[-1] = 1.5 * values[-1] - 0.5 * values[-2]
+    return out
+
+
+def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: int,
+                 rho0: Coefficient, v0: Coefficient, record_every: int = 1,
+                 identifier_scheme: str = "upwind1", blowup: float = 1e3) -> ARZResult:
+    """Simulate the nonlinear ARZ model under a boundary controller.
+
+    Parameters
+    ----------
+    arz : ARZ
+        The true model (its ``tau`` is unknown to an adaptive controller).
+    controller : OpenLoop, Backstepping or AdaptiveBackstepping
+        Backstepping uses the true kernels; AdaptiveBackstepping should estimate only ``c``
+        (see :func:`arz_adaptation`).
+    T, dt : float
+        Horizon and time step (s); ``dt`` must satisfy the CFL condition of the scheme.
+    N : int
+        Number of cells; the controller works on the ``N + 1`` cell faces.
+    rho0, v0 : Coefficient
+        Initial density (veh/m) and speed (m/s) as functions of ``x / L`` in [0, 1].
+    record_every : int
+    identifier_scheme : {"upwind1", "upwind2"}
+        Scheme of the identifier on the nodes (forward Euler / RK4 with the measurement held).
+    blowup : float
+        Stop when the relative deviation from equilibrium exceeds this.
+
+    Returns
+    -------
+    ARZResult
+    """
+    N, sch, n_steps, _ = check_run(N, identifier_scheme, T, dt, record_every, 0.0)
+    check_controller(controller)
+    if not isinstance(arz, ARZ):
+        raise TypeError(f"arz must be an ARZ; got {type(arz).__name__}.")
+    L = arz.length
+    dxc = L / N
+    xc = (np.arange(N) + 0.5) * dxc
+    xn = np.arange(N + 1) / N  # nodes of the unit interval
+    plant = arz.to_plant2x2()
+    c_true = plant.sample(xn)
+    rho = sample_coefficient("rho0", rho0, xc / L).copy()
+    v = sample_coefficient("v0", v0, xc / L).copy()
+    if np.any(rho <= 0) or np.any(rho >= arz.rho_max):
+        raise ValueError("rho0 must lie in (0, rho_max) everywhere.")
+    y = rho * (v + arz.p(rho))
+    adaptive = isinstance(controller, AdaptiveBackstepping)
+    provider = resolve_provider(controller, plant.lam, plant.mu, N)
+    ident = (PassiveIdentifier(plant.lam, plant.mu, xn, sch, controller.options)
+             if adaptive else None)
+    ist = ident.initial_state() if ident else None
+    gain = provider.gains(c_true, plant.r) if isinstance(controller, Backstepping) else None
+    vmax, tau = arz.v_max, arz.tau
+    relax = np.exp(-dt / tau)
+    rec = Recorder(adaptive)
+    rec_rho, rec_v = [], []
+
+    def flux(r_: NDArray[np.float64], y_: NDArray[np.float64]):
+        vv = y_ / r_ - arz.p(r_)
+        speed = np.maximum(np.abs(vv), np.abs(vv - arz.gamma * arz.p(r_)))
+        return r_ * vv, y_ * vv, speed
+
+    def measure() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        u1c, m1c = arz.to_characteristic(rho, v, xc)
+        return _cells_to_nodes(u1c), _cells_to_nodes(m1c)
+
+    dev0 = None
+    for n in range(n_steps + 1):
+        t = n * dt
+        u1, m1 = measure()
+        if ident is not None:
+            if n % controller.kernel_every == 0:
+                gain = provider.gains(ist["ch"], ist["rh"])
+        if gain is None:
+            U = 0.0
+        elif ident is not None:
+            U = trapezoid(gain[0] * ist["uh"] + gain[1] * ist["mh"], 1.0 / N)
+        else:
+            U = trapezoid(gain[0] * u1 + gain[1] * m1, 1.0 / N)
+        if ident is not None:
+            ident.apply_bc(ist, u1, m1, U)
+        if n % record_every == 0 or n == n_steps:
+            V1 = ident.lyapunov(ist, u1, m1, c_true, plant.r) if ident else None
+            rec.add(t, u1, m1, U, gain, ist, V1)
+            rec_rho.append(rho.copy())
+            rec_v.append(v.copy())
+        if n == n_steps:
+            break
+        # ghost cells
+        v_l = v[0]
+        rho_l = arz.q_star / v_l
+        w_r = v[-1] + arz.p(rho[-1])
+        v_r = arz.v_star + U
+        rho_r = arz.rho_of_p(w_r - v_r)
+        R = np.concatenate([[rho_l], rho, [rho_r]])
+        Y = np.concatenate([[rho_l * (v_l + arz.p(rho_l))], y, [rho_r * w_r]])
+        f1, f2, a = flux(R, Y)
+        amax = np.maximum(a[:-1], a[1:])
+        cfl = float(amax.max()) * dt / dxc
+        if cfl > 1.0:
+            raise CFLError(f"CFL = {cfl:.3g} > 1 for the ARZ finite-volume scheme at t = {t:.4g}"
+                           f" s; use dt <= {dxc / float(amax.max()):.3g} s.")
+        F1 = 0.5 * (f1[:-1] + f1[1:]) - 0.5 * amax * (R[1:] - R[:-1])
+        F2 = 0.5 * (f2[:-1] + f2[1:]) - 0.5 * amax * (Y[1:] - Y[:-1])
+        rho = rho - dt / dxc * (F1[1:] - F1[:-1])
+        y = y - dt / dxc * (F2[1:] - F2[:-1])
+        if np.any(rho <= 0) or not np.all(np.isfinite(rho)):
+            raise RuntimeError(f"density lost positivity at t = {t + dt:.4g} s.")
+        w = vmax + (y / rho - vmax) * relax
+        y = rho * w
+        v = w - arz.p(rho)
+        if ident is not None:
+            if sch.stages == 1:
+                d = ident.rates(ist, u1, m1)
+                ist = {k: ist[k] + dt * d[k] for k in ist}
+            else:
+                ks = [ident.rates(ist, u1, m1)]
+                for a_ in (0.5, 0.5, 1.0):
+                    s = {k: ist[k] + a_ * dt * ks[-1][k] for k in ist}
+                    ident.apply_bc(s, u1, m1, U)
+                    ks.append(ident.rates(s, u1, m1))
+                for k_, wgt in zip(ks, (1, 2, 2, 1), strict=True):
+                    ist = {k: ist[k] + wgt * dt / 6 * k_[k] for k in ist}
+            ident.damp(ist, u1, m1, dt)
+        dev = float(np.sqrt(np.mean((rho / arz.rho_star - 1) ** 2))
+                    + np.sqrt(np.mean((v / arz.v_star - 1) ** 2)))
+        dev0 = dev if dev0 is None else dev0
+        check_blowup(dev, 0.0, blowup, t + dt)
+    loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}")
+    return ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v), loop=loop)
