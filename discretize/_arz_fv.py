@@ -25,6 +25,7 @@ from ._closed_loop import (
     Backstepping,
     Controller,
     Recorder,
+    SimulationBlowUp,
     SimulationResult,
     check_blowup,
     check_controller,
@@ -150,7 +151,6 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         u1c, m1c = arz.to_characteristic(rho, v, xc)
         return _cells_to_nodes(u1c), _cells_to_nodes(m1c)
 
-    dev0 = None
     for n in range(n_steps + 1):
         t = n * dt
         u1, m1 = measure()
@@ -210,7 +210,12 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
             ident.damp(ist, u1, m1, dt)
         dev = float(np.sqrt(np.mean((rho / arz.rho_star - 1) ** 2))
                     + np.sqrt(np.mean((v / arz.v_star - 1) ** 2)))
-        dev0 = dev if dev0 is None else dev0
-        check_blowup(dev, 0.0, blowup, t + dt)
+        try:
+            check_blowup(dev, 0.0, blowup, t + dt)
+        except SimulationBlowUp as exc:
+            loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}")
+            exc.result = ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v),
+                                   loop=loop)
+            raise
     loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}")
     return ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v), loop=loop)

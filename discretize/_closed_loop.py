@@ -40,7 +40,14 @@ from ._transport import TransportScheme, get_scheme, trapezoid
 
 
 class SimulationBlowUp(RuntimeError):
-    """The simulated state left every sensible bound; the message gives the time and the norm."""
+    """The simulated state left every sensible bound; the message gives the time and the norm.
+
+    ``result`` holds what was recorded up to the blow-up (or None).
+    """
+
+    def __init__(self, message: str, result: object = None) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 @runtime_checkable
@@ -244,8 +251,12 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
                 state = axpy(state, w * dt / 6, k)
         if ident is not None:
             ident.damp(state["id"], state["u"], state["m"], dt)
-        check_blowup(np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx)), norm0, blowup,
-                     t + dt)
+        try:
+            check_blowup(np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx)), norm0,
+                         blowup, t + dt)
+        except SimulationBlowUp as exc:
+            exc.result = rec.result(x, controller.name, scheme)
+            raise
     return rec.result(x, controller.name, scheme)
 
 
