@@ -13,6 +13,7 @@ interpolates to the nodes of the unit interval and acts through ``U``.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,7 +91,8 @@ def _cells_to_nodes(values: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: int,
                  rho0: Coefficient, v0: Coefficient, record_every: int = 1,
-                 identifier_scheme: str = "upwind1", blowup: float = 1e3) -> ARZResult:
+                 identifier_scheme: str = "upwind1", blowup: float = 1e3,
+                 timings: dict | None = None) -> ARZResult:
     """Simulate the nonlinear ARZ model under a boundary controller.
 
     Parameters
@@ -111,11 +113,21 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         Scheme of the identifier on the nodes (forward Euler / RK4 with the measurement held).
     blowup : float
         Stop when the relative deviation from equilibrium exceeds this.
+    timings : dict, optional
+        If given, seconds spent are accumulated under "plant" (finite volumes and the
+        measurement), "identifier", "update", "kernel", "control" and "total".
 
     Returns
     -------
     ARZResult
     """
+    clock = time.perf_counter
+    t_start = clock()
+    tm: dict = timings if timings is not None else {}
+
+    def add(key: str, t0: float) -> None:
+        tm[key] = tm.get(key, 0.0) + clock() - t0
+
     N, sch, n_steps, _ = check_run(N, identifier_scheme, T, dt, record_every, 0.0)
     check_controller(controller)
     if not isinstance(arz, ARZ):
@@ -153,16 +165,21 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
 
     for n in range(n_steps + 1):
         t = n * dt
+        t0 = clock()
         u1, m1 = measure()
-        if ident is not None:
-            if n % controller.kernel_every == 0:
-                gain = provider.gains(ist["ch"], ist["rh"])
+        add("plant", t0)
+        if ident is not None and n % controller.kernel_every == 0:
+            t0 = clock()
+            gain = provider.gains(ist["ch"], ist["rh"])
+            add("kernel", t0)
+        t0 = clock()
         if gain is None:
             U = 0.0
         elif ident is not None:
             U = trapezoid(gain[0] * ist["uh"] + gain[1] * ist["mh"], 1.0 / N)
         else:
             U = trapezoid(gain[0] * u1 + gain[1] * m1, 1.0 / N)
+        add("control", t0)
         if ident is not None:
             ident.apply_bc(ist, u1, m1, U)
         if n % record_every == 0 or n == n_steps:
@@ -173,6 +190,7 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         if n == n_steps:
             break
         # ghost cells
+        t0 = clock()
         v_l = v[0]
         rho_l = arz.q_star / v_l
         w_r = v[-1] + arz.p(rho[-1])
@@ -195,19 +213,22 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         w = vmax + (y / rho - vmax) * relax
         y = rho * w
         v = w - arz.p(rho)
+        add("plant", t0)
         if ident is not None:
             if sch.stages == 1:
-                d = ident.rates(ist, u1, m1)
+                d = ident.rates(ist, u1, m1, tm)
                 ist = {k: ist[k] + dt * d[k] for k in ist}
             else:
-                ks = [ident.rates(ist, u1, m1)]
+                ks = [ident.rates(ist, u1, m1, tm)]
                 for a_ in (0.5, 0.5, 1.0):
                     s = {k: ist[k] + a_ * dt * ks[-1][k] for k in ist}
                     ident.apply_bc(s, u1, m1, U)
-                    ks.append(ident.rates(s, u1, m1))
+                    ks.append(ident.rates(s, u1, m1, tm))
                 for k_, wgt in zip(ks, (1, 2, 2, 1), strict=True):
                     ist = {k: ist[k] + wgt * dt / 6 * k_[k] for k in ist}
+            t0 = clock()
             ident.damp(ist, u1, m1, dt)
+            add("identifier", t0)
         dev = float(np.sqrt(np.mean((rho / arz.rho_star - 1) ** 2))
                     + np.sqrt(np.mean((v / arz.v_star - 1) ** 2)))
         try:
@@ -218,4 +239,5 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
                                    loop=loop)
             raise
     loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}")
+    add("total", t_start)
     return ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v), loop=loop)

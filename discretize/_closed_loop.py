@@ -25,6 +25,7 @@ recomputed from the current estimates by a :class:`KernelProvider`.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -150,7 +151,8 @@ class SimulationResult:
 
 def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N: int,
              u0: Coefficient, m0: Coefficient, scheme: str = "upwind2",
-             record_every: int = 1, delay: float = 0.0, blowup: float = 1e6) -> SimulationResult:
+             record_every: int = 1, delay: float = 0.0, blowup: float = 1e6,
+             timings: dict | None = None) -> SimulationResult:
     """Simulate the 2x2 plant in closed loop.
 
     Parameters
@@ -173,11 +175,17 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     blowup : float
         Stop with :class:`SimulationBlowUp` when the state norm exceeds ``blowup`` times
         (1 + its initial value).
+    timings : dict, optional
+        If given, seconds spent are accumulated under "plant", "identifier", "update",
+        "kernel", "control" and "total".
 
     Returns
     -------
     SimulationResult
     """
+    t_start = time.perf_counter()
+    clock = time.perf_counter
+    tm: dict = timings if timings is not None else {}
     N, sch, n_steps, n_delay = check_run(N, scheme, T, dt, record_every, delay)
     check_controller(controller)
     dx = 1.0 / N
@@ -197,13 +205,15 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
             ident.apply_bc(s["id"], s["u"], s["m"], Uin)
 
     def rhs(s: dict) -> dict:
+        t0 = clock()
         us, ms = s["u"], s["m"]
         d = {"u": -lam * sch.d_right(us, dx) + c[0] * us + c[1] * ms,
              "m": mu * sch.d_left(ms, dx) + c[2] * us + c[3] * ms}
         d["u"][0] = 0.0
         d["m"][-1] = 0.0
+        tm["plant"] = tm.get("plant", 0.0) + clock() - t0
         if ident is not None:
-            d["id"] = ident.rates(s["id"], us, ms)
+            d["id"] = ident.rates(s["id"], us, ms, tm)
         return d
 
     def axpy(s: dict, a: float, d: dict) -> dict:
@@ -215,9 +225,11 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     def control(s: dict, gain: tuple | None) -> float:
         if gain is None:
             return 0.0
-        if ident is not None:
-            return trapezoid(gain[0] * s["id"]["uh"] + gain[1] * s["id"]["mh"], dx)
-        return trapezoid(gain[0] * s["u"] + gain[1] * s["m"], dx)
+        t0 = clock()
+        a, b = (s["id"]["uh"], s["id"]["mh"]) if ident is not None else (s["u"], s["m"])
+        U = trapezoid(gain[0] * a + gain[1] * b, dx)
+        tm["control"] = tm.get("control", 0.0) + clock() - t0
+        return U
 
     state: dict = {"u": sample_coefficient("u0", u0, x).copy(),
                    "m": sample_coefficient("m0", m0, x).copy()}
@@ -230,7 +242,9 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     for n in range(n_steps + 1):
         t = n * dt
         if ident is not None and n % controller.kernel_every == 0:
+            t0 = clock()
             gain = provider.gains(state["id"]["ch"], state["id"]["rh"])
+            tm["kernel"] = tm.get("kernel", 0.0) + clock() - t0
         U_hist.append(control(state, gain))
         U_app = U_hist[-1 - n_delay]
         bc(state, U_app)
@@ -250,13 +264,16 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
             for k, w in zip(ks, (1, 2, 2, 1), strict=True):
                 state = axpy(state, w * dt / 6, k)
         if ident is not None:
+            t0 = clock()
             ident.damp(state["id"], state["u"], state["m"], dt)
+            tm["identifier"] = tm.get("identifier", 0.0) + clock() - t0
         try:
             check_blowup(np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx)), norm0,
                          blowup, t + dt)
         except SimulationBlowUp as exc:
             exc.result = rec.result(x, controller.name, scheme)
             raise
+    tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
     return rec.result(x, controller.name, scheme)
 
 

@@ -17,6 +17,7 @@ The damping term is stiff for large states and is applied by its exact flow afte
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,15 +112,34 @@ class PassiveIdentifier:
         s["uh"][0] = (s["rh"] * m0 + u[0] * m0**2) / (1 + m0**2)
         s["mh"][-1] = U
 
-    def rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> dict:
-        """Time derivatives of the identifier state, without the damping term."""
-        sch, dx, opt = self.scheme, self.dx, self.options
-        uh, mh, ch = s["uh"], s["mh"], s["ch"]
-        e1, e2 = u - uh, m - mh
-        duh = -self.lam * sch.d_right(uh, dx) + ch[0] * u + ch[1] * m
-        dmh = self.mu * sch.d_left(mh, dx) + ch[2] * u + ch[3] * m
+    def rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
+              timings: dict | None = None) -> dict:
+        """Time derivatives of the identifier state, without the damping term.
+
+        With ``timings``, the seconds spent are added under ``"identifier"`` and ``"update"``.
+        """
+        t0 = time.perf_counter() if timings is not None else 0.0
+        d = self.identifier_rates(s, u, m)
+        t1 = time.perf_counter() if timings is not None else 0.0
+        d.update(self.update_rates(s, u, m))
+        if timings is not None:
+            timings["identifier"] = timings.get("identifier", 0.0) + t1 - t0
+            timings["update"] = timings.get("update", 0.0) + time.perf_counter() - t1
+        return d
+
+    def identifier_rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> dict:
+        """Time derivatives of ``uh, mh`` (without the damping term)."""
+        sch, dx, ch = self.scheme, self.dx, s["ch"]
+        duh = -self.lam * sch.d_right(s["uh"], dx) + ch[0] * u + ch[1] * m
+        dmh = self.mu * sch.d_left(s["mh"], dx) + ch[2] * u + ch[3] * m
         duh[0] = 0.0
         dmh[-1] = 0.0
+        return {"uh": duh, "mh": dmh}
+
+    def update_rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> dict:
+        """Time derivatives of the estimates: the projection laws."""
+        opt, ch = self.options, s["ch"]
+        e1, e2 = u - s["uh"], m - s["mh"]
         g = opt.gains
         taus = np.stack([g[0] * self._w_minus * e1 * u, g[1] * self._w_minus * e1 * m,
                          g[2] * self._w_plus * e2 * u, g[3] * self._w_plus * e2 * m])
@@ -127,7 +147,7 @@ class PassiveIdentifier:
         dch = mask * proj(taus, ch, np.array(opt.c_bounds)[:, None])
         drh = float(opt.adapt[4]) * float(proj(np.array(g[4] * e1[0] * m[0]),
                                                np.array(s["rh"]), opt.r_bound))
-        return {"uh": duh, "mh": dmh, "ch": dch, "rh": drh}
+        return {"ch": dch, "rh": drh}
 
     def damp(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64], dt: float) -> None:
         """Exact flow of :math:`e_t = -\\rho_I \\|\\varpi\\|^2 e` over ``dt``, then the discrete

@@ -1,4 +1,4 @@
-"""2x2 closed loop: convergence of backstepping, identifier Lyapunov function, projection, errors."""
+"""2x2 closed loop: backstepping convergence, identifier Lyapunov function, projection, errors."""
 
 import numpy as np
 import pytest
