@@ -49,8 +49,14 @@ class AdaptationOptions:
     """Initial estimate :math:`\\hat r(0)`."""
     adapt: tuple[bool, bool, bool, bool, bool] = (True, True, True, True, True)
     """Which of ``c1 .. c4, r`` are estimated; the others stay at their initial estimate."""
+    identifier_bc: str = "corrected"
+    r"""``"corrected"`` (ERRATA item 2) or ``"as_printed"``: the paper's
+    :math:`\hat u(0) = (\hat r u(0) + u(0) m(0)^2)/(1 + m(0)^2)`, kept only to show it is wrong."""
 
     def __post_init__(self) -> None:
+        if self.identifier_bc not in ("corrected", "as_printed"):
+            raise ValueError("identifier_bc must be 'corrected' or 'as_printed'; "
+                             f"got {self.identifier_bc!r}.")
         def positive(name: str, v: float) -> None:
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
@@ -109,7 +115,8 @@ class PassiveIdentifier:
     def apply_bc(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64], U: float) -> None:
         """Boundary values in place: ``uh(0)`` (ERRATA item 2) and ``mh(1) = U``."""
         m0 = m[0]
-        s["uh"][0] = (s["rh"] * m0 + u[0] * m0**2) / (1 + m0**2)
+        first = m0 if self.options.identifier_bc == "corrected" else u[0]
+        s["uh"][0] = (s["rh"] * first + u[0] * m0**2) / (1 + m0**2)
         s["mh"][-1] = U
 
     def rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
