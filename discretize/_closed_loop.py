@@ -234,7 +234,7 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     state: dict = {"u": sample_coefficient("u0", u0, x).copy(),
                    "m": sample_coefficient("m0", m0, x).copy()}
     if ident is not None:
-        state["id"] = ident.initial_state()
+        state["id"] = ident.initial_state(state["u"], state["m"])
     gain = provider.gains(c, r) if isinstance(controller, Backstepping) else None
     U_hist = [0.0] * (n_delay + 1)
     rec = Recorder(adaptive)

@@ -49,11 +49,17 @@ class AdaptationOptions:
     """Initial estimate :math:`\\hat r(0)`."""
     adapt: tuple[bool, bool, bool, bool, bool] = (True, True, True, True, True)
     """Which of ``c1 .. c4, r`` are estimated; the others stay at their initial estimate."""
+    identifier_init: str = "zero"
+    """Initial identifier state: ``"zero"``, or ``"measured"`` (the plant's initial state, so
+    that the identifier errors start at zero and V1 holds only the parameter errors)."""
     identifier_bc: str = "corrected"
     r"""``"corrected"`` (ERRATA item 2) or ``"as_printed"``: the paper's
     :math:`\hat u(0) = (\hat r u(0) + u(0) m(0)^2)/(1 + m(0)^2)`, kept only to show it is wrong."""
 
     def __post_init__(self) -> None:
+        if self.identifier_init not in ("zero", "measured"):
+            raise ValueError("identifier_init must be 'zero' or 'measured'; "
+                             f"got {self.identifier_init!r}.")
         if self.identifier_bc not in ("corrected", "as_printed"):
             raise ValueError("identifier_bc must be 'corrected' or 'as_printed'; "
                              f"got {self.identifier_bc!r}.")
@@ -101,8 +107,10 @@ class PassiveIdentifier:
         object.__setattr__(self, "_w_minus", np.exp(-self.options.weight * self.x))
         object.__setattr__(self, "_w_plus", np.exp(self.options.weight * self.x))
 
-    def initial_state(self) -> dict:
-        """Zero identifier states and the initial estimates of the options."""
+    def initial_state(self, u: NDArray[np.float64] | None = None,
+                      m: NDArray[np.float64] | None = None) -> dict:
+        """Identifier states (zero, or the measured ``u, m`` if the options say so) and the
+        initial estimates of the options."""
         opt = self.options
         ch = np.stack([sample_coefficient(f"c_hat0[{i}]", v, self.x)
                        for i, v in enumerate(opt.c_hat0)])
@@ -110,6 +118,11 @@ class PassiveIdentifier:
             raise ValueError("c_hat0 violates c_bounds: the initial estimates must lie within "
                              "the projection bounds.")
         n = self.x.size
+        if opt.identifier_init == "measured":
+            if u is None or m is None:
+                raise ValueError("identifier_init='measured' needs the measured u and m.")
+            return {"uh": np.array(u, dtype=float), "mh": np.array(m, dtype=float), "ch": ch,
+                    "rh": float(opt.r_hat0)}
         return {"uh": np.zeros(n), "mh": np.zeros(n), "ch": ch, "rh": float(opt.r_hat0)}
 
     def apply_bc(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64], U: float) -> None:
