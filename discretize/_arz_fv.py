@@ -143,7 +143,8 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
     if np.any(rho <= 0) or np.any(rho >= arz.rho_max):
         raise ValueError("rho0 must lie in (0, rho_max) everywhere.")
     y = rho * (v + arz.p(rho))
-    def measure_initial() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def measure() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(u1, m1) of the current cells, on the unit-interval nodes."""
         u1c, m1c = arz.to_characteristic(rho, v, xc)
         return _cells_to_nodes(u1c), _cells_to_nodes(m1c)
 
@@ -151,7 +152,7 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
     provider = resolve_provider(controller, plant.lam, plant.mu, N)
     ident = (PassiveIdentifier(plant.lam, plant.mu, xn, sch, controller.options)
              if adaptive else None)
-    ist = ident.initial_state(*measure_initial()) if ident else None
+    ist = ident.initial_state(*measure()) if ident else None
     gain = provider.gains(c_true, plant.r) if isinstance(controller, Backstepping) else None
     vmax, tau = arz.v_max, arz.tau
     relax = np.exp(-dt / tau)
@@ -162,10 +163,6 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         vv = y_ / r_ - arz.p(r_)
         speed = np.maximum(np.abs(vv), np.abs(vv - arz.gamma * arz.p(r_)))
         return r_ * vv, y_ * vv, speed
-
-    def measure() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        u1c, m1c = arz.to_characteristic(rho, v, xc)
-        return _cells_to_nodes(u1c), _cells_to_nodes(m1c)
 
     for n in range(n_steps + 1):
         t = n * dt
