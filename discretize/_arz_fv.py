@@ -34,7 +34,7 @@ from ._closed_loop import (
     resolve_provider,
 )
 from ._identifier import AdaptationOptions, PassiveIdentifier
-from ._transport import CFLError, trapezoid
+from ._transport import CFLError, explicit_step, trapezoid
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,17 +216,10 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         v = w - arz.p(rho)
         add("plant", t0)
         if ident is not None:
-            if sch.stages == 1:
-                d = ident.rates(ist, u1, m1, tm)
-                ist = {k: ist[k] + dt * d[k] for k in ist}
-            else:
-                ks = [ident.rates(ist, u1, m1, tm)]
-                for a_ in (0.5, 0.5, 1.0):
-                    s = {k: ist[k] + a_ * dt * ks[-1][k] for k in ist}
-                    ident.apply_bc(s, u1, m1, U)
-                    ks.append(ident.rates(s, u1, m1, tm))
-                for k_, wgt in zip(ks, (1, 2, 2, 1), strict=True):
-                    ist = {k: ist[k] + wgt * dt / 6 * k_[k] for k in ist}
+            ist = explicit_step(
+                ist, lambda s, u_=u1, m_=m1: ident.rates(s, u_, m_, tm),
+                lambda s, a_, d: {k: s[k] + a_ * d[k] for k in s}, dt, sch.stages,
+                lambda s, u_=u1, m_=m1, U_=U: ident.apply_bc(s, u_, m_, U_))
             t0 = clock()
             ident.damp(ist, u1, m1, dt)
             add("identifier", t0)

@@ -37,7 +37,7 @@ from hyperno.symbolic import Coefficient, Plant2x2, sample_coefficient
 from ._goursat import check_grid_size
 from ._identifier import AdaptationOptions, PassiveIdentifier
 from ._kernels import KernelSolver
-from ._transport import TransportScheme, get_scheme, trapezoid
+from ._transport import TransportScheme, explicit_step, get_scheme, trapezoid
 
 
 class SimulationBlowUp(RuntimeError):
@@ -253,16 +253,9 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
             rec.add(t, state["u"], state["m"], U_app, gain, state.get("id"), V1)
         if n == n_steps:
             break
-        if sch.stages == 1:
-            state = axpy(state, dt, rhs(state))
-        else:
-            ks = [rhs(state)]
-            for a in (0.5, 0.5, 1.0):
-                s = axpy(state, a * dt, ks[-1])
-                bc(s, control(s, gain) if n_delay == 0 else U_app)
-                ks.append(rhs(s))
-            for k, w in zip(ks, (1, 2, 2, 1), strict=True):
-                state = axpy(state, w * dt / 6, k)
+        state = explicit_step(
+            state, rhs, axpy, dt, sch.stages,
+            lambda s, g=gain, Ua=U_app: bc(s, control(s, g) if n_delay == 0 else Ua))
         if ident is not None:
             t0 = clock()
             ident.damp(state["id"], state["u"], state["m"], dt)

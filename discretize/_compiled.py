@@ -1,4 +1,5 @@
-"""The kernel scheme as CasADi Functions (a ``fold`` over rows) and their compiled evaluation."""
+"""The kernel scheme as CasADi Functions (row steps called in blocks) and their compiled
+evaluation through the FunctionBuffer interface (no copies of inputs or outputs)."""
 
 from __future__ import annotations
 
@@ -51,15 +52,16 @@ def _grow_state(S: ca.MX, scheme: GoursatScheme, with_rates: bool, old: int, new
                         for name, p in zip(names, parts, strict=False)])
 
 
-def _march(scheme: GoursatScheme, with_rates: bool, U: ca.MX, outputs: bool,
-           nested: bool) -> tuple[ca.MX, list[ca.MX]]:
+def _march(scheme: GoursatScheme, with_rates: bool, U: ca.MX,
+           outputs: bool) -> tuple[ca.MX, list[ca.MX]]:
     """March all rows of the scheme over the per-row inputs ``U`` (one column per row).
 
     Rows are grouped in blocks (:func:`row_blocks`); block ``(a, b)`` marches state vectors of
     length ``b`` only, since rows ``i < b`` touch positions ``k <= i`` (this halves the work of
-    the padded triangle). With ``nested`` each block is a Function calling its row step ``b - a``
-    times and the top level calls the blocks; otherwise the top level calls the row steps
-    directly, which saves one copy of the stacked outputs.
+    the padded triangle). Each block is a Function calling its row step ``b - a`` times, and the
+    top level calls the blocks, so the generated C grows with the number of rows only through
+    these calls. (Calling the row steps from the top level saved one copy of the outputs, about
+    1 ms at N = 1000, but took the compile from 10 s to 15 s.)
     """
     x = ca.DM(np.concatenate([v[:0] for v in initial_state(scheme, with_rates)]))
     length = 0
@@ -68,21 +70,16 @@ def _march(scheme: GoursatScheme, with_rates: bool, U: ca.MX, outputs: bool,
         x = _grow_state(x, scheme, with_rates, length, b)
         length = b
         step = _step_function(scheme, with_rates, b, outputs)
-        if nested:
-            xb = ca.MX.sym("x", step.sparsity_in(0))
-            Ub = ca.MX.sym("U", step.size1_in(1), b - a)
-            xi, yb = xb, []
-            for i in range(b - a):
-                res = step.call([xi, Ub[:, i]])
-                xi, yb = res[0], yb + [res[1:]]
-            stacked = [ca.horzcat(*[y[j] for y in yb]) for j in range(step.n_out() - 1)]
-            block = ca.Function(f"rows_{a}_{b}", [xb, Ub], [xi, *stacked])
-            res = block.call([x, U[:, a:b]])
-            x, ys = res[0], ys + [res[1:]]
-        else:
-            for i in range(a, b):
-                res = step.call([x, U[:, i]])
-                x, ys = res[0], ys + [res[1:]]
+        xb = ca.MX.sym("x", step.sparsity_in(0))
+        Ub = ca.MX.sym("U", step.size1_in(1), b - a)
+        xi, yb = xb, []
+        for i in range(b - a):
+            res = step.call([xi, Ub[:, i]])
+            xi, yb = res[0], yb + [res[1:]]
+        stacked = [ca.horzcat(*[y[j] for y in yb]) for j in range(step.n_out() - 1)]
+        block = ca.Function(f"rows_{a}_{b}", [xb, Ub], [xi, *stacked])
+        res = block.call([x, U[:, a:b]])
+        x, ys = res[0], ys + [res[1:]]
     n_y = len(ys[0]) if ys else 0
     return x, [ca.horzcat(*[y[j] for y in ys]) for j in range(n_y)]
 
@@ -116,10 +113,10 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
                                tuple(ct) if ct else None, r_t)).T
     out_names = ["Ku", "Km"] + (["Ku_t", "Km_t"] if with_rates else [])
 
-    _, stacked = _march(scheme, with_rates, U, outputs=True, nested=True)
+    _, stacked = _march(scheme, with_rates, U, outputs=True)
     triangle = ca.Function(tri_name, inputs, stacked, in_names, out_names)
 
-    S_end, _ = _march(scheme, with_rates, U, outputs=False, nested=True)
+    S_end, _ = _march(scheme, with_rates, U, outputs=False)
     kernels_end = [S_end[j * n:(j + 1) * n][::-1] for j in ([0, 1, 8, 9] if with_rates else [0, 1])]
     gain = ca.Function(gain_name, inputs, kernels_end, in_names, [o + "_1" for o in out_names])
     return triangle, gain

@@ -7,7 +7,9 @@ algebraic (set by boundary conditions), so the derivatives there are returned as
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,3 +90,23 @@ def get_scheme(name: str) -> TransportScheme:
 def trapezoid(f: NDArray[np.float64], dx: float) -> float:
     """Trapezoidal integral over the grid (last axis)."""
     return float(dx * (f.sum(axis=-1) - 0.5 * (f[..., 0] + f[..., -1])))
+
+
+def explicit_step(state: Any, rhs: Callable[[Any], Any], axpy: Callable[[Any, float, Any], Any],
+                  dt: float, stages: int, stage_bc: Callable[[Any], None] | None = None) -> Any:
+    """One forward-Euler (``stages == 1``) or classical RK4 (``stages == 4``) step.
+
+    ``rhs(state)`` gives the time derivative, ``axpy(state, a, d)`` returns ``state + a d`` (a new
+    object), and ``stage_bc(s)`` sets the boundary values of an intermediate RK4 stage in place.
+    """
+    if stages == 1:
+        return axpy(state, dt, rhs(state))
+    ks = [rhs(state)]
+    for a in (0.5, 0.5, 1.0):
+        s = axpy(state, a * dt, ks[-1])
+        if stage_bc is not None:
+            stage_bc(s)
+        ks.append(rhs(s))
+    for k, w in zip(ks, (1, 2, 2, 1), strict=True):
+        state = axpy(state, w * dt / 6, k)
+    return state

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno.discretize import KernelSolution
+from hyperno.discretize import SCHEMES, AdaptationOptions, KernelSolution, PassiveIdentifier
 from hyperno.symbolic import KernelForm, kernel_rhs
 
 
@@ -56,8 +56,6 @@ def identifier_boundary_residual(identifier_bc: str = "corrected", *, samples: i
     :math:`\max |e_1(0) - \tilde r m(0)/(1 + m(0)^2)|` for the given boundary form: zero (to
     round-off) for the corrected form, of order one for the printed one.
     """
-    from hyperno.discretize import SCHEMES, AdaptationOptions, PassiveIdentifier
-
     rng = np.random.default_rng(seed)
     x = np.linspace(0.0, 1.0, 5)
     ident = PassiveIdentifier(1.0, 1.0, x, SCHEMES["upwind1"],
