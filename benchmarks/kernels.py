@@ -19,6 +19,7 @@ import numpy as np
 
 from hyperno import paper_2x2_plant
 from hyperno.discretize import CompiledKernelFunctions, GoursatScheme, march_numpy
+from hyperno.discretize._compiled import flat_buffers
 
 TARGETS = {"tri_1000_ms": 5.0, "tri_100_us": 100.0, "compile_1000_s": 20.0}
 
@@ -52,9 +53,9 @@ def main() -> None:
     plant = paper_2x2_plant()
     print(f"# kernel solver benchmark, {date.today()}, {cpu_name()}, "
           f"{platform.python_implementation()} {platform.python_version()}")
-    print("| N | compile s | C source kB | cache load s | compiled triangle | compiled gain "
-          "| numpy triangle | numpy / compiled |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| N | compile s | C source kB | cache load s | compiled triangle | triangle, reused "
+          "buffers | compiled gain | numpy triangle | numpy / compiled |")
+    print("|---|---|---|---|---|---|---|---|---|")
     results = {}
     with tempfile.TemporaryDirectory() as cache:
         for N in sizes:
@@ -69,6 +70,8 @@ def main() -> None:
             load_s = time.perf_counter() - t
             reps = 3 if args.smoke else max(5, min(2000, int(2e5 / N**1.5)))
             tri, _ = best(lambda f=fns, c=c: f.triangle(c, plant.r), reps)
+            bufs = flat_buffers(N, 2)
+            tri_reuse, _ = best(lambda f=fns, c=c, b=bufs: f.triangle(c, plant.r, out=b), reps)
             gain, _ = best(lambda f=fns, c=c: f.gain(c, plant.r), reps)
             nreps = 2 if N >= 1000 else max(2, reps // 20)
             npy, _ = best(lambda s=scheme, c=c: march_numpy(s, c, plant.r), nreps)
@@ -78,7 +81,8 @@ def main() -> None:
                 return f"{s * 1e6:.1f} us" if s < 1e-3 else f"{s * 1e3:.2f} ms"
 
             print(f"| {N} | {compile_s:.2f} | {fns.library.source_bytes / 1e3:.0f} | "
-                  f"{load_s:.3f} | {fmt(tri)} | {fmt(gain)} | {fmt(npy)} | {npy / tri:.0f}x |")
+                  f"{load_s:.3f} | {fmt(tri)} | {fmt(tri_reuse)} | {fmt(gain)} | {fmt(npy)} | "
+                  f"{npy / tri:.0f}x |")
     if not args.smoke:
         tri1000, _, comp1000 = results[1000]
         tri100 = results[100][0]

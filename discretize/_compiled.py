@@ -122,6 +122,28 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
     return triangle, gain
 
 
+def flat_buffers(N: int, count: int) -> list[NDArray[np.float64]]:
+    """``count`` output buffers for the triangle Function: ``(N + (N+1)^2,)``, NaN-led."""
+    outs = [np.empty(N + (N + 1) ** 2) for _ in range(count)]
+    for o in outs:
+        o[:N] = np.nan
+    return outs
+
+
+def check_flat_buffers(out: object, N: int, count: int) -> None:
+    """Raise ``ValueError`` unless ``out`` is a list of ``count`` buffers from
+    :func:`flat_buffers` for this ``N``."""
+    size = N + (N + 1) ** 2
+    ok = (isinstance(out, (list, tuple)) and len(out) == count
+          and all(isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == (size,)
+                  and o.flags.c_contiguous and o.flags.writeable for o in out))
+    if not ok:
+        raise ValueError(f"out must be a list of {count} writable contiguous float64 arrays of "
+                         f"shape ({size},), as made by flat_buffers({N}, {count}).")
+    if not all(np.isnan(o[:N]).all() for o in out):
+        raise ValueError("out buffers must start with N NaN (use flat_buffers).")
+
+
 @dataclass
 class _Buffered:
     """A Function evaluated through its FunctionBuffer on caller-owned numpy arrays."""
@@ -179,15 +201,18 @@ class CompiledKernelFunctions:
         return args
 
     def triangle(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
-                 r_t: float = 0.0) -> list[NDArray[np.float64]]:
+                 r_t: float = 0.0, out: list[NDArray[np.float64]] | None = None
+                 ) -> list[NDArray[np.float64]]:
         """Stacked kernel rows, one flat ``(N + n * n,)`` array per kernel (``N`` NaN first; see
-        ``triangle_view``)."""
-        N, n = self.scheme.N, self.scheme.n
-        outs = [np.empty(N + n * n) for _ in range(4 if self.with_rates else 2)]
-        for o in outs:
-            o[:N] = np.nan
-        self._tri(self._args(c, r, ct, r_t), [o[N:] for o in outs])
-        return outs
+        ``triangle_view``), written into ``out`` if given (see :func:`flat_buffers`)."""
+        N = self.scheme.N
+        count = 4 if self.with_rates else 2
+        if out is None:
+            out = flat_buffers(N, count)
+        else:
+            check_flat_buffers(out, N, count)
+        self._tri(self._args(c, r, ct, r_t), [o[N:] for o in out])
+        return out
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
              r_t: float = 0.0) -> list[NDArray[np.float64]]:

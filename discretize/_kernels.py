@@ -107,7 +107,8 @@ class KernelSolver:
                          self.cache_dir)
 
     def triangle(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
-                 r_t: float = 0.0) -> list[NDArray[np.float64]]:
+                 r_t: float = 0.0, out: list[NDArray[np.float64]] | None = None
+                 ) -> list[NDArray[np.float64]]:
         """Kernel matrices ``K[i, j]`` (views, NaN above the diagonal) from sampled coefficients.
 
         Parameters
@@ -118,6 +119,10 @@ class KernelSolver:
         ct : ndarray, shape (4, N+1), optional
             Coefficient rates; adds the time-differentiated kernels to the result.
         r_t : float
+        out : list of ndarray, optional
+            Buffers from :meth:`output_buffers` to write into (compiled backend): reusing them
+            in a loop saves the allocation and first-touch of 16 MB per solve at N = 1000. The
+            returned views then alias ``out``.
 
         Returns
         -------
@@ -125,16 +130,41 @@ class KernelSolver:
             ``[Ku, Km]`` or ``[Ku, Km, Ku_t, Km_t]``.
         """
         with_rates = ct is not None
+        c = self._check_samples("c", c)
+        if with_rates:
+            ct = self._check_samples("ct", ct)
         if self.backend == "compiled":
-            flat = self._functions(with_rates).triangle(c, r, ct, r_t)
+            flat = self._functions(with_rates).triangle(c, r, ct, r_t, out)
         else:
+            if out is not None:
+                raise ValueError("out is supported by the compiled backend only.")
             flat, _ = march_numpy(self.scheme, c, r, ct, r_t)
         return [triangle_view(f, self.N) for f in flat]
+
+    def output_buffers(self, with_rates: bool = False) -> list[NDArray[np.float64]]:
+        """Reusable output buffers for :meth:`triangle` (``out=``)."""
+        from ._compiled import flat_buffers
+
+        return flat_buffers(self.N, 4 if with_rates else 2)
+
+    def _check_samples(self, name: str, c: object) -> NDArray[np.float64]:
+        arr = np.asarray(c, dtype=np.float64)
+        if arr.shape != (4, self.N + 1):
+            raise ValueError(f"{name} must have shape (4, {self.N + 1}) (c1..c4 on the grid); "
+                             f"got {arr.shape}.")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite.")
+        return arr
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
              r_t: float = 0.0) -> list[NDArray[np.float64]]:
         """Control gains ``K(1, xi_j)``: ``[Ku(1, .), Km(1, .)]`` (and rates), each (N+1,)."""
         with_rates = ct is not None
+        c = self._check_samples("c", c)
+        if with_rates:
+            ct = self._check_samples("ct", ct)
+        if not np.isfinite(r) or not np.isfinite(r_t):
+            raise ValueError(f"r and r_t must be finite; got r = {r!r}, r_t = {r_t!r}.")
         if self.backend == "compiled":
             return self._functions(with_rates).gain(c, r, ct, r_t)
         _, state = march_numpy(self.scheme, c, r, ct, r_t)

@@ -181,3 +181,21 @@ def test_accuracy_against_refined_reference(name: str, plant: Plant2x2) -> None:
         ref = (4 * K32[::8, ::8] - K16[::4, ::4]) / 3
         err = np.nanmax(np.abs(getattr(sol, attr) - ref)) / np.nanmax(np.abs(ref))
         assert err <= 2e-4, (name, attr, err)
+
+
+def test_output_buffers_are_reused_and_checked() -> None:
+    from hyperno import KernelSolver
+
+    plant = smooth_plant(1.0, 1.0)
+    solver = KernelSolver(1.0, 1.0, 30)
+    c = plant.sample(solver.x)
+    bufs = solver.output_buffers()
+    Ku, Km = solver.triangle(c, plant.r, out=bufs)
+    ref = solve_kernels(plant, 30, backend="numpy")
+    assert np.nanmax(np.abs(Ku - ref.Ku)) < 1e-12 and np.shares_memory(Ku, bufs[0])
+    with pytest.raises(ValueError, match="out must be a list of 2"):
+        solver.triangle(c, plant.r, out=[np.empty(5), np.empty(5)])
+    with pytest.raises(ValueError, match=r"c must have shape \(4, 31\)"):
+        solver.triangle(c[:, :-1], plant.r)
+    with pytest.raises(ValueError, match="r and r_t must be finite"):
+        solver.gain(c, float("nan"))
