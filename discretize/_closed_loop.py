@@ -26,6 +26,7 @@ recomputed from the current estimates by a :class:`KernelProvider`.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -105,6 +106,12 @@ class AdaptiveBackstepping:
     kernel_every: int = 1
     """Recompute the kernels every this many time steps."""
     name: str = "adaptive"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.kernel_every, int) and self.kernel_every >= 1):
+            raise ValueError(f"kernel_every must be an integer >= 1; got {self.kernel_every!r}.")
+        if not isinstance(self.options, AdaptationOptions):
+            raise TypeError("options must be an AdaptationOptions.")
 
 
 Controller = OpenLoop | Backstepping | AdaptiveBackstepping
@@ -236,7 +243,7 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     if ident is not None:
         state["id"] = ident.initial_state(state["u"], state["m"])
     gain = provider.gains(c, r) if isinstance(controller, Backstepping) else None
-    U_hist = [0.0] * (n_delay + 1)
+    U_hist = deque([0.0] * (n_delay + 1), maxlen=n_delay + 1)
     rec = Recorder(adaptive)
     norm0 = np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx))
     for n in range(n_steps + 1):
@@ -246,7 +253,7 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
             gain = provider.gains(state["id"]["ch"], state["id"]["rh"])
             tm["kernel"] = tm.get("kernel", 0.0) + clock() - t0
         U_hist.append(control(state, gain))
-        U_app = U_hist[-1 - n_delay]
+        U_app = U_hist[0]  # U(t - delay)
         bc(state, U_app)
         if n % record_every == 0 or n == n_steps:
             V1 = ident.lyapunov(state["id"], state["u"], state["m"], c, r) if ident else None
