@@ -162,9 +162,9 @@ def test_rates_match_forward_mode_of_discrete_solver() -> None:
     ("paper-2x2, c4 varying, lam == mu", paper_2x2_plant()),
     pytest.param("paper coefficients, lam > mu", paper_2x2_plant(lam=2.0, mu=1.0),
                  marks=pytest.mark.xfail(strict=True, reason=(
-                     "known miss: relative sup error 3.2e-4 at N = 400 (2e-4 reached near "
-                     "N = 510); the second-order trapezoid error along the K^u characteristics "
-                     "grows like lam^2 for the paper's oscillatory c3"))),
+                     "known miss: relative sup error 3.8e-4 at N = 400 (2.3e-4 at N = 512, so "
+                     "2e-4 needs about N = 550); the second-order trapezoid error along the K^u "
+                     "characteristics grows like lam^2 for the paper's oscillatory c3"))),
     ("smooth, lam > mu", smooth_plant(2.0, 1.0)),
     ("smooth, lam < mu", smooth_plant(0.5, 1.0)),
 ])
