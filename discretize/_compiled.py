@@ -13,7 +13,15 @@ from numpy.typing import NDArray
 
 from hyperno.symbolic import compile_functions
 
-from ._goursat import CASADI_OPS, GoursatScheme, initial_state, row_inputs, row_step
+from ._goursat import (
+    CASADI_OPS,
+    GoursatScheme,
+    check_flat_buffers,
+    flat_buffers,
+    initial_state,
+    row_inputs,
+    row_step,
+)
 
 COEFF_NAMES = ("c1", "c2", "c3", "c4")
 RATE_NAMES = ("c1_t", "c2_t", "c3_t", "c4_t")
@@ -120,28 +128,6 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
     kernels_end = [S_end[j * n:(j + 1) * n][::-1] for j in ([0, 1, 8, 9] if with_rates else [0, 1])]
     gain = ca.Function(gain_name, inputs, kernels_end, in_names, [o + "_1" for o in out_names])
     return triangle, gain
-
-
-def flat_buffers(N: int, count: int) -> list[NDArray[np.float64]]:
-    """``count`` output buffers for the triangle Function: ``(N + (N+1)^2,)``, NaN-led."""
-    outs = [np.empty(N + (N + 1) ** 2) for _ in range(count)]
-    for o in outs:
-        o[:N] = np.nan
-    return outs
-
-
-def check_flat_buffers(out: object, N: int, count: int) -> None:
-    """Raise ``ValueError`` unless ``out`` is a list of ``count`` buffers from
-    :func:`flat_buffers` for this ``N``."""
-    size = N + (N + 1) ** 2
-    ok = (isinstance(out, (list, tuple)) and len(out) == count
-          and all(isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == (size,)
-                  and o.flags.c_contiguous and o.flags.writeable for o in out))
-    if not ok:
-        raise ValueError(f"out must be a list of {count} writable contiguous float64 arrays of "
-                         f"shape ({size},), as made by flat_buffers({N}, {count}).")
-    if not all(np.isnan(o[:N]).all() for o in out):
-        raise ValueError("out buffers must start with N NaN (use flat_buffers).")
 
 
 @dataclass

@@ -279,7 +279,7 @@ def row_step(ops: Any, scheme: GoursatScheme, state: list[Any], u: list[Any],
     length : int, optional
         Length of the state vectors (default ``n``). Rows ``i < length`` only touch positions
         ``k <= i``, so early rows can be marched on shorter vectors; the outputs are still of
-        length ``n``, with NaN in front.
+        length ``n``, NaN-filled at the end.
 
     Returns
     -------
@@ -361,6 +361,28 @@ def _rate_rhs(Kt: tuple[Any, Any], K: tuple[Any, Any], W: tuple[Any, Any, Any, A
     return kernel_rate_rhs(Kt, K, W, W[3][0], Wt, Wt[3][0], form=form)
 
 
+def flat_buffers(N: int, count: int) -> list[NDArray[np.float64]]:
+    """``count`` output buffers for the triangle Function: ``(N + (N+1)^2,)``, NaN-led."""
+    outs = [np.empty(N + (N + 1) ** 2) for _ in range(count)]
+    for o in outs:
+        o[:N] = np.nan
+    return outs
+
+
+def check_flat_buffers(out: object, N: int, count: int) -> None:
+    """Raise ``ValueError`` unless ``out`` is a list of ``count`` buffers from
+    :func:`flat_buffers` for this ``N``."""
+    size = N + (N + 1) ** 2
+    ok = (isinstance(out, (list, tuple)) and len(out) == count
+          and all(isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == (size,)
+                  and o.flags.c_contiguous and o.flags.writeable for o in out))
+    if not ok:
+        raise ValueError(f"out must be a list of {count} writable contiguous float64 arrays of "
+                         f"shape ({size},), as made by flat_buffers({N}, {count}).")
+    if not all(np.isnan(o[:N]).all() for o in out):
+        raise ValueError("out buffers must start with N NaN (use flat_buffers).")
+
+
 def march_numpy(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
                 ct: NDArray[np.float64] | None = None,
                 r_t: float = 0.0) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
@@ -389,7 +411,7 @@ def march_numpy(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
     state = initial_state(scheme, with_rates)
     n = scheme.n
     N = scheme.N
-    flat = [np.full(N + n * n, np.nan) for _ in range(4 if with_rates else 2)]
+    flat = flat_buffers(N, 4 if with_rates else 2)
     for i in range(n):
         state, outs = row_step(NUMPY_OPS, scheme, state, list(U[:, i]), with_rates)
         for buf, o in zip(flat, outs, strict=True):

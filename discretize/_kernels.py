@@ -20,7 +20,7 @@ from hyperno.symbolic import (
 )
 
 from ._compiled import CompiledKernelFunctions
-from ._goursat import GoursatScheme, check_grid_size, march_numpy
+from ._goursat import GoursatScheme, check_grid_size, flat_buffers, march_numpy
 
 Backend = Literal["compiled", "numpy"]
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
@@ -130,9 +130,7 @@ class KernelSolver:
             ``[Ku, Km]`` or ``[Ku, Km, Ku_t, Km_t]``.
         """
         with_rates = ct is not None
-        c = self._check_samples("c", c)
-        if with_rates:
-            ct = self._check_samples("ct", ct)
+        c, ct = self._check_inputs(c, r, ct, r_t)
         if self.backend == "compiled":
             flat = self._functions(with_rates).triangle(c, r, ct, r_t, out)
         else:
@@ -143,28 +141,32 @@ class KernelSolver:
 
     def output_buffers(self, with_rates: bool = False) -> list[NDArray[np.float64]]:
         """Reusable output buffers for :meth:`triangle` (``out=``)."""
-        from ._compiled import flat_buffers
-
         return flat_buffers(self.N, 4 if with_rates else 2)
 
-    def _check_samples(self, name: str, c: object) -> NDArray[np.float64]:
-        arr = np.asarray(c, dtype=np.float64)
-        if arr.shape != (4, self.N + 1):
-            raise ValueError(f"{name} must have shape (4, {self.N + 1}) (c1..c4 on the grid); "
-                             f"got {arr.shape}.")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} must be finite.")
-        return arr
+    def _check_inputs(self, c: object, r: float, ct: object, r_t: float
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """Coefficient samples as float arrays of shape (4, N+1); raise on bad shapes or values."""
+        out = []
+        for name, v in (("c", c), ("ct", ct)):
+            if v is None:
+                out.append(None)
+                continue
+            arr = np.asarray(v, dtype=np.float64)
+            if arr.shape != (4, self.N + 1):
+                raise ValueError(f"{name} must have shape (4, {self.N + 1}) (c1..c4 on the "
+                                 f"grid); got {arr.shape}.")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be finite.")
+            out.append(arr)
+        if not np.isfinite(r) or not np.isfinite(r_t):
+            raise ValueError(f"r and r_t must be finite; got r = {r!r}, r_t = {r_t!r}.")
+        return out[0], out[1]
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
              r_t: float = 0.0) -> list[NDArray[np.float64]]:
         """Control gains ``K(1, xi_j)``: ``[Ku(1, .), Km(1, .)]`` (and rates), each (N+1,)."""
         with_rates = ct is not None
-        c = self._check_samples("c", c)
-        if with_rates:
-            ct = self._check_samples("ct", ct)
-        if not np.isfinite(r) or not np.isfinite(r_t):
-            raise ValueError(f"r and r_t must be finite; got r = {r!r}, r_t = {r_t!r}.")
+        c, ct = self._check_inputs(c, r, ct, r_t)
         if self.backend == "compiled":
             return self._functions(with_rates).gain(c, r, ct, r_t)
         _, state = march_numpy(self.scheme, c, r, ct, r_t)
