@@ -58,13 +58,16 @@ class ARZResult:
     loop: SimulationResult
 
     def deviation(self, arz: ARZ) -> NDArray[np.float64]:
-        """Relative L2 distance from equilibrium over time:
-        :math:`\\|\\rho - \\rho^*\\|/(\\rho^* \\sqrt L) + \\|v - v^*\\|/(v^* \\sqrt L)`."""
-        dx = self.x[1] - self.x[0]
-        L = dx * self.x.size
-        dr = np.sqrt(((self.rho - arz.rho_star) ** 2).sum(axis=1) * dx / L) / arz.rho_star
-        dv = np.sqrt(((self.v - arz.v_star) ** 2).sum(axis=1) * dx / L) / arz.v_star
-        return dr + dv
+        """Relative L2 distance from equilibrium over time (see :func:`relative_deviation`)."""
+        return relative_deviation(arz, self.rho, self.v)
+
+
+def relative_deviation(arz: ARZ, rho: NDArray[np.float64], v: NDArray[np.float64]
+                       ) -> NDArray[np.float64]:
+    """:math:`\\|\\rho - \\rho^*\\|/(\\rho^* \\sqrt L) + \\|v - v^*\\|/(v^* \\sqrt L)`
+    over equal cells (the last axis), i.e. RMS relative deviations of density and speed."""
+    return (np.sqrt(np.mean((rho / arz.rho_star - 1) ** 2, axis=-1))
+            + np.sqrt(np.mean((v / arz.v_star - 1) ** 2, axis=-1)))
 
 
 def arz_adaptation(arz: ARZ, tau_guess: float, **kw: object) -> AdaptationOptions:
@@ -141,8 +144,11 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
     rho = sample_coefficient("rho0", rho0, xc / L).copy()
     v = sample_coefficient("v0", v0, xc / L).copy()
     if np.any(rho <= 0) or np.any(rho >= arz.rho_max):
-        raise ValueError("rho0 must lie in (0, rho_max) everywhere.")
+        raise ValueError(f"rho0 must lie in (0, rho_max = {arz.rho_max:g} veh/m) everywhere.")
+    if np.any(v <= 0):
+        raise ValueError("v0 must be > 0 everywhere (the inflow density is q*/v(0)).")
     y = rho * (v + arz.p(rho))
+
     def measure() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(u1, m1) of the current cells, on the unit-interval nodes."""
         u1c, m1c = arz.to_characteristic(rho, v, xc)
@@ -223,8 +229,7 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
             t0 = clock()
             ident.damp(ist, u1, m1, dt)
             add("identifier", t0)
-        dev = float(np.sqrt(np.mean((rho / arz.rho_star - 1) ** 2))
-                    + np.sqrt(np.mean((v / arz.v_star - 1) ** 2)))
+        dev = float(relative_deviation(arz, rho, v))
         try:
             check_blowup(dev, 0.0, blowup, t + dt)
         except SimulationBlowUp as exc:

@@ -129,3 +129,11 @@ def test_controller_uses_closed_form_kernel() -> None:
                        v0=a.v_star)
     assert np.abs(res.loop.Ku1[0] - Ku_cf).max() < 1e-5 * scale
     assert np.abs(res.loop.Km1[0] - Km_cf).max() < 1e-5 * scale
+
+
+def test_bad_initial_state() -> None:
+    a = paper_arz()
+    with pytest.raises(ValueError, match="v0 must be > 0"):
+        simulate_arz(a, OpenLoop(), T=1.0, dt=0.2, N=20, rho0=a.rho_star, v0=0.0)
+    with pytest.raises(ValueError, match="rho0 must lie in"):
+        simulate_arz(a, OpenLoop(), T=1.0, dt=0.2, N=20, rho0=a.rho_max, v0=a.v_star)
