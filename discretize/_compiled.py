@@ -1,8 +1,14 @@
-"""The kernel scheme as CasADi Functions (row steps called in blocks) and their compiled
-evaluation through the FunctionBuffer interface (no copies of inputs or outputs)."""
+"""The kernel scheme as CasADi Functions and their compiled evaluation through the FunctionBuffer
+interface (no copies of inputs or outputs).
+
+Loop structure, inside out: a fused point Function (:data:`CHUNK` grid points of straight-line
+``SX``), a ``map`` of it over a row, a row Function per state length, block Functions that call
+the row Function for consecutive rows, and the top-level Function that prepares the per-call
+vectors and calls the blocks."""
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,16 +21,26 @@ from hyperno.symbolic import compile_functions
 
 from ._goursat import (
     CASADI_OPS,
+    POINT_INPUTS,
+    POINT_INPUTS_RATES,
+    POINT_OUTPUTS,
+    POINT_OUTPUTS_RATES,
     GoursatScheme,
+    call_data,
     check_flat_buffers,
     flat_buffers,
-    initial_state,
-    row_inputs,
-    row_step,
+    g_pad,
+    point_inputs,
+    point_update,
+    row_constants,
+    row_offsets,
+    window_sizes,
 )
 
 COEFF_NAMES = ("c1", "c2", "c3", "c4")
 RATE_NAMES = ("c1_t", "c2_t", "c3_t", "c4_t")
+CHUNK = 8
+"""Grid points per call of the fused point Function (the row loop is a ``map`` over chunks)."""
 
 
 def function_names(scheme: GoursatScheme, with_rates: bool) -> tuple[str, str]:
@@ -39,57 +55,153 @@ def row_blocks(n: int, max_blocks: int = 16, min_block: int = 16) -> list[tuple[
     return [(a, min(a + size, n)) for a in range(0, n, size)]
 
 
-def _step_function(scheme: GoursatScheme, with_rates: bool, length: int,
-                   outputs: bool) -> ca.Function:
-    """One row step on state vectors of ``length`` entries, as an MX Function."""
-    n_state = len(scheme.state_names(with_rates))
-    S = ca.MX.sym("S", n_state * length)
-    u = ca.MX.sym("u", len(scheme.row_input_names(with_rates)))
-    state = ca.vertsplit(S, [j * length for j in range(n_state + 1)])
-    new_state, outs = row_step(CASADI_OPS, scheme, state, ca.vertsplit(u), with_rates, length)
-    res = [ca.vertcat(*new_state)] + (list(outs) if outputs else [])
-    return ca.Function(f"row_step_{'out_' if outputs else ''}L{length}", [S, u], res)
+def _names(with_rates: bool) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """Per-point inputs, scalar inputs and outputs of the point Function."""
+    pin = POINT_INPUTS + (POINT_INPUTS_RATES if with_rates else ())
+    scalars = ("qc4x",) + (("qc4tx",) if with_rates else ())
+    pout = POINT_OUTPUTS + (POINT_OUTPUTS_RATES if with_rates else ())
+    return pin, scalars, pout
 
 
-def _grow_state(S: ca.MX, scheme: GoursatScheme, with_rates: bool, old: int, new: int) -> ca.MX:
-    """Pad every state vector from ``old`` to ``new`` entries (zeros; NaN for the pad marker)."""
-    names = scheme.state_names(with_rates)
-    parts = ca.vertsplit(S, [j * old for j in range(len(names) + 1)])
-    fill = {name: (np.nan if name == "P" else 0.0) for name in names}
-    return ca.vertcat(*[ca.vertcat(p, ca.DM(np.full(new - old, fill[name])))
-                        for name, p in zip(names, parts, strict=False)])
+def _point_function(scheme: GoursatScheme, with_rates: bool, size: int) -> ca.Function:
+    """:func:`point_update` at ``size`` consecutive positions, one straight-line ``SX`` body
+    (one Function object per size, so that the generated C holds it once)."""
+    return _point_function_cached(scheme.lam, scheme.mu, scheme.N, scheme.form, with_rates, size)
 
 
-def _march(scheme: GoursatScheme, with_rates: bool, U: ca.MX,
-           outputs: bool) -> tuple[ca.MX, list[ca.MX]]:
-    """March all rows of the scheme over the per-row inputs ``U`` (one column per row).
+@functools.lru_cache(maxsize=64)
+def _point_function_cached(lam: float, mu: float, N: int, form: str, with_rates: bool,
+                           size: int) -> ca.Function:
+    scheme = GoursatScheme(lam, mu, N, form)  # type: ignore[arg-type]
+    pin, scalars, pout = _names(with_rates)
+    p = {name: ca.SX.sym(name, size) for name in pin}
+    sc = {name: ca.SX.sym(name) for name in scalars}
+    out = point_update(CASADI_OPS, scheme, p, sc["qc4x"], sc.get("qc4tx"))
+    return ca.Function(f"points{size}", [*p.values(), *sc.values()], [out[o] for o in pout],
+                       [*pin, *scalars], [f"{o}_out" for o in pout])
 
-    Rows are grouped in blocks (:func:`row_blocks`); block ``(a, b)`` marches state vectors of
-    length ``b`` only, since rows ``i < b`` touch positions ``k <= i`` (this halves the work of
-    the padded triangle). Each block is a Function calling its row step ``b - a`` times, and the
-    top level calls the blocks, so the generated C grows with the number of rows only through
-    these calls. (Calling the row steps from the top level saved one copy of the outputs, about
-    1 ms at N = 1000, but took the compile from 10 s to 15 s.)
+
+# Vectors a row reads through windows: per call (call_data) and constant (row_constants).
+WINDOWED = ("Q1", "Q2", "Q3", "Q4", "A21", "Z", "NB", "PN", "QR", "NEAR")
+WINDOWED_RATES = ("Qt1", "Qt2", "Qt3", "Qt4", "RT", "Zt")
+
+
+def _windowed(with_rates: bool) -> tuple[str, ...]:
+    return WINDOWED + (WINDOWED_RATES if with_rates else ())
+
+
+def _state_names(with_rates: bool) -> tuple[str, ...]:
+    return ("G", "B") + (("Gt", "Bt") if with_rates else ())
+
+
+def _row_function(scheme: GoursatScheme, with_rates: bool, L: int) -> ca.Function:
+    """One row on positions ``0 .. L-1``: a ``map`` of the point Function over chunks of
+    :data:`CHUNK` positions, plus one call for the remainder.
+
+    Inputs: the state (``G`` of length ``L + g_pad``, ``B`` of length ``L``, and the rates), the
+    row's windows of length ``L`` (:data:`WINDOWED`).
+    Outputs: the new state, then the row's kernels (``L`` each, NaN at padding). All windows are
+    function inputs, so slicing them in the generated C is pointer arithmetic, not a copy.
     """
-    x = ca.DM(np.concatenate([v[:0] for v in initial_state(scheme, with_rates)]))
-    length = 0
-    ys: list[list[ca.MX]] = []
-    for a, b in row_blocks(scheme.n):
-        x = _grow_state(x, scheme, with_rates, length, b)
-        length = b
-        step = _step_function(scheme, with_rates, b, outputs)
-        xb = ca.MX.sym("x", step.sparsity_in(0))
-        Ub = ca.MX.sym("U", step.size1_in(1), b - a)
-        xi, yb = xb, []
-        for i in range(b - a):
-            res = step.call([xi, Ub[:, i]])
-            xi, yb = res[0], yb + [res[1:]]
-        stacked = [ca.horzcat(*[y[j] for y in yb]) for j in range(step.n_out() - 1)]
-        block = ca.Function(f"rows_{a}_{b}", [xb, Ub], [xi, *stacked])
-        res = block.call([x, U[:, a:b]])
-        x, ys = res[0], ys + [res[1:]]
-    n_y = len(ys[0]) if ys else 0
-    return x, [ca.horzcat(*[y[j] for y in ys]) for j in range(n_y)]
+    pad = g_pad(scheme)
+    pin, scalars, pout = _names(with_rates)
+    st = {name: ca.MX.sym(name, L + (pad if name.startswith("G") else 0))
+          for name in _state_names(with_rates)}
+    win = {name: ca.MX.sym(name, L) for name in _windowed(with_rates)}
+    # point_inputs slices the state; the windows are already this row's (offset 0).
+    p = _row_point_inputs(scheme, L, st, win, with_rates)
+    sc = [win["Q4"][0]] + ([win["Qt4"][0]] if with_rates else [])
+    n_main, rem = divmod(L, CHUNK)
+    parts: list[list[ca.MX]] = []
+    if n_main:
+        fmap = _point_function(scheme, with_rates, CHUNK).map(n_main, "serial")
+        args = [ca.reshape(p[name][0:n_main * CHUNK], CHUNK, n_main) for name in pin]
+        parts.append([ca.vec(o) for o in fmap.call(args + sc)])
+    if rem:
+        frem = _point_function(scheme, with_rates, rem)
+        parts.append(frem.call([p[name][n_main * CHUNK:L] for name in pin] + sc))
+    res = {name: ca.vertcat(*[part[j] for part in parts]) for j, name in enumerate(pout)}
+    new_state = [ca.vertcat(ca.DM.zeros(pad), res[name]) if name.startswith("G") else res[name]
+                 for name in _state_names(with_rates)]
+    kernels = [res[name] for name in pout if name.startswith("K")]
+    return ca.Function(f"row_L{L}", [*st.values(), *win.values()],
+                       new_state + kernels)
+
+
+def _row_point_inputs(scheme: GoursatScheme, L: int, st: dict[str, ca.MX],
+                      win: dict[str, ca.MX], with_rates: bool) -> dict[str, ca.MX]:
+    zero_off = dict.fromkeys(_windowed(with_rates), 0)
+    return point_inputs(scheme, L, st["G"], st["B"], win, zero_off, with_rates, st.get("Gt"),
+                        st.get("Bt"))
+
+
+def block_layout(scheme: GoursatScheme) -> list[tuple[int, int, int]]:
+    """Blocks ``(a, b, L)``: rows ``a .. b-1`` are marched on positions ``0 .. L-1``, ``L`` the
+    smallest multiple of :data:`CHUNK` >= ``b`` (at most ``n``), since row ``i`` only has
+    positions ``k <= i``."""
+    n = scheme.n
+    return [(a, b, min(CHUNK * -(-b // CHUNK), n)) for a, b in row_blocks(n)]
+
+
+def _block_function(scheme: GoursatScheme, with_rates: bool, a: int, b: int, L: int,
+                    outputs: bool) -> ca.Function:
+    """Rows ``a .. b-1``: calls of the row Function on the rows' windows.
+
+    Inputs: the state and the full vectors of :data:`WINDOWED`. Outputs:
+    the state after row ``b - 1``, its kernels (``L`` each) and, if ``outputs``, the rows'
+    kernels stacked as ``(n, b - a)`` matrices in storage order.
+    """
+    n = scheme.n
+    row = _row_function(scheme, with_rates, L)
+    n_state = len(_state_names(with_rates))
+    names = _windowed(with_rates)
+    _, scalars, _ = _names(with_rates)
+    st0 = [ca.MX.sym(nm, row.sparsity_in(j)) for j, nm in enumerate(_state_names(with_rates))]
+    full = {nm: ca.MX.sym(nm, window_sizes(scheme, with_rates)[nm]) for nm in names}
+    st = st0
+    kern: list[list[ca.MX]] = []
+    last: list[ca.MX] = []
+    for i in range(a, b):
+        off = row_offsets(scheme, i)
+        wins = [full[nm][off[nm]:off[nm] + L] for nm in names]
+        res = row.call([*st, *wins])
+        st, last = res[:n_state], res[n_state:]
+        kern.append(last)
+    nan_tail = ca.MX(ca.DM.nan(n - L, 1)) if n > L else None  # uniform: generated as one fill
+    stacked = []
+    if outputs:
+        for j in range(len(last)):
+            cols = [ca.vertcat(r[j], nan_tail) if nan_tail is not None else r[j] for r in kern]
+            stacked.append(ca.horzcat(*cols))
+    return ca.Function(f"rows_{a}_{b}", [*st0, *full.values()], [*st, *last, *stacked])
+
+
+def _march(scheme: GoursatScheme, with_rates: bool, inputs: dict[str, ca.MX],
+           outputs: bool) -> tuple[list[ca.MX], list[ca.MX]]:
+    """All rows: calls of the block Functions of :func:`block_layout`.
+
+    Returns the last row's kernels (each of length ``n``, storage order) and, if ``outputs``,
+    the stacked rows as ``(n, n)`` matrices.
+    """
+    n, pad = scheme.n, g_pad(scheme)
+    names = _windowed(with_rates)
+    full = [inputs[nm] for nm in names]
+    _, scalars, _ = _names(with_rates)
+    st = [ca.MX(ca.DM.zeros(pad if nm.startswith("G") else 0)) for nm in _state_names(with_rates)]
+    L_old = 0
+    stacked: list[list[ca.MX]] = []
+    last: list[ca.MX] = []
+    for a, b, L in block_layout(scheme):
+        st = [ca.vertcat(s_, ca.DM.zeros(L - L_old)) for s_ in st]
+        L_old = L
+        block = _block_function(scheme, with_rates, a, b, L, outputs)
+        res = block.call([*st, *full])
+        ns = len(st)
+        nk_out = (len(res) - ns) // (2 if outputs else 1)
+        st, last = res[:ns], res[ns:ns + nk_out]
+        stacked.append(res[ns + nk_out:])
+    tri = [ca.horzcat(*[blk[j] for blk in stacked]) for j in range(len(last))] if outputs else []
+    return [k[0:n] for k in last], tri
 
 
 def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
@@ -98,13 +210,18 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
 
     Both take ``c1, c2, c3, c4`` (each ``(n,)``, 1/s) and ``r`` (and, with rates, ``c1_t .. c4_t``
     and ``r_t``). The triangle Function returns the stacked rows of each kernel, an ``(n, n)``
-    matrix in storage order (see ``row_step``); the gain Function returns only
-    ``K(1, xi_j)``, each ``(n,)``.
+    matrix in storage order (column ``i`` is row ``i``, see ``point_update``); the gain Function
+    returns only ``K(1, xi_j)``, each ``(n,)``.
 
-    A row step is a Function of ``MX`` vector operations (each a loop in the generated C) and the
-    rows are calls of it (see :func:`_march`). CasADi's own ``fold`` is not used: in CasADi 3.8
-    it is a ``mapaccum`` that keeps the whole history of the state, ``8 (N+1)^2`` numbers here,
-    which made the N = 1000 solve 3x slower and its construction take 30 s.
+    Loop structure: a row is a ``map`` of one fused point Function (:data:`CHUNK` grid points of
+    straight-line ``SX``, see :func:`point_update`) over the row; rows are calls of a row
+    Function inside block Functions (:func:`block_layout`), so the generated C grows with the
+    number of rows only through these calls. Every row reads its coefficient windows, its
+    near-diagonal data and its masks as slices of a few per-call vectors (:func:`call_data`),
+    which the generated C passes as pointers, so a row costs one fused pass over its points
+    plus the copies of its outputs. (CasADi's ``fold``/``mapaccum`` would store the whole state
+    history, and a row of ``MX`` vector operations makes ~50 passes over memory; both were
+    measured slower, see ``benchmarks/RESULTS.md``.)
     """
     n = scheme.n
     tri_name, gain_name = names or function_names(scheme, with_rates)
@@ -117,16 +234,15 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
         r_t = ca.MX.sym("r_t")
         inputs += [*ct, r_t]
         in_names += [*RATE_NAMES, "r_t"]
-    U = ca.horzcat(*row_inputs(CASADI_OPS, scheme, tuple(c), r,
-                               tuple(ct) if ct else None, r_t)).T
+    data = call_data(CASADI_OPS, scheme, tuple(c), r, tuple(ct) if ct else None, r_t)
+    data.update({k: ca.MX(ca.DM(v)) for k, v in row_constants(scheme).items()})
     out_names = ["Ku", "Km"] + (["Ku_t", "Km_t"] if with_rates else [])
 
-    _, stacked = _march(scheme, with_rates, U, outputs=True)
+    _, stacked = _march(scheme, with_rates, data, outputs=True)
     triangle = ca.Function(tri_name, inputs, stacked, in_names, out_names)
-
-    S_end, _ = _march(scheme, with_rates, U, outputs=False)
-    kernels_end = [S_end[j * n:(j + 1) * n][::-1] for j in ([0, 1, 8, 9] if with_rates else [0, 1])]
-    gain = ca.Function(gain_name, inputs, kernels_end, in_names, [o + "_1" for o in out_names])
+    last, _ = _march(scheme, with_rates, data, outputs=False)
+    gain = ca.Function(gain_name, inputs, [k[::-1] for k in last], in_names,
+                       [o + "_1" for o in out_names])
     return triangle, gain
 
 

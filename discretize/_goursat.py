@@ -15,16 +15,20 @@ to ``N + 1`` entries. In these coordinates every stencil has the same offsets in
   stride in ``j`` turns the stacked rows into ``K[i, j]`` without a copy.
 * The first ``nk = floor(theta) + 3`` positions next to the diagonal are integrated directly from
   the diagonal, where :math:`K^u` is given and :math:`K^m` follows from a quadrature along it.
-* :math:`K^m(x, 0)` is imposed at position ``k = i``, found with a one-hot mask that moves with
-  the row.
+* :math:`K^m(x, 0)` is imposed at position ``k = i``.
 
 Both kernels use the trapezoidal rule along their characteristics, implicit in the new point (a
 2x2 solve per point), so the scheme is second order. The time-differentiated system (corrected
 eq. B2a) has the same operator with source terms and is marched in the same pass.
 
-The row step is written once, as arithmetic over an "ops" adapter, and runs either on numpy
-arrays (:data:`NUMPY_OPS`) or on CasADi ``MX`` vectors folded into one ``Function``
-(see ``discretize/_compiled.py``).
+Everything a row needs besides the previous row is a *window* of a few per-call vectors: the
+coefficients reversed, ``Q[t] = q c(xi_{N-t})``, read from ``t = N - i`` on, give
+:math:`q c(\xi_{i-k})` at position ``k``, and the boundary :math:`\xi = 0` always sits at
+``t = N``, so the boundary condition, the near-diagonal data and the NaN padding are windows too
+(:func:`call_data`, :func:`row_constants`, :func:`row_offsets`). The update of one grid point,
+:func:`point_update`, is written once over an "ops" adapter and runs elementwise on numpy arrays
+(a whole row at a time, :func:`march_numpy`) or on CasADi ``SX`` symbols, as the fused point
+Function that ``discretize/_compiled.py`` maps over each row.
 """
 
 from __future__ import annotations
@@ -38,12 +42,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hyperno.symbolic import KernelForm, check_kernel_form, kernel_rate_rhs, kernel_rhs
-
-# Names of the per-row inputs and the state vectors, in order.
-ROW_INPUTS_BASE = ("c1", "c2", "c3", "c4", "first", "rho")
-ROW_INPUTS_RATES = ("c1_t", "c2_t", "c3_t", "c4_t", "rho_t")
-STATE_BASE = ("Ku", "Km", "W1", "W2", "W3", "W4", "M", "P")
-STATE_RATES = ("Kut", "Kmt", "Wt1", "Wt2", "Wt3", "Wt4")
 
 
 class GridError(ValueError):
@@ -130,17 +128,6 @@ class GoursatScheme:
         """Number of grid points, ``N + 1``."""
         return self.N + 1
 
-    def row_input_names(self, with_rates: bool) -> list[str]:
-        """Names of the per-row inputs of :func:`row_step`, in order."""
-        names = list(ROW_INPUTS_BASE) + [f"A{k}" for k in range(self.nk)]
-        if with_rates:
-            names += list(ROW_INPUTS_RATES) + [f"At{k}" for k in range(self.nk)]
-        return names
-
-    def state_names(self, with_rates: bool) -> list[str]:
-        """Names of the state vectors of :func:`row_step`, in order."""
-        return list(STATE_BASE) + (list(STATE_RATES) if with_rates else [])
-
 
 class _NumpyOps:
     """Array operations of the row step on numpy arrays."""
@@ -164,6 +151,14 @@ class _NumpyOps:
     @staticmethod
     def interp(scheme: GoursatScheme, k: int, v: NDArray[np.float64]) -> NDArray[np.float64]:
         return (scheme.diag_wts[k] * v[scheme.diag_idx[k]]).sum(axis=-1)
+
+    @staticmethod
+    def where(cond: Any, a: Any, b: Any) -> Any:
+        return np.where(np.asarray(cond) != 0, a, b)
+
+    @staticmethod
+    def interleave(parts: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+        return np.stack(parts, axis=1).ravel()
 
 
 class _CasadiOps:
@@ -193,6 +188,14 @@ class _CasadiOps:
                           ca.DM(scheme.diag_wts[k].ravel()), n, n)
         return ca.mtimes(P, v)
 
+    @staticmethod
+    def where(cond: Any, a: Any, b: Any) -> Any:
+        return ca.if_else(cond, a, b)
+
+    @staticmethod
+    def interleave(parts: list[Any]) -> Any:
+        return ca.vec(ca.horzcat(*parts).T)
+
 
 NUMPY_OPS = _NumpyOps()
 CASADI_OPS = _CasadiOps()
@@ -216,19 +219,44 @@ def _diagonal_data(ops: Any, scheme: GoursatScheme, c: tuple[Any, Any, Any, Any]
     return Kmd, A
 
 
-def row_inputs(ops: Any, scheme: GoursatScheme, c: tuple[Any, Any, Any, Any], r: Any,
-               ct: tuple[Any, Any, Any, Any] | None = None, r_t: Any = None) -> list[Any]:
-    """Per-row inputs of :func:`row_step` as a list of length-``n`` vectors (see
-    :meth:`GoursatScheme.row_input_names`)."""
-    lam, mu, n = scheme.lam, scheme.mu, scheme.n
-    ones = np.ones(n)
-    first = np.zeros(n)
-    first[0] = 1.0
+def _padded(ops: Any, v: Any, pad: int) -> Any:
+    """``v`` followed by ``pad`` zeros."""
+    return ops.cat(v, ops.const(np.zeros(pad))) if pad else v
+
+
+def _reversed(v: Any) -> Any:
+    """``v[::-1]``."""
+    return v[::-1]
+
+
+def call_data(ops: Any, scheme: GoursatScheme, c: tuple[Any, Any, Any, Any], r: Any,
+              ct: tuple[Any, Any, Any, Any] | None = None, r_t: Any = None) -> dict[str, Any]:
+    """Per-call vectors the row march reads through windows (see :func:`row_offsets`).
+
+    ``Q1 .. Q4`` hold the coefficients times ``q = h/(2 mu)``, reversed: ``Q[t] = q c(xi_{N-t})``,
+    then zeros, so that the window ``Q[N - i : N - i + L]`` is ``q c(xi_{i-k})`` at position
+    ``k`` of row ``i`` (position ``k = i`` is ``xi = 0``, always at ``t = N``). ``A21`` is the
+    lower-left entry of the implicit 2x2 system, ``-Q2`` except ``-lam r/mu`` at ``t = N`` (the
+    boundary condition ``Km = (lam r/mu) Ku``). ``Z`` holds the near-diagonal foot data row after
+    row, ``Z[nk i + k] = A_k(i)``, then zeros. With rates, ``Qt1 .. Qt4`` and ``Zt`` are the same
+    for the time-differentiated system and ``RT`` is ``lam r_t/mu`` at ``t = N``, zero elsewhere.
+    """
+    lam, mu, n, N, q = scheme.lam, scheme.mu, scheme.n, scheme.N, scheme.q
     c1, c2, c3, c4 = c
     d = -c3 / (lam + mu)
     rho = lam * r / mu
     Kmd, A = _diagonal_data(ops, scheme, c, d, rho * d[0], c2 * d, 0.0)
-    out = [c1, c2, c3, c4, first, rho * ones, *A]
+
+    def interleave(parts: list[Any]) -> Any:
+        return _padded(ops, ops.interleave(parts), n)
+
+    def windows(cs: tuple[Any, Any, Any, Any]) -> list[Any]:
+        return [_padded(ops, _reversed(q * cj), n) for cj in cs]
+
+    Q = windows(c)
+    out = {f"Q{j + 1}": Qj for j, Qj in enumerate(Q)}
+    out["A21"] = _padded(ops, ops.cat(-Q[1][0:N], -rho), n)
+    out["Z"] = interleave(A)
     if ct is not None:
         c1t, c2t, c3t, c4t = ct
         dt = -c3t / (lam + mu)
@@ -236,129 +264,147 @@ def row_inputs(ops: Any, scheme: GoursatScheme, c: tuple[Any, Any, Any, Any], r:
         f_extra = (c1t - c4t) * d + c3t * Kmd
         _, At = _diagonal_data(ops, scheme, c, dt, rho * dt[0] + rho_t * d[0],
                                c2 * dt + c2t * d, f_extra)
-        out += [c1t, c2t, c3t, c4t, rho_t * ones, *At]
+        out.update({f"Qt{j + 1}": Qj for j, Qj in enumerate(windows(ct))})
+        out["RT"] = _padded(ops, ops.cat(ops.const(np.zeros(N)), rho_t), n)
+        out["Zt"] = interleave(At)
     return out
 
 
-def initial_state(scheme: GoursatScheme, with_rates: bool) -> list[NDArray[np.float64]]:
-    """State before row 0: zeros, except the padding marker ``P`` which is NaN everywhere."""
-    names = scheme.state_names(with_rates)
-    state = [np.zeros(scheme.n) for _ in names]
-    state[names.index("P")][:] = np.nan
-    return state
+def row_constants(scheme: GoursatScheme) -> dict[str, NDArray[np.float64]]:
+    """Constant vectors the row march reads through windows (see :func:`row_offsets`).
+
+    ``NB`` is zero at ``t = N`` and one elsewhere (its window is zero at the boundary
+    ``xi = 0``), ``PN`` is NaN past ``t = N`` (its window is NaN past the end of the row),
+    ``QR`` is the implicit trapezoid weight of each position relative to ``q`` (``Q_k / q`` near
+    the diagonal, one after) and ``NEAR`` is one at the ``nk`` positions integrated from the
+    diagonal.
+    """
+    N, n, nk = scheme.N, scheme.n, scheme.nk
+    NB = np.ones(N + 1 + n)
+    NB[N] = 0.0
+    PN = np.zeros(N + 1 + n)
+    PN[N + 1:] = np.nan
+    QR = np.ones(n)
+    QR[:nk] = scheme.Q[:nk] / scheme.q
+    NEAR = np.zeros(n)
+    NEAR[:nk] = 1.0
+    return {"NB": NB, "PN": PN, "QR": QR, "NEAR": NEAR}
 
 
-def _shift_in(ops: Any, new: Any, old: Any, n: int) -> Any:
-    """``out[0] = new``, ``out[k] = old[k - 1]``: a window moved one row down the triangle."""
-    return ops.cat(new, old[0:n - 1])
+_BY_XI = ("Q1", "Q2", "Q3", "Q4", "A21", "Qt1", "Qt2", "Qt3", "Qt4", "RT", "NB", "PN")
 
 
-def _upwind(scheme: GoursatScheme, G: Any, n: int) -> Any:
-    """Beam-Warming interpolation of ``G`` (previous row, length ``n``) at the K^u feet of the
-    positions k >= nk."""
-    m = scheme.m
-    w0, w1, w2 = scheme.bw
-    return (w0 * G[2:n - 1 - m] + w1 * G[1:n - 2 - m] + w2 * G[0:n - 3 - m])
+def row_offsets(scheme: GoursatScheme, i: int) -> dict[str, int]:
+    """Where the window of row ``i`` starts in each vector of :func:`call_data` and
+    :func:`row_constants` (a window of length ``L`` covers positions ``k = 0 .. L-1``)."""
+    off = dict.fromkeys(_BY_XI, scheme.N - i)
+    off.update(Z=scheme.nk * i, Zt=scheme.nk * i, QR=0, NEAR=0)
+    return off
 
 
-def row_step(ops: Any, scheme: GoursatScheme, state: list[Any], u: list[Any],
-             with_rates: bool, length: int | None = None) -> tuple[list[Any], list[Any]]:
-    """Advance the kernel rows by one grid row.
+# Names of the per-point inputs of point_update, in order, and of its outputs.
+POINT_INPUTS = ("G0", "G1", "G2", "Z", "NEAR", "QR", "B", "Q1", "Q2", "Q3", "Q4", "A21", "NB",
+                "PN")
+POINT_INPUTS_RATES = ("Gt0", "Gt1", "Gt2", "Zt", "Bt", "Qt1", "Qt2", "Qt3", "Qt4", "RT")
+POINT_OUTPUTS = ("Ku", "Km", "G", "B")
+POINT_OUTPUTS_RATES = ("Kut", "Kmt", "Gt", "Bt")
+
+
+def g_pad(scheme: GoursatScheme) -> int:
+    """Zeros in front of the ``G`` state, so that every K^u foot has a non-negative index."""
+    return scheme.m + 3
+
+
+def point_update(ops: Any, scheme: GoursatScheme, p: dict[str, Any], qc4x: Any,
+                 qc4tx: Any = None) -> dict[str, Any]:
+    """The scheme at new grid points of one row, elementwise over equal-length vectors.
 
     Parameters
     ----------
     ops : adapter
-        :data:`NUMPY_OPS` or :data:`CASADI_OPS`.
+        :data:`NUMPY_OPS` (numpy arrays) or :data:`CASADI_OPS` (CasADi ``SX``/``MX``).
     scheme : GoursatScheme
-    state : list of vectors, each of length ``n``
-        The previous row, as named by :meth:`GoursatScheme.state_names`.
-    u : list of scalars
-        This row's inputs, as named by :meth:`GoursatScheme.row_input_names`.
-    with_rates : bool
-        Also march the time-differentiated system.
-    length : int, optional
-        Length of the state vectors (default ``n``). Rows ``i < length`` only touch positions
-        ``k <= i``, so early rows can be marched on shorter vectors; the outputs are still of
-        length ``n``, NaN-filled at the end.
+    p : dict
+        Per-point values named by :data:`POINT_INPUTS` (and :data:`POINT_INPUTS_RATES`):
+        ``G0, G1, G2`` the previous row's half-step values ``Ku + q F_u`` at the three upwind
+        nodes of the K^u foot; ``Z`` the foot value from the diagonal where ``NEAR`` is one;
+        ``QR`` the trapezoid weight over ``q``; ``B`` the previous row's ``Km + q F_m`` at the
+        K^m foot; ``Q1 .. Q4`` the coefficients ``q c(xi)``; ``A21`` the lower-left entry of the
+        2x2 system; ``NB`` zero at ``xi = 0``; ``PN`` NaN at padding positions (added to the
+        stored kernels only); with rates the same for the rate system and ``RT``.
+    qc4x : scalar
+        ``q c4(x_i)``; ``qc4tx`` its rate (with rates only).
 
     Returns
     -------
-    (new_state, outputs)
-        ``outputs`` are the new rows of Ku, Km (and Ku_t, Km_t) in storage order: position
-        ``k = i - j``, NaN at the padding ``k > i``, so that a strided view of the stacked rows is
-        the kernel matrix ``K[i, j]`` (see ``triangle_view``).
+    dict
+        ``Ku, Km`` (NaN at padding), ``G, B`` (this row's half-step values for the next row),
+        and with rates ``Kut, Kmt, Gt, Bt``.
     """
-    n = scheme.n if length is None else int(length)
-    q, nk = scheme.q, min(scheme.nk, n)
-    corrected = scheme.form == "corrected"
-    nb = len(ROW_INPUTS_BASE) + scheme.nk
-    c1x, c2x, c3x, c4x, first, rho = u[:6]
-    Adiag = u[6:6 + nk]
-    Kuo, Kmo, W1o, W2o, W3o, W4o, Mo, Po = state[:8]
+    w0, w1, w2 = scheme.bw
+    form = scheme.form
+    corrected = form == "corrected"
+    Qw = (p["Q1"], p["Q2"], p["Q3"], p["Q4"])
+    QR, NB, NEAR, PN = p["QR"], p["NB"], p["NEAR"], p["PN"]
 
-    # Previous row: trapezoid half-steps at the feet.
-    Fuo, Fmo = kernel_rhs(Kuo, Kmo, (W1o, W2o, W3o, W4o), W4o[0], form=scheme.form)
-    G = Kuo + q * Fuo
-    B = Kmo + q * Fmo
+    def foot(G0: Any, G1: Any, G2: Any, Z: Any) -> Any:
+        up = w0 * G0 + w1 * G1 + w2 * G2
+        return up + NEAR * (Z - up)
 
-    # This row's windows c(xi_{i-k}), boundary mask and padding marker.
-    W1, W2, W3, W4 = (_shift_in(ops, cx, wo, n) for cx, wo in
-                      ((c1x, W1o), (c2x, W2o), (c3x, W3o), (c4x, W4o)))
-    M = _shift_in(ops, first, Mo, n)
-    P = _shift_in(ops, 0.0, Po, n)
-    notM = 1 - M
-
-    def foot(Adiag_: list[Any], G_: Any) -> Any:
-        parts = list(Adiag_)
-        if n > nk:
-            parts.append(_upwind(scheme, G_, n))
-        return ops.cat(*parts)
-
-    A = foot(Adiag, G)
-    # Implicit trapezoid at the new point: [a11 a12; a21 a22] [Ku; Km] = [A; rhs2].
-    Qv = ops.const(scheme.Q[:n])
-    c4_here = W4[0] if corrected else W4
-    a11 = 1 - Qv * (W1 - c4_here)
-    a12 = -Qv * W3
-    beta = (W4 - W4[0]) if corrected else 0.0
-    a21 = -(notM * (q * W2) + M * rho)
-    a22 = 1 - notM * (q * beta)
+    A = foot(p["G0"], p["G1"], p["G2"], p["Z"])
+    # Implicit trapezoid at the new point: [a11 a12; a21 a22] [Ku; Km] = [A; rhs2]; at xi = 0
+    # the second row is the boundary condition Km = rho Ku.
+    a11 = 1 - QR * (Qw[0] - (qc4x if corrected else Qw[3]))
+    a12 = -QR * Qw[2]
+    a21 = p["A21"]
+    a22 = 1 - NB * (Qw[3] - qc4x) if corrected else 1.0
+    rhs2 = ops.where(NB, p["B"], 0.0)
     idet = 1 / (a11 * a22 - a12 * a21)
-    rhs2 = notM * B
     Ku = (A * a22 - a12 * rhs2) * idet
     Km = (a11 * rhs2 - a21 * A) * idet
-    new_state = [Ku, Km, W1, W2, W3, W4, M, P]
-    nan_tail = [ops.nan(scheme.n - n)] if n < scheme.n else []
-
-    def stored(K: Any) -> Any:
-        return ops.cat(K + P, *nan_tail) if nan_tail else K + P
-
-    outputs = [stored(Ku), stored(Km)]
-
-    if with_rates:
-        c1t, c2t, c3t, c4t, rho_t = u[nb:nb + 5]
-        Atdiag = u[nb + 5:nb + 5 + nk]
-        Kuto, Kmto, Wt1o, Wt2o, Wt3o, Wt4o = state[8:14]
-        Fuo_t, Fmo_t = _rate_rhs((Kuto, Kmto), (Kuo, Kmo), (W1o, W2o, W3o, W4o),
-                                 (Wt1o, Wt2o, Wt3o, Wt4o), scheme.form)
-        Gt = Kuto + q * Fuo_t
-        Bt = Kmto + q * Fmo_t
-        Wt1, Wt2, Wt3, Wt4 = (_shift_in(ops, cx, wo, n) for cx, wo in
-                              ((c1t, Wt1o), (c2t, Wt2o), (c3t, Wt3o), (c4t, Wt4o)))
-        # Sources at the new point: the part of the rate right-hand side that involves K, not K_t.
-        Su, Sm = kernel_rhs(Ku, Km, (Wt1, Wt2, Wt3, Wt4), Wt4[0], form=scheme.form)
-        r1 = foot(Atdiag, Gt) + Qv * Su
-        r2 = notM * (Bt + q * Sm) + M * (rho_t * Ku)
+    qFu, qFm = kernel_rhs(Ku, Km, Qw, qc4x, form=form)
+    out = {"Ku": Ku + PN, "Km": Km + PN, "G": Ku + qFu, "B": Km + qFm}
+    if qc4tx is not None:
+        Qt = (p["Qt1"], p["Qt2"], p["Qt3"], p["Qt4"])
+        # Sources at the new point: the part of the rate right-hand side that involves K.
+        qSu, qSm = kernel_rhs(Ku, Km, Qt, qc4tx, form=form)
+        r1 = foot(p["Gt0"], p["Gt1"], p["Gt2"], p["Zt"]) + QR * qSu
+        r2 = ops.where(NB, p["Bt"] + qSm, 0.0) + p["RT"] * Ku
         Kut = (r1 * a22 - a12 * r2) * idet
         Kmt = (a11 * r2 - a21 * r1) * idet
-        new_state += [Kut, Kmt, Wt1, Wt2, Wt3, Wt4]
-        outputs += [stored(Kut), stored(Kmt)]
-    return new_state, outputs
+        qFut, qFmt = kernel_rate_rhs((Kut, Kmt), (Ku, Km), Qw, qc4x, Qt, qc4tx, form=form)
+        out.update(Kut=Kut + PN, Kmt=Kmt + PN, Gt=Kut + qFut, Bt=Kmt + qFmt)
+    return out
 
 
-def _rate_rhs(Kt: tuple[Any, Any], K: tuple[Any, Any], W: tuple[Any, Any, Any, Any],
-              Wt: tuple[Any, Any, Any, Any], form: KernelForm) -> tuple[Any, Any]:
-    return kernel_rate_rhs(Kt, K, W, W[3][0], Wt, Wt[3][0], form=form)
+def point_inputs(scheme: GoursatScheme, L: int, G: Any, B: Any, windows: dict[str, Any],
+                 offsets: dict[str, int], with_rates: bool, Gt: Any = None,
+                 Bt: Any = None) -> dict[str, Any]:
+    """The per-point inputs of :func:`point_update` for positions ``0 .. L-1`` of a row.
+
+    ``G``, ``B`` (and ``Gt``, ``Bt``) are the previous row's state, ``G`` left-padded by
+    :func:`g_pad` zeros; ``windows`` maps the names of :func:`call_data` and
+    :func:`row_constants` to vectors whose window for this row starts at ``offsets[name]``
+    (see :func:`row_offsets`).
+    """
+    # G[j + g_pad] is position j of the previous row; the K^u foot nodes of position k are
+    # k - m - 1, k - m - 2, k - m - 3, i.e. G[k + 2], G[k + 1], G[k].
+    p = {"G0": G[2:2 + L], "G1": G[1:1 + L], "G2": G[0:L], "B": B[0:L]}
+    if with_rates:
+        p.update(Gt0=Gt[2:2 + L], Gt1=Gt[1:1 + L], Gt2=Gt[0:L], Bt=Bt[0:L])
+    names = POINT_INPUTS + (POINT_INPUTS_RATES if with_rates else ())
+    for name in names:
+        if name not in p:
+            p[name] = windows[name][offsets[name]:offsets[name] + L]
+    return p
+
+
+def window_sizes(scheme: GoursatScheme, with_rates: bool) -> dict[str, int]:
+    """Lengths of the vectors of :func:`call_data` and :func:`row_constants` that rows read."""
+    N, n, nk = scheme.N, scheme.n, scheme.nk
+    sizes = dict.fromkeys(_BY_XI, N + 1 + n)
+    sizes.update(Z=nk * n + n, Zt=nk * n + n, QR=n, NEAR=n)
+    return sizes
 
 
 def flat_buffers(N: int, count: int) -> list[NDArray[np.float64]]:
@@ -400,20 +446,27 @@ def march_numpy(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
 
     Returns
     -------
-    (flat, final_state)
+    (flat, last)
         ``flat`` holds one array of shape ``(N + n * n,)`` per kernel: ``N`` NaN, then the rows in
-        storage order (see :func:`row_step` and ``triangle_view``); ``final_state`` is the state
-        after the last row.
+        storage order (position ``k = i - j`` of row ``i``, NaN past ``k = i``; see
+        ``triangle_view``); ``last`` holds the last row of each kernel in that order.
     """
     with_rates = ct is not None
-    U = np.stack(row_inputs(NUMPY_OPS, scheme, tuple(c), r,
-                            tuple(ct) if with_rates else None, r_t))
-    state = initial_state(scheme, with_rates)
-    n = scheme.n
-    N = scheme.N
-    flat = flat_buffers(N, 4 if with_rates else 2)
+    data = call_data(NUMPY_OPS, scheme, tuple(c), r, tuple(ct) if with_rates else None, r_t)
+    windows = {**data, **row_constants(scheme)}
+    n, N, pad = scheme.n, scheme.N, g_pad(scheme)
+    G, B = np.zeros(n + pad), np.zeros(n)
+    Gt, Bt = (np.zeros(n + pad), np.zeros(n)) if with_rates else (None, None)
+    names = POINT_OUTPUTS[:2] + (POINT_OUTPUTS_RATES[:2] if with_rates else ())
+    flat = flat_buffers(N, len(names))
+    out: dict[str, Any] = {}
     for i in range(n):
-        state, outs = row_step(NUMPY_OPS, scheme, state, list(U[:, i]), with_rates)
-        for buf, o in zip(flat, outs, strict=True):
-            buf[N + i * n:N + (i + 1) * n] = o
-    return flat, state
+        p = point_inputs(scheme, n, G, B, windows, row_offsets(scheme, i), with_rates, Gt, Bt)
+        qc4tx = p["Qt4"][0] if with_rates else None
+        out = point_update(NUMPY_OPS, scheme, p, p["Q4"][0], qc4tx)
+        G, B = np.concatenate([np.zeros(pad), out["G"]]), out["B"]
+        if with_rates:
+            Gt, Bt = np.concatenate([np.zeros(pad), out["Gt"]]), out["Bt"]
+        for buf, name in zip(flat, names, strict=True):
+            buf[N + i * n:N + (i + 1) * n] = out[name]
+    return flat, [out[name] for name in names]

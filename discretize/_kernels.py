@@ -169,9 +169,8 @@ class KernelSolver:
         c, ct = self._check_inputs(c, r, ct, r_t)
         if self.backend == "compiled":
             return self._functions(with_rates).gain(c, r, ct, r_t)
-        _, state = march_numpy(self.scheme, c, r, ct, r_t)
-        idx = [0, 1, 8, 9] if with_rates else [0, 1]
-        return [state[j][::-1].copy() for j in idx]
+        _, last = march_numpy(self.scheme, c, r, ct, r_t)
+        return [row[::-1].copy() for row in last]
 
 
 @dataclass(frozen=True, eq=False)
