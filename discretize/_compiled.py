@@ -98,13 +98,13 @@ def _row_function(scheme: GoursatScheme, with_rates: bool, L: int) -> ca.Functio
     """One row on positions ``0 .. L-1``: a ``map`` of the point Function over chunks of
     :data:`CHUNK` positions, plus one call for the remainder.
 
-    Inputs: the state (``G`` of length ``L + g_pad``, ``B`` of length ``L``, and the rates), the
-    row's windows of length ``L`` (:data:`WINDOWED`).
-    Outputs: the new state, then the row's kernels (``L`` each, NaN at padding). All windows are
-    function inputs, so slicing them in the generated C is pointer arithmetic, not a copy.
+    Inputs: the state (``G`` of length ``L + g_pad``, ``B`` of length ``L``, and the rates) and
+    the row's windows of length ``L`` (:data:`WINDOWED`). Outputs: the new state, then the
+    row's kernels (``L`` each, NaN at padding). All windows are function inputs, so slicing
+    them in the generated C is pointer arithmetic, not a copy.
     """
     pad = g_pad(scheme)
-    pin, scalars, pout = _names(with_rates)
+    pin, _, pout = _names(with_rates)
     st = {name: ca.MX.sym(name, L + (pad if name.startswith("G") else 0))
           for name in _state_names(with_rates)}
     win = {name: ca.MX.sym(name, L) for name in _windowed(with_rates)}
@@ -155,7 +155,6 @@ def _block_function(scheme: GoursatScheme, with_rates: bool, a: int, b: int, L: 
     row = _row_function(scheme, with_rates, L)
     n_state = len(_state_names(with_rates))
     names = _windowed(with_rates)
-    _, scalars, _ = _names(with_rates)
     st0 = [ca.MX.sym(nm, row.sparsity_in(j)) for j, nm in enumerate(_state_names(with_rates))]
     full = {nm: ca.MX.sym(nm, window_sizes(scheme, with_rates)[nm]) for nm in names}
     st = st0
@@ -186,7 +185,6 @@ def _march(scheme: GoursatScheme, with_rates: bool, inputs: dict[str, ca.MX],
     n, pad = scheme.n, g_pad(scheme)
     names = _windowed(with_rates)
     full = [inputs[nm] for nm in names]
-    _, scalars, _ = _names(with_rates)
     st = [ca.MX(ca.DM.zeros(pad if nm.startswith("G") else 0)) for nm in _state_names(with_rates)]
     L_old = 0
     stacked: list[list[ca.MX]] = []
