@@ -130,7 +130,7 @@ class GoursatScheme:
 
 
 class _NumpyOps:
-    """Array operations of the row step on numpy arrays."""
+    """Array operations of the scheme on numpy arrays."""
 
     @staticmethod
     def cat(*parts: Any) -> NDArray[np.float64]:
@@ -143,10 +143,6 @@ class _NumpyOps:
     @staticmethod
     def const(v: NDArray[np.float64]) -> NDArray[np.float64]:
         return v
-
-    @staticmethod
-    def nan(size: int) -> NDArray[np.float64]:
-        return np.full(size, np.nan)
 
     @staticmethod
     def interp(scheme: GoursatScheme, k: int, v: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -162,7 +158,7 @@ class _NumpyOps:
 
 
 class _CasadiOps:
-    """Array operations of the row step on CasADi column vectors."""
+    """Array operations of the scheme on CasADi column vectors (SX or MX)."""
 
     @staticmethod
     def cat(*parts: Any) -> Any:
@@ -175,10 +171,6 @@ class _CasadiOps:
     @staticmethod
     def const(v: NDArray[np.float64]) -> Any:
         return ca.DM(v)
-
-    @staticmethod
-    def nan(size: int) -> Any:
-        return ca.MX(ca.DM.nan(size, 1))  # a uniform constant: generated as one fill
 
     @staticmethod
     def interp(scheme: GoursatScheme, k: int, v: Any) -> Any:
