@@ -30,10 +30,13 @@ from ._goursat import (
     check_flat_buffers,
     flat_buffers,
     g_pad,
+    kernel_names,
+    next_state,
     point_inputs,
     point_update,
     row_constants,
     row_offsets,
+    state_names,
     window_sizes,
 )
 
@@ -90,10 +93,6 @@ def _windowed(with_rates: bool) -> tuple[str, ...]:
     return WINDOWED + (WINDOWED_RATES if with_rates else ())
 
 
-def _state_names(with_rates: bool) -> tuple[str, ...]:
-    return ("G", "B") + (("Gt", "Bt") if with_rates else ())
-
-
 def _row_function(scheme: GoursatScheme, with_rates: bool, L: int) -> ca.Function:
     """One row on positions ``0 .. L-1``: a ``map`` of the point Function over chunks of
     :data:`CHUNK` positions, plus one call for the remainder.
@@ -105,11 +104,11 @@ def _row_function(scheme: GoursatScheme, with_rates: bool, L: int) -> ca.Functio
     """
     pad = g_pad(scheme)
     pin, _, pout = _names(with_rates)
-    st = {name: ca.MX.sym(name, L + (pad if name.startswith("G") else 0))
-          for name in _state_names(with_rates)}
+    st = [ca.MX.sym(name, L + (pad if name.startswith("G") else 0))
+          for name in state_names(with_rates)]
     win = {name: ca.MX.sym(name, L) for name in _windowed(with_rates)}
     # point_inputs slices the state; the windows are already this row's (offset 0).
-    p = _row_point_inputs(scheme, L, st, win, with_rates)
+    p = point_inputs(scheme, L, st, win, dict.fromkeys(win, 0), with_rates)
     sc = [win["Q4"][0]] + ([win["Qt4"][0]] if with_rates else [])
     n_main, rem = divmod(L, CHUNK)
     parts: list[list[ca.MX]] = []
@@ -121,18 +120,9 @@ def _row_function(scheme: GoursatScheme, with_rates: bool, L: int) -> ca.Functio
         frem = _point_function(scheme, with_rates, rem)
         parts.append(frem.call([p[name][n_main * CHUNK:L] for name in pin] + sc))
     res = {name: ca.vertcat(*[part[j] for part in parts]) for j, name in enumerate(pout)}
-    new_state = [ca.vertcat(ca.DM.zeros(pad), res[name]) if name.startswith("G") else res[name]
-                 for name in _state_names(with_rates)]
-    kernels = [res[name] for name in pout if name.startswith("K")]
-    return ca.Function(f"row_L{L}", [*st.values(), *win.values()],
-                       new_state + kernels)
-
-
-def _row_point_inputs(scheme: GoursatScheme, L: int, st: dict[str, ca.MX],
-                      win: dict[str, ca.MX], with_rates: bool) -> dict[str, ca.MX]:
-    zero_off = dict.fromkeys(_windowed(with_rates), 0)
-    return point_inputs(scheme, L, st["G"], st["B"], win, zero_off, with_rates, st.get("Gt"),
-                        st.get("Bt"))
+    kernels = [res[name] for name in kernel_names(with_rates)]
+    return ca.Function(f"row_L{L}", [*st, *win.values()],
+                       next_state(CASADI_OPS, scheme, res, with_rates) + kernels)
 
 
 def block_layout(scheme: GoursatScheme) -> list[tuple[int, int, int]]:
@@ -153,9 +143,9 @@ def _block_function(scheme: GoursatScheme, with_rates: bool, a: int, b: int, L: 
     """
     n = scheme.n
     row = _row_function(scheme, with_rates, L)
-    n_state = len(_state_names(with_rates))
+    n_state = len(state_names(with_rates))
     names = _windowed(with_rates)
-    st0 = [ca.MX.sym(nm, row.sparsity_in(j)) for j, nm in enumerate(_state_names(with_rates))]
+    st0 = [ca.MX.sym(nm, row.sparsity_in(j)) for j, nm in enumerate(state_names(with_rates))]
     full = {nm: ca.MX.sym(nm, window_sizes(scheme, with_rates)[nm]) for nm in names}
     st = st0
     kern: list[list[ca.MX]] = []
@@ -185,7 +175,7 @@ def _march(scheme: GoursatScheme, with_rates: bool, inputs: dict[str, ca.MX],
     n, pad = scheme.n, g_pad(scheme)
     names = _windowed(with_rates)
     full = [inputs[nm] for nm in names]
-    st = [ca.MX(ca.DM.zeros(pad if nm.startswith("G") else 0)) for nm in _state_names(with_rates)]
+    st = [ca.MX(ca.DM.zeros(pad if nm.startswith("G") else 0)) for nm in state_names(with_rates)]
     L_old = 0
     stacked: list[list[ca.MX]] = []
     last: list[ca.MX] = []
@@ -194,10 +184,9 @@ def _march(scheme: GoursatScheme, with_rates: bool, inputs: dict[str, ca.MX],
         L_old = L
         block = _block_function(scheme, with_rates, a, b, L, outputs)
         res = block.call([*st, *full])
-        ns = len(st)
-        nk_out = (len(res) - ns) // (2 if outputs else 1)
-        st, last = res[:ns], res[ns:ns + nk_out]
-        stacked.append(res[ns + nk_out:])
+        ns, nkern = len(st), len(kernel_names(with_rates))
+        st, last = res[:ns], res[ns:ns + nkern]
+        stacked.append(res[ns + nkern:])
     tri = [ca.horzcat(*[blk[j] for blk in stacked]) for j in range(len(last))] if outputs else []
     return [k[0:n] for k in last], tri
 

@@ -216,11 +216,6 @@ def _padded(ops: Any, v: Any, pad: int) -> Any:
     return ops.cat(v, ops.const(np.zeros(pad))) if pad else v
 
 
-def _reversed(v: Any) -> Any:
-    """``v[::-1]``."""
-    return v[::-1]
-
-
 def call_data(ops: Any, scheme: GoursatScheme, c: tuple[Any, Any, Any, Any], r: Any,
               ct: tuple[Any, Any, Any, Any] | None = None, r_t: Any = None) -> dict[str, Any]:
     """Per-call vectors the row march reads through windows (see :func:`row_offsets`).
@@ -243,7 +238,7 @@ def call_data(ops: Any, scheme: GoursatScheme, c: tuple[Any, Any, Any, Any], r: 
         return _padded(ops, ops.interleave(parts), n)
 
     def windows(cs: tuple[Any, Any, Any, Any]) -> list[Any]:
-        return [_padded(ops, _reversed(q * cj), n) for cj in cs]
+        return [_padded(ops, (q * cj)[::-1], n) for cj in cs]
 
     Q = windows(c)
     out = {f"Q{j + 1}": Qj for j, Qj in enumerate(Q)}
@@ -302,9 +297,28 @@ POINT_OUTPUTS = ("Ku", "Km", "G", "B")
 POINT_OUTPUTS_RATES = ("Kut", "Kmt", "Gt", "Bt")
 
 
+def kernel_names(with_rates: bool) -> tuple[str, ...]:
+    """The stored kernels among the outputs of :func:`point_update`, in order."""
+    return ("Ku", "Km") + (("Kut", "Kmt") if with_rates else ())
+
+
+def state_names(with_rates: bool) -> tuple[str, ...]:
+    """The state a row hands to the next, among the outputs of :func:`point_update`."""
+    return ("G", "B") + (("Gt", "Bt") if with_rates else ())
+
+
 def g_pad(scheme: GoursatScheme) -> int:
     """Zeros in front of the ``G`` state, so that every K^u foot has a non-negative index."""
     return scheme.m + 3
+
+
+def next_state(ops: Any, scheme: GoursatScheme, out: dict[str, Any],
+               with_rates: bool) -> list[Any]:
+    """The state for the next row from the outputs of :func:`point_update`, ``G`` (and ``Gt``)
+    left-padded by :func:`g_pad` zeros."""
+    pad = ops.const(np.zeros(g_pad(scheme)))
+    return [ops.cat(pad, out[name]) if name.startswith("G") else out[name]
+            for name in state_names(with_rates)]
 
 
 def point_update(ops: Any, scheme: GoursatScheme, p: dict[str, Any], qc4x: Any,
@@ -369,21 +383,22 @@ def point_update(ops: Any, scheme: GoursatScheme, p: dict[str, Any], qc4x: Any,
     return out
 
 
-def point_inputs(scheme: GoursatScheme, L: int, G: Any, B: Any, windows: dict[str, Any],
-                 offsets: dict[str, int], with_rates: bool, Gt: Any = None,
-                 Bt: Any = None) -> dict[str, Any]:
+def point_inputs(scheme: GoursatScheme, L: int, state: list[Any], windows: dict[str, Any],
+                 offsets: dict[str, int], with_rates: bool) -> dict[str, Any]:
     """The per-point inputs of :func:`point_update` for positions ``0 .. L-1`` of a row.
 
-    ``G``, ``B`` (and ``Gt``, ``Bt``) are the previous row's state, ``G`` left-padded by
-    :func:`g_pad` zeros; ``windows`` maps the names of :func:`call_data` and
-    :func:`row_constants` to vectors whose window for this row starts at ``offsets[name]``
-    (see :func:`row_offsets`).
+    ``state`` is the previous row's state, named by :func:`state_names` (from
+    :func:`next_state`: ``G`` left-padded by :func:`g_pad` zeros); ``windows`` maps the names of
+    :func:`call_data` and :func:`row_constants` to vectors whose window for this row starts at
+    ``offsets[name]`` (see :func:`row_offsets`).
     """
     # G[j + g_pad] is position j of the previous row; the K^u foot nodes of position k are
-    # k - m - 1, k - m - 2, k - m - 3, i.e. G[k + 2], G[k + 1], G[k].
-    p = {"G0": G[2:2 + L], "G1": G[1:1 + L], "G2": G[0:L], "B": B[0:L]}
-    if with_rates:
-        p.update(Gt0=Gt[2:2 + L], Gt1=Gt[1:1 + L], Gt2=Gt[0:L], Bt=Bt[0:L])
+    # k - m - 1, k - m - 2, k - m - 3, i.e. G[k + o], G[k + o - 1], G[k + o - 2].
+    o = g_pad(scheme) - scheme.m - 1
+    p: dict[str, Any] = {}
+    for tag, G, B in [("", *state[:2])] + ([("t", *state[2:4])] if with_rates else []):
+        p.update({f"G{tag}0": G[o:o + L], f"G{tag}1": G[o - 1:o - 1 + L],
+                  f"G{tag}2": G[o - 2:o - 2 + L], f"B{tag}": B[0:L]})
     names = POINT_INPUTS + (POINT_INPUTS_RATES if with_rates else ())
     for name in names:
         if name not in p:
@@ -446,19 +461,17 @@ def march_numpy(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
     with_rates = ct is not None
     data = call_data(NUMPY_OPS, scheme, tuple(c), r, tuple(ct) if with_rates else None, r_t)
     windows = {**data, **row_constants(scheme)}
-    n, N, pad = scheme.n, scheme.N, g_pad(scheme)
-    G, B = np.zeros(n + pad), np.zeros(n)
-    Gt, Bt = (np.zeros(n + pad), np.zeros(n)) if with_rates else (None, None)
-    names = POINT_OUTPUTS[:2] + (POINT_OUTPUTS_RATES[:2] if with_rates else ())
+    n, N = scheme.n, scheme.N
+    state = next_state(NUMPY_OPS, scheme, {name: np.zeros(n) for name in state_names(with_rates)},
+                       with_rates)
+    names = kernel_names(with_rates)
     flat = flat_buffers(N, len(names))
     out: dict[str, Any] = {}
     for i in range(n):
-        p = point_inputs(scheme, n, G, B, windows, row_offsets(scheme, i), with_rates, Gt, Bt)
+        p = point_inputs(scheme, n, state, windows, row_offsets(scheme, i), with_rates)
         qc4tx = p["Qt4"][0] if with_rates else None
         out = point_update(NUMPY_OPS, scheme, p, p["Q4"][0], qc4tx)
-        G, B = np.concatenate([np.zeros(pad), out["G"]]), out["B"]
-        if with_rates:
-            Gt, Bt = np.concatenate([np.zeros(pad), out["Gt"]]), out["Bt"]
+        state = next_state(NUMPY_OPS, scheme, out, with_rates)
         for buf, name in zip(flat, names, strict=True):
             buf[N + i * n:N + (i + 1) * n] = out[name]
     return flat, [out[name] for name in names]
