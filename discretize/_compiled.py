@@ -52,7 +52,7 @@ def function_names(scheme: GoursatScheme, with_rates: bool) -> tuple[str, str]:
     return f"hyperno_{tag}", f"hyperno_{tag}_gain"
 
 
-def row_blocks(n: int, max_blocks: int = 16, min_block: int = 16) -> list[tuple[int, int]]:
+def row_blocks(n: int, max_blocks: int = 32, min_block: int = 16) -> list[tuple[int, int]]:
     """Split rows ``0 .. n-1`` into at most ``max_blocks`` consecutive blocks ``(a, b)``."""
     size = max(min_block, -(-n // max_blocks))
     return [(a, min(a + size, n)) for a in range(0, n, size)]
@@ -66,22 +66,47 @@ def _names(with_rates: bool) -> tuple[tuple[str, ...], tuple[str, ...], tuple[st
     return pin, scalars, pout
 
 
-def _point_function(scheme: GoursatScheme, with_rates: bool, size: int) -> ca.Function:
+# Per-point inputs that are constant at interior positions (past the near-diagonal positions,
+# before the boundary xi = 0 and the padding), and their values there; A21 is -Q2 there.
+INTERIOR_CONSTANTS = {"NEAR": 0.0, "QR": 1.0, "NB": 1.0, "PN": 0.0, "Z": 0.0, "Zt": 0.0,
+                      "RT": 0.0}
+
+
+def _point_inputs_used(with_rates: bool, interior: bool) -> tuple[str, ...]:
+    """Names of the per-point inputs of the point Function (fewer at interior positions)."""
+    pin = _names(with_rates)[0]
+    if not interior:
+        return pin
+    return tuple(nm for nm in pin if nm not in INTERIOR_CONSTANTS and nm != "A21")
+
+
+def _point_function(scheme: GoursatScheme, with_rates: bool, size: int,
+                    interior: bool = False) -> ca.Function:
     """:func:`point_update` at ``size`` consecutive positions, one straight-line ``SX`` body
-    (one Function object per size, so that the generated C holds it once)."""
-    return _point_function_cached(scheme.lam, scheme.mu, scheme.N, scheme.form, with_rates, size)
+    (one Function object per size, so that the generated C holds it once).
+
+    With ``interior``, the inputs of :data:`INTERIOR_CONSTANTS` (and ``A21 = -Q2``) are
+    constants, which CasADi folds into the expressions: the interior body reads 6 fewer
+    inputs per point and has about a third fewer operations."""
+    return _point_function_cached(scheme.lam, scheme.mu, scheme.N, scheme.form, with_rates, size,
+                                  interior)
 
 
 @functools.lru_cache(maxsize=64)
 def _point_function_cached(lam: float, mu: float, N: int, form: str, with_rates: bool,
-                           size: int) -> ca.Function:
+                           size: int, interior: bool) -> ca.Function:
     scheme = GoursatScheme(lam, mu, N, form)  # type: ignore[arg-type]
-    pin, scalars, pout = _names(with_rates)
-    p = {name: ca.SX.sym(name, size) for name in pin}
+    _, scalars, pout = _names(with_rates)
+    used = _point_inputs_used(with_rates, interior)
+    p = {name: ca.SX.sym(name, size) for name in used}
+    if interior:
+        p.update({nm: ca.SX(v) for nm, v in INTERIOR_CONSTANTS.items()})
+        p["A21"] = -p["Q2"]
     sc = {name: ca.SX.sym(name) for name in scalars}
     out = point_update(CASADI_OPS, scheme, p, sc["qc4x"], sc.get("qc4tx"))
-    return ca.Function(f"points{size}", [*p.values(), *sc.values()], [out[o] for o in pout],
-                       [*pin, *scalars], [f"{o}_out" for o in pout])
+    tag = "interior" if interior else "points"
+    return ca.Function(f"{tag}{size}", [*(p[nm] for nm in used), *sc.values()],
+                       [out[o] for o in pout], [*used, *scalars], [f"{o}_out" for o in pout])
 
 
 # Vectors a row reads through windows: per call (call_data) and constant (row_constants).
@@ -93,9 +118,22 @@ def _windowed(with_rates: bool) -> tuple[str, ...]:
     return WINDOWED + (WINDOWED_RATES if with_rates else ())
 
 
-def _row_function(scheme: GoursatScheme, with_rates: bool, L: int) -> ca.Function:
-    """One row on positions ``0 .. L-1``: a ``map`` of the point Function over chunks of
-    :data:`CHUNK` positions, plus one call for the remainder.
+def row_segments(scheme: GoursatScheme, a: int, L: int) -> list[tuple[int, int, bool]]:
+    """Segments ``(start, stop, interior)`` of positions ``0 .. L-1`` for the rows ``i >= a``
+    of a block: whole chunks of :data:`CHUNK` positions, interior where no row of the block has
+    a near-diagonal position (``k < nk``), its boundary (``k = i``) or padding (``k > i``)."""
+    n_main = L // CHUNK
+    head = min(-(-scheme.nk // CHUNK), n_main)
+    tail = max(head, min(a // CHUNK, n_main))
+    segs = [(0, head * CHUNK, False), (head * CHUNK, tail * CHUNK, True),
+            (tail * CHUNK, n_main * CHUNK, False), (n_main * CHUNK, L, False)]
+    return [seg for seg in segs if seg[1] > seg[0]]
+
+
+def _row_function(scheme: GoursatScheme, with_rates: bool, a: int, L: int) -> ca.Function:
+    """One row on positions ``0 .. L-1``, for the rows ``i >= a`` of a block: per segment of
+    :func:`row_segments`, a ``map`` of the point Function (general or interior) over its
+    chunks (a single call for a remainder shorter than a chunk).
 
     Inputs: the state (``G`` of length ``L + g_pad``, ``B`` of length ``L``, and the rates) and
     the row's windows of length ``L`` (:data:`WINDOWED`). Outputs: the new state, then the
@@ -103,25 +141,27 @@ def _row_function(scheme: GoursatScheme, with_rates: bool, L: int) -> ca.Functio
     them in the generated C is pointer arithmetic, not a copy.
     """
     pad = g_pad(scheme)
-    pin, _, pout = _names(with_rates)
+    pout = _names(with_rates)[2]
     st = [ca.MX.sym(name, L + (pad if name.startswith("G") else 0))
           for name in state_names(with_rates)]
     win = {name: ca.MX.sym(name, L) for name in _windowed(with_rates)}
     # point_inputs slices the state; the windows are already this row's (offset 0).
     p = point_inputs(scheme, L, st, win, dict.fromkeys(win, 0), with_rates)
     sc = [win["Q4"][0]] + ([win["Qt4"][0]] if with_rates else [])
-    n_main, rem = divmod(L, CHUNK)
     parts: list[list[ca.MX]] = []
-    if n_main:
-        fmap = _point_function(scheme, with_rates, CHUNK).map(n_main, "serial")
-        args = [ca.reshape(p[name][0:n_main * CHUNK], CHUNK, n_main) for name in pin]
-        parts.append([ca.vec(o) for o in fmap.call(args + sc)])
-    if rem:
-        frem = _point_function(scheme, with_rates, rem)
-        parts.append(frem.call([p[name][n_main * CHUNK:L] for name in pin] + sc))
+    for start, stop, interior in row_segments(scheme, a, L):
+        used = _point_inputs_used(with_rates, interior)
+        count, rem = divmod(stop - start, CHUNK)
+        if rem:  # only the last segment, shorter than a chunk
+            f = _point_function(scheme, with_rates, rem, interior)
+            parts.append(f.call([p[name][start:stop] for name in used] + sc))
+        else:
+            fmap = _point_function(scheme, with_rates, CHUNK, interior).map(count, "serial")
+            args = [ca.reshape(p[name][start:stop], CHUNK, count) for name in used]
+            parts.append([ca.vec(o) for o in fmap.call(args + sc)])
     res = {name: ca.vertcat(*[part[j] for part in parts]) for j, name in enumerate(pout)}
     kernels = [res[name] for name in kernel_names(with_rates)]
-    return ca.Function(f"row_L{L}", [*st, *win.values()],
+    return ca.Function(f"row_{a}_L{L}", [*st, *win.values()],
                        next_state(CASADI_OPS, scheme, res, with_rates) + kernels)
 
 
@@ -142,7 +182,7 @@ def _block_function(scheme: GoursatScheme, with_rates: bool, a: int, b: int, L: 
     kernels stacked as ``(n, b - a)`` matrices in storage order.
     """
     n = scheme.n
-    row = _row_function(scheme, with_rates, L)
+    row = _row_function(scheme, with_rates, a, L)
     n_state = len(state_names(with_rates))
     names = _windowed(with_rates)
     st0 = [ca.MX.sym(nm, row.sparsity_in(j)) for j, nm in enumerate(state_names(with_rates))]
@@ -166,13 +206,13 @@ def _block_function(scheme: GoursatScheme, with_rates: bool, a: int, b: int, L: 
 
 
 def _march(scheme: GoursatScheme, with_rates: bool, inputs: dict[str, ca.MX],
-           outputs: bool) -> tuple[list[ca.MX], list[ca.MX]]:
+           outputs: bool) -> tuple[list[ca.MX], list[list[ca.MX]]]:
     """All rows: calls of the block Functions of :func:`block_layout`.
 
     Returns the last row's kernels (each of length ``n``, storage order) and, if ``outputs``,
-    the stacked rows as ``(n, n)`` matrices.
+    for each block ``(a, b, L)`` its rows of each kernel as ``(n, b - a)`` matrices.
     """
-    n, pad = scheme.n, g_pad(scheme)
+    pad = g_pad(scheme)
     names = _windowed(with_rates)
     full = [inputs[nm] for nm in names]
     st = [ca.MX(ca.DM.zeros(pad if nm.startswith("G") else 0)) for nm in state_names(with_rates)]
@@ -186,29 +226,25 @@ def _march(scheme: GoursatScheme, with_rates: bool, inputs: dict[str, ca.MX],
         res = block.call([*st, *full])
         ns, nkern = len(st), len(kernel_names(with_rates))
         st, last = res[:ns], res[ns:ns + nkern]
-        stacked.append(res[ns + nkern:])
-    tri = [ca.horzcat(*[blk[j] for blk in stacked]) for j in range(len(last))] if outputs else []
-    return [k[0:n] for k in last], tri
+        if outputs:
+            stacked.append(res[ns + nkern:])
+    return [k[0:scheme.n] for k in last], stacked
 
 
-def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
-                           names: tuple[str, str] | None = None) -> tuple[ca.Function, ca.Function]:
-    """The scheme as two CasADi Functions.
+def output_names(with_rates: bool) -> list[str]:
+    """Names of the kernels the Functions return."""
+    return ["Ku", "Km"] + (["Ku_t", "Km_t"] if with_rates else [])
 
-    Both take ``c1, c2, c3, c4`` (each ``(n,)``, 1/s) and ``r`` (and, with rates, ``c1_t .. c4_t``
-    and ``r_t``). The triangle Function returns the stacked rows of each kernel, an ``(n, n)``
-    matrix in storage order (column ``i`` is row ``i``, see ``point_update``); the gain Function
-    returns only ``K(1, xi_j)``, each ``(n,)``.
 
-    Loop structure: a row is a ``map`` of one fused point Function (:data:`CHUNK` grid points of
-    straight-line ``SX``, see :func:`point_update`) over the row; rows are calls of a row
-    Function inside block Functions (:func:`block_layout`), so the generated C grows with the
-    number of rows only through these calls. Every row reads its coefficient windows, its
-    near-diagonal data and its masks as slices of a few per-call vectors (:func:`call_data`),
-    which the generated C passes as pointers, so a row costs one fused pass over its points
-    plus the copies of its outputs. (CasADi's ``fold``/``mapaccum`` would store the whole state
-    history, and a row of ``MX`` vector operations makes ~50 passes over memory; both were
-    measured slower, see ``benchmarks/RESULTS.md``.)
+def _kernel_functions(scheme: GoursatScheme, with_rates: bool, names: tuple[str, str] | None
+                      ) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """The blocks, triangle and gain Functions (see :func:`build_kernel_functions`).
+
+    The blocks Function returns the rows of each block of :func:`block_layout` as a separate
+    output, ordered block by block: CasADi's generated C writes an output as soon as its block
+    is done, so every block's rows go from a work vector that stays in cache straight to the
+    caller's buffer (a single ``(n, n)`` output is assembled in a work vector of 8 n^2 bytes per
+    kernel first and then copied). The triangle Function is a call of it plus that assembly.
     """
     n = scheme.n
     tri_name, gain_name = names or function_names(scheme, with_rates)
@@ -223,13 +259,43 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
         in_names += [*RATE_NAMES, "r_t"]
     data = call_data(CASADI_OPS, scheme, tuple(c), r, tuple(ct) if ct else None, r_t)
     data.update({k: ca.MX(ca.DM(v)) for k, v in row_constants(scheme).items()})
-    out_names = ["Ku", "Km"] + (["Ku_t", "Km_t"] if with_rates else [])
+    out_names = output_names(with_rates)
 
     _, stacked = _march(scheme, with_rates, data, outputs=True)
-    triangle = ca.Function(tri_name, inputs, stacked, in_names, out_names)
+    layout = block_layout(scheme)
+    blocks = ca.Function(f"{tri_name}_blocks", inputs, [o for blk in stacked for o in blk],
+                         in_names, [f"{k}_rows_{a}_{b}" for a, b, _ in layout for k in out_names])
+    per_block = blocks.call(inputs)
+    nk = len(out_names)
+    triangle = ca.Function(tri_name, inputs,
+                           [ca.horzcat(*per_block[j::nk]) for j in range(nk)], in_names, out_names)
     last, _ = _march(scheme, with_rates, data, outputs=False)
     gain = ca.Function(gain_name, inputs, [k[::-1] for k in last], in_names,
                        [o + "_1" for o in out_names])
+    return blocks, triangle, gain
+
+
+def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
+                           names: tuple[str, str] | None = None) -> tuple[ca.Function, ca.Function]:
+    """The scheme as two CasADi Functions.
+
+    Both take ``c1, c2, c3, c4`` (each ``(n,)``, 1/s) and ``r`` (and, with rates, ``c1_t .. c4_t``
+    and ``r_t``). The triangle Function returns the stacked rows of each kernel, an ``(n, n)``
+    matrix in storage order (column ``i`` is row ``i``, see ``point_update``); the gain Function
+    returns only ``K(1, xi_j)``, each ``(n,)``.
+
+    Loop structure: a row is a ``map`` of fused point Functions (:data:`CHUNK` grid points of
+    straight-line ``SX``, see :func:`point_update`; a variant with the masks folded in for the
+    interior positions, :func:`row_segments`) over the row; rows are calls of a row Function
+    inside block Functions (:func:`block_layout`), so the generated C grows with the number of
+    rows only through these calls. Every row reads its coefficient windows, its near-diagonal
+    data and its masks as slices of a few per-call vectors (:func:`call_data`), which the
+    generated C passes as pointers, so a row costs one fused pass over its points plus the
+    copies of its outputs. (CasADi's ``fold``/``mapaccum`` would store the whole state history,
+    and a row of ``MX`` vector operations makes ~50 passes over memory; both were measured
+    slower, see ``benchmarks/RESULTS.md``.)
+    """
+    _, triangle, gain = _kernel_functions(scheme, with_rates, names)
     return triangle, gain
 
 
@@ -258,25 +324,28 @@ class _Buffered:
 
 @dataclass
 class CompiledKernelFunctions:
-    """Compiled triangle and gain Functions for one scheme, evaluated without copies."""
+    """Compiled blocks and gain Functions for one scheme, evaluated without copies: each
+    block's rows are written straight into their place in the caller's buffers."""
 
     scheme: GoursatScheme
     with_rates: bool
     cache_dir: Path | None = None
     library: object = field(init=False)
     build_seconds: float = field(init=False)
-    _tri: _Buffered = field(init=False, repr=False)
+    _blocks: _Buffered = field(init=False, repr=False)
     _gain: _Buffered = field(init=False, repr=False)
+    _rows: list[tuple[int, int]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         t0 = time.perf_counter()
-        tri, gain = build_kernel_functions(self.scheme, self.with_rates)
+        blocks, _, gain = _kernel_functions(self.scheme, self.with_rates, None)
         loaded, self.library = compile_functions(
-            [tri, gain], f"hyperno_{'rates' if self.with_rates else 'kernels'}_N{self.scheme.N}",
+            [blocks, gain], f"hyperno_{'rates' if self.with_rates else 'kernels'}_N{self.scheme.N}",
             cache_dir=self.cache_dir)
         self.build_seconds = time.perf_counter() - t0
-        self._tri = _Buffered(loaded[tri.name()])
+        self._blocks = _Buffered(loaded[blocks.name()])
         self._gain = _Buffered(loaded[gain.name()])
+        self._rows = [(a, b) for a, b, _ in block_layout(self.scheme)]
 
     def _args(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None,
               r_t: float) -> list[NDArray[np.float64]]:
@@ -300,7 +369,9 @@ class CompiledKernelFunctions:
             out = flat_buffers(N, count)
         else:
             check_flat_buffers(out, N, count)
-        self._tri(self._args(c, r, ct, r_t), [o[N:] for o in out])
+        n = self.scheme.n
+        views = [o[N + a * n:N + b * n] for a, b in self._rows for o in out]
+        self._blocks(self._args(c, r, ct, r_t), views)
         return out
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
