@@ -26,12 +26,19 @@ TARGETS = {"tri_1000_ms": 5.0, "tri_100_us": 100.0, "compile_1000_s": 20.0}
 
 def best(fn, reps: int) -> tuple[float, float]:
     """Best and median wall time of ``fn()`` over ``reps`` calls, in seconds."""
-    times = []
+    return interleaved([fn], reps)[0]
+
+
+def interleaved(fns: list, reps: int) -> list[tuple[float, float]]:
+    """Best and median wall time of each ``fn()`` over ``reps`` rounds, in seconds; every round
+    calls each function once, so that all see the same (noisy) state of the machine."""
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(reps):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times), statistics.median(times)
+        for fn, ts in zip(fns, times, strict=True):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+    return [(min(ts), statistics.median(ts)) for ts in times]
 
 
 def cpu_name() -> str:
@@ -54,8 +61,8 @@ def main() -> None:
     print(f"# kernel solver benchmark, {date.today()}, {cpu_name()}, "
           f"{platform.python_implementation()} {platform.python_version()}")
     print("| N | compile s | C source kB | cache load s | compiled triangle | triangle, reused "
-          "buffers | compiled gain | numpy triangle | numpy / compiled |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "buffers | reused, median | compiled gain | numpy triangle | numpy / compiled |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     results = {}
     with tempfile.TemporaryDirectory() as cache:
         for N in sizes:
@@ -68,27 +75,34 @@ def main() -> None:
             t = time.perf_counter()
             CompiledKernelFunctions(scheme, False, cache_dir=cache)
             load_s = time.perf_counter() - t
-            reps = 3 if args.smoke else max(5, min(2000, int(2e5 / N**1.5)))
-            tri, _ = best(lambda f=fns, c=c: f.triangle(c, plant.r), reps)
+            # compiled calls are cheap: enough repetitions for a best-of on a noisy machine
+            reps = 3 if args.smoke else max(30, min(2000, int(2e5 / N**1.5)))
             bufs = flat_buffers(N, 2)
-            tri_reuse, _ = best(lambda f=fns, c=c, b=bufs: f.triangle(c, plant.r, out=b), reps)
-            gain, _ = best(lambda f=fns, c=c: f.gain(c, plant.r), reps)
-            nreps = 2 if N >= 1000 else max(2, reps // 20)
+            (tri, _), (tri_reuse, tri_reuse_med), (gain, _) = interleaved(
+                [lambda f=fns, c=c: f.triangle(c, plant.r),
+                 lambda f=fns, c=c, b=bufs: f.triangle(c, plant.r, out=b),
+                 lambda f=fns, c=c: f.gain(c, plant.r)], reps)
+            nreps = 2 if N >= 1000 else max(2, min(reps, int(2e5 / N**1.5)) // 20)
             npy, _ = best(lambda s=scheme, c=c: march_numpy(s, c, plant.r), nreps)
-            results[N] = (tri, gain, compile_s)
+            results[N] = (tri, tri_reuse, compile_s)
 
             def fmt(s: float) -> str:
                 return f"{s * 1e6:.1f} us" if s < 1e-3 else f"{s * 1e3:.2f} ms"
 
             print(f"| {N} | {compile_s:.2f} | {fns.library.source_bytes / 1e3:.0f} | "
-                  f"{load_s:.3f} | {fmt(tri)} | {fmt(tri_reuse)} | {fmt(gain)} | {fmt(npy)} | "
+                  f"{load_s:.3f} | {fmt(tri)} | {fmt(tri_reuse)} | {fmt(tri_reuse_med)} | "
+                  f"{fmt(gain)} | {fmt(npy)} | "
                   f"{npy / tri:.0f}x |")
     if not args.smoke:
-        tri1000, _, comp1000 = results[1000]
-        tri100 = results[100][0]
+        tri1000, reuse1000, comp1000 = results[1000]
+        tri100, reuse100, _ = results[100]
+        # "fresh": new output arrays per call (the OS zeroes 16 MB of new pages at N = 1000);
+        # "reused": the same arrays every call, as a solver loop passes them (out=...).
         checks = [
-            ("triangle N=1000 <= 5 ms", tri1000 * 1e3, TARGETS["tri_1000_ms"]),
-            ("triangle N=100 <= 100 us", tri100 * 1e6, TARGETS["tri_100_us"]),
+            ("triangle N=1000 <= 5 ms, fresh buffers", tri1000 * 1e3, TARGETS["tri_1000_ms"]),
+            ("triangle N=1000 <= 5 ms, reused buffers", reuse1000 * 1e3, TARGETS["tri_1000_ms"]),
+            ("triangle N=100 <= 100 us, fresh buffers", tri100 * 1e6, TARGETS["tri_100_us"]),
+            ("triangle N=100 <= 100 us, reused buffers", reuse100 * 1e6, TARGETS["tri_100_us"]),
             ("compile N=1000 <= 20 s", comp1000, TARGETS["compile_1000_s"]),
         ]
         for name, value, target in checks:

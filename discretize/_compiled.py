@@ -301,11 +301,16 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
 
 @dataclass
 class _Buffered:
-    """A Function evaluated through its FunctionBuffer on caller-owned numpy arrays."""
+    """A Function evaluated through its FunctionBuffer on caller-owned numpy arrays.
+
+    Outputs stay bound between calls: passing the same output arrays again (a reused buffer)
+    skips re-binding them, which at N = 1000 saves 64 ``set_res`` calls (~50 us) per triangle.
+    """
 
     f: ca.Function
     buf: object = field(init=False)
     trigger: object = field(init=False)
+    _bound: list[NDArray[np.float64]] = field(init=False, default_factory=list)
 
     def __post_init__(self) -> None:
         self.buf, self.trigger = self.f.buffer()
@@ -314,8 +319,11 @@ class _Buffered:
                  outs: list[NDArray[np.float64]]) -> list[NDArray[np.float64]]:
         for i, a in enumerate(args):
             self.buf.set_arg(i, a)
-        for i, o in enumerate(outs):
-            self.buf.set_res(i, o)
+        bound = self._bound
+        if len(bound) != len(outs) or any(o is not b for o, b in zip(outs, bound, strict=True)):
+            for i, o in enumerate(outs):
+                self.buf.set_res(i, o)
+            self._bound = list(outs)  # keeps the bound memory alive
         self.trigger()
         if self.buf.ret() != 0:
             raise RuntimeError(f"compiled function {self.f.name()} returned {self.buf.ret()}")
@@ -335,6 +343,8 @@ class CompiledKernelFunctions:
     _blocks: _Buffered = field(init=False, repr=False)
     _gain: _Buffered = field(init=False, repr=False)
     _rows: list[tuple[int, int]] = field(init=False, repr=False)
+    _views: tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]] = field(
+        init=False, repr=False, default=([], []))
 
     def __post_init__(self) -> None:
         t0 = time.perf_counter()
@@ -369,8 +379,12 @@ class CompiledKernelFunctions:
             out = flat_buffers(N, count)
         else:
             check_flat_buffers(out, N, count)
-        n = self.scheme.n
-        views = [o[N + a * n:N + b * n] for a, b in self._rows for o in out]
+        last_out, views = self._views
+        if len(last_out) != len(out) or any(o is not p for o, p in zip(out, last_out,
+                                                                       strict=True)):
+            n = self.scheme.n
+            views = [o[N + a * n:N + b * n] for a, b in self._rows for o in out]
+            self._views = (list(out), views)
         self._blocks(self._args(c, r, ct, r_t), views)
         return out
 

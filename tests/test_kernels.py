@@ -199,3 +199,60 @@ def test_output_buffers_are_reused_and_checked() -> None:
         solver.triangle(c[:, :-1], plant.r)
     with pytest.raises(ValueError, match="r and r_t must be finite"):
         solver.gain(c, float("nan"))
+
+
+@pytest.mark.parametrize("lam,N", [(1.0, 1000), (7.5, 300), (0.3, 37), (2.0, 2)])
+def test_row_segments_tile_the_rows_and_keep_special_positions_general(lam: float,
+                                                                        N: int) -> None:
+    """The interior point Function (masks folded in as constants) only ever sees positions that
+    are past the near-diagonal ones and before every row's boundary and padding."""
+    from hyperno.discretize._compiled import CHUNK, block_layout, row_segments
+
+    scheme = GoursatScheme(lam, 1.0, N)
+    layout = block_layout(scheme)
+    assert layout[0][0] == 0 and layout[-1][1] == scheme.n
+    interior_points = 0
+    for (a, b, L), nxt in zip(layout, layout[1:] + [(scheme.n, None, None)], strict=True):
+        assert b == nxt[0] and b <= L <= scheme.n
+        segs = row_segments(scheme, a, L)
+        assert segs[0][0] == 0 and segs[-1][1] == L
+        for (_, stop, _), (start, _, _) in zip(segs, segs[1:], strict=False):
+            assert stop == start
+        for start, stop, _ in segs[:-1]:
+            assert start % CHUNK == 0 and stop % CHUNK == 0
+        for start, stop, interior in segs:
+            if interior:
+                assert start >= scheme.nk and stop <= a  # rows i >= a: boundary at k = i
+                interior_points += (stop - start) * (b - a)
+    if N >= 300:  # most of the triangle runs through the interior body
+        assert interior_points > 0.7 * scheme.n**2 / 2
+
+
+def test_compiled_matches_numpy_with_many_interior_chunks() -> None:
+    """At N = 200 with lam/mu = 2.5 (three-node K^u foot, nk = 5) most points go through the
+    interior point Function; the result must equal the numpy march (general formulas)."""
+    plant = smooth_plant(2.5, 1.0)
+    a = solve_kernels(plant, 200, backend="compiled")
+    b = solve_kernels(plant, 200, backend="numpy")
+    for A, B in ((a.Ku, b.Ku), (a.Km, b.Km)):
+        assert np.array_equal(np.isnan(A), ~lower(200))
+        assert np.nanmax(np.abs(A - B)) <= 1e-12 * np.nanmax(np.abs(B))
+
+
+def test_output_buffers_switched_between_calls() -> None:
+    """Outputs stay bound between calls; a different buffer must be bound afresh and the
+    earlier one left alone."""
+    from hyperno import KernelSolver
+
+    p1, p2 = smooth_plant(1.0, 1.0), paper_2x2_plant()
+    solver = KernelSolver(1.0, 1.0, 64)
+    b1, b2 = solver.output_buffers(), solver.output_buffers()
+    K1 = solver.triangle(p1.sample(solver.x), p1.r, out=b1)[0].copy()
+    K2 = solver.triangle(p2.sample(solver.x), p2.r, out=b2)[0]
+    ref1, ref2 = (solve_kernels(p, 64, backend="numpy").Ku for p in (p1, p2))
+    assert np.nanmax(np.abs(K1 - ref1)) < 1e-12 and np.nanmax(np.abs(K2 - ref2)) < 1e-10
+    again = solver.triangle(p1.sample(solver.x), p1.r, out=b1)[0]
+    assert np.array_equal(again, K1, equal_nan=True)
+    assert np.nanmax(np.abs(solver.triangle(p2.sample(solver.x), p2.r)[0] - ref2)) < 1e-10
+    assert np.array_equal(solver.triangle(p1.sample(solver.x), p1.r, out=b2)[0], K1,
+                          equal_nan=True)
