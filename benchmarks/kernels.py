@@ -78,9 +78,11 @@ def main() -> None:
             # compiled calls are cheap: enough repetitions for a best-of on a noisy machine
             reps = 3 if args.smoke else max(30, min(2000, int(2e5 / N**1.5)))
             bufs = flat_buffers(N, 2)
-            (tri, _), (tri_reuse, tri_reuse_med), (gain, _) = interleaved(
-                [lambda f=fns, c=c: f.triangle(c, plant.r),
-                 lambda f=fns, c=c, b=bufs: f.triangle(c, plant.r, out=b),
+            # Fresh output arrays are timed on their own: zeroing their new pages (16 MB at
+            # N = 1000) evicts the caches and slows whatever runs next.
+            tri, _ = best(lambda f=fns, c=c: f.triangle(c, plant.r), reps)
+            (tri_reuse, tri_reuse_med), (gain, _) = interleaved(
+                [lambda f=fns, c=c, b=bufs: f.triangle(c, plant.r, out=b),
                  lambda f=fns, c=c: f.gain(c, plant.r)], reps)
             nreps = 2 if N >= 1000 else max(2, min(reps, int(2e5 / N**1.5)) // 20)
             npy, _ = best(lambda s=scheme, c=c: march_numpy(s, c, plant.r), nreps)

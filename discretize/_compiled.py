@@ -1,10 +1,14 @@
 """The kernel scheme as CasADi Functions and their compiled evaluation through the FunctionBuffer
 interface (no copies of inputs or outputs).
 
-Loop structure, inside out: a fused point Function (:data:`CHUNK` grid points of straight-line
-``SX``), a ``map`` of it over a row, a row Function per state length, block Functions that call
-the row Function for consecutive rows, and the top-level Function that prepares the per-call
-vectors and calls the blocks."""
+Loop structure, inside out: fused point Functions (:data:`CHUNK` grid points of straight-line
+``SX``; a general body and an interior body with the masks folded in as constants), ``map``-ped
+over the segments of a row (:func:`row_segments`), a row Function per block, block Functions that
+call the row Function for consecutive rows, and the top-level Functions that prepare the
+per-call vectors and call the blocks: the blocks Function (one output per block, which the
+compiled backend binds to the block's rows in the caller's buffer), the triangle Function (the
+same, assembled into one ``(n, n)`` output per kernel; for code generation) and the gain
+Function (the last row only)."""
 
 from __future__ import annotations
 
