@@ -61,8 +61,9 @@ def main() -> None:
     print(f"# kernel solver benchmark, {date.today()}, {cpu_name()}, "
           f"{platform.python_implementation()} {platform.python_version()}")
     print("| N | compile s | C source kB | cache load s | compiled triangle | triangle, reused "
-          "buffers | reused, median | compiled gain | numpy triangle | numpy / compiled |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "buffers | reused, median | triangle, new arrays | compiled gain | numpy triangle | "
+          "numpy / compiled |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
     with tempfile.TemporaryDirectory() as cache:
         for N in sizes:
@@ -78,37 +79,41 @@ def main() -> None:
             # compiled calls are cheap: enough repetitions for a best-of on a noisy machine
             reps = 3 if args.smoke else max(30, min(2000, int(2e5 / N**1.5)))
             bufs = flat_buffers(N, 2)
-            # Fresh output arrays are timed on their own: zeroing their new pages (16 MB at
+            # "compiled triangle": the default call, the previous result dropped (large outputs
+            # are recycled by the solver's pool). "new arrays": new output memory every call,
+            # as when all results are kept. Both on their own: zeroing new pages (16 MB at
             # N = 1000) evicts the caches and slows whatever runs next.
             tri, _ = best(lambda f=fns, c=c: f.triangle(c, plant.r), reps)
+            tri_new, _ = best(lambda f=fns, c=c, N=N: f.triangle(c, plant.r,
+                                                                 out=flat_buffers(N, 2)), reps)
             (tri_reuse, tri_reuse_med), (gain, _) = interleaved(
                 [lambda f=fns, c=c, b=bufs: f.triangle(c, plant.r, out=b),
                  lambda f=fns, c=c: f.gain(c, plant.r)], reps)
             nreps = 2 if N >= 1000 else max(2, min(reps, int(2e5 / N**1.5)) // 20)
             npy, _ = best(lambda s=scheme, c=c: march_numpy(s, c, plant.r), nreps)
-            results[N] = (tri, tri_reuse, compile_s)
+            results[N] = (tri, tri_reuse, tri_new, compile_s)
 
             def fmt(s: float) -> str:
                 return f"{s * 1e6:.1f} us" if s < 1e-3 else f"{s * 1e3:.2f} ms"
 
             print(f"| {N} | {compile_s:.2f} | {fns.library.source_bytes / 1e3:.0f} | "
                   f"{load_s:.3f} | {fmt(tri)} | {fmt(tri_reuse)} | {fmt(tri_reuse_med)} | "
-                  f"{fmt(gain)} | {fmt(npy)} | "
+                  f"{fmt(tri_new)} | {fmt(gain)} | {fmt(npy)} | "
                   f"{npy / tri:.0f}x |")
     if not args.smoke:
-        tri1000, reuse1000, comp1000 = results[1000]
-        tri100, reuse100, _ = results[100]
-        # "fresh": new output arrays per call (the OS zeroes 16 MB of new pages at N = 1000);
-        # "reused": the same arrays every call, as a solver loop passes them (out=...).
+        tri1000, reuse1000, new1000, comp1000 = results[1000]
+        tri100, reuse100, new100, _ = results[100]
         checks = [
-            ("triangle N=1000 <= 5 ms, fresh buffers", tri1000 * 1e3, TARGETS["tri_1000_ms"]),
+            ("triangle N=1000 <= 5 ms, default call", tri1000 * 1e3, TARGETS["tri_1000_ms"]),
             ("triangle N=1000 <= 5 ms, reused buffers", reuse1000 * 1e3, TARGETS["tri_1000_ms"]),
-            ("triangle N=100 <= 100 us, fresh buffers", tri100 * 1e6, TARGETS["tri_100_us"]),
+            ("triangle N=1000 <= 5 ms, new arrays", new1000 * 1e3, TARGETS["tri_1000_ms"]),
+            ("triangle N=100 <= 100 us, default call", tri100 * 1e6, TARGETS["tri_100_us"]),
             ("triangle N=100 <= 100 us, reused buffers", reuse100 * 1e6, TARGETS["tri_100_us"]),
+            ("triangle N=100 <= 100 us, new arrays", new100 * 1e6, TARGETS["tri_100_us"]),
             ("compile N=1000 <= 20 s", comp1000, TARGETS["compile_1000_s"]),
         ]
         for name, value, target in checks:
-            verdict = "met" if value <= target else f"MISSED by {value / target:.1f}x"
+            verdict = "met" if value <= target else f"MISSED by {value / target:.2f}x"
             print(f"target {name}: measured {value:.3g} -> {verdict}")
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -303,52 +304,114 @@ def build_kernel_functions(scheme: GoursatScheme, with_rates: bool = False,
     return triangle, gain
 
 
+def _addresses(arrays: list[NDArray[np.float64]]) -> tuple[tuple[int, int], ...]:
+    """(address, size) of each array: what a FunctionBuffer binding points at."""
+    return tuple((a.__array_interface__["data"][0], a.size) for a in arrays)
+
+
 @dataclass
 class _Buffered:
     """A Function evaluated through its FunctionBuffer on caller-owned numpy arrays.
 
-    Outputs stay bound between calls: passing the same output arrays again (a reused buffer)
-    skips re-binding them, which at N = 1000 saves 64 ``set_res`` calls (~50 us) per triangle.
+    Outputs are bound by :meth:`bind` and stay bound: a FunctionBuffer holds raw pointers, so
+    a caller that passes buffers at the same addresses again (reused or recycled memory) need
+    not bind them again, which at N = 1000 saves 64 ``set_res`` calls (~50 us) per triangle.
     """
 
     f: ca.Function
     buf: object = field(init=False)
     trigger: object = field(init=False)
-    _bound: list[NDArray[np.float64]] = field(init=False, default_factory=list)
+    bound: tuple[tuple[int, int], ...] = field(init=False, default=())
 
     def __post_init__(self) -> None:
         self.buf, self.trigger = self.f.buffer()
 
+    def bind(self, outs: list[NDArray[np.float64]], key: tuple[tuple[int, int], ...]) -> None:
+        """Bind ``outs`` (contiguous float64) as the outputs; ``key`` identifies them."""
+        for i, o in enumerate(outs):
+            self.buf.set_res(i, o)
+        self.bound = key
+
     def __call__(self, args: list[NDArray[np.float64]],
-                 outs: list[NDArray[np.float64]]) -> list[NDArray[np.float64]]:
+                 outs: list[NDArray[np.float64]] | None = None) -> None:
+        """Evaluate on ``args``, into ``outs`` if given (bound unless already bound), else into
+        the bound outputs, which must still be alive."""
         for i, a in enumerate(args):
             self.buf.set_arg(i, a)
-        bound = self._bound
-        if len(bound) != len(outs) or any(o is not b for o, b in zip(outs, bound, strict=True)):
-            for i, o in enumerate(outs):
-                self.buf.set_res(i, o)
-            self._bound = list(outs)  # keeps the bound memory alive
+        if outs is not None:
+            key = _addresses(outs)
+            if key != self.bound:
+                self.bind(outs, key)
         self.trigger()
         if self.buf.ret() != 0:
             raise RuntimeError(f"compiled function {self.f.name()} returned {self.buf.ret()}")
-        return outs
+
+
+class _Lease:
+    """Holder of a pooled buffer: numpy arrays made from it keep it alive, and when the last
+    one is gone its buffer returns to the pool."""
+
+    __slots__ = ("__array_interface__", "__weakref__")
+
+    def __init__(self, raw: NDArray[np.float64]) -> None:
+        self.__array_interface__ = raw.__array_interface__
+
+
+POOL_MIN_BYTES = 1 << 20
+"""Output buffers from this size on come from an :class:`OutputPool` (smaller ones are cheap
+to allocate: the C allocator reuses them without new pages)."""
+
+
+@dataclass
+class OutputPool:
+    """Flat output buffers (:func:`flat_buffers` layout) recycled once no array refers to them.
+
+    A solve that allocates new output arrays every call pays for new pages (16 MB at N = 1000,
+    zeroed by the OS on first touch, ~0.5 ms). Arrays from :meth:`take` look like any other
+    array; when the last array that refers to one (the result, a view of it) is gone, its
+    memory goes back to the pool and the next :meth:`take` hands it out again, already mapped
+    and, if the caller dropped the previous result, still in cache. At most ``keep`` free
+    buffers are kept.
+    """
+
+    N: int
+    keep: int = 4
+    _free: list[NDArray[np.float64]] = field(init=False, default_factory=list, repr=False)
+
+    def _release(self, raw: NDArray[np.float64]) -> None:
+        if len(self._free) < self.keep:
+            self._free.append(raw)
+
+    def take(self, count: int) -> list[NDArray[np.float64]]:
+        """``count`` buffers of shape ``(N + (N+1)^2,)``, each starting with ``N`` NaN."""
+        out = []
+        for _ in range(count):
+            if self._free:
+                raw = self._free.pop()
+                raw[:self.N] = np.nan
+            else:
+                raw = flat_buffers(self.N, 1)[0]
+            lease = _Lease(raw)
+            weakref.finalize(lease, self._release, raw)
+            out.append(np.asarray(lease))
+        return out
 
 
 @dataclass
 class CompiledKernelFunctions:
     """Compiled blocks and gain Functions for one scheme, evaluated without copies: each
-    block's rows are written straight into their place in the caller's buffers."""
+    block's rows are written straight into their place in the caller's buffers. Large
+    triangles without ``out`` go into arrays from an :class:`OutputPool`."""
 
     scheme: GoursatScheme
     with_rates: bool
     cache_dir: Path | None = None
     library: object = field(init=False)
     build_seconds: float = field(init=False)
+    pool: OutputPool | None = field(init=False, repr=False)
     _blocks: _Buffered = field(init=False, repr=False)
     _gain: _Buffered = field(init=False, repr=False)
     _rows: list[tuple[int, int]] = field(init=False, repr=False)
-    _views: tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]] = field(
-        init=False, repr=False, default=([], []))
 
     def __post_init__(self) -> None:
         t0 = time.perf_counter()
@@ -360,6 +423,8 @@ class CompiledKernelFunctions:
         self._blocks = _Buffered(loaded[blocks.name()])
         self._gain = _Buffered(loaded[gain.name()])
         self._rows = [(a, b) for a, b, _ in block_layout(self.scheme)]
+        big = 8 * (self.scheme.N + self.scheme.n**2) >= POOL_MIN_BYTES
+        self.pool = OutputPool(self.scheme.N) if big else None
 
     def _args(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None,
               r_t: float) -> list[NDArray[np.float64]]:
@@ -376,20 +441,20 @@ class CompiledKernelFunctions:
                  r_t: float = 0.0, out: list[NDArray[np.float64]] | None = None
                  ) -> list[NDArray[np.float64]]:
         """Stacked kernel rows, one flat ``(N + n * n,)`` array per kernel (``N`` NaN first; see
-        ``triangle_view``), written into ``out`` if given (see :func:`flat_buffers`)."""
+        ``triangle_view``), written into ``out`` if given (see :func:`flat_buffers`), else into
+        arrays from :attr:`pool` (new arrays below :data:`POOL_MIN_BYTES` per kernel)."""
         N = self.scheme.N
         count = 4 if self.with_rates else 2
         if out is None:
-            out = flat_buffers(N, count)
+            out = self.pool.take(count) if self.pool is not None else flat_buffers(N, count)
         else:
             check_flat_buffers(out, N, count)
-        last_out, views = self._views
-        if len(last_out) != len(out) or any(o is not p for o, p in zip(out, last_out,
-                                                                       strict=True)):
+        args = self._args(c, r, ct, r_t)
+        key = _addresses(out)
+        if key != self._blocks.bound:
             n = self.scheme.n
-            views = [o[N + a * n:N + b * n] for a, b in self._rows for o in out]
-            self._views = (list(out), views)
-        self._blocks(self._args(c, r, ct, r_t), views)
+            self._blocks.bind([o[N + a * n:N + b * n] for a, b in self._rows for o in out], key)
+        self._blocks(args)
         return out
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
@@ -397,4 +462,5 @@ class CompiledKernelFunctions:
         """``K(1, xi_j)`` for each kernel, each ``(n,)``."""
         n = self.scheme.n
         outs = [np.empty(n) for _ in range(4 if self.with_rates else 2)]
-        return self._gain(self._args(c, r, ct, r_t), outs)
+        self._gain(self._args(c, r, ct, r_t), outs)
+        return outs

@@ -120,9 +120,10 @@ class KernelSolver:
             Coefficient rates; adds the time-differentiated kernels to the result.
         r_t : float
         out : list of ndarray, optional
-            Buffers from :meth:`output_buffers` to write into (compiled backend): reusing them
-            in a loop saves the allocation and first-touch of 16 MB per solve at N = 1000. The
-            returned views then alias ``out``.
+            Buffers from :meth:`output_buffers` to write into (compiled backend); the returned
+            views then alias ``out``. Without it, large results go into pooled arrays that are
+            recycled once the previous result is dropped, which saves the first touch of new
+            pages (16 MB per solve at N = 1000) in a loop too.
 
         Returns
         -------

@@ -256,3 +256,40 @@ def test_output_buffers_switched_between_calls() -> None:
     assert np.nanmax(np.abs(solver.triangle(p2.sample(solver.x), p2.r)[0] - ref2)) < 1e-10
     assert np.array_equal(solver.triangle(p1.sample(solver.x), p1.r, out=b2)[0], K1,
                           equal_nan=True)
+
+
+def test_output_pool_recycles_only_dropped_results() -> None:
+    """Pooled outputs: a live result is never handed out again; a dropped one is, and a solve
+    into it gives the right kernels (the stale binding is the same memory)."""
+    import gc
+
+    from hyperno.discretize._compiled import OutputPool
+
+    pool = OutputPool(4, keep=2)
+    a = pool.take(2)
+    addr = [o.__array_interface__["data"][0] for o in a]
+    b = pool.take(2)  # a is alive: new memory
+    assert not {o.__array_interface__["data"][0] for o in b} & set(addr)
+    view = a[0][4:]
+    del a
+    gc.collect()
+    c = pool.take(1)  # a[1] is free, a[0] is still referenced by view
+    assert c[0].__array_interface__["data"][0] == addr[1] and np.isnan(c[0][:4]).all()
+    del view, c
+    gc.collect()
+    assert len(pool._free) == 2  # keep=2
+
+    from hyperno import KernelSolver
+
+    N = 400  # above POOL_MIN_BYTES
+    p1, p2 = smooth_plant(1.0, 1.0), paper_2x2_plant()
+    solver = KernelSolver(1.0, 1.0, N)
+    assert solver._functions(False).pool is not None
+    ref1, ref2 = (solve_kernels(p, N, backend="numpy").Ku for p in (p1, p2))
+    for p, ref in ((p1, ref1), (p2, ref2), (p1, ref1)):  # each result dropped: recycled
+        Ku = solver.triangle(p.sample(solver.x), p.r)[0]
+        assert np.nanmax(np.abs(Ku - ref)) <= 1e-10 * np.nanmax(np.abs(ref))
+    kept = solver.triangle(p1.sample(solver.x), p1.r)[0]
+    other = solver.triangle(p2.sample(solver.x), p2.r)[0]
+    assert not np.shares_memory(kept, other)
+    assert np.nanmax(np.abs(kept - ref1)) <= 1e-10 * np.nanmax(np.abs(ref1))
