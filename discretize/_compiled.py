@@ -326,22 +326,18 @@ class _Buffered:
     def __post_init__(self) -> None:
         self.buf, self.trigger = self.f.buffer()
 
-    def bind(self, outs: list[NDArray[np.float64]], key: tuple[tuple[int, int], ...]) -> None:
-        """Bind ``outs`` (contiguous float64) as the outputs; ``key`` identifies them."""
+    def bind(self, outs: list[NDArray[np.float64]], key: tuple[tuple[int, int], ...] = ()
+             ) -> None:
+        """Bind ``outs`` (contiguous float64) as the outputs; ``key`` identifies them (see
+        :func:`_addresses`), so that a caller can skip binding the same memory again."""
         for i, o in enumerate(outs):
             self.buf.set_res(i, o)
         self.bound = key
 
-    def __call__(self, args: list[NDArray[np.float64]],
-                 outs: list[NDArray[np.float64]] | None = None) -> None:
-        """Evaluate on ``args``, into ``outs`` if given (bound unless already bound), else into
-        the bound outputs, which must still be alive."""
+    def __call__(self, args: list[NDArray[np.float64]]) -> None:
+        """Evaluate on ``args`` into the bound outputs, which must still be alive."""
         for i, a in enumerate(args):
             self.buf.set_arg(i, a)
-        if outs is not None:
-            key = _addresses(outs)
-            if key != self.bound:
-                self.bind(outs, key)
         self.trigger()
         if self.buf.ret() != 0:
             raise RuntimeError(f"compiled function {self.f.name()} returned {self.buf.ret()}")
@@ -462,5 +458,6 @@ class CompiledKernelFunctions:
         """``K(1, xi_j)`` for each kernel, each ``(n,)``."""
         n = self.scheme.n
         outs = [np.empty(n) for _ in range(4 if self.with_rates else 2)]
-        self._gain(self._args(c, r, ct, r_t), outs)
+        self._gain.bind(outs)  # two small new arrays: binding is cheaper than comparing
+        self._gain(self._args(c, r, ct, r_t))
         return outs
