@@ -25,6 +25,7 @@ from ._closed_loop import (
     AdaptiveBackstepping,
     Backstepping,
     Controller,
+    OpenLoop,
     Recorder,
     SimulationBlowUp,
     SimulationResult,
@@ -33,7 +34,7 @@ from ._closed_loop import (
     check_run,
     resolve_provider,
 )
-from ._identifier import AdaptationOptions, PassiveIdentifier
+from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._transport import CFLError, explicit_step, trapezoid
 
 
@@ -115,10 +116,13 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
     identifier_scheme : {"upwind1", "upwind2"}
         Scheme of the identifier on the nodes (forward Euler / RK4 with the measurement held).
     blowup : float
-        Stop when the relative deviation from equilibrium exceeds this.
+        Stop with :class:`SimulationBlowUp` when the relative deviation from equilibrium
+        (:func:`relative_deviation`) exceeds ``blowup`` times (1 + its value at t = 0), the
+        same rule as :func:`simulate`.
     timings : dict, optional
         If given, seconds spent are accumulated under "plant" (finite volumes and the
-        measurement), "identifier", "update", "kernel", "control" and "total".
+        measurement), "identifier" (its transport), "update" (the exact local flow of
+        identifier errors and estimates), "kernel", "control" and "total".
 
     Returns
     -------
@@ -159,6 +163,11 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
     ident = (PassiveIdentifier(plant.lam, plant.mu, xn, sch, controller.options)
              if adaptive else None)
     ist = ident.initial_state(*measure()) if ident else None
+    if ident is not None:
+        ident.check_step(dt)
+    clips = ClipCount()
+    loop_kind = "open" if isinstance(controller, OpenLoop) else "closed"
+    dev0 = float(relative_deviation(arz, rho, v))
     gain = provider.gains(c_true, plant.r) if isinstance(controller, Backstepping) else None
     vmax, tau = arz.v_max, arz.tau
     relax = np.exp(-dt / tau)
@@ -222,21 +231,32 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         v = w - arz.p(rho)
         add("plant", t0)
         if ident is not None:
-            ist = explicit_step(
-                ist, lambda s, u_=u1, m_=m1: ident.rates(s, u_, m_, tm),
-                lambda s, a_, d: {k: s[k] + a_ * d[k] for k in s}, dt, sch.stages,
-                lambda s, u_=u1, m_=m1, U_=U: ident.apply_bc(s, u_, m_, U_))
+            # Strang splitting with the measurement held over the step (see simulate)
             t0 = clock()
-            ident.damp(ist, u1, m1, dt)
+            clips += ident.local_flow(ist, u1, m1, 0.5 * dt)
+            r_start, tau_start = ist["rh"], ident.r_tau(ist, u1, m1)
+            add("update", t0)
+            t0 = clock()
+            ist = explicit_step(
+                ist, lambda s, u_=u1, m_=m1: ident.transport_rates(s, u_, m_),
+                lambda s, a_, d: {**{k: s[k] + a_ * d[k] for k in d}, "ch": s["ch"]},
+                dt, sch.stages, lambda s, u_=u1, m_=m1, U_=U: ident.apply_bc(s, u_, m_, U_))
             add("identifier", t0)
+            t0 = clock()
+            clips += ident.clip_r(ist, r_start, tau_start)
+            clips += ident.local_flow(ist, u1, m1, 0.5 * dt)
+            add("update", t0)
         dev = float(relative_deviation(arz, rho, v))
         try:
-            check_blowup(dev, 0.0, blowup, t + dt)
+            check_blowup(dev, dev0, blowup, t + dt, loop=loop_kind,
+                         quantity="relative deviation from (rho*, v*)")
         except SimulationBlowUp as exc:
-            loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}")
+            loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}",
+                              clips if ident else None)
             exc.result = ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v),
                                    loop=loop)
             raise
-    loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}")
+    loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}",
+                      clips if ident else None)
     add("total", t_start)
     return ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v), loop=loop)

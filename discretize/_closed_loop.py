@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from hyperno.symbolic import Coefficient, Plant2x2, sample_coefficient
 
 from ._goursat import check_grid_size
-from ._identifier import AdaptationOptions, PassiveIdentifier
+from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._kernels import KernelSolver
 from ._transport import TransportScheme, explicit_step, get_scheme, trapezoid
 
@@ -132,6 +132,13 @@ class SimulationResult:
     r_hat : (n_t,) estimate of r (adaptive runs; else None)
     Ku1, Km1 : (n_t, N+1) gains K(1, xi, t) used (closed-loop runs; else None)
     V1 : (n_t,) identifier Lyapunov functional, paper eq. (V_1) (adaptive runs; else None)
+    clips : ClipCount or None
+        How often the discrete projection clipped an estimate back onto its bound, and whether
+        it ever had to do the projection law's work (adaptive runs; else None).
+
+    The sample at t = 0 is the initial data ``u0, m0`` as given, **before** the first boundary
+    update (which depends on the controller through ``m(1, 0) = U(0)``); every later sample is
+    the state after the boundary values of its time have been set.
     """
 
     t: NDArray[np.float64]
@@ -148,9 +155,16 @@ class SimulationResult:
     Ku1: NDArray[np.float64] | None = None
     Km1: NDArray[np.float64] | None = None
     V1: NDArray[np.float64] | None = None
+    clips: ClipCount | None = None
 
     def norm(self) -> NDArray[np.float64]:
-        """:math:`(\\int_0^1 u^2 + m^2 dx)^{1/2}` over time, shape (n_t,)."""
+        """:math:`(\\int_0^1 u^2 + m^2 dx)^{1/2}` (trapezoidal rule) of the recorded samples,
+        shape (n_t,).
+
+        The value at t = 0 is the norm of the initial data before the first boundary update, so
+        it is the same for every controller; it is the value the blow-up rule of
+        :func:`simulate` is relative to and that its message quotes.
+        """
         dx = self.x[1] - self.x[0]
         return np.sqrt(np.array([trapezoid(a**2 + b**2, dx) for a, b in zip(self.u, self.m,
                                                                               strict=True)]))
@@ -168,7 +182,7 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
         The true plant (its parameters are unknown to an adaptive controller).
     controller : OpenLoop, Backstepping or AdaptiveBackstepping
     T, dt : float
-        Horizon and time step (s).
+        Horizon and time step (s); ``T`` must be a whole number of steps.
     N : int
         Grid intervals, ``dx = 1/N``; the kernels use the same grid.
     u0, m0 : Coefficient
@@ -180,15 +194,24 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     delay : float
         Actuation delay (s), a multiple of ``dt``: the plant receives ``U(t - delay)``.
     blowup : float
-        Stop with :class:`SimulationBlowUp` when the state norm exceeds ``blowup`` times
-        (1 + its initial value).
+        Stop with :class:`SimulationBlowUp` when the state norm (as in
+        :meth:`SimulationResult.norm`) exceeds ``blowup`` times (1 + its value at t = 0).
     timings : dict, optional
-        If given, seconds spent are accumulated under "plant", "identifier", "update",
-        "kernel", "control" and "total".
+        If given, seconds spent are accumulated under "plant", "identifier" (transport of the
+        identifier), "update" (the exact local flow of identifier errors and estimates, see
+        :mod:`._identifier`), "kernel", "control" and "total".
 
     Returns
     -------
     SimulationResult
+
+    Notes
+    -----
+    An adaptive step is a Strang splitting: the exact local flow of the identifier errors and
+    estimates over ``dt/2`` (measurement held), an explicit step (forward Euler or RK4) of the
+    plant, the identifier transport and the :math:`\\hat r` law, and the local flow over
+    ``dt/2`` again. Its stability limit is the transport CFL condition and
+    :meth:`PassiveIdentifier.check_step`; the stiff identifier damping and update laws set none.
     """
     t_start = time.perf_counter()
     clock = time.perf_counter
@@ -204,6 +227,9 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     adaptive = isinstance(controller, AdaptiveBackstepping)
     provider = resolve_provider(controller, lam, mu, N)
     ident = PassiveIdentifier(lam, mu, x, sch, controller.options) if adaptive else None
+    if ident is not None:
+        ident.check_step(dt)
+    loop = "open" if isinstance(controller, OpenLoop) else "closed"
 
     def bc(s: dict, Uin: float) -> None:
         s["m"][-1] = Uin
@@ -218,15 +244,18 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
              "m": mu * sch.d_left(ms, dx) + c[2] * us + c[3] * ms}
         d["u"][0] = 0.0
         d["m"][-1] = 0.0
-        tm["plant"] = tm.get("plant", 0.0) + clock() - t0
+        t1 = clock()
+        tm["plant"] = tm.get("plant", 0.0) + t1 - t0
         if ident is not None:
-            d["id"] = ident.rates(s["id"], us, ms, tm)
+            d["id"] = ident.transport_rates(s["id"], us, ms, reaction(us, ms))
+            tm["identifier"] = tm.get("identifier", 0.0) + clock() - t1
         return d
 
     def axpy(s: dict, a: float, d: dict) -> dict:
         out = {k: s[k] + a * d[k] for k in ("u", "m")}
         if ident is not None:
-            out["id"] = {k: s["id"][k] + a * d["id"][k] for k in s["id"]}
+            out["id"] = {k: s["id"][k] + a * d["id"][k] for k in d["id"]}
+            out["id"]["ch"] = s["id"]["ch"]  # constant during the explicit step
         return out
 
     def control(s: dict, gain: tuple | None) -> float:
@@ -238,6 +267,13 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
         tm["control"] = tm.get("control", 0.0) + clock() - t0
         return U
 
+    def reaction(us: NDArray[np.float64], ms: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The plant's reaction terms (c1 u + c2 m, c3 u + c4 m), shape (2, N+1)."""
+        return np.stack([c[0] * us + c[1] * ms, c[2] * us + c[3] * ms])
+
+    def norm_of(s: dict) -> float:
+        return float(np.sqrt(trapezoid(s["u"] ** 2 + s["m"] ** 2, dx)))
+
     state: dict = {"u": sample_coefficient("u0", u0, x).copy(),
                    "m": sample_coefficient("m0", m0, x).copy()}
     if ident is not None:
@@ -245,36 +281,66 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     gain = provider.gains(c, r) if isinstance(controller, Backstepping) else None
     U_hist = deque([0.0] * (n_delay + 1), maxlen=n_delay + 1)
     rec = Recorder(adaptive)
-    norm0 = np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx))
+    clips = ClipCount()
+    norm0 = norm_of(state)  # the initial data, before the first boundary update
+    initial = (state["u"].copy(), state["m"].copy())
     for n in range(n_steps + 1):
         t = n * dt
-        if ident is not None and n % controller.kernel_every == 0:
-            t0 = clock()
-            gain = provider.gains(state["id"]["ch"], state["id"]["rh"])
-            tm["kernel"] = tm.get("kernel", 0.0) + clock() - t0
+        record = n % record_every == 0 or n == n_steps
+        id_rec = None
+        if ident is not None:
+            sid = state["id"]
+            # the identifier at t (its sample), then the first half of the local flow: the
+            # explicit step below, boundary values and gains included, starts from its result
+            id_rec = {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                      for k, v in sid.items()} if record else None
+            if n < n_steps:
+                t0 = clock()
+                clips += ident.local_flow(sid, state["u"], state["m"], 0.5 * dt,
+                                          reaction(state["u"], state["m"]))
+                r_start, tau_start = sid["rh"], ident.r_tau(sid, state["u"], state["m"])
+                tm["update"] = tm.get("update", 0.0) + clock() - t0
+            if n % controller.kernel_every == 0:
+                t0 = clock()
+                gain = provider.gains(sid["ch"], sid["rh"])
+                tm["kernel"] = tm.get("kernel", 0.0) + clock() - t0
         U_hist.append(control(state, gain))
         U_app = U_hist[0]  # U(t - delay)
         bc(state, U_app)
-        if n % record_every == 0 or n == n_steps:
-            V1 = ident.lyapunov(state["id"], state["u"], state["m"], c, r) if ident else None
-            rec.add(t, state["u"], state["m"], U_app, gain, state.get("id"), V1)
+        if n > 0:
+            try:
+                check_blowup(norm_of(state), norm0, blowup, t, loop=loop)
+            except SimulationBlowUp as exc:
+                exc.result = rec.result(x, controller.name, scheme, clips if ident else None)
+                raise
+        if record:
+            if id_rec is not None:
+                ident.apply_bc(id_rec, state["u"], state["m"], U_hist[-1])  # values at t
+            us, ms = initial if n == 0 else (state["u"], state["m"])
+            V1 = ident.lyapunov(id_rec, us, ms, c, r) if ident else None
+            rec.add(t, us, ms, U_app, gain, id_rec if ident else None, V1)
         if n == n_steps:
             break
         state = explicit_step(
             state, rhs, axpy, dt, sch.stages,
             lambda s, g=gain, Ua=U_app: bc(s, control(s, g) if n_delay == 0 else Ua))
+        if not (np.all(np.isfinite(state["u"])) and np.all(np.isfinite(state["m"]))):
+            exc = SimulationBlowUp(blowup_message(float("nan"), norm0, blowup * (1 + norm0),
+                                                  t + dt, loop))
+            exc.result = rec.result(x, controller.name, scheme, clips if ident else None)
+            raise exc
         if ident is not None:
             t0 = clock()
-            ident.damp(state["id"], state["u"], state["m"], dt)
-            tm["identifier"] = tm.get("identifier", 0.0) + clock() - t0
-        try:
-            check_blowup(np.sqrt(trapezoid(state["u"] ** 2 + state["m"] ** 2, dx)), norm0,
-                         blowup, t + dt)
-        except SimulationBlowUp as exc:
-            exc.result = rec.result(x, controller.name, scheme)
-            raise
+            sid = state["id"]
+            clips += ident.clip_r(sid, r_start, tau_start)
+            # boundary values that do not need U(t + dt), for the boundary nodes of the flow
+            state["u"][0] = r * state["m"][0]
+            ident.apply_bc(sid, state["u"], state["m"], sid["mh"][-1])
+            clips += ident.local_flow(sid, state["u"], state["m"], 0.5 * dt,
+                                          reaction(state["u"], state["m"]))
+            tm["update"] = tm.get("update", 0.0) + clock() - t0
     tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
-    return rec.result(x, controller.name, scheme)
+    return rec.result(x, controller.name, scheme, clips if ident else None)
 
 
 def check_run(N: int, scheme: str, T: float, dt: float, record_every: int, delay: float
@@ -282,11 +348,21 @@ def check_run(N: int, scheme: str, T: float, dt: float, record_every: int, delay
     """Validate the run arguments; return ``(N, scheme, n_steps, n_delay)``."""
     N = check_grid_size(N)
     sch = get_scheme(scheme)
+    for name, v in (("T", T), ("dt", dt), ("delay", delay)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise TypeError(f"{name} = {v!r} must be a number (int or float), "
+                            f"not {type(v).__name__}.")
     for name, v in (("T", T), ("dt", dt)):
-        if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+        if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
     if dt > T:
         raise ValueError(f"dt = {dt} is larger than T = {T}.")
+    n_steps = int(round(T / dt))
+    if abs(n_steps * dt - T) > 1e-9 * T:
+        lo, hi = max(1, int(np.floor(T / dt))), int(np.ceil(T / dt))
+        raise ValueError(f"T = {T} is not a whole number of steps dt = {dt} (T/dt = "
+                         f"{T / dt:.6g}); use T = {lo * dt:.6g} or {hi * dt:.6g}, or a dt "
+                         "that divides T.")
     if not (isinstance(record_every, int) and record_every >= 1):
         raise ValueError(f"record_every must be an integer >= 1; got {record_every!r}.")
     if not (np.isfinite(delay) and delay >= 0):
@@ -294,7 +370,7 @@ def check_run(N: int, scheme: str, T: float, dt: float, record_every: int, delay
     n_delay = int(round(delay / dt))
     if abs(n_delay * dt - delay) > 1e-9 * max(1.0, delay):
         raise ValueError(f"delay = {delay} must be a multiple of dt = {dt}.")
-    return N, sch, int(round(T / dt)), n_delay
+    return N, sch, n_steps, n_delay
 
 
 def check_controller(controller: object) -> None:
@@ -315,15 +391,21 @@ def resolve_provider(controller: Controller, lam: float, mu: float, N: int
     return provider
 
 
-def check_blowup(norm: float, norm0: float, blowup: float, t: float) -> None:
-    """Raise :class:`SimulationBlowUp` if ``norm`` is not finite or beyond the limit."""
+def blowup_message(norm: float, norm0: float, limit: float, t: float, loop: str,
+                   quantity: str = "state norm") -> str:
+    """The message of :class:`SimulationBlowUp`; ``loop`` is ``"open"`` or ``"closed"``."""
+    return (f"the {quantity} reached {norm:.3g} at t = {t:.4g} s (initial {norm0:.3g}, "
+            f"limit {limit:.3g}): the {loop} loop is unstable, or the scheme is "
+            "(try another scheme or a smaller dt).")
+
+
+def check_blowup(norm: float, norm0: float, blowup: float, t: float, *, loop: str = "closed",
+                 quantity: str = "state norm") -> None:
+    """Raise :class:`SimulationBlowUp` if ``norm`` is not finite or beyond
+    ``blowup * (1 + norm0)``, where ``norm0`` is the value recorded at t = 0."""
     limit = blowup * (1.0 + norm0)
     if not np.isfinite(norm) or norm > limit:
-        raise SimulationBlowUp(
-            f"the state norm reached {norm:.3g} at t = {t:.4g} s (initial norm {norm0:.3g}, "
-            f"limit {limit:.3g}): the closed loop is unstable, or the scheme is "
-            "(try another scheme or a smaller dt)."
-        )
+        raise SimulationBlowUp(blowup_message(norm, norm0, limit, t, loop, quantity))
 
 
 class Recorder:
@@ -351,11 +433,13 @@ class Recorder:
             d["rh"].append(ident["rh"])
             d["V1"].append(V1)
 
-    def result(self, x: NDArray[np.float64], controller: str, scheme: str) -> SimulationResult:
+    def result(self, x: NDArray[np.float64], controller: str, scheme: str,
+               clips: ClipCount | None = None) -> SimulationResult:
         def arr(key: str) -> NDArray[np.float64] | None:
             return np.array(self.data[key]) if self.data[key] else None
 
         return SimulationResult(t=np.array(self.data["t"]), x=x, u=arr("u"), m=arr("m"),
                                 U=arr("U"), controller=controller, scheme=scheme,
                                 u_hat=arr("uh"), m_hat=arr("mh"), c_hat=arr("ch"),
-                                r_hat=arr("rh"), Ku1=arr("Ku1"), Km1=arr("Km1"), V1=arr("V1"))
+                                r_hat=arr("rh"), Ku1=arr("Ku1"), Km1=arr("Km1"), V1=arr("V1"),
+                                clips=clips)

@@ -11,13 +11,31 @@ r"""Passive identifier and projection update laws on the node grid (paper eqs. 7
     \hat c_{1t} = \mathrm{Proj}_{\bar c_1}\{\gamma_1 e^{-\gamma_w x} e_1 u, \hat c_1\}, \ldots,
     \dot{\hat r} = \mathrm{Proj}_{\bar r}\{\gamma_5 e_1(0) m(0), \hat r\}.
 
-The damping term is stiff for large states and is applied by its exact flow after each step
-(:meth:`PassiveIdentifier.damp`); the rest is explicit.
+Time stepping. At each node the identifier error and the estimates form, with the measurement
+held, a linear system that is stiff when the state is large: with
+:math:`q = \hat c_1 u + \hat c_2 m` and :math:`e = e_1` (and likewise for :math:`e_2`),
+
+.. math::
+
+    e_t = -q - k e, \quad q_t = \Omega^2 e, \quad
+    k = \rho_I \|\varpi\|^2, \quad \Omega^2 = e^{-\gamma_w x}(\gamma_1 u^2 + \gamma_2 m^2),
+
+a damped oscillator whose rates reach :math:`k \sim 10^3` 1/s and :math:`\Omega \sim 300`
+1/s on the paper's transient. An explicit step of it is unstable beyond
+:math:`\Omega\,dt \approx 2.8` (RK4), and applying the damping alone by its exact flow
+after the step (a Lie splitting) gives the slow mode the rate :math:`\Omega^2 dt/2` instead of
+:math:`\Omega^2/k` once :math:`k\,dt \gg 1`, so the result depended on ``dt``.
+:meth:`PassiveIdentifier.local_flow` therefore integrates this local part **exactly** (closed form
+of the 2x2 system, the estimates follow from :math:`\int e\,dt`), and the driver composes it
+with an explicit step of the rest (transport of :math:`\hat u, \hat m`, the plant and the
+:math:`\hat r` law) in a Strang splitting: half a step of the local flow, a full explicit
+step, half a step of the local flow. What stays explicit has the transport CFL limit and the
+:math:`\hat r` law's rate :math:`\le \gamma_5`, checked by
+:meth:`PassiveIdentifier.check_step`.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,11 +104,105 @@ def proj(tau: NDArray[np.float64], hat: NDArray[np.float64], bound: float | NDAr
     return np.where((np.abs(hat) >= bound) & (hat * tau >= 0), 0.0, tau)
 
 
+@dataclass(frozen=True)
+class ClipCount:
+    """How often the discrete projection (the clip of an estimate back onto its bound) acted.
+
+    Attributes
+    ----------
+    crossings : int
+        Estimates inside their bound at the start of a (sub)step that crossed it during the step
+        and were put back on it: the expected discrete-time form of the projection.
+    violations : int
+        Estimates that started a (sub)step on their bound with an outward rate, where
+        :func:`proj` must hold them, and still ended outside. Zero whenever the projection law
+        acts; a positive count means the clip did work the projection should have done.
+    """
+
+    crossings: int = 0
+    violations: int = 0
+
+    def __add__(self, other: ClipCount) -> ClipCount:
+        return ClipCount(crossings=self.crossings + other.crossings,
+                         violations=self.violations + other.violations)
+
+
+def damped_flow(e0: NDArray[np.float64], q0: NDArray[np.float64], k: float,
+                om2: NDArray[np.float64], h: float
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""Exact solution of :math:`e' = -q - k e,\ q' = \Omega^2 e` over a time ``h``.
+
+    Parameters
+    ----------
+    e0, q0 : (n,) initial values
+    k : float
+        Damping rate :math:`k \ge 0` (1/s).
+    om2 : (n,) :math:`\Omega^2 \ge 0` (1/s^2)
+    h : float
+        Time (s).
+
+    Returns
+    -------
+    e_h : (n,) :math:`e(h)`
+    E : (n,) :math:`\int_0^h e(s)\,ds`
+
+    Notes
+    -----
+    With the roots :math:`s_{1,2} = -k/2 \pm D`, :math:`D = \sqrt{k^2/4 - \Omega^2}` (complex
+    when under-damped), :math:`e = A_1 e^{s_1 t} + A_2 e^{s_2 t}`,
+    :math:`A_1 = (s_1 e_0 - q_0)/(2D)`; the slow root is formed as
+    :math:`s_1 = -\Omega^2/(k/2 + D)` (no cancellation when :math:`k \gg \Omega`), and for
+    :math:`|D| h < 10^{-5}` the double-root form is used.
+    """
+    e0 = np.asarray(e0, dtype=float)
+    q0 = np.asarray(q0, dtype=float)
+    om2 = np.asarray(om2, dtype=float)
+    delta = 0.5 * k
+    D = np.sqrt((delta**2 - om2).astype(complex))
+    denom = delta + D
+    s1 = np.where(np.abs(denom) > 0, -om2 / np.where(np.abs(denom) > 0, denom, 1.0), 0.0)
+    s2 = -delta - D
+    confluent = np.abs(D) * h < 1e-5
+    Ds = np.where(confluent, 1.0, D)
+    A1 = (s1 * e0 - q0) / (2 * Ds)
+    A2 = e0 - A1
+    z1, z2 = s1 * h, s2 * h
+    e_d = A1 * np.exp(z1) + A2 * np.exp(z2)
+    p1, p2 = _phi1(np.stack([z1, z2]))
+    E_d = h * (A1 * p1 + A2 * p2)
+    # double root s = -delta: e = (e0 + (p0 + delta e0) t) e^{-delta t}, p0 = -q0 - k e0
+    b = -q0 - delta * e0
+    z = -delta * h
+    e_c = (e0 + b * h) * np.exp(z)
+    E_c = h * e0 * _phi1(z) + b * h**2 * _psi(z)
+    e_h = np.where(confluent, e_c, e_d.real)
+    E = np.where(confluent, np.real(E_c), E_d.real)
+    return np.asarray(e_h, dtype=float), np.asarray(E, dtype=float)
+
+
+def _phi1(z: NDArray | complex) -> NDArray:
+    """:math:`(e^z - 1)/z`, 1 at z = 0."""
+    z = np.asarray(z, dtype=complex)
+    small = np.abs(z) < 1e-4
+    zs = np.where(small, 1.0, z)
+    return np.where(small, 1 + z / 2 + z**2 / 6, (np.exp(zs) - 1) / zs)
+
+
+def _psi(z: float) -> float:
+    r""":math:`\int_0^1 \tau e^{z \tau} d\tau = (e^z (z - 1) + 1)/z^2`, 1/2 at z = 0."""
+    if abs(z) < 1e-3:
+        return 0.5 + z / 3 + z**2 / 8 + z**3 / 30
+    return float((np.exp(z) * (z - 1) + 1) / z**2)
+
+
 @dataclass(frozen=True, eq=False)
 class PassiveIdentifier:
     """The identifier and update laws for speeds ``lam, mu`` on the grid ``x`` of [0, 1].
 
     The identifier state is a dict with ``uh, mh`` (N+1,), ``ch`` (4, N+1) and ``rh`` (float).
+    A time step is :meth:`local_flow` over ``dt/2``, an explicit step of
+    :meth:`transport_rates` (with the plant, in the driver) followed by :meth:`clip_r`, and
+    :meth:`local_flow` over ``dt/2`` (Strang splitting; see the module docstring).
     """
 
     lam: float
@@ -101,11 +213,19 @@ class PassiveIdentifier:
     dx: float = field(init=False)
     _w_minus: NDArray[np.float64] = field(init=False, repr=False)
     _w_plus: NDArray[np.float64] = field(init=False, repr=False)
+    _gw4: NDArray[np.float64] = field(init=False, repr=False)
+    _adapt4: NDArray[np.float64] = field(init=False, repr=False)
+    _bounds4: NDArray[np.float64] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        opt = self.options
         object.__setattr__(self, "dx", float(self.x[1] - self.x[0]))
-        object.__setattr__(self, "_w_minus", np.exp(-self.options.weight * self.x))
-        object.__setattr__(self, "_w_plus", np.exp(self.options.weight * self.x))
+        object.__setattr__(self, "_w_minus", np.exp(-opt.weight * self.x))
+        object.__setattr__(self, "_w_plus", np.exp(opt.weight * self.x))
+        w4 = np.stack([self._w_minus, self._w_minus, self._w_plus, self._w_plus])
+        object.__setattr__(self, "_gw4", np.array(opt.gains[:4], dtype=float)[:, None] * w4)
+        object.__setattr__(self, "_adapt4", np.array(opt.adapt[:4], dtype=float)[:, None])
+        object.__setattr__(self, "_bounds4", np.array(opt.c_bounds, dtype=float)[:, None])
 
     def initial_state(self, u: NDArray[np.float64] | None = None,
                       m: NDArray[np.float64] | None = None) -> dict:
@@ -125,6 +245,22 @@ class PassiveIdentifier:
                     "rh": float(opt.r_hat0)}
         return {"uh": np.zeros(n), "mh": np.zeros(n), "ch": ch, "rh": float(opt.r_hat0)}
 
+    def check_step(self, dt: float) -> None:
+        r"""Raise ``ValueError`` if the explicit part of the step is unstable for ``dt``.
+
+        The explicit part holds the transport (checked against the CFL limit by the driver) and
+        the :math:`\hat r` law, :math:`\dot{\hat r} = \gamma_5 m_0 (u_0 - \hat r m_0)/(1 +
+        m_0^2)`, whose rate :math:`\gamma_5 m_0^2/(1 + m_0^2)` is below :math:`\gamma_5`; forward
+        Euler is stable for :math:`\gamma_5\,dt \le 2`, RK4 for :math:`\gamma_5\,dt \le 2.78`.
+        The stiff local part is integrated exactly and sets no limit.
+        """
+        limit = 2.0 if self.scheme.stages == 1 else 2.78
+        g5 = self.options.gains[4]
+        if self.options.adapt[4] and g5 * dt > limit:
+            raise ValueError(f"dt = {dt:g} s is too large for the r-hat update law with gain "
+                             f"gains[4] = {g5:g}: the {self.scheme.name} step needs "
+                             f"gains[4] * dt <= {limit:g}, i.e. dt <= {limit / g5:.3g} s.")
+
     def apply_bc(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64], U: float) -> None:
         """Boundary values in place: ``uh(0)`` (ERRATA item 2) and ``mh(1) = U``."""
         m0 = m[0]
@@ -132,53 +268,97 @@ class PassiveIdentifier:
         s["uh"][0] = (s["rh"] * first + u[0] * m0**2) / (1 + m0**2)
         s["mh"][-1] = U
 
-    def rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
-              timings: dict | None = None) -> dict:
-        """Time derivatives of the identifier state, without the damping term.
+    def transport_rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
+                        source: NDArray[np.float64] | None = None) -> dict:
+        """The explicit part: time derivatives of ``uh, mh`` and ``rh``.
 
-        With ``timings``, the seconds spent are added under ``"identifier"`` and ``"update"``.
+        ``uh, mh`` are transported and, if given, receive ``source`` (2, N+1), the same term
+        that :meth:`local_flow` subtracts (see there). Returns a dict with keys ``uh``, ``mh``
+        (N+1,) and ``rh`` (float); ``ch`` is constant during the explicit step.
         """
-        t0 = time.perf_counter() if timings is not None else 0.0
-        d = self.identifier_rates(s, u, m)
-        t1 = time.perf_counter() if timings is not None else 0.0
-        d.update(self.update_rates(s, u, m))
-        if timings is not None:
-            timings["identifier"] = timings.get("identifier", 0.0) + t1 - t0
-            timings["update"] = timings.get("update", 0.0) + time.perf_counter() - t1
-        return d
+        sch, dx = self.scheme, self.dx
+        duh = -self.lam * sch.d_right(s["uh"], dx)
+        dmh = self.mu * sch.d_left(s["mh"], dx)
+        if source is not None:
+            duh += source[0]
+            dmh += source[1]
+            duh[0] = 0.0
+            dmh[-1] = 0.0
+        return {"uh": duh, "mh": dmh, "rh": self.r_rate(s, u, m)}
 
-    def identifier_rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> dict:
-        """Time derivatives of ``uh, mh`` (without the damping term)."""
-        sch, dx, ch = self.scheme, self.dx, s["ch"]
-        duh = -self.lam * sch.d_right(s["uh"], dx) + ch[0] * u + ch[1] * m
-        dmh = self.mu * sch.d_left(s["mh"], dx) + ch[2] * u + ch[3] * m
-        duh[0] = 0.0
-        dmh[-1] = 0.0
-        return {"uh": duh, "mh": dmh}
+    def r_rate(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> float:
+        r""":math:`\dot{\hat r} = \mathrm{Proj}_{\bar r}\{\gamma_5 e_1(0) m(0), \hat r\}`."""
+        opt = self.options
+        tau = opt.gains[4] * (u[0] - s["uh"][0]) * m[0]
+        return float(opt.adapt[4]) * float(proj(np.array(tau), np.array(s["rh"]), opt.r_bound))
 
-    def update_rates(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> dict:
-        """Time derivatives of the estimates: the projection laws."""
-        opt, ch = self.options, s["ch"]
-        e1, e2 = u - s["uh"], m - s["mh"]
-        g = opt.gains
-        taus = np.stack([g[0] * self._w_minus * e1 * u, g[1] * self._w_minus * e1 * m,
-                         g[2] * self._w_plus * e2 * u, g[3] * self._w_plus * e2 * m])
-        mask = np.array(opt.adapt[:4], dtype=float)[:, None]
-        dch = mask * proj(taus, ch, np.array(opt.c_bounds)[:, None])
-        drh = float(opt.adapt[4]) * float(proj(np.array(g[4] * e1[0] * m[0]),
-                                               np.array(s["rh"]), opt.r_bound))
-        return {"ch": dch, "rh": drh}
+    def r_tau(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> float:
+        r"""The unprojected :math:`\hat r` rate :math:`\gamma_5 e_1(0) m(0)` (for
+        :meth:`clip_r`)."""
+        return float(self.options.gains[4] * (u[0] - s["uh"][0]) * m[0])
 
-    def damp(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64], dt: float) -> None:
-        """Exact flow of :math:`e_t = -\\rho_I \\|\\varpi\\|^2 e` over ``dt``, then the discrete
-        projection that keeps every estimate within its bound."""
-        w2 = trapezoid(u**2 + m**2, self.dx)
-        decay = np.exp(-self.options.identifier_gain * w2 * dt)
-        s["uh"] = u - decay * (u - s["uh"])
-        s["mh"] = m - decay * (m - s["mh"])
-        b = np.array(self.options.c_bounds)[:, None]
-        s["ch"] = np.clip(s["ch"], -b, b)
-        s["rh"] = float(np.clip(s["rh"], -self.options.r_bound, self.options.r_bound))
+    def clip_r(self, s: dict, r_start: float, tau_start: float) -> ClipCount:
+        """Put ``rh`` back on its bound after an explicit step that started at ``r_start`` with
+        unprojected rate ``tau_start``; count the clip (see :class:`ClipCount`)."""
+        b = self.options.r_bound
+        if abs(s["rh"]) <= b:
+            return ClipCount()
+        s["rh"] = float(np.clip(s["rh"], -b, b))
+        held = abs(r_start) >= b and r_start * tau_start > 0
+        return ClipCount(crossings=int(not held), violations=int(held))
+
+    def local_flow(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
+                   h: float, source: NDArray[np.float64] | None = None) -> ClipCount:
+        r"""Advance ``uh, mh, ch`` in place by the exact flow of the local part over ``h``.
+
+        With the measurement ``u, m`` and :math:`\|\varpi\|^2` held, at each interior node
+
+        .. math::
+
+            \hat u_t = \hat c_1 u + \hat c_2 m + \rho_I (u - \hat u)\|\varpi\|^2, \quad
+            \hat c_{1t} = \gamma_1 e^{-\gamma_w x} (u - \hat u) u, \quad
+            \hat c_{2t} = \gamma_2 e^{-\gamma_w x} (u - \hat u) m
+
+        (and the same for :math:`\hat m, \hat c_3, \hat c_4` with :math:`e^{+\gamma_w x}`) is the
+        damped oscillator of :func:`damped_flow` in :math:`e_1` and
+        :math:`q = \hat c_1 u + \hat c_2 m`; each estimate moves by its gain times
+        :math:`\int e_1 dt`. At the boundary nodes (``uh(0)``, ``mh(1)`` algebraic) the error is
+        held. An estimate is frozen for the substep when :func:`proj` stops its rate at the
+        start; estimates that cross their bound during the substep are put back on it.
+
+        Returns
+        -------
+        ClipCount
+        """
+        opt = self.options
+        k = opt.identifier_gain * trapezoid(u**2 + m**2, self.dx)
+        ch = s["ch"]
+        e0 = np.stack([u - s["uh"], m - s["mh"]])  # (2, n): e1, e2
+        phi4 = np.stack([u, m, u, m])  # the regressor of c1 .. c4
+        e4 = e0[[0, 0, 1, 1]]
+        gw4 = self._gw4
+        tau = gw4 * e4 * phi4
+        active = self._adapt4 * (proj(tau, ch, self._bounds4) == tau)
+        rate4 = active * gw4 * phi4  # d c_hat / d(int e dt)
+        om2 = np.stack([rate4[0] * u + rate4[1] * m, rate4[2] * u + rate4[3] * m])
+        q0 = np.stack([ch[0] * u + ch[1] * m, ch[2] * u + ch[3] * m])
+        if source is not None:
+            q0 = q0 - source
+        eh, E = damped_flow(e0, q0, k, om2, h)
+        # boundary nodes uh(0), mh(1) are algebraic: the error is held there
+        eh[0, 0], eh[1, -1] = e0[0, 0], e0[1, -1]
+        E[0, 0], E[1, -1] = e0[0, 0] * h, e0[1, -1] * h
+        s["uh"] = u - eh[0]
+        s["mh"] = m - eh[1]
+        new = ch + rate4 * E[[0, 0, 1, 1]]
+        outside = np.abs(new) > self._bounds4
+        s["ch"] = new
+        if not outside.any():
+            return ClipCount()
+        held = (np.abs(ch) >= self._bounds4) & (ch * tau > 0)
+        s["ch"] = np.clip(new, -self._bounds4, self._bounds4)
+        return ClipCount(crossings=int((outside & ~held).sum()),
+                         violations=int((outside & held).sum()))
 
     def lyapunov(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
                  c: NDArray[np.float64], r: float) -> float:
