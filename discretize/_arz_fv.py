@@ -231,12 +231,10 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         v = w - arz.p(rho)
         add("plant", t0)
         if ident is not None:
-            # Strang splitting with the measurement held over the step (see simulate)
+            # the measurement is held over the step (first order in dt), so a Lie splitting:
+            # the explicit step (transport, r-hat law), then the exact local flow over dt
             t0 = clock()
-            clips += ident.local_flow(ist, u1, m1, 0.5 * dt)
             r_start, tau_start = ist["rh"], ident.r_tau(ist, u1, m1)
-            add("update", t0)
-            t0 = clock()
             ist = explicit_step(
                 ist, lambda s, u_=u1, m_=m1: ident.transport_rates(s, u_, m_),
                 lambda s, a_, d: {**{k: s[k] + a_ * d[k] for k in d}, "ch": s["ch"]},
@@ -244,7 +242,7 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
             add("identifier", t0)
             t0 = clock()
             clips += ident.clip_r(ist, r_start, tau_start)
-            clips += ident.local_flow(ist, u1, m1, 0.5 * dt)
+            clips += ident.local_flow(ist, u1, m1, dt)
             add("update", t0)
         dev = float(relative_deviation(arz, rho, v))
         try:

@@ -138,7 +138,10 @@ class SimulationResult:
 
     The sample at t = 0 is the initial data ``u0, m0`` as given, **before** the first boundary
     update (which depends on the controller through ``m(1, 0) = U(0)``); every later sample is
-    the state after the boundary values of its time have been set.
+    the state after the boundary values of its time have been set. Identifier samples (``u_hat,
+    m_hat, c_hat, r_hat, V1``) are exact at t = 0 and t = T; in between they are the identifier
+    state that the step from ``t`` starts from, half a local step (dt/2) ahead of ``t`` (see
+    :func:`simulate`).
     """
 
     t: NDArray[np.float64]
@@ -207,11 +210,15 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
 
     Notes
     -----
-    An adaptive step is a Strang splitting: the exact local flow of the identifier errors and
-    estimates over ``dt/2`` (measurement held), an explicit step (forward Euler or RK4) of the
-    plant, the identifier transport and the :math:`\\hat r` law, and the local flow over
-    ``dt/2`` again. Its stability limit is the transport CFL condition and
+    An adaptive step is a Strang splitting (see :mod:`hyperno.discretize._identifier`): the
+    exact local flow of the identifier errors and estimates over ``dt/2`` (measurement held),
+    an explicit step (forward Euler or RK4) of the plant, the identifier transport and the
+    :math:`\\hat r` law, and the local flow over ``dt/2`` again; the two half flows between
+    consecutive explicit steps use the same measurement and are taken as one flow over ``dt``.
+    The kernels and ``U`` of a step are computed from the estimates the explicit step uses.
+    Its stability limit is the transport CFL condition and
     :meth:`PassiveIdentifier.check_step`; the stiff identifier damping and update laws set none.
+    Measured self-convergence: ``benchmarks/adaptive_convergence.py``.
     """
     t_start = time.perf_counter()
     clock = time.perf_counter
@@ -223,6 +230,7 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     sch.check_cfl(max(lam, mu), dt, dx)
     x = np.arange(N + 1) / N
     c = plant.sample(x)
+    c_u, c_m = c[[0, 2]], c[[1, 3]]  # the coefficients of u and of m in (u_t, m_t)
     r = plant.r
     adaptive = isinstance(controller, AdaptiveBackstepping)
     provider = resolve_provider(controller, lam, mu, N)
@@ -240,14 +248,15 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     def rhs(s: dict) -> dict:
         t0 = clock()
         us, ms = s["u"], s["m"]
-        d = {"u": -lam * sch.d_right(us, dx) + c[0] * us + c[1] * ms,
-             "m": mu * sch.d_left(ms, dx) + c[2] * us + c[3] * ms}
+        react = reaction(us, ms)
+        d = {"u": -lam * sch.d_right(us, dx) + react[0],
+             "m": mu * sch.d_left(ms, dx) + react[1]}
         d["u"][0] = 0.0
         d["m"][-1] = 0.0
         t1 = clock()
         tm["plant"] = tm.get("plant", 0.0) + t1 - t0
         if ident is not None:
-            d["id"] = ident.transport_rates(s["id"], us, ms, reaction(us, ms))
+            d["id"] = ident.transport_rates(s["id"], us, ms, react)
             tm["identifier"] = tm.get("identifier", 0.0) + clock() - t1
         return d
 
@@ -269,10 +278,13 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
 
     def reaction(us: NDArray[np.float64], ms: NDArray[np.float64]) -> NDArray[np.float64]:
         """The plant's reaction terms (c1 u + c2 m, c3 u + c4 m), shape (2, N+1)."""
-        return np.stack([c[0] * us + c[1] * ms, c[2] * us + c[3] * ms])
+        return c_u * us + c_m * ms
 
     def norm_of(s: dict) -> float:
-        return float(np.sqrt(trapezoid(s["u"] ** 2 + s["m"] ** 2, dx)))
+        """The trapezoidal norm of :meth:`SimulationResult.norm` (written with dot products)."""
+        us, ms = s["u"], s["m"]
+        sq = us @ us + ms @ ms - 0.5 * (us[0] ** 2 + us[-1] ** 2 + ms[0] ** 2 + ms[-1] ** 2)
+        return float(np.sqrt(dx * sq)) if sq >= 0 else float("nan")
 
     state: dict = {"u": sample_coefficient("u0", u0, x).copy(),
                    "m": sample_coefficient("m0", m0, x).copy()}
@@ -284,22 +296,24 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     clips = ClipCount()
     norm0 = norm_of(state)  # the initial data, before the first boundary update
     initial = (state["u"].copy(), state["m"].copy())
+    if ident is not None:
+        id_initial = {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                      for k, v in state["id"].items()}
+        # Strang splitting, with the local half steps of consecutive steps merged: a half
+        # step here, a full one after each explicit step, a half one after the last
+        t0 = clock()
+        clips += ident.local_flow(state["id"], state["u"], state["m"], 0.5 * dt,
+                                  reaction(state["u"], state["m"]))
+        tm["update"] = tm.get("update", 0.0) + clock() - t0
     for n in range(n_steps + 1):
         t = n * dt
         record = n % record_every == 0 or n == n_steps
         id_rec = None
         if ident is not None:
             sid = state["id"]
-            # the identifier at t (its sample), then the first half of the local flow: the
-            # explicit step below, boundary values and gains included, starts from its result
-            id_rec = {k: (v.copy() if isinstance(v, np.ndarray) else v)
-                      for k, v in sid.items()} if record else None
-            if n < n_steps:
-                t0 = clock()
-                clips += ident.local_flow(sid, state["u"], state["m"], 0.5 * dt,
-                                          reaction(state["u"], state["m"]))
-                r_start, tau_start = sid["rh"], ident.r_tau(sid, state["u"], state["m"])
-                tm["update"] = tm.get("update", 0.0) + clock() - t0
+            if record:  # exact at t = 0 and t = T, else half a local step ahead of t
+                id_rec = id_initial if n == 0 else {
+                    k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in sid.items()}
             if n % controller.kernel_every == 0:
                 t0 = clock()
                 gain = provider.gains(sid["ch"], sid["rh"])
@@ -321,10 +335,12 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
             rec.add(t, us, ms, U_app, gain, id_rec if ident else None, V1)
         if n == n_steps:
             break
+        if ident is not None:
+            r_start, tau_start = sid["rh"], ident.r_tau(sid, state["u"], state["m"])
         state = explicit_step(
             state, rhs, axpy, dt, sch.stages,
             lambda s, g=gain, Ua=U_app: bc(s, control(s, g) if n_delay == 0 else Ua))
-        if not (np.all(np.isfinite(state["u"])) and np.all(np.isfinite(state["m"]))):
+        if not np.isfinite(state["u"] @ state["u"] + state["m"] @ state["m"]):
             exc = SimulationBlowUp(blowup_message(float("nan"), norm0, blowup * (1 + norm0),
                                                   t + dt, loop))
             exc.result = rec.result(x, controller.name, scheme, clips if ident else None)
@@ -336,8 +352,9 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
             # boundary values that do not need U(t + dt), for the boundary nodes of the flow
             state["u"][0] = r * state["m"][0]
             ident.apply_bc(sid, state["u"], state["m"], sid["mh"][-1])
-            clips += ident.local_flow(sid, state["u"], state["m"], 0.5 * dt,
-                                          reaction(state["u"], state["m"]))
+            h = dt if n + 1 < n_steps else 0.5 * dt
+            clips += ident.local_flow(sid, state["u"], state["m"], h,
+                                      reaction(state["u"], state["m"]))
             tm["update"] = tm.get("update", 0.0) + clock() - t0
     tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
     return rec.result(x, controller.name, scheme, clips if ident else None)

@@ -13,25 +13,32 @@ r"""Passive identifier and projection update laws on the node grid (paper eqs. 7
 
 Time stepping. At each node the identifier error and the estimates form, with the measurement
 held, a linear system that is stiff when the state is large: with
-:math:`q = \hat c_1 u + \hat c_2 m` and :math:`e = e_1` (and likewise for :math:`e_2`),
+:math:`e = e_1`, :math:`q = \hat c_1 u + \hat c_2 m - f` and :math:`f` the plant's own
+reaction term :math:`c_1 u + c_2 m` (likewise for :math:`e_2`),
 
 .. math::
 
     e_t = -q - k e, \quad q_t = \Omega^2 e, \quad
     k = \rho_I \|\varpi\|^2, \quad \Omega^2 = e^{-\gamma_w x}(\gamma_1 u^2 + \gamma_2 m^2),
 
-a damped oscillator whose rates reach :math:`k \sim 10^3` 1/s and :math:`\Omega \sim 300`
-1/s on the paper's transient. An explicit step of it is unstable beyond
+a damped oscillator whose rates reach :math:`k \approx 2 \cdot 10^3` 1/s and :math:`\Omega` a few
+hundred 1/s on the paper's transient (peak norm 44). An explicit step of it is unstable beyond
 :math:`\Omega\,dt \approx 2.8` (RK4), and applying the damping alone by its exact flow
-after the step (a Lie splitting) gives the slow mode the rate :math:`\Omega^2 dt/2` instead of
-:math:`\Omega^2/k` once :math:`k\,dt \gg 1`, so the result depended on ``dt``.
-:meth:`PassiveIdentifier.local_flow` therefore integrates this local part **exactly** (closed form
-of the 2x2 system, the estimates follow from :math:`\int e\,dt`), and the driver composes it
-with an explicit step of the rest (transport of :math:`\hat u, \hat m`, the plant and the
-:math:`\hat r` law) in a Strang splitting: half a step of the local flow, a full explicit
-step, half a step of the local flow. What stays explicit has the transport CFL limit and the
-:math:`\hat r` law's rate :math:`\le \gamma_5`, checked by
-:meth:`PassiveIdentifier.check_step`.
+after the step (a Lie splitting, as before issue 8) gives the slow mode the rate
+:math:`\Omega^2 dt/2` instead of :math:`\Omega^2/k` once :math:`k\,dt \gg 1`: the paper-2x2 run
+blew up at dt = 0.02 and depended on dt below. :meth:`PassiveIdentifier.local_flow` therefore
+integrates this local part **exactly** (closed form of the 2x2 system, the estimates follow from
+:math:`\int e\,dt`), and the driver composes it with an explicit step of the rest (transport of
+:math:`\hat u, \hat m` plus the term :math:`f`, the plant and the :math:`\hat r` law) in a
+Strang splitting. Moving :math:`f` between the two parts changes nothing in exact arithmetic;
+it makes the local flow relax to the true equilibrium :math:`\tilde c \cdot (u, m) = 0`, whereas
+without it the local flow would drive :math:`\hat c \cdot (u, m)` to zero and the explicit step
+undo it (the split then was first order with a large constant and unstable at dt = 0.02). What
+stays explicit has the transport CFL limit and the :math:`\hat r` law's rate
+:math:`\le \gamma_5`, checked by :meth:`PassiveIdentifier.check_step`. The projection acts on
+each local step: an estimate that :func:`proj` stops at the start of the step is frozen for it,
+one that crosses its bound during the step is put back on it (:class:`ClipCount`); this makes
+the scheme first order in dt at projection events.
 """
 
 from __future__ import annotations
@@ -159,24 +166,35 @@ def damped_flow(e0: NDArray[np.float64], q0: NDArray[np.float64], k: float,
     om2 = np.asarray(om2, dtype=float)
     delta = 0.5 * k
     D = np.sqrt((delta**2 - om2).astype(complex))
-    denom = delta + D
-    s1 = np.where(np.abs(denom) > 0, -om2 / np.where(np.abs(denom) > 0, denom, 1.0), 0.0)
-    s2 = -delta - D
+    denom = delta + D  # zero only where k = 0 and om2 = 0
+    if np.count_nonzero(denom) < denom.size:
+        denom = np.where(denom == 0, 1.0, denom)
+    s1 = -om2 / denom
+    D2 = 2 * D
     confluent = np.abs(D) * h < 1e-5
-    Ds = np.where(confluent, 1.0, D)
-    A1 = (s1 * e0 - q0) / (2 * Ds)
+    n_conf = np.count_nonzero(confluent)
+    if n_conf:
+        D2 = np.where(confluent, 1.0, D2)
+    A1 = (s1 * e0 - q0) / D2
     A2 = e0 - A1
-    z1, z2 = s1 * h, s2 * h
-    e_d = A1 * np.exp(z1) + A2 * np.exp(z2)
-    p1, p2 = _phi1(np.stack([z1, z2]))
-    E_d = h * (A1 * p1 + A2 * p2)
-    # double root s = -delta: e = (e0 + (p0 + delta e0) t) e^{-delta t}, p0 = -q0 - k e0
-    b = -q0 - delta * e0
-    z = -delta * h
-    e_c = (e0 + b * h) * np.exp(z)
-    E_c = h * e0 * _phi1(z) + b * h**2 * _psi(z)
-    e_h = np.where(confluent, e_c, e_d.real)
-    E = np.where(confluent, np.real(E_c), E_d.real)
+    z = np.stack([s1 * h, -(delta + D) * h])  # s1 h, s2 h
+    ez = np.exp(z)
+    e_h = (A1 * ez[0] + A2 * ez[1]).real
+    small = np.abs(z) < 1e-4
+    if np.count_nonzero(small):
+        zs = np.where(small, 1.0, z)
+        p = np.where(small, 1 + z / 2 + z**2 / 6, (ez - 1) / zs)
+    else:
+        p = (ez - 1) / z
+    E = h * (A1 * p[0] + A2 * p[1]).real
+    if n_conf:
+        # double root s = -delta: e = (e0 + (p0 + delta e0) t) e^{-delta t}, p0 = -q0 - k e0
+        b = -q0 - delta * e0
+        zc = -delta * h
+        e_c = (e0 + b * h) * np.exp(zc)
+        E_c = h * e0 * np.real(_phi1(zc)) + b * h**2 * _psi(zc)
+        e_h = np.where(confluent, e_c, e_h)
+        E = np.where(confluent, E_c, E)
     return np.asarray(e_h, dtype=float), np.asarray(E, dtype=float)
 
 
@@ -331,17 +349,18 @@ class PassiveIdentifier:
         ClipCount
         """
         opt = self.options
-        k = opt.identifier_gain * trapezoid(u**2 + m**2, self.dx)
+        sq = u @ u + m @ m - 0.5 * (u[0] ** 2 + u[-1] ** 2 + m[0] ** 2 + m[-1] ** 2)
+        k = opt.identifier_gain * self.dx * sq  # rho_I ||varpi||^2 (trapezoidal rule)
         ch = s["ch"]
+        ch2 = ch.reshape(2, 2, -1)  # (block, component, node): (c1, c2), (c3, c4)
         e0 = np.stack([u - s["uh"], m - s["mh"]])  # (2, n): e1, e2
-        phi4 = np.stack([u, m, u, m])  # the regressor of c1 .. c4
-        e4 = e0[[0, 0, 1, 1]]
-        gw4 = self._gw4
-        tau = gw4 * e4 * phi4
+        phi = np.stack([u, m])  # the regressor of (c1, c2) and of (c3, c4)
+        gwphi = self._gw4.reshape(2, 2, -1) * phi  # gain * weight * regressor
+        tau = (gwphi * e0[:, None, :]).reshape(4, -1)
         active = self._adapt4 * (proj(tau, ch, self._bounds4) == tau)
-        rate4 = active * gw4 * phi4  # d c_hat / d(int e dt)
-        om2 = np.stack([rate4[0] * u + rate4[1] * m, rate4[2] * u + rate4[3] * m])
-        q0 = np.stack([ch[0] * u + ch[1] * m, ch[2] * u + ch[3] * m])
+        rate = active.reshape(2, 2, -1) * gwphi  # d c_hat / d(int e dt)
+        om2 = rate[:, 0] * u + rate[:, 1] * m
+        q0 = ch2[:, 0] * u + ch2[:, 1] * m
         if source is not None:
             q0 = q0 - source
         eh, E = damped_flow(e0, q0, k, om2, h)
@@ -350,15 +369,15 @@ class PassiveIdentifier:
         E[0, 0], E[1, -1] = e0[0, 0] * h, e0[1, -1] * h
         s["uh"] = u - eh[0]
         s["mh"] = m - eh[1]
-        new = ch + rate4 * E[[0, 0, 1, 1]]
+        new = (ch2 + rate * E[:, None, :]).reshape(4, -1)
         outside = np.abs(new) > self._bounds4
         s["ch"] = new
-        if not outside.any():
+        if not np.count_nonzero(outside):
             return ClipCount()
         held = (np.abs(ch) >= self._bounds4) & (ch * tau > 0)
         s["ch"] = np.clip(new, -self._bounds4, self._bounds4)
-        return ClipCount(crossings=int((outside & ~held).sum()),
-                         violations=int((outside & held).sum()))
+        return ClipCount(crossings=int(np.count_nonzero(outside & ~held)),
+                         violations=int(np.count_nonzero(outside & held)))
 
     def lyapunov(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
                  c: NDArray[np.float64], r: float) -> float:

@@ -46,7 +46,7 @@ def test_state_maps_round_trip() -> None:
 
 
 def _nonlinear(a: ARZ, eps: float, N: int, T: float = 60.0) -> np.ndarray:
-    dt = 0.8 * (a.length / N) / 23.0
+    dt = T / np.ceil(T / (0.8 * (a.length / N) / 23.0))  # CFL 0.8, a whole number of steps
     res = simulate_arz(a, OpenLoop(), T=T, dt=dt, N=N,
                        rho0=lambda z: a.rho_star * (1 + eps * np.sin(3 * np.pi * z)),
                        v0=lambda z: a.v_star * (1 - 0.1 * eps * np.sin(3 * np.pi * z)),
@@ -137,3 +137,21 @@ def test_bad_initial_state() -> None:
         simulate_arz(a, OpenLoop(), T=1.0, dt=0.2, N=20, rho0=a.rho_star, v0=0.0)
     with pytest.raises(ValueError, match="rho0 must lie in"):
         simulate_arz(a, OpenLoop(), T=1.0, dt=0.2, N=20, rho0=a.rho_max, v0=a.v_star)
+
+
+def test_blowup_rule_and_message_use_the_recorded_initial_deviation() -> None:
+    """simulate_arz stops by the rule of simulate, relative to the deviation recorded at t = 0,
+    and says which loop it was."""
+    from hyperno import SimulationBlowUp
+
+    a = paper_arz()
+    kw = dict(T=20.0, dt=0.2, N=20, rho0=lambda z: a.rho_star * (1 + 0.1 * np.sin(3 * np.pi * z)),
+              v0=a.v_star)
+    with pytest.raises(SimulationBlowUp) as exc:
+        simulate_arz(a, OpenLoop(), blowup=0.05, **kw)
+    dev0 = exc.value.result.deviation(a)[0]
+    msg = str(exc.value)
+    assert dev0 > 0.05
+    assert "relative deviation from (rho*, v*) reached" in msg
+    assert f"(initial {dev0:.3g}, limit {0.05 * (1 + dev0):.3g})" in msg
+    assert "the open loop is unstable" in msg

@@ -187,15 +187,19 @@ def test_initial_norm_is_the_same_for_every_controller() -> None:
 
 
 def test_adaptive_step_is_stable_and_converges_in_dt() -> None:
-    """Issue 8: dt = 0.02 used to blow up. The adaptive loop is now stable up to the transport
-    CFL limit, and the state and estimates at t = 2 s (through the stiff transient) converge as
-    dt is halved."""
+    """Issue 8: with the then paper-2x2 options, dt = 0.02 blew up (norm 1e12 at t = 2.9 s).
+    The adaptive loop is now stable up to the transport CFL limit, and the state and estimates at
+    t = 2 s (through the stiff transient, norm 22) converge as dt is halved."""
     sc = SCENARIOS["paper-2x2"]()
+    opt = AdaptationOptions(c_bounds=(3.0, 3.0, 3.0, 3.0), r_bound=6.0)
     out = {}
     for dt in (0.02, 0.01, 0.005):
-        res = simulate(sc.plant, AdaptiveBackstepping(options=sc.adaptation), T=2.0, dt=dt,
+        res = simulate(sc.plant, AdaptiveBackstepping(options=opt), T=2.0, dt=dt,
                        N=20, u0=sc.u0, m0=sc.m0, record_every=int(round(2.0 / dt)))
         out[dt] = np.concatenate([res.u[-1], res.m[-1], res.c_hat[-1].ravel()])
+    res = simulate(sc.plant, AdaptiveBackstepping(options=opt), T=4.0, dt=0.02, N=20,
+                   u0=sc.u0, m0=sc.m0)  # through the peak of the transient
+    assert res.norm().max() < 100
     d1 = np.linalg.norm(out[0.02] - out[0.01])
     d2 = np.linalg.norm(out[0.01] - out[0.005])
     assert d2 < 0.6 * d1, (d1, d2)
