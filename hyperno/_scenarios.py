@@ -73,27 +73,30 @@ class ScenarioARZ:
 
 
 def paper_2x2_scenario() -> Scenario2x2:
-    """``paper-2x2``: sigma = (4, 0.9, 20.1, 10.1), r = 4, dt = 0.005 s, dx = 0.05 (N = 20),
-    u0 = sin(2 pi x), m0 = x, as in the paper's Section 5.1; T = 20 s instead of 10 s, and
-    projection bounds 1.5 times the true sup norms.
+    """``paper-2x2``: sigma = (4, 0.9, 20.1, 10.1), r = 4, u0 = sin(2 pi x), m0 = x and
+    dt = 0.005 s as in the paper's Section 5.1; N = 80 (dx = 0.0125) instead of the paper's
+    dx = 0.05, T = 20 s instead of 10 s, and projection bounds 1.5 times the true sup norms.
 
-    The adaptive controller starts from c-hat = 0, r-hat = 0, i.e. from zero gains, so the
-    (open-loop unstable) plant first grows while the estimates settle. The paper does not give
-    the update gains, the identifier gain, the weight or the bounds. With the bounds used before
-    (3 for every c-hat, 6 for r-hat) the norm peaked at 44 (from 0.91) near t = 3 s, was still
-    0.6 at t = 10 s and 1e-5 only at t = 30 s. With bounds 1.5 times the true sup norms of
-    c1..c4 (1, 1, 2, 1) and r_bound = 6 (r = 4), the projection keeps the estimates closer: the
-    peak is 34, the norm is 0.065 at t = 10 s and 5e-5 at t = 20 s, which T = 20 s shows. Gains
-    20, identifier gain 1 and weight 1 are kept: measured at dt = 0.005 with bounds 3, gains 5
-    end at 4e-3 at t = 30 s, gains 80 peak at 192, identifier gain 10 peaks at 130, and bounds
+    Bounds and T. The adaptive controller starts from c-hat = 0, r-hat = 0, i.e. from zero gains,
+    so the (open-loop unstable) plant first grows while the estimates settle. The paper does not
+    give the update gains, the identifier gain, the weight or the bounds. With the bounds used
+    before (3 for every c-hat, 6 for r-hat; N = 20) the norm peaked at 44 (from 0.91) near
+    t = 3 s, was still 0.6 at t = 10 s and 1e-5 only at t = 30 s. With bounds 1.5 times the true
+    sup norms of c1..c4 (1, 1, 2, 1) and r_bound = 6 (r = 4) the projection keeps the estimates
+    closer: at N = 20 the peak is 34, the norm 0.065 at t = 10 s and 5e-5 at t = 20 s. Gains 20,
+    identifier gain 1 and weight 1 are kept: measured at N = 20, dt = 0.005 with bounds 3, gains
+    5 end at 4e-3 at t = 30 s, gains 80 peak at 192, identifier gain 10 peaks at 130, and bounds
     30 blow up at t = 1.1 s.
 
-    Why dt = 0.005 s and N = 20. The adaptive step is stable up to the transport CFL limit
-    (dt <= 0.03 at N = 20), and the self-convergence table in ``benchmarks/RESULTS.md``
-    (``benchmarks/adaptive_convergence.py``) puts dt = 0.005 in the converged regime: halving dt
-    changes the final estimates by about 1e-2 (L2, of norms 0.7-1.2) and the final norm by a
-    few per cent, and the changes halve with each further halving (first order, set by the
-    projection events).
+    N and dt (``benchmarks/adaptive_convergence.py``, table in ``benchmarks/RESULTS.md``). As
+    for non-adaptive backstepping (ERRATA item 9) the decay after the transient is set by the
+    grid: the norm at t = 10 s is 0.070, 4.1e-3, 1.06e-3 and 0.91e-3 for N = 20, 40, 80, 160, so
+    N = 80 is the coarsest grid within 15 % of the finest. The adaptive step is stable up to the
+    transport CFL limit (dt <= 0.0075 at N = 80; the stiff identifier and update laws are
+    integrated exactly), and at N = 80 halving dt from 0.005 changes the norm at t = 10 s by
+    1 %, the final estimates by 8e-3 (L2, of norms 0.7-1.2), and the changes halve with each
+    further halving (first order, set by the projection events). The final norm, 2.5e-8 at
+    dt = 0.005, is the least converged number: 5.6e-8 at dt = 0.000625.
     """
     return Scenario2x2(plant=paper_2x2_plant())
 
