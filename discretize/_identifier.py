@@ -141,17 +141,21 @@ def damped_flow(e0: NDArray[np.float64], q0: NDArray[np.float64], k: float,
 
     Parameters
     ----------
-    e0, q0 : (n,) initial values
+    e0, q0 : array, any shape (one independent system per element)
+        Initial values.
     k : float
-        Damping rate :math:`k \ge 0` (1/s).
-    om2 : (n,) :math:`\Omega^2 \ge 0` (1/s^2)
+        Damping rate :math:`k \ge 0` (1/s), shared by all elements.
+    om2 : array, the shape of ``e0``
+        :math:`\Omega^2 \ge 0` (1/s^2).
     h : float
         Time (s).
 
     Returns
     -------
-    e_h : (n,) :math:`e(h)`
-    E : (n,) :math:`\int_0^h e(s)\,ds`
+    e_h : array, the shape of ``e0``
+        :math:`e(h)`.
+    E : array, the shape of ``e0``
+        :math:`\int_0^h e(s)\,ds`.
 
     Notes
     -----
@@ -220,7 +224,9 @@ class PassiveIdentifier:
     The identifier state is a dict with ``uh, mh`` (N+1,), ``ch`` (4, N+1) and ``rh`` (float).
     A time step is :meth:`local_flow` over ``dt/2``, an explicit step of
     :meth:`transport_rates` (with the plant, in the driver) followed by :meth:`clip_r`, and
-    :meth:`local_flow` over ``dt/2`` (Strang splitting; see the module docstring).
+    :meth:`local_flow` over ``dt/2`` (Strang splitting; see the module docstring). The 2x2 driver
+    merges the two half flows between consecutive steps; the ARZ driver, whose measurement is
+    held over a step anyway, takes one flow over ``dt`` after the explicit step.
     """
 
     lam: float
@@ -339,8 +345,13 @@ class PassiveIdentifier:
 
         (and the same for :math:`\hat m, \hat c_3, \hat c_4` with :math:`e^{+\gamma_w x}`) is the
         damped oscillator of :func:`damped_flow` in :math:`e_1` and
-        :math:`q = \hat c_1 u + \hat c_2 m`; each estimate moves by its gain times
-        :math:`\int e_1 dt`. At the boundary nodes (``uh(0)``, ``mh(1)`` algebraic) the error is
+        :math:`q = \hat c_1 u + \hat c_2 m - f`; each estimate moves by its gain times
+        :math:`\int e_1 dt`. ``source`` (2, N+1) is :math:`f` for the two blocks; the driver
+        passes the plant's reaction terms :math:`(c_1 u + c_2 m, c_3 u + c_4 m)` and adds the same
+        term to ``uh, mh`` in the explicit step (:meth:`transport_rates`), so that this flow is the
+        error system :math:`e_t = \tilde c \cdot (u, m) - k e` with its true equilibrium; with
+        ``source=None`` (:math:`f = 0`) it is the identifier's own local part. At the boundary
+        nodes (``uh(0)``, ``mh(1)`` algebraic) the error is
         held. An estimate is frozen for the substep when :func:`proj` stops its rate at the
         start; estimates that cross their bound during the substep are put back on it.
 
