@@ -287,3 +287,17 @@ def test_bad_adaptation_options() -> None:
     with pytest.raises(ValueError, match="c_hat0 violates c_bounds"):
         simulate(paper_2x2_plant(), AdaptiveBackstepping(options=AdaptationOptions(
             c_hat0=(9.0, 0.0, 0.0, 0.0))), T=0.1, dt=0.005, N=20, u0=0.0, m0=0.0)
+
+
+def test_r_hat_law_step_limit() -> None:
+    """What stays explicit in the adaptive step has a limit of its own: the r-hat law's rate is
+    below gains[4], so RK4 needs gains[4] * dt <= 2.78 and forward Euler <= 2."""
+    kw = dict(T=0.1, dt=0.005, N=20, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+    for scheme, g5, ok in (("upwind2", 540.0, True), ("upwind2", 600.0, False),
+                           ("upwind1", 390.0, True), ("upwind1", 410.0, False)):
+        ctrl = AdaptiveBackstepping(options=AdaptationOptions(gains=(20, 20, 20, 20, g5)))
+        if ok:
+            simulate(paper_2x2_plant(), ctrl, scheme=scheme, **kw)
+        else:
+            with pytest.raises(ValueError, match=r"gains\[4\] \* dt <= 2"):
+                simulate(paper_2x2_plant(), ctrl, scheme=scheme, **kw)
