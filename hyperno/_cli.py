@@ -1,17 +1,56 @@
-"""Command-line interface: ``hyperno kernel`` and ``hyperno codegen``."""
+"""Command-line interface of hyperno: ``kernel``, ``simulate`` and ``codegen``.
+
+Exit status: 0 on success; 1 when a closed-loop simulation blew up; 2 for an error in the input
+or the environment (a bad option value, an unwritable output path, a missing C compiler, too
+little memory), reported in one line; 3 for an internal error (a bug), also reported in one
+line. ``--debug`` (or ``-v``) shows debug messages and the full traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
+import os
 import sys
+import threading
 import time
-from collections.abc import Sequence
+import traceback
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
+log = logging.getLogger("hyperno.cli")
 
-def _positive_int(text: str) -> int:
+EXIT_OK, EXIT_BLOWUP, EXIT_ERROR, EXIT_INTERNAL = 0, 1, 2, 3
+
+HEARTBEAT_S = 10.0
+"""A step still running after this many seconds logs that it is still running, and again after
+each further period; a step that took longer than this logs its duration when done."""
+
+# Peak resident memory of `hyperno kernel --N N`, measured with getrusage (ru_maxrss of the child
+# process) at N = 500 .. 6000 with the numpy backend and at N = 1000, 2000 with the compiled one
+# (the same within 5 %) on the 2-core dev VM, fitted as BASE + bytes_per_point * (N + 1)^2:
+# 2334 MB at N = 6000 and 1081 MB at N = 4000 give 63 bytes per point; --plot adds 28.
+# The solve holds two float64 triangles (16 bytes per point); the residual check of the kernel
+# PDEs (index arrays and temporaries over the triangle) takes the rest; the figure copies and
+# meshes the triangles. gcc's own peak while compiling (750 MB at N = 4000, linear in N) stays
+# below this estimate at every N whose triangles fit in memory.
+MEM_BASE_BYTES = 150e6
+MEM_BYTES_PER_POINT = {"solve": 16.0, "check": 48.0, "plot": 30.0}
+
+# CPU time of building a compiled kernel solver (CasADi graph, C generation and gcc -O3) on the
+# 2-core dev VM, which is its wall time on an idle machine: 5.0 s at N = 200, 16.6 s at 1000,
+# 28.9 s at 2000, 76.6 s at 4000, fitted as a + b N + c N^2 (s).
+COMPILE_S = (3.0, 0.01, 2.5e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# argument types and help
+
+
+def _grid_size(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -31,160 +70,475 @@ def _positive_float(text: str) -> float:
     return value
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows ``(default: ...)`` after each option's help, except where there is no default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default in (None, False, argparse.SUPPRESS) or action.required:
+            return action.help
+        return super()._get_help_string(action)
+
+
+class CLIError(Exception):
+    """An error of the command line itself (not of the library); its message is the report."""
+
+
+# --------------------------------------------------------------------------------------------
+# progress, memory and compile-time estimates
+
+
+@contextlib.contextmanager
+def progress(what: str) -> Iterator[None]:
+    """Log ``still <what> (N s so far)`` every :data:`HEARTBEAT_S` while the block runs, and
+    ``<what> took N s`` at the end if it took longer than that."""
+    start = time.perf_counter()
+    period = HEARTBEAT_S
+    done = threading.Event()
+
+    def beat() -> None:
+        while not done.wait(period):
+            log.info("still %s (%.0f s so far)", what, time.perf_counter() - start)
+
+    thread = threading.Thread(target=beat, name="hyperno-progress", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
+        elapsed = time.perf_counter() - start
+        if elapsed > period:
+            log.info("%s took %.1f s", what, elapsed)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory this process can still get: ``MemAvailable`` of ``/proc/meminfo``, or
+    less if a cgroup limit is lower; None if neither can be read."""
+    avail: int | None = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            avail = None
+    try:  # cgroup v2 limit of a container
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if limit != "max":
+            used = int(Path("/sys/fs/cgroup/memory.current").read_text().strip())
+            room = max(0, int(limit) - used)
+            avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def kernel_memory_bytes(N: int, *, plot: bool) -> float:
+    """Estimated peak memory (bytes) of ``hyperno kernel --N N`` (with ``--plot`` if ``plot``)."""
+    per_point = MEM_BYTES_PER_POINT["solve"] + MEM_BYTES_PER_POINT["check"]
+    if plot:
+        per_point += MEM_BYTES_PER_POINT["plot"]
+    return MEM_BASE_BYTES + per_point * (N + 1) ** 2
+
+
+def _bytes(b: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if b >= size:
+            return f"{b / size:.3g} {unit}"
+    return f"{b / 1e3:.3g} kB"
+
+
+def check_kernel_memory(N: int, *, plot: bool, available: int | None) -> None:
+    """Raise :class:`CLIError` if ``kernel --N N`` would need more memory than ``available``."""
+    need = kernel_memory_bytes(N, plot=plot)
+    if available is None:
+        log.debug("cannot read the available memory; N = %d needs about %s", N, _bytes(need))
+        return
+    if need > available:
+        per_point = (need - MEM_BASE_BYTES) / (N + 1) ** 2
+        n_max = int(np.sqrt(max(available - MEM_BASE_BYTES, 0.0) / per_point)) - 1
+        hint = f"use N <= {n_max}" if n_max >= 2 else "free some memory"
+        raise CLIError(
+            f"--N {N} needs about {_bytes(need)} of memory (the two (N+1)^2 kernel triangles"
+            f"{', ' if plot else ' and '}the residual check{' and the figure' if plot else ''}: "
+            f"about {per_point:.0f} bytes per grid point), but only {_bytes(available)} is "
+            f"available; {hint}.")
+
+
+def compile_seconds(N: int) -> float:
+    """Rough wall time (s) of building a compiled kernel solver for grid ``N`` on an idle
+    2-core machine."""
+    a, b, c = COMPILE_S
+    return a + b * N + c * N**2
+
+
+def _announce_compile(N: int) -> None:
+    """Say up front that a compiled solver will be built, if none for ``N`` is in the cache."""
+    from hyperno.symbolic import default_cache_dir
+
+    cache = default_cache_dir()
+    try:
+        cached = any(cache.glob(f"hyperno_kernels_N{N}_*.so"))
+    except OSError:
+        cached = False
+    if not cached:
+        est = compile_seconds(N)
+        log.info("compiling the kernel solver for N = %d (first time for this grid, ~%.0f s on "
+                 "an idle 2-core machine; cached afterwards)%s", N, est,
+                 "; --backend numpy needs no compile" if est > 60 else "")
+
+
+# --------------------------------------------------------------------------------------------
+# the commands
+
+
 def _cmd_kernel(args: argparse.Namespace) -> int:
     from hyperno import PRESETS, solve_kernels
     from hyperno.verify import kernel_pde_residual
 
+    from ._outputs import image_path
+
+    plot = image_path(args.plot, what="--plot") if args.plot else None
+    check_kernel_memory(args.N, plot=plot is not None, available=available_memory())
     plant = PRESETS[args.preset]()
+    if args.backend == "compiled":
+        _announce_compile(args.N)
     t0 = time.perf_counter()
-    sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
+    with progress("building (or loading) and running the kernel solver"
+                  if args.backend == "compiled" else "solving the kernels"):
+        sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
     t1 = time.perf_counter()
-    sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
+    del sol  # so the second solve can reuse its memory
     t2 = time.perf_counter()
-    res_u, res_m = kernel_pde_residual(sol)
+    sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
+    t3 = time.perf_counter()
+    with progress("checking the residual of the kernel PDEs"):
+        res_u, res_m = kernel_pde_residual(sol)
     print(f"preset {args.preset}: lam = {plant.lam:g}, mu = {plant.mu:g}, r = {plant.r:g}; "
           f"N = {args.N}, {args.kernel_form} form, {args.backend} backend")
     print(f"first solve (incl. build/compile or cache load) {t1 - t0:.3f} s, "
-          f"second solve {1e3 * (t2 - t1):.3f} ms")
+          f"second solve {1e3 * (t3 - t2):.3f} ms")
     print(f"max |Ku| = {np.nanmax(np.abs(sol.Ku)):.6g}, max |Km| = {np.nanmax(np.abs(sol.Km)):.6g}")
     print(f"Ku(1, 0) = {sol.Ku[-1, 0]:.10g}, Km(1, 0) = {sol.Km[-1, 0]:.10g}")
     print(f"residual of the corrected kernel PDEs (centred differences): "
           f"{res_u:.3e} (Ku), {res_m:.3e} (Km)")
-    if args.plot:
+    if plot is not None:
         from ._plots import plot_kernels
 
-        path = plot_kernels(sol, args.plot, title=f"{args.preset} kernels, N = {args.N}")
-        print(f"wrote {path}")
-    return 0
+        with progress("plotting the kernels"):
+            written = plot_kernels(sol, plot, title=f"{args.preset} kernels, N = {args.N}")
+        print(f"wrote {written}")
+    return EXIT_OK
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
     from ._codegen_cli import export_c
+    from ._outputs import check_output_dir
 
-    files = export_c(Path(args.out), args.N, lam=args.lam, mu=args.mu,
-                     kernel_form=args.kernel_form)
+    out = check_output_dir(args.out, what="--out")
+    with progress(f"generating C for N = {args.N}"):
+        files = export_c(out, args.N, lam=args.lam, mu=args.mu, kernel_form=args.kernel_form)
     for f in files:
         print(f"wrote {f} ({f.stat().st_size} bytes)")
-    print(f"build the example with: gcc -O2 {args.out}/*.c -lm -o {args.out}/example")
-    return 0
+    print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example")
+    return EXIT_OK
 
 
-def _controller(name: str, options: object):
+CONTROLLERS = ("open-loop", "backstepping", "adaptive")
+
+
+def _controller(name: str, options: object, provider: object):
     from hyperno.discretize import AdaptiveBackstepping, Backstepping, OpenLoop
 
-    return {"open-loop": OpenLoop(), "backstepping": Backstepping(),
-            "adaptive": AdaptiveBackstepping(options=options)}[name]  # type: ignore[arg-type]
+    if name == "open-loop":
+        return OpenLoop()
+    if name == "backstepping":
+        return Backstepping(provider=provider)  # type: ignore[arg-type]
+    return AdaptiveBackstepping(provider=provider, options=options)  # type: ignore[arg-type]
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from hyperno import SCENARIOS
-    from hyperno.discretize import SimulationBlowUp, simulate, simulate_arz
+    from hyperno.discretize import ExactKernels, SimulationBlowUp, simulate, simulate_arz
 
     from . import _plots
+    from ._outputs import check_output_dir
 
+    out = check_output_dir(args.plot, what="--plot") if args.plot else None
     sc = SCENARIOS[args.scenario]()
+    arz = args.scenario == "paper-arz"
     T = args.T if args.T is not None else sc.T
     N = args.N if args.N is not None else sc.N
     dt = args.dt if args.dt is not None else sc.dt
-    out = Path(args.plot) if args.plot else None
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
+    plant = sc.arz.to_plant2x2() if arz else sc.plant
+    provider = None
+    if args.controller != "open-loop":
+        if args.backend == "compiled":
+            _announce_compile(N)
+        provider = ExactKernels.for_grid(plant.lam, plant.mu, N, backend=args.backend)
     runs = {}
+    blew_up: list[str] = []
     for name in names:
         t0 = time.perf_counter()
-        ctrl = _controller(name, sc.adaptation)
+        ctrl = _controller(name, sc.adaptation, provider)
         try:
-            if args.scenario == "paper-arz":
-                res = simulate_arz(sc.arz, ctrl, T=T, dt=dt, N=N, rho0=sc.rho0, v0=sc.v0,
-                                   record_every=max(1, int(round(1.0 / dt))))
-            else:
-                res = simulate(sc.plant, ctrl, T=T, dt=dt, N=N, u0=sc.u0, m0=sc.m0,
-                               scheme=args.scheme, record_every=max(1, int(round(0.02 / dt))))
+            with progress(f"simulating {name} (T = {T:g} s, dt = {dt:g} s, N = {N})"):
+                if arz:
+                    res = simulate_arz(sc.arz, ctrl, T=T, dt=dt, N=N, rho0=sc.rho0, v0=sc.v0,
+                                       record_every=max(1, int(round(1.0 / dt))))
+                else:
+                    res = simulate(sc.plant, ctrl, T=T, dt=dt, N=N, u0=sc.u0, m0=sc.m0,
+                                   scheme=args.scheme,
+                                   record_every=max(1, int(round(0.02 / dt))))
             status = ""
         except SimulationBlowUp as exc:
-            res, status = exc.result, f" -- stopped: {exc}"
-        if args.scenario == "paper-arz":
+            res = exc.result
+            if res is None:
+                raise
+            if name == "open-loop":
+                status = (" -- stopped at the blow-up limit: the open loop is unstable "
+                          "(no control)")
+            else:
+                blew_up.append(name)
+                status = f" -- stopped at the blow-up limit: the closed loop ({name}) blew up"
+        elapsed = time.perf_counter() - t0
+        if arz:
             dev = res.deviation(sc.arz)
             print(f"{name:>12}: deviation from (rho*, v*) {dev[0]:.3e} at t = 0 -> "
-                  f"{dev[-1]:.3e} at t = {res.t[-1]:g} s ({time.perf_counter() - t0:.2f} s)"
-                  f"{status}")
+                  f"{dev[-1]:.3e} at t = {res.t[-1]:g} s ({elapsed:.2f} s){status}")
         else:
             nrm = res.norm()
             print(f"{name:>12}: ||(u, m)|| {nrm[0]:.3e} at t = 0 -> {nrm[-1]:.3e} at "
-                  f"t = {res.t[-1]:g} s ({time.perf_counter() - t0:.2f} s){status}")
+                  f"t = {res.t[-1]:g} s ({elapsed:.2f} s){status}")
         runs[name] = res
     if out is not None:
-        files = []
-        for name, res in runs.items():
-            stem = out / f"{args.scenario}_{name}"
-            if args.scenario == "paper-arz":
-                files.append(_plots.plot_arz_states(res, sc.arz, f"{stem}_states.png",
-                                                    title=f"ARZ, {name}"))
-            else:
-                files.append(_plots.plot_states_2x2(res, f"{stem}_states.png",
-                                                    title=f"paper-2x2, {name}"))
-        loops = {k: (v.loop if args.scenario == "paper-arz" else v) for k, v in runs.items()}
-        files.append(_plots.plot_control(loops, out / f"{args.scenario}_control.png",
-                                         ylabel="U(t) (m/s)" if args.scenario == "paper-arz"
-                                         else "U(t)"))
-        res = runs[args.controller]
-        if args.controller == "adaptive":
-            if args.scenario == "paper-arz":
-                files.append(_plots.plot_arz_estimate(res, sc.arz,
-                                                      out / f"{args.scenario}_c_hat.png"))
-            else:
-                x = res.x
-                files.append(_plots.plot_estimates_2x2(res, sc.plant.sample(x), sc.plant.r,
-                                                       out / f"{args.scenario}_estimates.png"))
-        for f in files:
+        for f in _write_figures(args, sc, runs, out, _plots):
             print(f"wrote {f}")
-    return 0
+    if blew_up:
+        last = runs[blew_up[0]].t[-1]
+        _report(f"the closed loop ({', '.join(blew_up)}) blew up after t = {last:g} s, at "
+                f"dt = {dt:g} s and N = {N}: either the closed loop is unstable or its time "
+                "stepping is at this dt and N; try a smaller --dt or a larger --N.")
+        return EXIT_BLOWUP
+    return EXIT_OK
+
+
+def _write_figures(args: argparse.Namespace, sc, runs: dict, out: Path, _plots) -> list[Path]:
+    arz = args.scenario == "paper-arz"
+    files = []
+    for name, res in runs.items():
+        stem = out / f"{args.scenario}_{name}"
+        if arz:
+            files.append(_plots.plot_arz_states(res, sc.arz, f"{stem}_states.png",
+                                                title=f"ARZ, {name}"))
+        else:
+            files.append(_plots.plot_states_2x2(res, f"{stem}_states.png",
+                                                title=f"paper-2x2, {name}"))
+    loops = {k: (v.loop if arz else v) for k, v in runs.items()}
+    files.append(_plots.plot_control(loops, out / f"{args.scenario}_control.png",
+                                     ylabel="U(t) (m/s)" if arz else "U(t)"))
+    res = runs[args.controller]
+    if args.controller == "adaptive":
+        if arz:
+            files.append(_plots.plot_arz_estimate(res, sc.arz, out / f"{args.scenario}_c_hat.png"))
+        else:
+            files.append(_plots.plot_estimates_2x2(res, sc.plant.sample(res.x), sc.plant.r,
+                                                   out / f"{args.scenario}_estimates.png"))
+    return files
+
+
+# --------------------------------------------------------------------------------------------
+# the parser
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``hyperno`` command."""
-    from hyperno import PRESETS
+    from hyperno import PRESETS, SCENARIOS
+    from hyperno.discretize import BACKENDS, SCHEMES
+    from hyperno.symbolic import KERNEL_FORMS
 
-    p = argparse.ArgumentParser(prog="hyperno", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show debug messages, and the full traceback of an error")
+    p = argparse.ArgumentParser(
+        prog="hyperno", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Backstepping kernels, closed-loop simulations and standalone C for 2x2 "
+                    "hyperbolic PDEs and ARZ traffic.",
+        epilog="Run 'hyperno COMMAND --help' for the options of a command.\n\n"
+               "Exit status: 0 success; 1 a closed-loop simulation blew up; 2 an error in the "
+               "input\nor the environment (one line); 3 an internal error (one line; rerun with "
+               "--debug).")
+    p.add_argument("-v", "--debug", action="store_true", default=False,
+                   help="show debug messages, and the full traceback of an error")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                           title="commands")
 
-    k = sub.add_parser("kernel", help="solve the backstepping kernels of a preset and plot them")
-    k.add_argument("--preset", choices=sorted(PRESETS), default="paper-2x2")
-    k.add_argument("--N", type=_positive_int, default=200, help="grid intervals (default 200)")
-    k.add_argument("--kernel-form", choices=["corrected", "as_printed"], default="corrected")
-    k.add_argument("--backend", choices=["compiled", "numpy"], default="compiled")
-    k.add_argument("--plot", metavar="PNG", help="write a figure of Ku and Km")
-    k.set_defaults(func=_cmd_kernel)
+    def command(name: str, help_: str, func: Callable[[argparse.Namespace], int]
+                ) -> argparse.ArgumentParser:
+        sp = sub.add_parser(name, help=help_, description=help_[0].upper() + help_[1:] + ".",
+                            parents=[common], formatter_class=_HelpFormatter)
+        sp.set_defaults(func=func)
+        return sp
 
-    s = sub.add_parser("simulate", help="run a scenario in open and closed loop and plot it")
-    s.add_argument("--scenario", choices=["paper-2x2", "paper-arz"], default="paper-2x2")
-    s.add_argument("--controller", choices=["open-loop", "backstepping", "adaptive"],
-                   default="adaptive")
-    s.add_argument("--scheme", choices=["upwind2", "upwind1"], default="upwind2",
-                   help="plant scheme of the 2x2 scenario")
-    s.add_argument("--T", type=_positive_float, help="horizon (s); default from the scenario")
-    s.add_argument("--dt", type=_positive_float, help="time step (s)")
-    s.add_argument("--N", type=_positive_int, help="grid intervals / cells")
-    s.add_argument("--plot", metavar="DIR", help="write the figures into DIR")
-    s.set_defaults(func=_cmd_simulate)
+    k = command("kernel", "solve the backstepping kernels of a preset, check and plot them",
+                _cmd_kernel)
+    k.add_argument("--preset", choices=list(PRESETS), default="paper-2x2",
+                   help="the plant (hyperno.PRESETS)")
+    k.add_argument("--N", type=_grid_size, default=200,
+                   help="grid intervals of the unit interval (>= 2); memory grows as (N+1)^2")
+    k.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
+                   help="the kernel equations: corrected (ERRATA item 1) or as printed")
+    k.add_argument("--backend", choices=list(BACKENDS), default="compiled",
+                   help="generated C (needs a C compiler; compiled once per grid, cached) or "
+                        "plain numpy")
+    k.add_argument("--plot", metavar="FILE",
+                   help="write a figure of Ku and Km to FILE (.png added if FILE has no "
+                        "suffix)")
 
-    c = sub.add_parser("codegen", help="write standalone C for the kernel solver and an example")
-    c.add_argument("--N", type=_positive_int, default=200)
-    c.add_argument("--out", required=True, metavar="DIR")
-    c.add_argument("--lam", type=_positive_float, default=1.0)
-    c.add_argument("--mu", type=_positive_float, default=1.0)
-    c.add_argument("--kernel-form", choices=["corrected", "as_printed"], default="corrected")
-    c.set_defaults(func=_cmd_codegen)
+    scenarios = {name: f() for name, f in SCENARIOS.items()}
+
+    def per_scenario(attr: str, unit: str = "") -> str:
+        return ", ".join(f"{getattr(sc, attr):g}{unit} for {name}"
+                         for name, sc in scenarios.items())
+
+    s = command("simulate", "run a scenario in open loop and under a controller, and plot it",
+                _cmd_simulate)
+    s.add_argument("--scenario", choices=list(SCENARIOS), default="paper-2x2",
+                   help="the set-up (hyperno.SCENARIOS)")
+    s.add_argument("--controller", choices=list(CONTROLLERS), default="adaptive",
+                   help="the controller run after the open loop (open-loop: only the open "
+                        "loop)")
+    s.add_argument("--scheme", choices=list(SCHEMES), default="upwind2",
+                   help="plant scheme of the 2x2 scenario: second-order upwind with RK4, or "
+                        "first-order upwind with forward Euler (the ARZ scenario has its own)")
+    s.add_argument("--backend", choices=list(BACKENDS), default="compiled",
+                   help="kernel solver of the controller: generated C or plain numpy")
+    s.add_argument("--T", type=_positive_float,
+                   help=f"horizon (s); default: {per_scenario('T', ' s')}")
+    s.add_argument("--dt", type=_positive_float,
+                   help=f"time step (s); default: {per_scenario('dt', ' s')}")
+    s.add_argument("--N", type=_grid_size,
+                   help=f"grid intervals (2x2) or cells (ARZ); default: {per_scenario('N')}")
+    s.add_argument("--plot", metavar="DIR",
+                   help="write the figures into the folder DIR (created if missing)")
+
+    c = command("codegen", "write standalone C for the kernel solver, an example and a Makefile",
+                _cmd_codegen)
+    c.add_argument("--N", type=_grid_size, default=200, help="grid intervals (>= 2)")
+    c.add_argument("--out", required=True, metavar="DIR",
+                   help="folder to write the C files into (created if missing)")
+    c.add_argument("--lam", type=_positive_float, default=1.0,
+                   help="transport speed lambda of u (> 0), fixed in the generated code")
+    c.add_argument("--mu", type=_positive_float, default=1.0,
+                   help="transport speed mu of m (> 0), fixed in the generated code")
+    c.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
+                   help="the kernel equations: corrected (ERRATA item 1) or as printed")
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``hyperno`` command."""
-    import logging
+# --------------------------------------------------------------------------------------------
+# errors and the entry point
 
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("hyperno").setLevel(logging.INFO)  # say when a solver is being compiled
-    args = build_parser().parse_args(argv)
-    return int(args.func(args))
+
+def _report(message: str, *, debug: bool = False) -> None:
+    """Print ``hyperno: error: <first line>`` to stderr; further lines only with ``debug``."""
+    lines = message.strip().splitlines() or ["(no message)"]
+    print(f"hyperno: error: {lines[0]}", file=sys.stderr)
+    if len(lines) > 1:
+        if debug:
+            print("\n".join(lines[1:]), file=sys.stderr)
+        else:
+            print(f"hyperno: ({len(lines) - 1} more lines of detail with --debug)",
+                  file=sys.stderr)
+
+
+def _compiler_message(exc: Exception, command: str) -> str:
+    """The library's missing-compiler message, pointing at the command-line flag."""
+    msg = str(exc).replace("backend='numpy'", "--backend numpy")
+    if command in ("kernel", "simulate") and "--backend numpy" not in msg:
+        first, _, rest = msg.partition("\n")
+        msg = (f"{first.rstrip(' .:')}; or rerun with --backend numpy (needs no C compiler)"
+               + (f"\n{rest}" if rest else ""))
+    return msg
+
+
+@contextlib.contextmanager
+def _logging_to_stderr(debug: bool) -> Iterator[None]:
+    """Send the ``hyperno`` loggers to stderr as ``hyperno: ...`` lines while the command runs
+    (INFO, or DEBUG with ``--debug``), and restore the logger afterwards."""
+    logger = logging.getLogger("hyperno")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter())
+    saved = logger.level, logger.propagate
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG if debug else logging.INFO)
+    logger.propagate = False
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(saved[0])
+        logger.propagate = saved[1]
+
+
+class _Formatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        level = "" if record.levelno == logging.INFO else f"{record.levelname.lower()}: "
+        return f"hyperno: {level}{record.getMessage()}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``hyperno`` command; returns the exit status."""
+    from hyperno.symbolic import CompilerError
+
+    from ._names import UnknownNameError
+
+    args = build_parser().parse_args(argv)  # usage errors exit 2 here, with argparse's message
+    debug = bool(getattr(args, "debug", False))
+    with _logging_to_stderr(debug):
+        try:
+            return int(args.func(args))
+        except KeyboardInterrupt:
+            print("hyperno: interrupted", file=sys.stderr)
+            return 130
+        except CompilerError as exc:
+            _debug_traceback(debug)
+            _report(_compiler_message(exc, args.command), debug=debug)
+        except (CLIError, ValueError, UnknownNameError, OSError) as exc:
+            # The expected failures: bad values the library refuses (CFLError, GridError,
+            # PlantParameterError are ValueErrors), unknown names, and paths or files that
+            # cannot be written (PermissionError, NotADirectoryError, ...).
+            _debug_traceback(debug)
+            _report(str(exc), debug=debug)
+        except MemoryError as exc:
+            _debug_traceback(debug)
+            _report(f"out of memory{': ' + str(exc) if str(exc) else ''}; use a smaller --N.",
+                    debug=debug)
+        except Exception as exc:
+            # Anything else is a bug. A user should still see one line, not a wall of
+            # traceback, but the line must say that it is a bug and how to get the traceback
+            # to report it; a distinct exit status (3) keeps it apart from input errors (2).
+            # Catching it here rather than letting Python print the traceback loses nothing:
+            # --debug prints the same traceback.
+            _debug_traceback(debug)
+            _report(f"internal error: {type(exc).__name__}: {exc}", debug=debug)
+            if not debug:
+                print("hyperno: this is a bug; rerun with --debug for the traceback",
+                      file=sys.stderr)
+            return EXIT_INTERNAL
+    return EXIT_ERROR
+
+
+def _debug_traceback(debug: bool) -> None:
+    if debug:
+        traceback.print_exc(file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ from pathlib import Path
 from hyperno.discretize import GoursatScheme, build_kernel_functions
 from hyperno.symbolic import KernelForm, generate_c
 
+from ._outputs import check_output_dir
 from ._scenarios import PAPER_R, PAPER_SIGMA
 
 EXAMPLE_C = r"""/* Example: evaluate the hyperno kernel gains K(1, xi) for the paper-2x2 plant.
@@ -64,7 +65,13 @@ def export_c(out: Path, N: int, *, lam: float = 1.0, mu: float = 1.0,
     -------
     list of Path
         The files written.
+
+    Raises
+    ------
+    NotADirectoryError, PermissionError
+        ``out`` is a file, or cannot be created or written (checked before any work).
     """
+    out = check_output_dir(out, what="output folder")
     scheme = GoursatScheme(lam, mu, N, kernel_form)
     tri, gain = build_kernel_functions(scheme, names=(name, f"{name}_gain"))
     out.mkdir(parents=True, exist_ok=True)

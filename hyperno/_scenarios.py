@@ -34,9 +34,6 @@ def paper_2x2_plant(sigma: tuple[float, float, float, float] = PAPER_SIGMA, r: f
     )
 
 
-PRESETS = {"paper-2x2": paper_2x2_plant}
-
-
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Scenario2x2:
     """A simulation set-up for the 2x2 plant (paper Section 5.1)."""
@@ -86,4 +83,12 @@ def paper_arz_scenario() -> ScenarioARZ:
     )
 
 
-SCENARIOS = {"paper-2x2": paper_2x2_scenario, "paper-arz": paper_arz_scenario}
+# The containers: read-only mappings whose unknown names raise a KeyError listing the valid ones.
+from ._names import NamedFactories  # noqa: E402  (kept beside the containers it builds)
+
+PRESETS = NamedFactories("preset", {"paper-2x2": paper_2x2_plant})
+"""Plants by name: ``PRESETS["paper-2x2"]()`` is :func:`paper_2x2_plant`."""
+
+SCENARIOS = NamedFactories("scenario", {"paper-2x2": paper_2x2_scenario,
+                                        "paper-arz": paper_arz_scenario})
+"""Simulation set-ups by name: ``SCENARIOS["paper-arz"]()`` is :func:`paper_arz_scenario`."""

@@ -1,14 +1,54 @@
-"""Command line: the standalone C export builds with gcc and matches Python; the kernel plot."""
+"""Command line: the standalone C export builds with gcc and matches Python; the kernel plot;
+errors as one line with exit status 2 (traceback only with --debug); output paths checked before
+any work; blow-ups; the memory estimate; the help text; PRESETS / SCENARIOS lookups."""
 
+import argparse
+import logging
+import os
 import shutil
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hyperno import paper_2x2_plant, solve_kernels
+import hyperno
+from hyperno import PRESETS, SCENARIOS, _cli, paper_2x2_plant, solve_kernels
 from hyperno._cli import main
+from hyperno._codegen_cli import export_c
+
+
+def _entry_point() -> list[str]:
+    """The installed ``hyperno`` console script (else ``python -m hyperno._cli``)."""
+    script = Path(sys.executable).parent / "hyperno"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "hyperno._cli"]
+
+
+def _deny_writes(monkeypatch: pytest.MonkeyPatch, denied: Path) -> None:
+    """Make ``os.access`` report ``denied`` (and everything below it) as not writable.
+
+    The tests run as root, for whom ``chmod`` does not stop writes, so a read-only folder is
+    simulated where the CLI asks about it: ``os.access``. Other paths get the real answer.
+    """
+    real = os.access
+    denied = denied.absolute()
+
+    def access(path, mode, *args, **kwargs):
+        p = Path(path).absolute()
+        if mode & os.W_OK and (p == denied or denied in p.parents):
+            return False
+        return real(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(os, "access", access)
+
+
+def _one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.startswith("hyperno: error:")]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -30,12 +70,309 @@ def test_codegen_example_matches_python(tmp_path: Path) -> None:
 
 
 def test_kernel_command_writes_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import matplotlib.image as mpimg
+
     png = tmp_path / "k.png"
-    assert main(["kernel", "--N", "40", "--backend", "numpy", "--plot", str(png)]) == 0
-    assert png.stat().st_size > 10_000
-    assert "Ku(1, 0)" in capsys.readouterr().out
+    assert main(["kernel", "--N", "20", "--backend", "numpy", "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    # the printed gains are those of an independent solve with the other backend
+    sol = solve_kernels(paper_2x2_plant(), 20, backend="compiled")
+    assert f"Ku(1, 0) = {sol.Ku[-1, 0]:.10g}, Km(1, 0) = {sol.Km[-1, 0]:.10g}" in out
+    assert f"wrote {png}" in out
+    img = mpimg.imread(png)  # a real image with something drawn on it
+    assert img.ndim == 3 and min(img.shape[:2]) > 200
+    assert img[..., :3].std() > 0.05
 
 
 def test_cli_rejects_bad_grid() -> None:
     with pytest.raises(SystemExit):
         main(["kernel", "--N", "1"])
+
+
+# ---- --plot reports the file it wrote ------------------------------------------------------
+
+def test_kernel_plot_without_suffix_reports_the_png(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture) -> None:
+    stem = tmp_path / "figs" / "k"
+    assert main(["kernel", "--N", "20", "--backend", "numpy", "--plot", str(stem)]) == 0
+    out = capsys.readouterr().out
+    written = stem.with_name("k.png")
+    assert written.is_file() and not stem.exists()
+    assert f"wrote {written}\n" in out
+
+
+def test_kernel_plot_unknown_format_fails_before_solving(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    assert main(["kernel", "--N", "20", "--backend", "numpy",
+                 "--plot", str(tmp_path / "k.v2")]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == ""  # nothing was solved
+    assert "unknown image format '.v2'" in _one_error_line(cap.err)
+
+
+# ---- errors as one line, exit 2; traceback with --debug --------------------------------------
+
+def test_cfl_error_is_one_line(capsys: pytest.CaptureFixture) -> None:
+    assert main(["simulate", "--dt", "0.2", "--T", "1"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "CFL" in line and "dt <=" in line
+
+
+def test_debug_shows_the_traceback(capsys: pytest.CaptureFixture) -> None:
+    for flags in (["--debug"], ["-v"]):
+        assert main(["simulate", "--dt", "0.2", "--T", "1", *flags]) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" in err and "CFLError" in err
+    assert main(["--debug", "simulate", "--dt", "0.2", "--T", "1"]) == 2  # before the command
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_internal_error_is_one_line_with_a_hint(monkeypatch: pytest.MonkeyPatch,
+                                                capsys: pytest.CaptureFixture) -> None:
+    def broken(args: argparse.Namespace) -> int:
+        return 1 // 0
+
+    monkeypatch.setattr(_cli, "_cmd_kernel", broken)
+    assert main(["kernel"]) == 3
+    err = capsys.readouterr().err
+    assert "internal error: ZeroDivisionError" in _one_error_line(err)
+    assert "rerun with --debug for the traceback" in err
+    assert main(["kernel", "--debug"]) == 3
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_entry_point_exit_status_and_no_traceback() -> None:
+    """The installed command, as a user runs it: a CFL violation and a closed-loop blow-up."""
+    bad = subprocess.run([*_entry_point(), "simulate", "--dt", "0.2", "--T", "1"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2
+    assert "CFL" in _one_error_line(bad.stderr)
+    blow = subprocess.run([*_entry_point(), "simulate", "--controller", "backstepping",
+                           "--backend", "numpy", "--N", "4", "--T", "1"],
+                          capture_output=True, text=True, timeout=120)
+    assert blow.returncode == 1
+    assert "the closed loop (backstepping) blew up" in _one_error_line(blow.stderr)
+
+
+def _no_compiler(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """No C compiler on PATH, no $CC, an empty cache: building a compiled solver must fail."""
+    from hyperno.discretize import _kernels
+
+    empty = tmp_path / "bin"
+    empty.mkdir(exist_ok=True)
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("HYPERNO_CACHE_DIR", str(tmp_path / "cache"))
+    _kernels._compiled.cache_clear()  # no solver built earlier in this process either
+
+
+@pytest.mark.parametrize("argv", [["kernel", "--N", "11"],
+                                  ["simulate", "--controller", "backstepping", "--T", "0.1",
+                                   "--N", "11", "--dt", "0.02"]])
+def test_missing_compiler_names_the_flag(argv: list[str], monkeypatch: pytest.MonkeyPatch,
+                                         tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    _no_compiler(monkeypatch, tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "first time for this grid" in err  # announced before the build
+    line = _one_error_line(err)
+    assert "compiler" in line and "--backend numpy" in line
+    # and the flag it names works without a compiler
+    assert main([*argv, "--backend", "numpy"]) == 0
+
+
+def test_compiler_failure_is_one_line_with_details_on_debug(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    _no_compiler(monkeypatch, tmp_path)
+    cc = tmp_path / "bin" / "cc"
+    cc.write_text("#!/bin/sh\necho 'fatal: first' >&2\necho 'fatal: second' >&2\nexit 1\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    assert main(["kernel", "--N", "11"]) == 2
+    err = capsys.readouterr().err
+    assert "--backend numpy" in _one_error_line(err)
+    assert "more lines of detail with --debug" in err and "fatal: second" not in err
+    _no_compiler(monkeypatch, tmp_path)
+    monkeypatch.setenv("CC", str(cc))
+    assert main(["kernel", "--N", "11", "--debug"]) == 2
+    assert "fatal: second" in capsys.readouterr().err
+
+
+# ---- output folders checked first ------------------------------------------------------------
+
+def test_codegen_out_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for out in (f, f / "sub"):
+        assert main(["codegen", "--N", "10", "--out", str(out)]) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert f"--out {out}" in line and f"{f} is a file, not a folder" in line
+    assert f.read_text() == "x"
+
+
+def test_codegen_out_not_writable(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                  capsys: pytest.CaptureFixture) -> None:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _deny_writes(monkeypatch, ro)
+    for out in (ro, ro / "new" / "deeper"):
+        assert main(["codegen", "--N", "10", "--out", str(out)]) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert f"--out {out}" in line and str(ro) in line and "does not allow writing" in line
+    assert list(ro.iterdir()) == []
+    with pytest.raises(PermissionError, match="does not allow writing"):
+        export_c(ro, 10)  # the library function checks too, before building anything
+
+
+def test_simulate_plot_checked_before_the_run(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture) -> None:
+    f = tmp_path / "afile"
+    f.write_text("x")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _deny_writes(monkeypatch, ro)
+    for plot, why in ((f / "figs", "is a file"), (ro, "does not allow writing")):
+        assert main(["simulate", "--controller", "open-loop", "--T", "0.5",
+                     "--plot", str(plot)]) == 2
+        cap = capsys.readouterr()
+        assert cap.out == ""  # the simulation did not run
+        assert why in _one_error_line(cap.err)
+
+
+def test_kernel_plot_checked_before_the_solve(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture) -> None:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _deny_writes(monkeypatch, ro)
+    assert main(["kernel", "--N", "20", "--backend", "numpy", "--plot", str(ro / "k.png")]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    assert "does not allow writing" in _one_error_line(cap.err)
+    assert main(["kernel", "--N", "20", "--backend", "numpy", "--plot", str(tmp_path)]) == 2
+    assert "is a folder" in _one_error_line(capsys.readouterr().err)
+
+
+# ---- blow-ups ----------------------------------------------------------------------------------
+
+def test_open_loop_blow_up_is_an_expected_result(capsys: pytest.CaptureFixture) -> None:
+    # the paper-2x2 plant is open-loop unstable: its norm passes the blow-up limit near t = 6.4 s
+    assert main(["simulate", "--controller", "open-loop", "--T", "8"]) == 0
+    cap = capsys.readouterr()
+    assert "the open loop is unstable" in cap.out
+    assert "closed loop" not in cap.out + cap.err
+
+
+def test_closed_loop_blow_up_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # backstepping with kernels on a 4-interval grid does not stabilise the plant
+    assert main(["simulate", "--controller", "backstepping", "--backend", "numpy", "--N", "4",
+                 "--T", "1", "--plot", str(tmp_path)]) == 1
+    cap = capsys.readouterr()
+    assert "the closed loop (backstepping) blew up" in _one_error_line(cap.err)
+    assert "the open loop is unstable" not in cap.out
+    assert (tmp_path / "paper-2x2_backstepping_states.png").is_file()  # figures still written
+
+
+# ---- memory and progress ----------------------------------------------------------------------
+
+def test_huge_grid_is_refused_up_front(capsys: pytest.CaptureFixture) -> None:
+    t0 = time.perf_counter()
+    assert main(["kernel", "--N", "1000000"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert time.perf_counter() - t0 < 60  # refused, not attempted (would take hours)
+    need = _cli.kernel_memory_bytes(1_000_000, plot=False)
+    assert need > 2 * 8 * 1e12  # at least the two float64 triangles
+    assert f"{need / 1e12:.3g} TB" in line and "available" in line and "use N <=" in line
+
+
+def test_memory_refusal_uses_the_available_memory(monkeypatch: pytest.MonkeyPatch,
+                                                  capsys: pytest.CaptureFixture) -> None:
+    need = _cli.kernel_memory_bytes(300, plot=False)
+    monkeypatch.setattr(_cli, "available_memory", lambda: int(need) - 1)
+    assert main(["kernel", "--N", "300", "--backend", "numpy"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    n_max = int(line.rsplit("use N <= ", 1)[1].rstrip("."))
+    assert n_max < 300 and _cli.kernel_memory_bytes(n_max, plot=False) <= need - 1
+    assert _cli.kernel_memory_bytes(n_max + 2, plot=False) > need - 1
+    monkeypatch.setattr(_cli, "available_memory", lambda: int(need) + 1)
+    assert main(["kernel", "--N", "300", "--backend", "numpy"]) == 0
+
+
+def test_memory_estimate_covers_real_use(tmp_path: Path) -> None:
+    """The estimate is an upper bound of the measured peak memory, and not a loose one."""
+    N = 2000
+    code = ("import resource, subprocess, sys; "
+            "subprocess.run(sys.argv[1:], check=True, capture_output=True); "
+            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    proc = subprocess.run([sys.executable, "-c", code, *_entry_point(), "kernel", "--N", str(N),
+                           "--backend", "numpy"], capture_output=True, text=True, check=True,
+                          timeout=300)
+    peak = int(proc.stdout.split()[-1]) * 1024  # ru_maxrss is in kB on Linux
+    estimate = _cli.kernel_memory_bytes(N, plot=False)
+    assert peak <= estimate <= 2 * peak
+
+
+def test_progress_logs_long_steps(monkeypatch: pytest.MonkeyPatch,
+                                  caplog: pytest.LogCaptureFixture) -> None:
+    monkeypatch.setattr(_cli, "HEARTBEAT_S", 0.05)
+    with caplog.at_level(logging.INFO, logger="hyperno.cli"):
+        with _cli.progress("waiting for the test"):
+            time.sleep(0.3)
+        with _cli.progress("a short step"):
+            pass
+    text = caplog.text
+    assert "still waiting for the test (" in text and "waiting for the test took" in text
+    assert "a short step" not in text
+
+
+# ---- help, choices, names ------------------------------------------------------------------
+
+def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (action,) = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(action.choices)
+
+
+def test_help_lists_every_command_and_default(capsys: pytest.CaptureFixture) -> None:
+    p = _cli.build_parser()
+    with pytest.raises(SystemExit):
+        p.parse_args(["--help"])
+    top = capsys.readouterr().out
+    subs = _subparsers(p)
+    assert set(subs) == {"kernel", "simulate", "codegen"}
+    helps = {a.dest: a.help for a in p._actions[-1]._choices_actions}
+    flat = " ".join(top.split())
+    for name in subs:
+        assert helps[name] and f"{name} {helps[name]}" in flat
+    for name, sp in subs.items():
+        text = " ".join(sp.format_help().split())
+        for a in sp._actions:
+            if isinstance(a, argparse._HelpAction):
+                continue
+            assert a.help, f"{name} {a.option_strings} has no help"
+            if a.default not in (None, False, argparse.SUPPRESS) and not a.required:
+                assert f"(default: {a.default})" in text, (name, a.option_strings)
+
+
+def test_choices_come_from_the_library() -> None:
+    from hyperno.discretize import BACKENDS, SCHEMES
+    from hyperno.symbolic import KERNEL_FORMS
+
+    subs = _subparsers(_cli.build_parser())
+    choices = {(n, a.dest): list(a.choices) for n, sp in subs.items() for a in sp._actions
+               if a.choices}
+    assert choices[("kernel", "preset")] == list(PRESETS)
+    assert choices[("simulate", "scenario")] == list(SCENARIOS)
+    assert choices[("kernel", "backend")] == choices[("simulate", "backend")] == list(BACKENDS)
+    assert choices[("simulate", "scheme")] == list(SCHEMES)
+    assert choices[("codegen", "kernel_form")] == list(KERNEL_FORMS)
+
+
+def test_unknown_preset_or_scenario_lists_the_names() -> None:
+    with pytest.raises(KeyError, match="unknown preset 'foo'; the presets are 'paper-2x2'"):
+        hyperno.PRESETS["foo"]
+    with pytest.raises(KeyError, match="'paper-2x2', 'paper-arz'"):
+        hyperno.SCENARIOS["foo"]
+    assert "paper-2x2" in PRESETS and "foo" not in PRESETS and [] not in PRESETS
+    assert PRESETS.get("foo") is None
+    assert PRESETS["paper-2x2"]().r == paper_2x2_plant().r
+    with pytest.raises(TypeError):
+        PRESETS["foo"] = paper_2x2_plant  # read-only

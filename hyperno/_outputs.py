@@ -1,0 +1,115 @@
+"""Checks of output paths, run before any heavy work so a bad path fails in one sentence.
+
+Writability is judged with :func:`os.access` on the folder itself or, if it does not exist yet,
+on its nearest existing ancestor (where it would be created). The caller creates the folder when
+it writes. Note that ``os.access`` reports what the real user may do; for root, the permission
+bits do not restrict writing, and only a read-only file system does.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def _nearest_existing(path: Path) -> Path:
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    return probe
+
+
+def _dir_problem(full: Path) -> OSError | None:
+    """Why files cannot be written into the folder ``full`` (absolute), or None."""
+    if full.exists() and not full.is_dir():
+        return NotADirectoryError(f"{full} is a file, not a folder")
+    base = _nearest_existing(full)
+    if not base.is_dir():
+        return NotADirectoryError(f"{base} is a file, not a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        where = f"the folder {base}" if base == full else f"{base}, where it would be created,"
+        return PermissionError(f"{where} does not allow writing (permission denied or a "
+                               "read-only file system)")
+    return None
+
+
+def check_output_dir(path: str | Path, *, what: str = "output folder") -> Path:
+    """Return ``path`` as a :class:`~pathlib.Path` if files can be written into it.
+
+    The folder may be missing (it is created by whoever writes into it), but then every existing
+    part of the path must be a folder and the deepest existing one writable.
+
+    Parameters
+    ----------
+    path : str or Path
+        The folder.
+    what : str
+        How to name it in the message (e.g. ``"--out"``).
+
+    Raises
+    ------
+    NotADirectoryError
+        ``path``, or one of its ancestors, is a file.
+    PermissionError
+        The folder (or the ancestor it would be created in) is not writable.
+    """
+    path = Path(path)
+    problem = _dir_problem(path.absolute())
+    if problem is not None:
+        raise type(problem)(f"{what} {path} cannot be used as a folder to write into: "
+                            f"{problem}; choose another folder.")
+    return path
+
+
+def check_output_file(path: str | Path, *, what: str = "output file") -> Path:
+    """Return ``path`` if a file can be written there (created or replaced).
+
+    Raises
+    ------
+    IsADirectoryError
+        ``path`` is an existing folder.
+    PermissionError
+        ``path`` exists and is not writable, or its folder is not writable.
+    NotADirectoryError
+        A part of its folder path is a file.
+    """
+    path = Path(path)
+    full = path.absolute()
+    if full.is_dir():
+        raise IsADirectoryError(f"{what} {path} is a folder; give a file name.")
+    if full.exists() and not os.access(full, os.W_OK):
+        raise PermissionError(f"{what} {path} cannot be written: the file exists and does not "
+                              "allow writing (permission denied); choose another file name.")
+    problem = _dir_problem(full.parent)
+    if problem is not None:
+        raise type(problem)(f"{what} {path} cannot be written: {problem}; choose another "
+                            "path.")
+    return path
+
+
+def image_path(path: str | Path, *, what: str = "--plot", default_suffix: str = ".png") -> Path:
+    """The file a figure saved under ``path`` lands in, checked to be writable.
+
+    Matplotlib appends ``default_suffix`` when ``path`` has no suffix, so the path is normalised
+    the same way here and the caller can report the file actually written. A suffix matplotlib
+    cannot write is an error.
+
+    Raises
+    ------
+    ValueError
+        The suffix names no image format matplotlib knows.
+    OSError
+        See :func:`check_output_file`.
+    """
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{what} {path} is a folder; give a file name.")
+    if not path.suffix:
+        path = path.with_name(path.name + default_suffix)
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise ValueError(f"{what} {path}: unknown image format {path.suffix!r}; use one of "
+                         f"{', '.join('.' + f for f in sorted(formats))}.")
+    return check_output_file(path, what=what)
