@@ -25,7 +25,7 @@ log = logging.getLogger("hyperno.cli")
 
 EXIT_OK, EXIT_BLOWUP, EXIT_ERROR, EXIT_INTERNAL = 0, 1, 2, 3
 
-HEARTBEAT_S = 10.0
+HEARTBEAT_S = 5.0
 """A step still running after this many seconds logs that it is still running, and again after
 each further period; a step that took longer than this logs its duration when done."""
 
@@ -215,9 +215,10 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
         sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
     t1 = time.perf_counter()
     del sol  # so the second solve can reuse its memory
-    t2 = time.perf_counter()
-    sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
-    t3 = time.perf_counter()
+    with progress("solving the kernels again (the solve alone, for its time)"):
+        t2 = time.perf_counter()
+        sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
+        t3 = time.perf_counter()
     with progress("checking the residual of the kernel PDEs"):
         res_u, res_m = kernel_pde_residual(sol)
     print(f"preset {args.preset}: lam = {plant.lam:g}, mu = {plant.mu:g}, r = {plant.r:g}; "
@@ -319,7 +320,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                   f"t = {res.t[-1]:g} s ({elapsed:.2f} s){status}")
         runs[name] = res
     if out is not None:
-        for f in _write_figures(args, sc, runs, out, _plots):
+        with progress("writing the figures"):
+            files = _write_figures(args, sc, runs, out, _plots)
+        for f in files:
             print(f"wrote {f}")
     if blew_up:
         last = runs[blew_up[0]].t[-1]
