@@ -27,7 +27,7 @@ EXIT_OK, EXIT_BLOWUP, EXIT_ERROR, EXIT_INTERNAL = 0, 1, 2, 3
 
 HEARTBEAT_S = 5.0
 """A step still running after this many seconds logs that it is still running, and again after
-each further period; a step that took longer than this logs its duration when done."""
+twice as long each time (up to 12 times this); a step that took longer logs its duration."""
 
 # Peak resident memory of `hyperno kernel --N N`, measured with getrusage (ru_maxrss of the child
 # process) at N = 500 .. 6000 with the numpy backend and at N = 1000, 2000 with the compiled one
@@ -89,15 +89,17 @@ class CLIError(Exception):
 
 @contextlib.contextmanager
 def progress(what: str) -> Iterator[None]:
-    """Log ``still <what> (N s so far)`` every :data:`HEARTBEAT_S` while the block runs, and
-    ``<what> took N s`` at the end if it took longer than that."""
+    """Log ``still <what> (N s so far)`` after :data:`HEARTBEAT_S` while the block runs (then at
+    doubling intervals), and ``<what> took N s`` at the end if it took longer than that."""
     start = time.perf_counter()
     period = HEARTBEAT_S
     done = threading.Event()
 
     def beat() -> None:
-        while not done.wait(period):
+        wait = period
+        while not done.wait(wait):
             log.info("still %s (%.0f s so far)", what, time.perf_counter() - start)
+            wait = min(2 * wait, 12 * period)  # 5, 15, 35, 75 s, ... then every minute
 
     thread = threading.Thread(target=beat, name="hyperno-progress", daemon=True)
     thread.start()
