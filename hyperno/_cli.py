@@ -31,14 +31,16 @@ twice as long each time (up to 12 times this); a step that took longer logs its 
 
 # Peak resident memory of `hyperno kernel --N N`, measured with getrusage (ru_maxrss of the child
 # process) at N = 500 .. 6000 with the numpy backend and at N = 1000, 2000 with the compiled one
-# (the same within 5 %) on the 2-core dev VM, fitted as BASE + bytes_per_point * (N + 1)^2:
-# 2334 MB at N = 6000 and 1081 MB at N = 4000 give 63 bytes per point; --plot adds 28.
-# The solve holds two float64 triangles (16 bytes per point); the residual check of the kernel
-# PDEs (index arrays and temporaries over the triangle) takes the rest; the figure copies and
-# meshes the triangles. gcc's own peak while compiling (750 MB at N = 4000, linear in N) stays
-# below this estimate at every N whose triangles fit in memory.
+# (the same within 5 %) on the 2-core dev VM: 320 MB at N = 2000, 1081 MB at 4000, 2334 MB at
+# 6000, i.e. about 80 MB + 63 bytes per grid point (N + 1)^2; --plot adds about 28 bytes per
+# point (503, 1587, 3402 MB). The solve holds two float64 triangles (16 bytes per point); the
+# residual check of the kernel PDEs (index arrays and temporaries over the triangle) takes the
+# rest; the figure copies and meshes the triangles. The constants below are ~15 % above those
+# slopes, so the estimate is an upper bound (tests/test_cli.py measures it). gcc's own peak
+# while compiling (750 MB at N = 4000, linear in N) stays below the estimate at every N whose
+# triangles fit in memory.
 MEM_BASE_BYTES = 150e6
-MEM_BYTES_PER_POINT = {"solve": 16.0, "check": 48.0, "plot": 30.0}
+MEM_BYTES_PER_POINT = {"solve": 16.0, "check": 56.0, "plot": 36.0}
 
 # CPU time of building a compiled kernel solver (CasADi graph, C generation and gcc -O3) on the
 # 2-core dev VM, which is its wall time on an idle machine: 5.0 s at N = 200, 16.6 s at 1000,
@@ -253,17 +255,22 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-CONTROLLERS = ("open-loop", "backstepping", "adaptive")
+def _controller_classes() -> dict[str, type]:
+    """The controllers by their ``name`` (``open-loop``, ``backstepping``, ``adaptive``)."""
+    from hyperno.discretize import AdaptiveBackstepping, Backstepping, OpenLoop
+
+    return {cls.name: cls for cls in (OpenLoop, Backstepping, AdaptiveBackstepping)}
 
 
 def _controller(name: str, options: object, provider: object):
-    from hyperno.discretize import AdaptiveBackstepping, Backstepping, OpenLoop
+    from hyperno.discretize import AdaptiveBackstepping, OpenLoop
 
-    if name == "open-loop":
+    cls = _controller_classes()[name]
+    if cls is OpenLoop:
         return OpenLoop()
-    if name == "backstepping":
-        return Backstepping(provider=provider)  # type: ignore[arg-type]
-    return AdaptiveBackstepping(provider=provider, options=options)  # type: ignore[arg-type]
+    if cls is AdaptiveBackstepping:
+        return AdaptiveBackstepping(provider=provider, options=options)  # type: ignore[arg-type]
+    return cls(provider=provider)
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -417,7 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
                 _cmd_simulate)
     s.add_argument("--scenario", choices=list(SCENARIOS), default="paper-2x2",
                    help="the set-up (hyperno.SCENARIOS)")
-    s.add_argument("--controller", choices=list(CONTROLLERS), default="adaptive",
+    s.add_argument("--controller", choices=list(_controller_classes()), default="adaptive",
                    help="the controller run after the open loop (open-loop: only the open "
                         "loop)")
     s.add_argument("--scheme", choices=list(SCHEMES), default="upwind2",

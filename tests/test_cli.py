@@ -345,7 +345,13 @@ def test_help_lists_every_command_and_default(capsys: pytest.CaptureFixture) -> 
 
 
 def test_choices_come_from_the_library() -> None:
-    from hyperno.discretize import BACKENDS, SCHEMES
+    from hyperno.discretize import (
+        BACKENDS,
+        SCHEMES,
+        AdaptiveBackstepping,
+        Backstepping,
+        OpenLoop,
+    )
     from hyperno.symbolic import KERNEL_FORMS
 
     subs = _subparsers(_cli.build_parser())
@@ -356,6 +362,8 @@ def test_choices_come_from_the_library() -> None:
     assert choices[("kernel", "backend")] == choices[("simulate", "backend")] == list(BACKENDS)
     assert choices[("simulate", "scheme")] == list(SCHEMES)
     assert choices[("codegen", "kernel_form")] == list(KERNEL_FORMS)
+    assert choices[("simulate", "controller")] == [
+        OpenLoop().name, Backstepping().name, AdaptiveBackstepping().name]
 
 
 def test_unknown_preset_or_scenario_lists_the_names() -> None:
