@@ -89,3 +89,89 @@ def arz_boundary_coefficient(arz, *, delta: float = 1e-6) -> tuple[float, float,
     numerical = (u1_of(delta) - u1_of(-delta)) / (2 * delta)
     printed = (arz.rho_star * float(arz.V(arz.rho_star)) + arz.v_star) / arz.v_star
     return arz.r0, numerical, printed
+
+
+def _manufactured_state(x: NDArray[np.float64], r: float, rng: np.random.Generator
+                        ) -> tuple[NDArray[np.float64], ...]:
+    """A smooth plant state with ``u(0) = r m(0)``, and its x-derivatives (by hand)."""
+    a = rng.uniform(-1.0, 1.0, size=4)
+    b = rng.uniform(-1.0, 1.0, size=3)
+    pi = np.pi
+    m = a[0] + a[1] * np.cos(pi * x) + a[2] * np.sin(2 * pi * x) + a[3] * x**2
+    m_x = -pi * a[1] * np.sin(pi * x) + 2 * pi * a[2] * np.cos(2 * pi * x) + 2 * a[3] * x
+    m0 = a[0] + a[1]
+    u = r * m0 + b[0] * np.sin(pi * x / 2) + b[1] * (1 - np.cos(3 * x)) + b[2] * x
+    u_x = pi / 2 * b[0] * np.cos(pi * x / 2) + 3 * b[1] * np.sin(3 * x) + b[2]
+    return u, u_x, m, m_x
+
+
+def target_system_residual(sol: KernelSolution, *, samples: int = 4, seed: int = 0) -> float:
+    r"""Relative residual of the target system :math:`z_t = \mu z_x + c_4(x) z` under the
+    backstepping transformation built from ``sol`` (ERRATA item 1, independently of the kernel
+    equations).
+
+    The transformation of the paper,
+
+    .. math::
+
+        z(x) = m(x) - \int_0^x K^u(x, \xi) u(\xi) \, d\xi - \int_0^x K^m(x, \xi) m(\xi) \, d\xi,
+
+    maps every solution of the plant
+    :math:`u_t = -\lambda u_x + c_1 u + c_2 m`, :math:`m_t = \mu m_x + c_3 u + c_4 m`,
+    :math:`u(0) = r m(0)` to one of :math:`z_t = \mu z_x + c_4(x) z` exactly when the kernels
+    solve the corrected kernel system with its two boundary conditions. Since the
+    transformation is linear and time-invariant, one instant suffices: for smooth manufactured
+    states :math:`(u, m)` with :math:`u(0) = r m(0)` (random, from ``seed``), :math:`u_t, m_t`
+    are taken from the plant equations, :math:`z_t` is the transformation of :math:`m_t` (and
+    :math:`u_t`), :math:`z_x` a centred difference of :math:`z` on the grid, and the integrals
+    trapezoidal sums. Nothing here uses :func:`hyperno.symbolic.kernel_rhs` or the solver: only
+    the plant, the grid values of the kernels, and the target system.
+
+    For kernels of the corrected system the residual is of order :math:`h^2`; kernels of the
+    printed form (when :math:`c_4` varies), or any error in a kernel equation or boundary
+    condition, leave an :math:`O(1)` residual.
+
+    Parameters
+    ----------
+    sol : KernelSolution
+        Kernels on the grid ``x_i = i/N`` (any ``kernel_form``, any backend).
+    samples : int
+        Number of manufactured states.
+    seed : int
+        Seed of the ``numpy.random.Generator`` that draws them.
+
+    Returns
+    -------
+    float
+        :math:`\max_x |z_t - \mu z_x - c_4(x) z| \,/\, \max_x |z_t|`, worst over the samples,
+        over the interior nodes ``x_1 .. x_{N-1}``.
+    """
+    if not (isinstance(samples, int) and samples >= 1):
+        raise ValueError(f"samples must be an integer >= 1; got {samples!r}.")
+    plant, x, N = sol.plant, sol.x, sol.N
+    h = 1.0 / N
+    c1, c2, c3, c4 = plant.sample(x)
+    lower = np.tri(N + 1, dtype=bool)
+    Ku = np.where(lower, sol.Ku, 0.0)
+    Km = np.where(lower, sol.Km, 0.0)
+    # trapezoid weights of each row i over xi_0 .. xi_i (row 0 has zero length)
+    W = np.where(lower, h, 0.0)
+    W[np.arange(N + 1), np.arange(N + 1)] *= 0.5
+    W[:, 0] *= 0.5
+    W[0, 0] = 0.0
+
+    def transform(u: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
+        return m - (W * Ku) @ u - (W * Km) @ m
+
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    for _ in range(samples):
+        u, u_x, m, m_x = _manufactured_state(x, plant.r, rng)
+        u_t = -plant.lam * u_x + c1 * u + c2 * m
+        m_t = plant.mu * m_x + c3 * u + c4 * m
+        z = transform(u, m)
+        z_t = transform(u_t, m_t)
+        z_x = (z[2:] - z[:-2]) / (2 * h)
+        res = z_t[1:-1] - plant.mu * z_x - c4[1:-1] * z[1:-1]
+        worst = max(worst, float(np.abs(res).max() / np.abs(z_t[1:-1]).max()))
+    return worst
