@@ -15,7 +15,6 @@ from ._codegen import generate_c as generate_c
 from ._kernel_equations import KERNEL_FORMS as KERNEL_FORMS
 from ._kernel_equations import KernelForm as KernelForm
 from ._kernel_equations import check_kernel_form as check_kernel_form
-from ._kernel_equations import kernel_boundary as kernel_boundary
 from ._kernel_equations import kernel_equations as kernel_equations
 from ._kernel_equations import kernel_rate_equations as kernel_rate_equations
 from ._kernel_equations import kernel_rate_rhs as kernel_rate_rhs

@@ -68,12 +68,6 @@ def kernel_rhs(Ku: Any, Km: Any, c_xi: tuple[Any, Any, Any, Any], c4_x: Any, *,
     return Fu, Fm
 
 
-def kernel_boundary(c3_diag: Any, Ku_at_0: Any, *, lam: Any, mu: Any, r: Any) -> tuple[Any, Any]:
-    r"""Goursat data: :math:`K^u(x, x) = -c_3(x)/(\lambda+\mu)` and
-    :math:`K^m(x, 0) = \lambda r K^u(x, 0)/\mu`."""
-    return -c3_diag / (lam + mu), lam * r / mu * Ku_at_0
-
-
 def kernel_rate_rhs(Kt: tuple[Any, Any], K: tuple[Any, Any], c_xi: tuple[Any, Any, Any, Any],
                     c4_x: Any, ct_xi: tuple[Any, Any, Any, Any], c4t_x: Any, *,
                     form: KernelForm = "corrected") -> tuple[Any, Any]:
