@@ -159,14 +159,16 @@ def test_rates_match_forward_mode_of_discrete_solver() -> None:
 
 
 @pytest.mark.parametrize("name,plant", [
-    ("paper-2x2, c4 varying, lam == mu", paper_2x2_plant()),
+    # three numpy solves up to N = 3200 per case (7-9 s of CPU each, 20-40 s on a loaded
+    # 2-core host): all but one case are slow checks
+    pytest.param("paper-2x2, c4 varying, lam == mu", paper_2x2_plant(), marks=pytest.mark.slow),
     pytest.param("paper coefficients, lam > mu", paper_2x2_plant(lam=2.0, mu=1.0),
-                 marks=pytest.mark.xfail(strict=True, reason=(
+                 marks=[pytest.mark.slow, pytest.mark.xfail(strict=True, reason=(
                      "known miss: relative sup error 3.8e-4 at N = 400 (2.3e-4 at N = 512, so "
                      "2e-4 needs about N = 550); the second-order trapezoid error along the K^u "
-                     "characteristics grows like lam^2 for the paper's oscillatory c3"))),
+                     "characteristics grows like lam^2 for the paper's oscillatory c3"))]),
     ("smooth, lam > mu", smooth_plant(2.0, 1.0)),
-    ("smooth, lam < mu", smooth_plant(0.5, 1.0)),
+    pytest.param("smooth, lam < mu", smooth_plant(0.5, 1.0), marks=pytest.mark.slow),
 ])
 def test_accuracy_against_refined_reference(name: str, plant: Plant2x2) -> None:
     """Done-means: N = 400 (compiled) within 2e-4 relative sup error of a Richardson-extrapolated
