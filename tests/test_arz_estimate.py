@@ -22,8 +22,13 @@ from hyperno.discretize import arz_adaptation
 from hyperno.symbolic import paper_arz
 
 
+def _trap(f: np.ndarray, dx: float) -> np.ndarray:
+    """Trapezoidal rule over the last axis (numpy's own needs numpy >= 2)."""
+    return dx * (f.sum(axis=-1) - 0.5 * (f[..., 0] + f[..., -1]))
+
+
 def _l2(f: np.ndarray, dx: float) -> np.ndarray:
-    return np.sqrt(np.trapezoid(f**2, dx=dx, axis=-1))
+    return np.sqrt(_trap(f**2, dx))
 
 
 def _linear_arz_run(init: str):
@@ -47,7 +52,7 @@ def _linear_arz_run(init: str):
     dx = x[1] - x[0]
     err = _l2(plant.sample(x)[2][None, :] - res.c_hat[:, 2], dx)
     eps1 = res.m - res.m_hat
-    V = np.trapezoid(np.exp(opts.weight * x) * eps1**2, dx=dx, axis=1) + err**2 / opts.gains[2]
+    V = _trap(np.exp(opts.weight * x) * eps1**2, dx) + err**2 / opts.gains[2]
     return res, err, V
 
 

@@ -28,8 +28,13 @@ def _close_figures():
     plt.close("all")
 
 
+def _trap(f: np.ndarray, dx: float) -> np.ndarray:
+    """Trapezoidal rule over the last axis (numpy's own needs numpy >= 2)."""
+    return dx * (f.sum(axis=-1) - 0.5 * (f[..., 0] + f[..., -1]))
+
+
 def _l2(f: np.ndarray, dx: float) -> np.ndarray:
-    return np.sqrt(np.trapezoid(f**2, dx=dx, axis=-1))
+    return np.sqrt(_trap(f**2, dx))
 
 
 @pytest.fixture(scope="module")
