@@ -4,3 +4,11 @@ from ._checks import arz_boundary_coefficient as arz_boundary_coefficient
 from ._checks import identifier_boundary_residual as identifier_boundary_residual
 from ._checks import kernel_pde_residual as kernel_pde_residual
 from ._closed_form import arz_type_kernels as arz_type_kernels
+from ._epsilon import BoundsError as BoundsError
+from ._epsilon import DesignGains as DesignGains
+from ._epsilon import Epsilon0Result as Epsilon0Result
+from ._epsilon import L1Hypotheses as L1Hypotheses
+from ._epsilon import ProofBounds as ProofBounds
+from ._epsilon import TheoremConstants as TheoremConstants
+from ._epsilon import maximize_epsilon0 as maximize_epsilon0
+from ._epsilon import proof_constants as proof_constants
