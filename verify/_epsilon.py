@@ -56,7 +56,7 @@ and :math:`(p + q + s)^2 \le 3 (p^2 + q^2 + s^2)` for :math:`w(0)^2`, give
     h_1 = 3 \lambda \bar r^2, \quad h_2 = 2 \bar c_1 + 7 + \bar\omega^2/2 + 4 A_3^2, \quad
     h_3 = \bar c_2^2 + \bar\omega^2/2 + 4 A_4^2,
 
-    h_4 = \lambda^2 \bar K^2, \quad h_5 = 2 + 4 A_3^2, \quad h_6 = 2 \bar c_4 + 7 + 4 A_4^2 .
+    h_4 = \lambda^2 \bar K^2, \quad h_5 = 2 + 4 A_3^2, \quad h_6 = 2 \bar c_4 + 6 + 4 A_4^2 .
 
 (:math:`h_2`: the terms :math:`2\hat c_1 w^2`; :math:`\hat c_2 z`, :math:`\int\omega w`,
 :math:`\int \kappa z`, :math:`\hat c_1 e_1`, :math:`\hat c_2 e_2` one :math:`V_4` each, plus
@@ -64,8 +64,10 @@ and :math:`(p + q + s)^2 \le 3 (p^2 + q^2 + s^2)` for :math:`w(0)^2`, give
 :math:`\rho^2 e^\delta \|e_1\|^2\|\varpi\|^2 V_4 + e^{-\delta}\|\varpi\|^2` with
 :math:`\|\varpi\|^2 \le 2 e^\delta (1 + 2 A_3^2) V_4 + 4 A_4^2 V_5 + 2 \|e_1\|^2 + 2 \|e_2\|^2`,
 which gives the :math:`2 + 4 A_3^2` of :math:`h_2` and the :math:`4 A_4^2` of :math:`h_3`.
-:math:`h_6`: seven source terms of the :math:`z` equation one :math:`V_5` each, :math:`2 \hat c_4
-z^2`, and the same split of :math:`\rho T[e_1, e_2] \|\varpi\|^2`, which also gives :math:`h_5`.)
+:math:`h_6`: :math:`2 \hat c_4 z^2`; six source terms of the :math:`z` equation one :math:`V_5`
+each (the three :math:`\breve K^u(x, 0)` boundary terms, bounded with :math:`\int_0^1 e^{kx} \le
+e^k`, the two :math:`\int \breve K_t` terms, :math:`T[\hat c e]`); and the same split
+ of :math:`\rho T[e_1, e_2] \|\varpi\|^2`, which also gives :math:`h_5`.)
 The :math:`g_i` are nonnegative and integrable (listed in :func:`proof_constants`); they do not
 enter :math:`\epsilon_0`.
 
@@ -157,7 +159,8 @@ class ProofBounds:
     M : tuple of 10 floats
         :math:`M_1..M_{10}` of Lemma 2 (eqs. ku-t, kv-t): :math:`\|\breve K^u_t\| \le
         \sum_{j \le 4} M_j \|\hat c_{jt}\| + M_5 |\dot{\hat r}|`, and :math:`M_6..M_{10}` for
-        :math:`\breve K^m_t` (:math:`L^2(\mathcal T_1)` norms).
+        :math:`\breve K^m_t` (:math:`L^2(\mathcal T_1)` norms of the rates, :math:`L^2(0, 1)`
+        of :math:`\hat c_{jt}`; constants valid for sup norms of the rates are valid too).
     L_bar : float
         :math:`\sup |\breve L^u|, |\breve L^m|` (inverse kernels).
     Gamma_bar : float
@@ -313,7 +316,7 @@ def _structural(b: ProofBounds) -> dict[str, float]:
         "h3": c2**2 + om**2 / 2.0 + 4.0 * A4**2,
         "h4": b.lam**2 * b.K_bar**2,
         "h5": 2.0 + 4.0 * A3**2,
-        "h6": 2.0 * c4 + 7.0 + 4.0 * A4**2,
+        "h6": 2.0 * c4 + 6.0 + 4.0 * A4**2,
     }
 
 
