@@ -30,6 +30,10 @@ from ._kernels import inverse_kernels as inverse_kernels
 from ._kernels import solve_kernel_rates as solve_kernel_rates
 from ._kernels import solve_kernels as solve_kernels
 from ._kernels import triangle_view as triangle_view
+from ._linear_loop import LOOPS as LOOPS
+from ._linear_loop import LinearLoop as LinearLoop
+from ._linear_loop import linear_loop as linear_loop
+from ._linear_loop import numpy_rhs as numpy_rhs
 from ._transport import SCHEMES as SCHEMES
 from ._transport import CFLError as CFLError
 from ._transport import TransportScheme as TransportScheme

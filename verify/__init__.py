@@ -12,3 +12,8 @@ from ._epsilon import ProofBounds as ProofBounds
 from ._epsilon import TheoremConstants as TheoremConstants
 from ._epsilon import maximize_epsilon0 as maximize_epsilon0
 from ._epsilon import proof_constants as proof_constants
+from ._spectrum import SpectrumRow as SpectrumRow
+from ._spectrum import SpectrumTable as SpectrumTable
+from ._spectrum import paper_spectra as paper_spectra
+from ._spectrum import spectrum_row as spectrum_row
+from ._spectrum import spectrum_sweep as spectrum_sweep
