@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize_scalar
+from scipy.optimize import minimize
 
 from hyperno.verify import (
     BoundsError,
@@ -27,62 +27,81 @@ def small() -> ProofBounds:
     return ProofBounds(**SMALL)
 
 
-def sample_feasible(b: ProofBounds, rng: np.random.Generator, n: int, eta: float = 0.5):
-    """Random (delta, k, a) with d > eta and a mu >= h1, spread over several decades."""
-    c = proof_constants(b, delta=1.0, k=1.0, a=1.0)
-    a_lo = max(c.h1 / b.mu, 1e-3)
-    a = a_lo * 10 ** rng.uniform(0, 2, n)
-    d_target = eta + 10 ** rng.uniform(-3, 1, n)
-    delta = (d_target + c.h2 + a * c.h5) / b.lam + 10 ** rng.uniform(-4, 1, n)
-    k = (d_target + c.h6 + c.h3 / a) / b.mu + 10 ** rng.uniform(-4, 1, n)
-    return delta, k, a
+def sample_feasible(b: ProofBounds, rng: np.random.Generator, n: int, eta: float = 0.5,
+                    nu: float = 1.0):
+    """Random (delta, k, a, alpha3, alpha5) with d > eta and a mu >= h1, over several decades
+    (alpha3, alpha5 log-uniform around their default, a from its lower bound up to 100x)."""
+    out = []
+    for _ in range(n):
+        c = proof_constants(b, delta=1.0, k=1.0, a=1.0, young_weight=nu)
+        a = max(c.h1 / b.mu, 1e-3) * 10 ** (2 * rng.uniform(0, 1) ** 4)  # dense near the bound
+        c = proof_constants(b, delta=1.0, k=1.0, a=a, young_weight=nu)
+        al3 = c.alpha3 * 10 ** rng.uniform(-1, 1)
+        al5 = c.alpha5 * 10 ** rng.uniform(-1, 1)
+        c = proof_constants(b, delta=1.0, k=1.0, a=a, alpha3=al3, alpha5=al5, young_weight=nu)
+        d_target = eta + 10 ** rng.uniform(-3, 1)
+        delta = (d_target + c.h2 + a * c.h5) / b.lam + 10 ** rng.uniform(-4, 1)
+        k = (d_target + c.h6 + c.h3 / a) / b.mu + 10 ** rng.uniform(-4, 1)
+        out.append((delta, k, a, al3, al5))
+    return out
 
 
-@pytest.mark.parametrize("params", [SMALL, LARGE], ids=["small", "paper-like"])
+@pytest.mark.parametrize("params,nu", [(SMALL, 1.0), (LARGE, 1.0), (LARGE, 1e-3)],
+                         ids=["small", "paper-like", "paper-like-nu1e-3"])
 @pytest.mark.parametrize("form", ["corrected", "as_printed"])
-def test_nlp_maximum_beats_random_feasible_points(params: dict, form: str) -> None:
+def test_nlp_maximum_beats_random_feasible_points(params: dict, nu: float, form: str) -> None:
     b = ProofBounds(**params)
-    res = maximize_epsilon0(b, form=form)
+    res = maximize_epsilon0(b, form=form, young_weight=nu)
     assert res.converged, res.status
     rng = np.random.default_rng(0)
     values = []
-    for dl, kk, aa in zip(*sample_feasible(b, rng, 3000), strict=True):
-        c = proof_constants(b, delta=dl, k=kk, a=aa, form=form)
+    for dl, kk, aa, a3, a5 in sample_feasible(b, rng, 1500, nu=nu):
+        c = proof_constants(b, delta=dl, k=kk, a=aa, alpha3=a3, alpha5=a5, young_weight=nu,
+                            form=form)
         assert c.feasible
         values.append(c.log10_epsilon0)
     values = np.array(values)
     tol = 1e-9 * max(1.0, abs(res.log10_value))
     assert values.max() <= res.log10_value + tol
-    # the sampler gets close (within a factor 2 of epsilon0, or 0.1% of its log10 where that
+    # the sampler gets close (within a factor 3 of epsilon0, or 0.1% of its log10 where that
     # is thousands of decades), so the comparison is not vacuous
-    assert values.max() >= res.log10_value - max(math.log10(2.0), 1e-3 * abs(res.log10_value))
+    assert values.max() >= res.log10_value - max(math.log10(3.0), 1e-3 * abs(res.log10_value))
 
 
-@pytest.mark.parametrize("params", [SMALL, LARGE], ids=["small", "paper-like"])
-def test_maximizer_matches_a_one_dimensional_reduction(params: dict) -> None:
+@pytest.mark.parametrize("params,nu", [(SMALL, 1.0), (LARGE, 1.0), (LARGE, 1e-3)],
+                         ids=["small", "paper-like", "paper-like-nu1e-3"])
+def test_maximizer_matches_an_independent_reduction(params: dict, nu: float) -> None:
     """Independent: at the optimum both decay constraints are active, so delta and k are
-    affine in d; then d* = eta + lam mu / (lam + mu) in closed form and a* from a 1-D search."""
+    affine in d; maximize over (d, a, alpha3, alpha5) with scipy's Nelder-Mead instead."""
     b = ProofBounds(**params)
-    res = maximize_epsilon0(b)
-    c = res.constants
+    res = maximize_epsilon0(b, young_weight=nu)
+    c0 = proof_constants(b, delta=1.0, k=1.0, a=1.0, alpha3=1.0, alpha5=1.0, young_weight=nu)
     eta = 0.5
-    d_star = eta + b.lam * b.mu / (b.lam + b.mu)
+    om = b.c_bar[1] * b.L_bar
+    h2_fixed = c0.h2 - 2.0
+    h3_fixed = c0.h3 - b.c_bar[1] ** 2 - om**2 / 2
 
-    def neg_log_eps2(log_a: float) -> float:
-        a = math.exp(log_a)
-        delta = (d_star + c.h2 + a * c.h5) / b.lam
-        k = (d_star + c.h6 + c.h3 / a) / b.mu
-        return delta + float(np.logaddexp(log_a, -delta)) + k - math.log(d_star - eta)
+    def neg_log_eps2(z: np.ndarray) -> float:
+        d = eta + math.exp(z[0])
+        a = c0.h1 / b.mu + math.exp(z[1])
+        al3, al5 = math.exp(z[2]), math.exp(z[3])
+        delta = (d + h2_fixed + al3 + al5 + a * c0.h5) / b.lam
+        k = (d + c0.h6 + (h3_fixed + b.c_bar[1] ** 2 / al3 + om**2 / (2 * al5)) / a) / b.mu
+        return delta + float(np.logaddexp(math.log(a), -delta)) + k - math.log(d - eta)
 
-    lo = math.log(max(c.h1 / b.mu, 1e-8))
-    opt = minimize_scalar(neg_log_eps2, bounds=(lo, lo + 12), method="bounded",
-                          options={"xatol": 1e-10})
-    a_star = max(math.exp(opt.x), c.h1 / b.mu)
-    assert res.maximizer["a"] == pytest.approx(a_star, rel=1e-4, abs=1e-6)
-    assert res.maximizer["d"] == pytest.approx(d_star, rel=1e-5)
-    log10_ref = -0.5 * (neg_log_eps2(math.log(a_star)) + math.log(b.mu * b.Gamma_bar**2)) \
-        / math.log(10)
-    assert res.log10_value == pytest.approx(log10_ref, abs=1e-6 * max(1, abs(log10_ref)))
+    m = res.maximizer
+    best = None
+    for start in ([0.0, 0.0, 0.0, 0.0], [math.log(m["d"] - eta + 1e-3),
+                                        math.log(max(m["a"] - c0.h1 / b.mu, 1e-6)),
+                                        math.log(m["alpha3"]), math.log(m["alpha5"])]):
+        opt = minimize(neg_log_eps2, start, method="Nelder-Mead",
+                       options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20000,
+                                "maxfev": 40000})
+        best = opt if best is None or opt.fun < best.fun else best
+    log10_ref = -0.5 * (best.fun + math.log(b.mu * b.Gamma_bar**2)) / math.log(10)
+    # IPOPT is at least as good as Nelder-Mead, and they agree
+    assert res.log10_value >= log10_ref - 1e-7 * max(1, abs(log10_ref))
+    assert res.log10_value == pytest.approx(log10_ref, abs=1e-5 * max(1, abs(log10_ref)))
 
 
 def test_constraints_hold_at_maximizer_and_report_active(small: ProofBounds) -> None:
@@ -97,6 +116,8 @@ def test_constraints_hold_at_maximizer_and_report_active(small: ProofBounds) -> 
     assert c.d_V4 == pytest.approx(c.d_V5, rel=1e-6)
     assert any(n.startswith("V4 decay") for n in res.active)
     assert any(n.startswith("V5 decay") for n in res.active)
+    assert c.h2 == pytest.approx(2 * small.c_bar[0] + c.alpha3 + math.sqrt(2) * c.omega_bar
+                                 + c.alpha5 + 4 + 4 * c.A3**2)
     # a1 is the best constant of a1 (p + q)^2 <= e^-delta p^2 + a q^2
     p, q = c.a, math.exp(-c.delta)  # the extremal ratio p/q = a e^delta
     assert c.a1 * (p + q) ** 2 == pytest.approx(math.exp(-c.delta) * p**2 + c.a * q**2)

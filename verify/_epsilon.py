@@ -11,7 +11,12 @@ but the constants :math:`a_1, d, k` only "exist". This module writes each of the
 of the proof: :math:`h_1..h_6, A_1..A_4, a, \delta, a_2, \theta_1, \theta_2, k_1, k_2`) as an
 explicit function of the bounds (:class:`ProofBounds`, produced elsewhere from a scenario's
 parameter set) and the design gains, and maximizes :math:`\epsilon_0` over the free Lyapunov
-parameters :math:`(\delta, k, a)` with CasADi's ``nlpsol`` (IPOPT).
+parameters :math:`(\delta, k, a)` and two Young weights with CasADi's ``nlpsol`` (IPOPT).
+
+:math:`\epsilon_0` depends on :math:`\bar c_1, \bar c_2, \bar c_4, \bar r, \bar L, \bar\Gamma,
+\lambda, \mu` only: :math:`\bar K` enters through :math:`h_4` (the :math:`\tilde r^2 z(0)^2`
+term, moved into :math:`g_7`) and :math:`T`'s norms in the :math:`g_i`, the :math:`M_j` through
+:math:`\theta_1`.
 
 Derivation (the printed proof gives only the structure; every choice below is ours)
 -----------------------------------------------------------------------------------
@@ -44,8 +49,16 @@ error only** -- the :math:`L^2(0, 1)` norm in :math:`\xi` of :math:`\hat K^{u,m}
 of the triangle. A bound on :math:`\sup_{\xi} |\tilde K(1, \xi)|` (or on the sup over
 :math:`\mathcal T_1`, the accuracy of the paper's Theorem 2) implies it.
 
-*Young's inequality* :math:`2 p q \le p^2 + q^2`, applied once per source term with unit weight,
-and :math:`(p + q + s)^2 \le 3 (p^2 + q^2 + s^2)` for :math:`w(0)^2`, give
+*Young's inequality* :math:`2 p q \le \nu p^2 + q^2 / \nu`. Every source term whose other factor
+is an identifier error (:math:`e_1, e_2, e_1(0), e_2(0)`), a kernel rate :math:`\breve K_t`, the
+damping term :math:`\rho e \|\varpi\|^2` or :math:`\tilde r z(0)` is split with one weight
+:math:`\nu` (``young_weight``): its :math:`V` part gets :math:`\nu`, the integrable part
+:math:`1/\nu` (into the :math:`g_i`). The couplings of :math:`w` with :math:`z` get free weights
+:math:`\alpha_3` (:math:`\hat c_2 z`) and :math:`\alpha_5` (:math:`\int_0^x \kappa z`), optimized
+with :math:`(\delta, k, a)`; :math:`\int_0^x \omega w` is bounded directly,
+:math:`2\int e^{-\delta x} w \int_0^x \omega w \le \sqrt 2 \bar\omega V_4` (Cauchy-Schwarz, and
+:math:`\int_0^x w^2 \le e^{\delta x} V_4`). With :math:`w(0)^2 \le (1 + \nu) r^2 z(0)^2 + (1 +
+1/\nu)(r e_2(0) - e_1(0))^2`:
 
 .. math::
 
@@ -53,21 +66,26 @@ and :math:`(p + q + s)^2 \le 3 (p^2 + q^2 + s^2)` for :math:`w(0)^2`, give
     \dot V_5 &\le \mu e^k \Gamma^2 - (\mu - e^k h_4 \tilde r^2) z(0)^2 + h_5 V_4
                - (k\mu - h_6) V_5 + g_3 V_4 + g_4 V_5 + g_5,
 
-    h_1 = 3 \lambda \bar r^2, \quad h_2 = 2 \bar c_1 + 7 + \bar\omega^2/2 + 4 A_3^2, \quad
-    h_3 = \bar c_2^2 + \bar\omega^2/2 + 4 A_4^2,
+    h_1 = (1 + \nu) \lambda \bar r^2, \quad
+    h_2 = 2 \bar c_1 + \alpha_3 + \sqrt 2 \bar\omega + \alpha_5 + \nu (4 + 4 A_3^2), \quad
+    h_3 = \bar c_2^2 / \alpha_3 + \bar\omega^2 / (2 \alpha_5) + 4 \nu A_4^2,
 
-    h_4 = \lambda^2 \bar K^2, \quad h_5 = 2 + 4 A_3^2, \quad h_6 = 2 \bar c_4 + 6 + 4 A_4^2 .
+    h_4 = \lambda^2 \bar K^2 / \nu, \quad h_5 = \nu (2 + 4 A_3^2), \quad
+    h_6 = 2 \bar c_4 + \nu (6 + 4 A_4^2) .
 
-(:math:`h_2`: the terms :math:`2\hat c_1 w^2`; :math:`\hat c_2 z`, :math:`\int\omega w`,
-:math:`\int \kappa z`, :math:`\hat c_1 e_1`, :math:`\hat c_2 e_2` one :math:`V_4` each, plus
-:math:`\bar\omega^2/2` from :math:`\int\omega w`; and :math:`\rho e_1 \|\varpi\|^2`, split as
-:math:`\rho^2 e^\delta \|e_1\|^2\|\varpi\|^2 V_4 + e^{-\delta}\|\varpi\|^2` with
-:math:`\|\varpi\|^2 \le 2 e^\delta (1 + 2 A_3^2) V_4 + 4 A_4^2 V_5 + 2 \|e_1\|^2 + 2 \|e_2\|^2`,
-which gives the :math:`2 + 4 A_3^2` of :math:`h_2` and the :math:`4 A_4^2` of :math:`h_3`.
-:math:`h_6`: :math:`2 \hat c_4 z^2`; six source terms of the :math:`z` equation one :math:`V_5`
-each (the three :math:`\breve K^u(x, 0)` boundary terms, bounded with :math:`\int_0^1 e^{kx} \le
-e^k`, the two :math:`\int \breve K_t` terms, :math:`T[\hat c e]`); and the same split
- of :math:`\rho T[e_1, e_2] \|\varpi\|^2`, which also gives :math:`h_5`.)
+(:math:`h_2`: :math:`2\hat c_1 w^2`; the two couplings; :math:`\hat c_1 e_1, \hat c_2 e_2`
+(:math:`\nu` each); and :math:`\rho e_1 \|\varpi\|^2 \le \rho^2 e^\delta \|e_1\|^2 \|\varpi\|^2
+V_4 / \nu + \nu e^{-\delta} \|\varpi\|^2` with :math:`\|\varpi\|^2 \le 2 e^\delta (1 + 2 A_3^2)
+V_4 + 4 A_4^2 V_5 + 2 \|e_1\|^2 + 2 \|e_2\|^2`, which gives :math:`\nu(2 + 4 A_3^2)` of
+:math:`h_2` and :math:`4 \nu A_4^2` of :math:`h_3`. :math:`h_6`: :math:`2 \hat c_4 z^2`; six
+source terms of the :math:`z` equation, :math:`\nu V_5` each (the three :math:`\breve K^u(x, 0)`
+boundary terms, bounded with :math:`\int_0^1 e^{kx} \le e^k`, the two :math:`\int \breve K_t`
+terms, :math:`T[\hat c e]`); and the same split of :math:`\rho T[e_1, e_2] \|\varpi\|^2`, which
+gives :math:`h_5` and :math:`4\nu A_4^2` of :math:`h_6`.) As :math:`\nu \to 0` the :math:`h_i`
+lose every identifier-error contribution and :math:`\epsilon_0` grows (by a thousand decades on
+``paper-2x2``: unit weights give :math:`h_5 = 2 + 4 A_3^2`, which with :math:`a \ge h_1/\mu`
+forces :math:`\delta \approx a h_5 / \lambda` in the thousands), while :math:`\theta_1,
+\theta_2` grow like :math:`1/\nu`: :math:`\nu` is a trade-off, not optimized.
 The :math:`g_i` are nonnegative and integrable (listed in :func:`proof_constants`); they do not
 enter :math:`\epsilon_0`.
 
@@ -267,6 +285,9 @@ class TheoremConstants:
     delta: float
     k: float
     a: float
+    alpha3: float
+    alpha5: float
+    young_weight: float
     A1: float
     A2: float
     A3: float
@@ -302,8 +323,8 @@ class TheoremConstants:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-def _structural(b: ProofBounds) -> dict[str, float]:
-    """The constants that depend on the bounds only (not on delta, k, a)."""
+def _structural(b: ProofBounds, nu: float) -> dict[str, float]:
+    """The constants that depend on the bounds and the weight ``nu`` only."""
     s2 = math.sqrt(2.0)
     A1, A2 = b.K_bar / s2, 1.0 + b.K_bar / s2
     A3, A4 = b.L_bar / s2, 1.0 + b.L_bar / s2
@@ -311,18 +332,35 @@ def _structural(b: ProofBounds) -> dict[str, float]:
     om = c2 * b.L_bar
     return {
         "A1": A1, "A2": A2, "A3": A3, "A4": A4, "omega_bar": om,
-        "h1": 3.0 * b.lam * b.r_bar**2,
-        "h2": 2.0 * c1 + 7.0 + om**2 / 2.0 + 4.0 * A3**2,
-        "h3": c2**2 + om**2 / 2.0 + 4.0 * A4**2,
-        "h4": b.lam**2 * b.K_bar**2,
-        "h5": 2.0 + 4.0 * A3**2,
-        "h6": 2.0 * c4 + 6.0 + 4.0 * A4**2,
+        "h1": (1.0 + nu) * b.lam * b.r_bar**2,
+        "h2_fixed": 2.0 * c1 + s2 * om + nu * (4.0 + 4.0 * A3**2),
+        "h3_fixed": 4.0 * nu * A4**2,
+        "C3": c2**2,
+        "C5": om**2 / 2.0,
+        "h4": b.lam**2 * b.K_bar**2 / nu,
+        "h5": nu * (2.0 + 4.0 * A3**2),
+        "h6": 2.0 * c4 + nu * (6.0 + 4.0 * A4**2),
     }
+
+
+def _ratio(C: float, alpha: float, name: str) -> float:
+    """``C / alpha`` with ``0 / 0 = 0`` (a coupling that is absent needs no weight)."""
+    if C == 0.0:
+        return 0.0
+    if alpha <= 0.0:
+        raise BoundsError(f"{name} = {alpha!r} is out of range; it must be > 0 when its "
+                          "coupling is nonzero.")
+    return C / alpha
 
 
 def _exp(x: float) -> float:
     """``exp(x)``, inf instead of OverflowError."""
     return math.exp(x) if x < 709.0 else math.inf
+
+
+def _prod(x: float, y: float) -> float:
+    """``x * y`` with ``inf * 0 = 0`` (a term whose coefficient is zero is absent)."""
+    return 0.0 if x == 0.0 or y == 0.0 else x * y
 
 
 def _check_form(form: str, decay_margin: float) -> float:
@@ -332,9 +370,10 @@ def _check_form(form: str, decay_margin: float) -> float:
 
 
 def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
-                    design: DesignGains | None = None, hypotheses: L1Hypotheses | None = None,
-                    form: EpsilonForm = "corrected", decay_margin: float = 0.5
-                    ) -> TheoremConstants:
+                    alpha3: float | None = None, alpha5: float | None = None,
+                    young_weight: float = 1.0, design: DesignGains | None = None,
+                    hypotheses: L1Hypotheses | None = None, form: EpsilonForm = "corrected",
+                    decay_margin: float = 0.5) -> TheoremConstants:
     r"""All constants of the proof of Theorem 3 for the Lyapunov parameters ``delta, k, a``.
 
     Parameters
@@ -342,6 +381,15 @@ def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
     bounds : ProofBounds
     delta, k, a : float
         :math:`V = \int e^{-\delta x} w^2 + a \int e^{k x} z^2`; all > 0.
+    alpha3, alpha5 : float, optional
+        Young weights of the couplings :math:`\hat c_2 z` and :math:`\int\kappa z` in
+        :math:`\dot V_4` (>= 0). Default: :math:`\alpha_3 = \bar c_2 \sqrt{\lambda/(a\mu)}`,
+        :math:`\alpha_5 = \bar\omega \sqrt{\lambda / (2 a \mu)}`, the minimizers of
+        :math:`h_2/\lambda + h_3/(a\mu)`.
+    young_weight : float
+        :math:`\nu > 0`, the weight of every Young split whose other half is integrable
+        (module docstring); :math:`\epsilon_0` grows as :math:`\nu \to 0`, :math:`\theta_1,
+        \theta_2` like :math:`1/\nu`.
     design : DesignGains, optional
         Identifier gains for :math:`k_1, k_2, \theta_i` (default: :class:`DesignGains()`).
     hypotheses : L1Hypotheses, optional
@@ -373,18 +421,19 @@ def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
 
     .. math::
 
-        g_1 = \rho^2 e^\delta \|e_1\|^2\|\varpi\|^2, \quad
-        g_3 = e^{k+\delta} (\|\breve K^u_t\|^2 + 2 A_3^2 \|\breve K^m_t\|^2), \quad
-        g_4 = 2 e^k A_4^2 \|\breve K^m_t\|^2
-              + 2\rho^2 e^{k+\delta} \|\varpi\|^2 (A_1^2\|e_1\|^2 + A_2^2\|e_2\|^2),
+        g_1 = \rho^2 e^\delta \|e_1\|^2\|\varpi\|^2 / \nu, \quad
+        g_3 = e^{k+\delta} (\|\breve K^u_t\|^2 + 2 A_3^2 \|\breve K^m_t\|^2) / \nu, \quad
+        g_4 = 2 e^k A_4^2 \|\breve K^m_t\|^2 / \nu
+              + 2\rho^2 e^{k+\delta} \|\varpi\|^2 (A_1^2\|e_1\|^2 + A_2^2\|e_2\|^2) / \nu,
 
-        g_2 = 3\lambda\bar r^2 e_2(0)^2 + 3\lambda e_1(0)^2 + (\bar c_1^2 + 2e^{-\delta})\|e_1\|^2
-              + (\bar c_2^2 + 2e^{-\delta})\|e_2\|^2,
+        g_2 = 2\lambda (1 + 1/\nu) (\bar r^2 e_2(0)^2 + e_1(0)^2)
+              + (\bar c_1^2/\nu + 2\nu e^{-\delta})\|e_1\|^2
+              + (\bar c_2^2/\nu + 2\nu e^{-\delta})\|e_2\|^2,
 
-        g_5 = \lambda^2\bar K^2 e^k (\bar r^2 e_2(0)^2 + e_1(0)^2)
+        g_5 = \lambda^2\bar K^2 e^k (\bar r^2 e_2(0)^2 + e_1(0)^2) / \nu
               + 4 e^k ((A_1^2\bar c_1^2 + A_2^2\bar c_3^2)\|e_1\|^2
-                       + (A_1^2\bar c_2^2 + A_2^2 \bar c_4^2)\|e_2\|^2)
-              + 2 e^{-\delta}(\|e_1\|^2 + \|e_2\|^2),
+                       + (A_1^2\bar c_2^2 + A_2^2 \bar c_4^2)\|e_2\|^2) / \nu
+              + 2 \nu e^{-\delta}(\|e_1\|^2 + \|e_2\|^2),
 
     with :math:`\|\breve K^u_t\|^2 \le (\sum_{j \le 5} M_j^2)(\sum\|\hat c_{it}\|^2 +
     \dot{\hat r}^2)` (Cauchy-Schwarz), give :math:`\theta_1 = \|g_1 + a g_3 + g_4\|_1 / B_V \ge
@@ -395,12 +444,21 @@ def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
     delta = _check_value("delta", delta)
     k = _check_value("k", k)
     a = _check_value("a", a)
+    nu = _check_value("young_weight", young_weight)
     design = design if design is not None else DesignGains()
     b = bounds
-    s = _structural(b)
+    s = _structural(b, nu)
     A1, A2, A3, A4 = s["A1"], s["A2"], s["A3"], s["A4"]
-    d_V4 = b.lam * delta - s["h2"] - a * s["h5"]
-    d_V5 = k * b.mu - s["h6"] - s["h3"] / a
+    if alpha3 is None:
+        alpha3 = b.c_bar[1] * math.sqrt(b.lam / (a * b.mu))
+    if alpha5 is None:
+        alpha5 = s["omega_bar"] * math.sqrt(b.lam / (2 * a * b.mu))
+    alpha3 = _check_value("alpha3", alpha3, positive=False)
+    alpha5 = _check_value("alpha5", alpha5, positive=False)
+    h2 = s["h2_fixed"] + alpha3 + alpha5
+    h3 = s["h3_fixed"] + _ratio(s["C3"], alpha3, "alpha3") + _ratio(s["C5"], alpha5, "alpha5")
+    d_V4 = b.lam * delta - h2 - a * s["h5"]
+    d_V5 = k * b.mu - s["h6"] - h3 / a
     d = min(d_V4, d_V5)
     log_a1 = math.log(a) - delta - float(np.logaddexp(math.log(a), -delta))
     a1 = math.exp(log_a1)
@@ -430,23 +488,25 @@ def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
         Mu2, Mm2 = sum(m**2 for m in b.M[:5]), sum(m**2 for m in b.M[5:])
         B = hypotheses.rates + g1_5[4] ** 2 / lam
         e1n, e2n = _exp(gw) / (lam * gw), 1.0 / (mu * gw)
-        theta1 = (rho * _exp(delta + gw) / 2
-                  + a * _exp(k + delta) * (Mu2 + 2 * A3**2 * Mm2) * B
-                  + 2 * _exp(k) * A4**2 * Mm2 * B
-                  + rho * _exp(k + delta) * (A1**2 * _exp(gw) + A2**2 * _exp(-gw)))
+        theta1 = (rho * _exp(delta + gw) / (2 * nu)
+                  + _prod(a * _exp(k + delta), (Mu2 + 2 * A3**2 * Mm2) * B / nu)
+                  + _prod(2 * _exp(k), A4**2 * Mm2 * B / nu)
+                  + rho * _exp(k + delta) * (A1**2 * _exp(gw) + A2**2 * _exp(-gw)) / nu)
         c1, c2, c3, c4 = b.c_bar
         be = hypotheses.e1_boundary
-        int_g2 = (3 * lam * b.r_bar**2 / mu + 3 * lam * be
-                  + (c1**2 + 2 * _exp(-delta)) * e1n + (c2**2 + 2 * _exp(-delta)) * e2n)
-        int_g5 = (lam**2 * b.K_bar**2 * _exp(k) * (b.r_bar**2 / mu + be)
+        int_g2 = (2 * lam * (1 + 1 / nu) * (b.r_bar**2 / mu + be)
+                  + (c1**2 / nu + 2 * nu * _exp(-delta)) * e1n
+                  + (c2**2 / nu + 2 * nu * _exp(-delta)) * e2n)
+        int_g5 = (lam**2 * b.K_bar**2 * _exp(k) * (b.r_bar**2 / mu + be) / nu
                   + 4 * _exp(k) * ((A1**2 * c1**2 + A2**2 * c3**2) * e1n
-                                       + (A1**2 * c2**2 + A2**2 * c4**2) * e2n)
-                  + 2 * _exp(-delta) * (e1n + e2n))
+                                   + (A1**2 * c2**2 + A2**2 * c4**2) * e2n) / nu
+                  + 2 * nu * _exp(-delta) * (e1n + e2n))
         theta2 = max(1.0, int_g2 + a * int_g5
                      + a * _exp(k) * s["h4"] * hypotheses.rz_boundary)
     return TheoremConstants(
-        delta=delta, k=k, a=a, A1=A1, A2=A2, A3=A3, A4=A4, omega_bar=s["omega_bar"],
-        h1=s["h1"], h2=s["h2"], h3=s["h3"], h4=s["h4"], h5=s["h5"], h6=s["h6"],
+        delta=delta, k=k, a=a, alpha3=alpha3, alpha5=alpha5, young_weight=nu,
+        A1=A1, A2=A2, A3=A3, A4=A4, omega_bar=s["omega_bar"],
+        h1=s["h1"], h2=h2, h3=h3, h4=s["h4"], h5=s["h5"], h6=s["h6"],
         d_V4=d_V4, d_V5=d_V5, d=d, a1=a1, a2=a2, k1=k1, k2=k2, theta1=theta1, theta2=theta2,
         theta_note=note, epsilon0=eps_c if form == "corrected" else eps_p,
         log10_epsilon0=(log_c if form == "corrected" else log_p) / math.log(10.0),
@@ -534,21 +594,23 @@ class Epsilon0Result:
         return "\n".join(lines)
 
 
-def maximize_epsilon0(bounds: ProofBounds, *, design: DesignGains | None = None,
-                      hypotheses: L1Hypotheses | None = None, form: EpsilonForm = "corrected",
-                      decay_margin: float = 0.5, ipopt_options: dict | None = None
-                      ) -> Epsilon0Result:
-    r"""Maximize :math:`\epsilon_0` over :math:`(\delta, k, a)` with IPOPT (``casadi.nlpsol``).
+def maximize_epsilon0(bounds: ProofBounds, *, young_weight: float = 1.0,
+                      design: DesignGains | None = None, hypotheses: L1Hypotheses | None = None,
+                      form: EpsilonForm = "corrected", decay_margin: float = 0.5,
+                      ipopt_options: dict | None = None) -> Epsilon0Result:
+    r"""Maximize :math:`\epsilon_0` over :math:`(\delta, k, a, \alpha_3, \alpha_5)` with IPOPT
+    (``casadi.nlpsol``).
 
     The nonsmooth :math:`d = \min\{\cdot, \cdot\}` is an NLP variable with two inequality
     constraints; the objective is :math:`\log \epsilon_0^2 = -\delta - \log(a + e^{-\delta})
     + \log(d - \eta) - k - \log(\mu\bar\Gamma^2)` (+ :math:`\log a` for ``"as_printed"``), smooth
-    and finite on the feasible set.
+    and finite on the feasible set. :math:`\nu` (``young_weight``) is not optimized: it trades
+    :math:`\epsilon_0` against :math:`\theta_1, \theta_2` (module docstring).
 
     Parameters
     ----------
     bounds : ProofBounds
-    design, hypotheses, form, decay_margin
+    young_weight, design, hypotheses, form, decay_margin
         As in :func:`proof_constants`.
     ipopt_options : dict, optional
         Extra IPOPT options (e.g. ``{"max_iter": 50}``).
@@ -560,29 +622,40 @@ def maximize_epsilon0(bounds: ProofBounds, *, design: DesignGains | None = None,
         constraint.
     """
     eta = _check_form(form, decay_margin)
+    nu = _check_value("young_weight", young_weight)
     if not isinstance(bounds, ProofBounds):
         raise TypeError("bounds must be a ProofBounds.")
-    b, s = bounds, _structural(bounds)
-    v = ca.SX.sym("v", 4)
-    delta, k, a, d = v[0], v[1], v[2], v[3]
+    b, s = bounds, _structural(bounds, nu)
+    v = ca.SX.sym("v", 6)
+    delta, k, a, d, al3, al5 = (v[i] for i in range(6))
     obj = -delta - ca.log(a + ca.exp(-delta)) + ca.log(d - eta) - k
     if form == "as_printed":
         obj = obj + ca.log(a)
-    g = ca.vertcat(b.lam * delta - s["h2"] - a * s["h5"] - d,
-                   a * (k * b.mu - s["h6"] - d) - s["h3"],
+    h2 = s["h2_fixed"] + al3 + al5
+    h3 = s["h3_fixed"]
+    if s["C3"] > 0:
+        h3 = h3 + s["C3"] / al3
+    if s["C5"] > 0:
+        h3 = h3 + s["C5"] / al5
+    g = ca.vertcat(b.lam * delta - h2 - a * s["h5"] - d,
+                   a * (k * b.mu - s["h6"] - d) - h3,
                    a * b.mu - s["h1"])
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.tol": 1e-12, "ipopt.max_iter": 3000}
     for key, val in (ipopt_options or {}).items():
         opts[f"ipopt.{key}"] = val
     solver = ca.nlpsol("epsilon0", "ipopt", {"x": v, "f": -obj, "g": g}, opts)
-    a_lo = max(s["h1"] / b.mu, 1e-12)
-    a0 = max(2.0 * a_lo, 1.0)
+    a0 = max(2.0 * s["h1"] / b.mu, 1.0)
     d0 = eta + 1.0
-    x0 = [(s["h2"] + a0 * s["h5"] + d0) / b.lam + 1.0,
-          (s["h6"] + s["h3"] / a0 + d0) / b.mu + 1.0, a0, d0]
-    sol = solver(x0=x0, lbx=[1e-12, 0.0, 1e-12, eta + 1e-12], ubx=[ca.inf] * 4,
-                 lbg=[0.0] * 3, ubg=[ca.inf] * 3)
+    al0 = [math.sqrt(C) if C > 0 else 0.0 for C in (s["C3"], s["C5"])]
+    h2_0 = s["h2_fixed"] + sum(al0)
+    h3_0 = s["h3_fixed"] + sum(C / x for C, x in zip((s["C3"], s["C5"]), al0, strict=True) if C)
+    x0 = [(h2_0 + a0 * s["h5"] + d0) / b.lam + 1.0, (s["h6"] + h3_0 / a0 + d0) / b.mu + 1.0,
+          a0, d0, *al0]
+    al_lb = [1e-12 if C > 0 else 0.0 for C in (s["C3"], s["C5"])]
+    al_ub = [ca.inf if C > 0 else 0.0 for C in (s["C3"], s["C5"])]
+    sol = solver(x0=x0, lbx=[1e-12, 0.0, 1e-12, eta + 1e-12, *al_lb],
+                 ubx=[ca.inf] * 4 + al_ub, lbg=[0.0] * 3, ubg=[ca.inf] * 3)
     stats = solver.stats()
     xs = [float(t) for t in np.asarray(sol["x"]).ravel()]
     gs = np.asarray(sol["g"]).ravel()
@@ -590,11 +663,13 @@ def maximize_epsilon0(bounds: ProofBounds, *, design: DesignGains | None = None,
     lam_x = np.asarray(sol["lam_x"]).ravel()
     # Project onto the exact feasible set (IPOPT satisfies bounds only to its tolerance); the
     # reported constants are those of the projected point, with d recomputed as the min.
-    delta_s, k_s, a_s, _ = xs
+    delta_s, k_s, a_s, _, al3_s, al5_s = xs
     delta_s, k_s = max(delta_s, 1e-300), max(k_s, 1e-300)
     a_s = max(a_s, s["h1"] / b.mu, 1e-300)
-    const = proof_constants(b, delta=delta_s, k=k_s, a=a_s, design=design,
-                            hypotheses=hypotheses, form=form, decay_margin=eta)
+    al3_s, al5_s = max(al3_s, 0.0), max(al5_s, 0.0)
+    const = proof_constants(b, delta=delta_s, k=k_s, a=a_s, alpha3=al3_s, alpha5=al5_s,
+                            young_weight=nu, design=design, hypotheses=hypotheses, form=form,
+                            decay_margin=eta)
     scale = [max(1.0, abs(b.lam * delta_s)), max(1.0, abs(a_s * k_s * b.mu)),
              max(1.0, s["h1"])]
     violated = any(gs[i] < -1e-8 * scale[i] for i in range(3))
@@ -611,6 +686,8 @@ def maximize_epsilon0(bounds: ProofBounds, *, design: DesignGains | None = None,
     return Epsilon0Result(
         name="epsilon0", value=const.epsilon0 if converged else math.nan,
         log10_value=const.log10_epsilon0 if converged else math.nan, form=form,
-        method="IPOPT via casadi.nlpsol over (delta, k, a, d), d = min of the two decay rates",
-        maximizer={"delta": delta_s, "k": k_s, "a": a_s, "d": const.d},
+        method=("IPOPT via casadi.nlpsol over (delta, k, a, d, alpha3, alpha5), d = min of the "
+                f"two decay rates, Young weight nu = {nu:g}"),
+        maximizer={"delta": delta_s, "k": k_s, "a": a_s, "d": const.d, "alpha3": al3_s,
+                   "alpha5": al5_s},
         active=tuple(active), converged=converged, status=status, constants=const)
