@@ -134,13 +134,16 @@ def _full_state_numpy(loop: LinearLoop, q: NDArray[np.float64], v: float
     # (contraction factor dx |Km(1,1)| / 2).
     Ku, Km = loop.gains
     U = 0.0
-    for _ in range(200):
+    for _ in range(10_000):
         m[-1] = U + v
         U_new = trapezoid(Ku * u + Km * m, 1.0 / N)
-        if abs(U_new - U) <= 1e-15 * (1.0 + abs(U_new)):
-            U = U_new
-            break
+        done = abs(U_new - U) <= 1e-15 * (1.0 + abs(U_new))
         U = U_new
+        if done:
+            break
+    else:
+        raise RuntimeError("the control map U <- trapz(Ku u + Km m) did not converge in 10000 "
+                           "iterations (dx |Km(1, 1)| / 2 is close to 1); refine the grid.")
     m[-1] = U + v
     return u, m
 
