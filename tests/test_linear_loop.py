@@ -137,3 +137,18 @@ def test_bad_input(plant) -> None:
         linear_loop(plant, 1)
     with pytest.raises(TypeError, match="Plant2x2"):
         linear_loop("paper-2x2", 20)  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("N", [40, 80])
+def test_eigenvalues_predict_closed_loop_decay(plant, N: int) -> None:
+    """Exact backstepping, upwind2: the late-time decay of ||(u, m)|| in simulate runs against
+    the spectral abscissa (5%: the closed-loop A is far from normal, and simulate's one-stage
+    lag in U is O(dt))."""
+    L = linear_loop(plant, N, scheme="upwind2", loop="backstepping")
+    dt = 0.4 / N
+    res = simulate(plant, Backstepping(), T=6.0, dt=dt, N=N, u0=lambda x: np.sin(2 * np.pi * x),
+                   m0=lambda x: x, scheme="upwind2")
+    sel = res.t >= 3.0
+    rate = float(np.polyfit(res.t[sel], np.log(res.norm()[sel]), 1)[0])
+    assert rate == pytest.approx(L.spectral_abscissa(), rel=5e-2)
