@@ -1,0 +1,121 @@
+"""``hyperno dataset``: generate (or resume) a kernel dataset; see ``docs/datasets.md``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+
+def _int_at_least(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}"
+                                             ) from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not np.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``dataset`` on an ``argparse`` subparsers object; return its parser."""
+    d = subparsers.add_parser(
+        "dataset", help="generate or resume a dataset of exact kernels (NPZ shards + manifest)",
+        description="Generate a dataset of (c, r) -> (Ku(1, .), Km(1, .)[, Ku, Km]) samples "
+                    "with the exact compiled solver. Running it again with the same arguments "
+                    "resumes an interrupted run; the result is the same whatever the workers.")
+    d.add_argument("--set", choices=["paper", "theorem"], required=True, dest="set_name",
+                   help="paper: adaptive-loop trajectories of random (sigma, r) (set (a)); "
+                        "theorem: smooth random functions in the theorem's bounds (set (b))")
+    d.add_argument("--n", type=_int_at_least(1), required=True,
+                   help="number of draws: trajectories (paper) or functions (theorem)")
+    d.add_argument("--N", type=_int_at_least(2), required=True, help="grid intervals")
+    d.add_argument("--out", required=True, metavar="DIR", help="dataset directory")
+    d.add_argument("--seed", type=_int_at_least(0), default=0, help="root seed (default 0)")
+    d.add_argument("--full", action="store_true",
+                   help="store the full kernel triangles besides the gains")
+    d.add_argument("--workers", type=_int_at_least(1), default=None,
+                   help="local processes (default: the CPU count; 1: in this process)")
+    d.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="Dask distributed scheduler address (needs hyperno[cluster])")
+    d.add_argument("--shard-size", type=_int_at_least(1), default=None,
+                   help="draws per shard (default: 1 trajectory, or 256 functions)")
+    d.add_argument("--lam", type=_positive_float, default=1.0)
+    d.add_argument("--mu", type=_positive_float, default=1.0)
+    d.add_argument("--kernel-form", choices=["corrected", "as_printed"], default="corrected")
+    g = d.add_argument_group("set paper")
+    g.add_argument("--T", type=_positive_float, default=None, help="horizon (s), default 10")
+    g.add_argument("--dt", type=_positive_float, default=None, help="time step (s), "
+                   "default 0.005")
+    g.add_argument("--record-every", type=_int_at_least(1), default=None,
+                   help="record every this many steps (default 2: 1001 samples per run)")
+    h = d.add_argument_group("set theorem")
+    h.add_argument("--c-bound", type=_positive_float, default=None,
+                   help="bound on |c_i| for all four (default 3)")
+    h.add_argument("--r-bound", type=_positive_float, default=None,
+                   help="bound on |r| (default 6)")
+    h.add_argument("--degree", type=_int_at_least(0), default=None,
+                   help="Chebyshev degree (default 12)")
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
+    d.set_defaults(func=run_dataset)
+    return d
+
+
+def _generator(args: argparse.Namespace) -> Any:
+    from hyperno.learn import PaperSet, TheoremSet
+
+    paper = {"T": args.T, "dt": args.dt, "record_every": args.record_every}
+    theorem = {"r_bound": args.r_bound, "degree": args.degree,
+               "c_bounds": None if args.c_bound is None else (args.c_bound,) * 4}
+    if args.set_name == "paper":
+        wrong = [k for k, v in theorem.items() if v is not None]
+        kw = {k: v for k, v in paper.items() if v is not None}
+        cls = PaperSet
+    else:
+        wrong = [k for k, v in paper.items() if v is not None]
+        kw = {k: v for k, v in theorem.items() if v is not None}
+        cls = TheoremSet
+    if wrong:
+        raise ValueError(f"--{wrong[0].replace('_', '-').replace('c-bounds', 'c-bound')} does "
+                         f"not apply to --set {args.set_name}.")
+    return cls(**kw)
+
+
+def run_dataset(args: argparse.Namespace) -> int:
+    """Run ``hyperno dataset``; print a summary, or an error message and return 2."""
+    from hyperno.learn import DatasetSpec, generate_dataset, read_manifest
+    from hyperno.learn._data import DatasetError
+
+    t0 = time.perf_counter()
+    try:
+        spec = DatasetSpec(generator=_generator(args), n=args.n, N=args.N, lam=args.lam,
+                           mu=args.mu, kernel_form=args.kernel_form, full=args.full,
+                           seed=args.seed, shard_size=args.shard_size)
+        out = generate_dataset(args.out, spec, workers=args.workers, scheduler=args.scheduler,
+                               progress=not args.no_progress)
+        manifest = read_manifest(out)
+    except (DatasetError, ValueError, ImportError) as exc:
+        print(f"hyperno dataset: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{out}: {manifest['n_samples']} samples of set {args.set_name} in {spec.n_shards} "
+          f"shards, N = {spec.N}, {'full triangles and ' if spec.full else ''}gains "
+          f"({time.perf_counter() - t0:.1f} s)")
+    print(f"content hash {manifest['content_hash']}")
+    return 0

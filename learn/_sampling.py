@@ -1,0 +1,290 @@
+r"""The two generators of kernel samples: the set of the theorem and the paper's trajectories.
+
+Both are frozen keyword-only dataclasses (their fields are recorded in the dataset's manifest)
+with a method that turns one draw's random generator into samples. Neither solves kernels: the
+dataset module calls the exact :class:`~hyperno.discretize.KernelSolver` on what they return.
+
+- :class:`TheoremSet` (set (b)): direct samples of the compact parameter set of the stability
+  theorem, smooth functions with :math:`\|c_i\|_\infty \le \bar c_i` and :math:`|r| \le \bar r`.
+- :class:`PaperSet` (set (a)): the paper's Section 5.1 recipe, random
+  :math:`(\sigma_1..\sigma_4, r)`, one exact adaptive closed loop per draw, the estimates
+  :math:`(\hat c, \hat r)` recorded along the trajectory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.polynomial import chebyshev as cheb
+from numpy.typing import NDArray
+
+logger = logging.getLogger("hyperno.learn")
+
+GENERATORS: tuple[str, ...] = ("theorem", "paper")
+
+
+def _check_finite_positive(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number > 0; got {value!r}.")
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} = {value!r} is out of range; it must be finite and > 0.")
+    return float(value)
+
+
+def _check_int(name: str, value: object, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}.")
+    if value < low:
+        raise ValueError(f"{name} = {value} is out of range; it must be >= {low}.")
+    return int(value)
+
+
+def _check_range(name: str, pair: object) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in pair)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair (low, high); got {pair!r}.") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ValueError(f"{name} = ({lo}, {hi}) is not an interval: it needs finite "
+                         "low < high.")
+    return lo, hi
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple | list):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+@dataclass(frozen=True, kw_only=True)
+class TheoremSet:
+    r"""Set (b): smooth random coefficients inside the theorem's bounds.
+
+    Each coefficient is a random Chebyshev series on :math:`[0, 1]`,
+
+    .. math::
+
+        f(x) = \sum_{k=0}^{d} a_k T_k(2x - 1), \qquad a_k \sim \mathcal N(0, (1 + k)^{-2p}),
+
+        c_i = s_i \bar c_i \, f_i / \|f_i\|_\infty, \quad s_i \sim U(0, 1), \qquad
+        r \sim U(-\bar r, \bar r),
+
+    so :math:`\|c_i\|_\infty = s_i \bar c_i \le \bar c_i` on the whole interval, not only on the
+    grid: the sup norm is taken exactly, over the end points and the real roots of
+    :math:`f_i'` in :math:`[0, 1]`. The amplitude :math:`s_i` is uniform so that small and
+    near-bound coefficients are both represented.
+    """
+
+    c_bounds: tuple[float, float, float, float] = (3.0, 3.0, 3.0, 3.0)
+    """Bounds :math:`\\bar c_1..\\bar c_4` (1/s); default: the projection bounds of the
+    ``paper-2x2`` scenario, i.e. the set the adaptive estimates live in."""
+    r_bound: float = 6.0
+    """Bound :math:`\\bar r` (default: the ``paper-2x2`` projection bound)."""
+    degree: int = 12
+    """Highest Chebyshev degree :math:`d` of each coefficient."""
+    decay: float = 1.5
+    """Exponent :math:`p` of the coefficient standard deviation :math:`(1 + k)^{-p}`."""
+
+    name = "theorem"
+
+    def __post_init__(self) -> None:
+        if len(self.c_bounds) != 4:
+            raise ValueError(f"c_bounds needs 4 values (c1..c4); got {self.c_bounds!r}.")
+        object.__setattr__(self, "c_bounds", tuple(
+            _check_finite_positive(f"c_bounds[{i}]", b) for i, b in enumerate(self.c_bounds)))
+        object.__setattr__(self, "r_bound", _check_finite_positive("r_bound", self.r_bound))
+        object.__setattr__(self, "degree", _check_int("degree", self.degree, 0))
+        if not (np.isfinite(self.decay) and self.decay >= 0):
+            raise ValueError(f"decay = {self.decay!r} is out of range; it must be finite "
+                             "and >= 0.")
+        object.__setattr__(self, "decay", float(self.decay))
+
+    def params(self) -> dict:
+        """The fields as a JSON-ready dict."""
+        return {k: _jsonable(v) for k, v in dataclasses.asdict(self).items()}
+
+    @property
+    def bounds(self) -> dict:
+        """``{"c_bounds": [...], "r_bound": ...}``."""
+        return {"c_bounds": list(self.c_bounds), "r_bound": self.r_bound}
+
+    def sample(self, rng: np.random.Generator, x: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], float]:
+        """One draw: ``c`` of shape (4, N+1) sampled on ``x`` (1/s) and ``r``."""
+        k = np.arange(self.degree + 1)
+        std = (1.0 + k) ** (-self.decay)
+        c = np.empty((4, x.size))
+        for i in range(4):
+            a = rng.standard_normal(self.degree + 1) * std
+            s = rng.uniform(0.0, 1.0)
+            sup = chebyshev_sup(a)
+            scale = 0.0 if sup == 0.0 else s * self.c_bounds[i] / sup
+            c[i] = scale * cheb.chebval(2.0 * x - 1.0, a)
+        r = float(rng.uniform(-self.r_bound, self.r_bound))
+        return c, r
+
+
+def chebyshev_sup(a: NDArray[np.float64]) -> float:
+    r""":math:`\max_{t \in [-1, 1]} |\sum_k a_k T_k(t)|`, over the end points and the real
+    critical points (roots of the derivative) in :math:`[-1, 1]`."""
+    a = np.asarray(a, dtype=np.float64)
+    points = [np.array([-1.0, 1.0])]
+    if a.size > 2:
+        roots = cheb.chebroots(cheb.chebder(a))
+        real = roots[np.abs(roots.imag) <= 1e-9 * (1.0 + np.abs(roots.real))].real
+        points.append(real[(real >= -1.0) & (real <= 1.0)])
+    t = np.concatenate(points)
+    return float(np.max(np.abs(cheb.chebval(t, a))))
+
+
+@dataclass(frozen=True, kw_only=True)
+class PaperSet:
+    r"""Set (a): the paper's way (Section 5.1 B), one exact adaptive closed loop per draw.
+
+    A draw samples
+
+    .. math::
+
+        \sigma_1 \sim U(3.5, 4.5), \ \sigma_2 \sim U(0.8, 1), \ \sigma_3 \sim U(20, 21), \
+        \sigma_4 \sim U(10, 11), \ r \sim U(2, 5),
+
+    builds ``paper_2x2_plant(sigma, r)``, runs :func:`hyperno.simulate` with
+    :class:`~hyperno.discretize.AdaptiveBackstepping` and the ``paper-2x2`` scenario's
+    adaptation options and initial state, and records :math:`(\hat c, \hat r)` every
+    ``record_every`` steps; the kernels are then recomputed from the recorded estimates by the
+    exact solver. The paper's dataset is 10 draws of 1000 time points (``T = 10``,
+    ``dt = 0.005``, ``record_every = 2`` gives 1001 per draw).
+    """
+
+    sigma_ranges: tuple[tuple[float, float], ...] = ((3.5, 4.5), (0.8, 1.0), (20.0, 21.0),
+                                                     (10.0, 11.0))
+    """Intervals of :math:`\\sigma_1..\\sigma_4` (uniform)."""
+    r_range: tuple[float, float] = (2.0, 5.0)
+    """Interval of the true :math:`r` (uniform)."""
+    T: float = 10.0
+    """Horizon of each closed loop (s)."""
+    dt: float = 0.005
+    """Time step (s); with the scenario's CFL limit in mind for large ``N``."""
+    record_every: int = 2
+    """Record the estimates every this many steps."""
+    scheme: str = "upwind2"
+    """Plant scheme of :func:`hyperno.simulate`."""
+    on_blowup: str = "keep"
+    """What to do with a draw whose exact adaptive loop blows up (it happens: seed 0, draw 1,
+    sigma = (4.18, 0.85, 20.6, 10.4), r = 4.47 diverges at t = 6.4 s at N = 20 and at
+    t = 5.1 s at N = 40): ``"keep"`` the estimates recorded up to the blow-up (they are valid
+    inputs, inside the projection bounds, and their kernels are exact), with ``t_stop`` saying
+    when it stopped and a warning in the log; or ``"error"``: raise."""
+
+    name = "paper"
+
+    def __post_init__(self) -> None:
+        if len(self.sigma_ranges) != 4:
+            raise ValueError(f"sigma_ranges needs 4 intervals; got {self.sigma_ranges!r}.")
+        object.__setattr__(self, "sigma_ranges", tuple(
+            _check_range(f"sigma_ranges[{i}]", p) for i, p in enumerate(self.sigma_ranges)))
+        object.__setattr__(self, "r_range", _check_range("r_range", self.r_range))
+        object.__setattr__(self, "T", _check_finite_positive("T", self.T))
+        object.__setattr__(self, "dt", _check_finite_positive("dt", self.dt))
+        if self.dt > self.T:
+            raise ValueError(f"dt = {self.dt} is larger than T = {self.T}.")
+        object.__setattr__(self, "record_every",
+                           _check_int("record_every", self.record_every, 1))
+        from hyperno.discretize import SCHEMES
+
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"scheme must be one of {tuple(SCHEMES)}; got {self.scheme!r}.")
+        if self.on_blowup not in ("keep", "error"):
+            raise ValueError(f"on_blowup must be 'keep' or 'error'; got {self.on_blowup!r}.")
+
+    def params(self) -> dict:
+        """The fields as a JSON-ready dict, with the scenario's fixed choices spelled out."""
+        from hyperno import SCENARIOS
+
+        adaptation = dataclasses.asdict(SCENARIOS["paper-2x2"]().adaptation)
+        out = {k: _jsonable(v) for k, v in dataclasses.asdict(self).items()}
+        out["scenario"] = "paper-2x2"
+        out["initial_state"] = "u0 = sin(2 pi x), m0 = x (paper-2x2)"
+        out["adaptation"] = {k: _jsonable(v) if not callable(v) else repr(v)
+                             for k, v in adaptation.items()}
+        return out
+
+    @property
+    def bounds(self) -> dict:
+        """The projection bounds of the scenario: where every recorded estimate lies."""
+        from hyperno import SCENARIOS
+
+        a = SCENARIOS["paper-2x2"]().adaptation
+        return {"c_bounds": list(a.c_bounds), "r_bound": a.r_bound}
+
+    def check_grid(self, lam: float, mu: float, N: int) -> None:
+        """Raise :class:`~hyperno.discretize.CFLError` now if ``dt`` is too large for ``N``."""
+        from hyperno.discretize import SCHEMES
+
+        SCHEMES[self.scheme].check_cfl(max(lam, mu), self.dt, 1.0 / N)
+
+    def draw(self, rng: np.random.Generator) -> tuple[tuple[float, float, float, float], float]:
+        """The true ``(sigma, r)`` of one draw."""
+        sigma = tuple(float(rng.uniform(lo, hi)) for lo, hi in self.sigma_ranges)
+        r = float(rng.uniform(*self.r_range))
+        return sigma, r  # type: ignore[return-value]
+
+    def trajectory(self, rng: np.random.Generator, *, lam: float, mu: float, N: int,
+                   solver: object) -> dict[str, NDArray[np.float64]]:
+        """Run one draw's adaptive loop; ``{"t", "c", "r", "truth", "t_stop"}`` along it.
+
+        ``c`` has shape (n_t, 4, N+1), ``t`` and ``r`` (n_t,), ``truth`` (n_t, 5) the true
+        ``(sigma1..sigma4, r)`` repeated, ``t_stop`` (n_t,) the time the loop ended: ``T``, or
+        earlier if it blew up (see ``on_blowup``).
+        """
+        from hyperno import (
+            SCENARIOS,
+            AdaptiveBackstepping,
+            ExactKernels,
+            SimulationBlowUp,
+            paper_2x2_plant,
+        )
+        from hyperno import simulate as run
+
+        sigma, r = self.draw(rng)
+        sc = SCENARIOS["paper-2x2"]()
+        plant = paper_2x2_plant(sigma, r, lam=lam, mu=mu)
+        ctrl = AdaptiveBackstepping(provider=ExactKernels(solver), options=sc.adaptation)
+        try:
+            res = run(plant, ctrl, T=self.T, dt=self.dt, N=N, u0=sc.u0, m0=sc.m0,
+                      scheme=self.scheme, record_every=self.record_every)
+            t_stop = self.T
+        except SimulationBlowUp as exc:
+            what = (f"the exact adaptive loop of sigma = {sigma}, r = {r} (N = {N}) blew up: "
+                    f"{exc}")
+            if self.on_blowup == "error" or exc.result is None:
+                from ._data import DatasetError
+
+                raise DatasetError(what) from None
+            res = exc.result
+            t_stop = float(res.t[-1])
+            logger.warning("%s; keeping the %d estimates recorded up to t = %.4g s", what,
+                           res.t.size, t_stop)
+        n_t = res.t.size
+        truth = np.tile(np.array([*sigma, r]), (n_t, 1))
+        return {"t": np.asarray(res.t, dtype=np.float64), "c": np.asarray(res.c_hat),
+                "r": np.asarray(res.r_hat, dtype=np.float64), "truth": truth,
+                "t_stop": np.full(n_t, t_stop)}
+
+
+Generator = TheoremSet | PaperSet
+
+
+def make_generator(name: str, **params: Any) -> Generator:
+    """The generator called ``name`` (one of :data:`GENERATORS`) with ``params``."""
+    if name == "theorem":
+        return TheoremSet(**params)
+    if name == "paper":
+        return PaperSet(**params)
+    raise ValueError(f"set must be one of {GENERATORS}; got {name!r}.")
