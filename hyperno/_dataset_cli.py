@@ -41,9 +41,11 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         description="Generate a dataset of (c, r) -> (Ku(1, .), Km(1, .)[, Ku, Km]) samples "
                     "with the exact compiled solver. Running it again with the same arguments "
                     "resumes an interrupted run; the result is the same whatever the workers.")
-    d.add_argument("--set", choices=["paper", "theorem"], required=True, dest="set_name",
+    d.add_argument("--set", choices=["paper", "theorem", "arz"], required=True,
+                   dest="set_name",
                    help="paper: adaptive-loop trajectories of random (sigma, r) (set (a)); "
-                        "theorem: smooth random functions in the theorem's bounds (set (b))")
+                        "theorem: smooth random functions in the theorem's bounds (set (b)); "
+                        "arz: adaptive ARZ loops of random tau ~ U(50, 70) s")
     d.add_argument("--n", type=_int_at_least(1), required=True,
                    help="number of draws: trajectories (paper) or functions (theorem)")
     d.add_argument("--N", type=_int_at_least(2), required=True, help="grid intervals")
@@ -57,15 +59,18 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                    help="Dask distributed scheduler address (needs hyperno[cluster])")
     d.add_argument("--shard-size", type=_int_at_least(1), default=None,
                    help="draws per shard (default: 1 trajectory, or 256 functions)")
-    d.add_argument("--lam", type=_positive_float, default=1.0)
-    d.add_argument("--mu", type=_positive_float, default=1.0)
+    d.add_argument("--lam", type=_positive_float, default=None,
+                   help="transport speed (default 1; the ARZ set fixes its own)")
+    d.add_argument("--mu", type=_positive_float, default=None)
     d.add_argument("--kernel-form", choices=["corrected", "as_printed"], default="corrected")
-    g = d.add_argument_group("set paper")
-    g.add_argument("--T", type=_positive_float, default=None, help="horizon (s), default 10")
-    g.add_argument("--dt", type=_positive_float, default=None, help="time step (s), "
-                   "default 0.005")
+    g = d.add_argument_group("sets paper and arz")
+    g.add_argument("--T", type=_positive_float, default=None,
+                   help="horizon (s), default 10 (paper), 300 (arz)")
+    g.add_argument("--dt", type=_positive_float, default=None,
+                   help="time step (s), default 0.005 (paper), 0.1 (arz)")
     g.add_argument("--record-every", type=_int_at_least(1), default=None,
-                   help="record every this many steps (default 2: 1001 samples per run)")
+                   help="record every this many steps (default 2 (paper): 1001 samples per "
+                        "run; 1 (arz): 3001)")
     h = d.add_argument_group("set theorem")
     h.add_argument("--c-bound", type=_positive_float, default=None,
                    help="bound on |c_i| for all four (default 3)")
@@ -79,15 +84,15 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _generator(args: argparse.Namespace) -> Any:
-    from hyperno.learn import PaperSet, TheoremSet
+    from hyperno.learn import ArzSet, PaperSet, TheoremSet
 
     paper = {"T": args.T, "dt": args.dt, "record_every": args.record_every}
     theorem = {"r_bound": args.r_bound, "degree": args.degree,
                "c_bounds": None if args.c_bound is None else (args.c_bound,) * 4}
-    if args.set_name == "paper":
+    if args.set_name in ("paper", "arz"):
         wrong = [k for k, v in theorem.items() if v is not None]
         kw = {k: v for k, v in paper.items() if v is not None}
-        cls = PaperSet
+        cls = PaperSet if args.set_name == "paper" else ArzSet
     else:
         wrong = [k for k, v in paper.items() if v is not None]
         kw = {k: v for k, v in theorem.items() if v is not None}

@@ -21,7 +21,7 @@ Ku1, Km1    (k, N+1)           gains ``K(1, xi_j)``
 Ku, Km      (k, N+1, N+1)      full triangles, NaN above the diagonal (only with ``full``)
 group       (k,)               the draw each sample belongs to (a trajectory, or one draw)
 t           (k,)               set (a) only: time along the trajectory (s)
-truth       (k, 5)             set (a) only: the true ``(sigma1..sigma4, r)`` of the draw
+truth       (k, 5) or (k, 1)   set (a) only: the true ``(sigma1..sigma4, r)``, or ARZ ``tau``
 t_stop      (k,)               set (a) only: when the draw's loop ended (``T``, or its blow-up)
 __meta__    ()                 JSON text: format, shard index, draw range, grid, spec hash
 ==========  =================  ===============================================================
@@ -52,7 +52,6 @@ samples has the same content hash.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import dataclasses
 import hashlib
 import json
 import logging
@@ -70,7 +69,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._data import DatasetError, KernelData
-from ._sampling import GENERATORS, Generator, PaperSet, TheoremSet, make_generator
+from ._sampling import GENERATORS, ArzSet, Generator, PaperSet, TheoremSet, make_generator
 
 logger = logging.getLogger("hyperno.learn")
 
@@ -78,8 +77,9 @@ FORMAT = "hyperno-kernel-dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 SHARD_PATTERN = "shard-{:05d}.npz"
-DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1}
+DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1}
 """Draws per shard: one trajectory per shard for set (a), 256 functions for set (b)."""
+TRAJECTORY_SETS = (PaperSet, ArzSet)
 
 
 def package_version() -> str:
@@ -95,14 +95,14 @@ class DatasetSpec:
 
     Parameters
     ----------
-    generator : TheoremSet or PaperSet
-        Set (b) or set (a), with their parameters.
+    generator : TheoremSet, PaperSet or ArzSet
+        Set (b), set (a) or set (a) for ARZ, with their parameters.
     n : int
         Number of draws (>= 1): independent functions for set (b), trajectories for set (a).
     N : int
         Grid intervals (>= 2) of the coefficients and kernels.
-    lam, mu : float
-        Transport speeds (> 0).
+    lam, mu : float, optional
+        Transport speeds (> 0); default 1 (the ARZ set takes the model's and refuses others).
     kernel_form : {"corrected", "as_printed"}
     full : bool
         Store the full triangles ``Ku, Km`` besides the gains.
@@ -115,8 +115,8 @@ class DatasetSpec:
     generator: Generator
     n: int
     N: int
-    lam: float = 1.0
-    mu: float = 1.0
+    lam: float | None = None
+    mu: float | None = None
     kernel_form: str = "corrected"
     full: bool = False
     seed: int = 0
@@ -126,9 +126,12 @@ class DatasetSpec:
         from hyperno.discretize import check_grid_size
         from hyperno.symbolic import Plant2x2, check_kernel_form
 
-        if not isinstance(self.generator, TheoremSet | PaperSet):
-            raise TypeError(f"generator must be a TheoremSet or a PaperSet; got "
+        if not isinstance(self.generator, TheoremSet | PaperSet | ArzSet):
+            raise TypeError(f"generator must be a TheoremSet, PaperSet or ArzSet; got "
                             f"{type(self.generator).__name__}.")
+        lam, mu = self.generator.speeds(self.lam, self.mu)
+        object.__setattr__(self, "lam", lam)
+        object.__setattr__(self, "mu", mu)
         for name, low in (("n", 1), ("seed", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
@@ -148,7 +151,7 @@ class DatasetSpec:
             raise ValueError(f"shard_size = {size!r} is out of range; it must be an integer "
                              ">= 1.")
         object.__setattr__(self, "shard_size", int(size))
-        if isinstance(self.generator, PaperSet):
+        if isinstance(self.generator, TRAJECTORY_SETS):
             self.generator.check_grid(self.lam, self.mu, self.N)
 
     @property
@@ -175,11 +178,9 @@ class DatasetSpec:
     @classmethod
     def from_json(cls, d: dict) -> DatasetSpec:
         name = d["set"]
-        gen_cls = {"theorem": TheoremSet, "paper": PaperSet}.get(name)
-        if gen_cls is None:
+        if name not in GENERATORS:
             raise DatasetError(f"unknown set {name!r}; expected one of {GENERATORS}.")
-        fields = {f.name for f in dataclasses.fields(gen_cls)}
-        gen = make_generator(name, **{k: v for k, v in d["generator"].items() if k in fields})
+        gen = make_generator(name, **d["generator"])
         return cls(generator=gen, n=d["n"], N=d["N"], lam=d["lam"], mu=d["mu"],
                    kernel_form=d["kernel_form"], full=d["full"], seed=d["seed"],
                    shard_size=d["shard_size"])
@@ -251,7 +252,7 @@ def _make_shard(spec: DatasetSpec, index: int) -> dict[str, NDArray]:
     x = spec.x
     gen = spec.generator
     cols: dict[str, list] = {"c": [], "r": [], "group": []}
-    if isinstance(gen, PaperSet):
+    if isinstance(gen, TRAJECTORY_SETS):
         cols.update(t=[], truth=[], t_stop=[])
     for g in spec.draws(index):
         rng = draw_rng(spec.seed, g)
@@ -595,8 +596,8 @@ def load_dataset(path: str | os.PathLike, *, full: bool | None = None,
     KernelData
         ``meta`` holds ``content_hash``, ``package_version``, ``set``, ``generator`` (its
         parameters), ``bounds``, ``grid``, ``kernel_form``, ``seed``, ``spec`` and ``path``; for
-        set (a) also ``truth``: per group, the true ``sigma`` and ``r``, ``t_stop`` and
-        ``blew_up`` (whether the exact adaptive loop diverged before ``T``).
+        set (a) also ``truth``: per group, the true ``sigma`` and ``r`` (ARZ: ``tau``),
+        ``t_stop`` and ``blew_up`` (whether the exact adaptive loop diverged before ``T``).
     """
     from tqdm.auto import tqdm
 
@@ -657,12 +658,12 @@ def load_dataset(path: str | os.PathLike, *, full: bool | None = None,
                 "grid": {"N": spec.N, "x": "x_i = i/N"}, "kernel_form": spec.kernel_form,
                 "seed": spec.seed, "n_draws": spec.n, "spec": manifest["spec"],
                 "path": str(directory)}
-    if isinstance(spec.generator, PaperSet):
+    if isinstance(spec.generator, TRAJECTORY_SETS):
         group, truth, t_stop = cat("group"), cat("truth"), cat("t_stop")
         _, first = np.unique(group, return_index=True)
         T = spec.generator.T
-        meta_out["truth"] = {int(group[j]): {"sigma": [float(v) for v in truth[j, :4]],
-                                             "r": float(truth[j, 4]), "t_stop": float(t_stop[j]),
+        meta_out["truth"] = {int(group[j]): {**spec.generator.describe_truth(truth[j]),
+                                             "t_stop": float(t_stop[j]),
                                              "blew_up": bool(t_stop[j] < T - 1e-9)}
                              for j in first}
     try:

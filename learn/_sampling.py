@@ -9,6 +9,8 @@ dataset module calls the exact :class:`~hyperno.discretize.KernelSolver` on what
 - :class:`PaperSet` (set (a)): the paper's Section 5.1 recipe, random
   :math:`(\sigma_1..\sigma_4, r)`, one exact adaptive closed loop per draw, the estimates
   :math:`(\hat c, \hat r)` recorded along the trajectory.
+- :class:`ArzSet` (set (a) for ARZ, Section 5.2): random :math:`\tau`, one exact adaptive ARZ
+  loop per draw.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from numpy.typing import NDArray
 
 logger = logging.getLogger("hyperno.learn")
 
-GENERATORS: tuple[str, ...] = ("theorem", "paper")
+GENERATORS: tuple[str, ...] = ("theorem", "paper", "arz")
 
 
 def _check_finite_positive(name: str, value: object) -> float:
@@ -113,6 +115,10 @@ class TheoremSet:
     def bounds(self) -> dict:
         """``{"c_bounds": [...], "r_bound": ...}``."""
         return {"c_bounds": list(self.c_bounds), "r_bound": self.r_bound}
+
+    def speeds(self, lam: float | None, mu: float | None) -> tuple[float, float]:
+        """``(lam, mu)``: as given, 1 by default."""
+        return (1.0 if lam is None else lam), (1.0 if mu is None else mu)
 
     def sample(self, rng: np.random.Generator, x: NDArray[np.float64]
                ) -> tuple[NDArray[np.float64], float]:
@@ -229,6 +235,14 @@ class PaperSet:
 
         SCHEMES[self.scheme].check_cfl(max(lam, mu), self.dt, 1.0 / N)
 
+    def describe_truth(self, row: NDArray[np.float64]) -> dict:
+        """The true parameters of a draw from one row of the ``truth`` array."""
+        return {"sigma": [float(v) for v in row[:4]], "r": float(row[4])}
+
+    def speeds(self, lam: float | None, mu: float | None) -> tuple[float, float]:
+        """``(lam, mu)``: as given, 1 by default (ERRATA item 7)."""
+        return (1.0 if lam is None else lam), (1.0 if mu is None else mu)
+
     def draw(self, rng: np.random.Generator) -> tuple[tuple[float, float, float, float], float]:
         """The true ``(sigma, r)`` of one draw."""
         sigma = tuple(float(rng.uniform(lo, hi)) for lo, hi in self.sigma_ranges)
@@ -278,13 +292,123 @@ class PaperSet:
                 "t_stop": np.full(n_t, t_stop)}
 
 
-Generator = TheoremSet | PaperSet
+@dataclass(frozen=True, kw_only=True)
+class ArzSet:
+    r"""Set (a) for ARZ traffic (paper Section 5.2): one exact adaptive loop per draw.
+
+    A draw samples the relaxation time :math:`\tau \sim U(50, 70)` s, runs
+    :func:`hyperno.simulate_arz` on the ``paper-arz`` model with that ``tau`` under
+    :class:`~hyperno.discretize.AdaptiveBackstepping` with the scenario's adaptation options
+    (only :math:`\hat c_3` is estimated, from the kernel of ``tau_guess = 50`` s), and records
+    :math:`(\hat c, \hat r)` every ``record_every`` steps: with ``T = 300`` s and ``dt = 0.1`` s,
+    3001 samples per draw, the paper's 30,000 pairs from 10 runs. The transport speeds are the
+    model's (:math:`\lambda = v^*/L`, :math:`\mu = (\gamma p^* - v^*)/L` on the unit interval).
+    """
+
+    tau_range: tuple[float, float] = (50.0, 70.0)
+    """Interval of the true relaxation time (s, uniform)."""
+    T: float = 300.0
+    """Horizon (s)."""
+    dt: float = 0.1
+    """Time step (s)."""
+    record_every: int = 1
+    """Record every this many steps."""
+    on_blowup: str = "keep"
+    """As in :class:`PaperSet`."""
+
+    name = "arz"
+
+    def __post_init__(self) -> None:
+        lo, hi = _check_range("tau_range", self.tau_range)
+        if lo <= 0:
+            raise ValueError(f"tau_range = ({lo}, {hi}) must lie in (0, inf) s.")
+        object.__setattr__(self, "tau_range", (lo, hi))
+        object.__setattr__(self, "T", _check_finite_positive("T", self.T))
+        object.__setattr__(self, "dt", _check_finite_positive("dt", self.dt))
+        if self.dt > self.T:
+            raise ValueError(f"dt = {self.dt} is larger than T = {self.T}.")
+        object.__setattr__(self, "record_every",
+                           _check_int("record_every", self.record_every, 1))
+        if self.on_blowup not in ("keep", "error"):
+            raise ValueError(f"on_blowup must be 'keep' or 'error'; got {self.on_blowup!r}.")
+
+    @staticmethod
+    def _scenario() -> Any:
+        from hyperno import SCENARIOS
+
+        return SCENARIOS["paper-arz"]()
+
+    def params(self) -> dict:
+        """The fields as a JSON-ready dict, with the scenario's fixed choices spelled out."""
+        sc = self._scenario()
+        model = {k: _jsonable(v) for k, v in dataclasses.asdict(sc.arz).items() if k != "tau"}
+        out = {k: _jsonable(v) for k, v in dataclasses.asdict(self).items()}
+        out["scenario"] = "paper-arz"
+        out["model"] = model
+        out["tau_guess"] = sc.tau_guess
+        out["initial_state"] = ("rho = rho* (1 + 0.1 sin(3 pi x/L)), "
+                                "v = v* (1 - 0.01 sin(3 pi x/L)) (paper-arz)")
+        return out
+
+    @property
+    def bounds(self) -> dict:
+        a = self._scenario().adaptation
+        return {"c_bounds": list(a.c_bounds), "r_bound": a.r_bound}
+
+    def speeds(self, lam: float | None, mu: float | None) -> tuple[float, float]:
+        """The model's ``(lam, mu)``; a different ``lam`` or ``mu`` is refused."""
+        plant = self._scenario().arz.to_plant2x2()
+        for name, given, own in (("lam", lam, plant.lam), ("mu", mu, plant.mu)):
+            if given is not None and not np.isclose(given, own, rtol=1e-12, atol=0.0):
+                raise ValueError(f"{name} = {given} does not apply to the ARZ set: the model "
+                                 f"fixes {name} = {own:.12g}; leave it out.")
+        return float(plant.lam), float(plant.mu)
+
+    def check_grid(self, lam: float, mu: float, N: int) -> None:
+        """Nothing to check before the run (the finite-volume CFL is checked as it runs)."""
+
+    def describe_truth(self, row: NDArray[np.float64]) -> dict:
+        return {"tau": float(row[0])}
+
+    def trajectory(self, rng: np.random.Generator, *, lam: float, mu: float, N: int,
+                   solver: object) -> dict[str, NDArray[np.float64]]:
+        """Run one draw's ARZ loop; the same keys as :meth:`PaperSet.trajectory`, with
+        ``truth`` of shape (n_t, 1) holding ``tau``."""
+        from hyperno import AdaptiveBackstepping, ExactKernels, SimulationBlowUp, simulate_arz
+
+        tau = float(rng.uniform(*self.tau_range))
+        sc = self._scenario()
+        arz = dataclasses.replace(sc.arz, tau=tau)
+        ctrl = AdaptiveBackstepping(provider=ExactKernels(solver), options=sc.adaptation)
+        try:
+            res = simulate_arz(arz, ctrl, T=self.T, dt=self.dt, N=N, rho0=sc.rho0, v0=sc.v0,
+                               record_every=self.record_every).loop
+            t_stop = self.T
+        except SimulationBlowUp as exc:
+            what = f"the exact adaptive ARZ loop of tau = {tau} s (N = {N}) blew up: {exc}"
+            if self.on_blowup == "error" or exc.result is None:
+                from ._data import DatasetError
+
+                raise DatasetError(what) from None
+            res = exc.result.loop
+            t_stop = float(res.t[-1])
+            logger.warning("%s; keeping the %d estimates recorded up to t = %.4g s", what,
+                           res.t.size, t_stop)
+        n_t = res.t.size
+        return {"t": np.asarray(res.t, dtype=np.float64), "c": np.asarray(res.c_hat),
+                "r": np.asarray(res.r_hat, dtype=np.float64), "truth": np.full((n_t, 1), tau),
+                "t_stop": np.full(n_t, t_stop)}
+
+
+Generator = TheoremSet | PaperSet | ArzSet
+GENERATOR_CLASSES: dict[str, type] = {"theorem": TheoremSet, "paper": PaperSet, "arz": ArzSet}
 
 
 def make_generator(name: str, **params: Any) -> Generator:
-    """The generator called ``name`` (one of :data:`GENERATORS`) with ``params``."""
-    if name == "theorem":
-        return TheoremSet(**params)
-    if name == "paper":
-        return PaperSet(**params)
-    raise ValueError(f"set must be one of {GENERATORS}; got {name!r}.")
+    """The generator called ``name`` (one of :data:`GENERATORS`) with ``params``; keys that are
+    not fields (the descriptive extras of ``params()``) are ignored."""
+    cls = GENERATOR_CLASSES.get(name)
+    if cls is None:
+        raise ValueError(f"set must be one of {GENERATORS}; got {name!r}.")
+    fields = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: v for k, v in params.items() if k in fields})

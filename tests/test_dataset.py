@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import signal
@@ -19,6 +20,7 @@ from numpy.polynomial import chebyshev as cheb
 import hyperno
 from hyperno.discretize import CFLError, KernelSolver
 from hyperno.learn import (
+    ArzSet,
     DatasetSpec,
     KernelData,
     PaperSet,
@@ -128,6 +130,25 @@ def test_paper_set_records_the_exact_adaptive_loop(tmp_path: Path) -> None:
     assert np.ptp(data.r[data.group == 1]) > 0  # the estimates move along the trajectory
     train, test = data.split_by_group(0.5, rng=np.random.default_rng(0))
     assert set(train.group).isdisjoint(test.group)
+
+
+def test_arz_set_records_the_exact_adaptive_arz_loop(tmp_path: Path) -> None:
+    spec = DatasetSpec(generator=ArzSet(T=5.0, record_every=10), n=1, N=20)
+    data = load_dataset(generate_dataset(tmp_path / "arz", spec, workers=1, progress=False))
+    sc = hyperno.SCENARIOS["paper-arz"]()
+    plant = sc.arz.to_plant2x2()
+    assert (data.lam, data.mu) == (plant.lam, plant.mu)
+    tau = data.meta["truth"][0]["tau"]
+    assert 50.0 <= tau <= 70.0
+    res = hyperno.simulate_arz(dataclasses.replace(sc.arz, tau=tau),
+                               hyperno.AdaptiveBackstepping(options=sc.adaptation), T=5.0,
+                               dt=0.1, N=20, rho0=sc.rho0, v0=sc.v0, record_every=10).loop
+    assert len(data) == res.t.size == 6
+    np.testing.assert_array_equal(data.c, res.c_hat)
+    np.testing.assert_allclose(data.Ku1, res.Ku1, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(data.Km1, res.Km1, rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="lam = 1.0 does not apply to the ARZ set"):
+        DatasetSpec(generator=ArzSet(), n=1, N=20, lam=1.0)
 
 
 @pytest.mark.slow
@@ -366,6 +387,13 @@ def test_dask_local_cluster_gives_the_local_content_hash(tmp_path: Path,
 
 
 # --- command line ------------------------------------------------------------------------------
+
+def test_learn_imports_neither_torch_nor_dask() -> None:
+    code = ("import sys, hyperno.learn, hyperno._dataset_cli; "
+            "bad = [m for m in ('torch', 'distributed', 'tqdm') if m in sys.modules]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
 
 def _parser() -> argparse.ArgumentParser:
     from hyperno._dataset_cli import add_subcommand
