@@ -243,6 +243,9 @@ def make_shard(spec: DatasetSpec, index: int) -> tuple[int, dict[str, NDArray]]:
     Thread-safe (one lock per process around the solver); the solver is built once per
     process and reused for every later shard with the same ``(lam, mu, N, kernel_form)``.
     """
+    if not 0 <= index < spec.n_shards:
+        raise ValueError(f"shard index = {index} is out of range; this spec has shards "
+                         f"0..{spec.n_shards - 1}.")
     with _LOCK:
         return index, _make_shard(spec, index)
 
@@ -487,6 +490,15 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
         (which need hyperno installed); the files are written here.
     progress : bool
         Show a progress bar.
+
+    Notes
+    -----
+    Shards are computed by workers and written by this process only, so cluster workers need
+    no shared file system. One generation per directory at a time: a second concurrent run
+    would delete the first one's temporary files. Local workers are started with the
+    ``spawn`` method, so a script calling this with ``workers > 1`` needs the usual
+    ``if __name__ == "__main__":`` guard. A process makes one shard at a time (a lock guards
+    its solver), so Dask workers with several threads gain nothing over one thread each.
 
     Raises
     ------

@@ -299,6 +299,16 @@ def test_load_rejects_a_truncated_shard(copy_of) -> None:
         load_dataset(d)
 
 
+def test_load_rejects_a_shard_without_metadata(copy_of) -> None:
+    d = copy_of()
+    with np.load(d / "shard-00001.npz") as z:
+        arrays = {k: z[k] for k in z.files if k != "__meta__"}
+    np.savez(d / "shard-00001.npz", **arrays)
+    with pytest.raises(DatasetError, match=r"shard-00001\.npz is not a hyperno dataset shard: "
+                                           "it has no __meta__"):
+        load_dataset(d)
+
+
 def test_load_rejects_a_missing_shard(copy_of) -> None:
     d = copy_of()
     (d / "shard-00000.npz").unlink()
