@@ -391,9 +391,14 @@ def test_dask_local_cluster_gives_the_local_content_hash(tmp_path: Path,
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        out = generate_dataset(tmp_path / "dask", theorem_spec(full=True),
-                               scheduler=cluster.scheduler_address, progress=False)
-    assert read_manifest(out)["content_hash"] == read_manifest(theorem_dir)["content_hash"]
+        # through the command line, which calls generate_dataset(..., scheduler=ADDRESS)
+        args = _parser().parse_args([
+            "dataset", "--set", "theorem", "--n", "12", "--N", str(N), "--out",
+            str(tmp_path / "dask-cli"), "--seed", "3", "--full", "--shard-size", "5",
+            "--scheduler", cluster.scheduler_address, "--no-progress"])
+        assert args.func(args) == 0
+    ch = read_manifest(theorem_dir)["content_hash"]
+    assert read_manifest(tmp_path / "dask-cli")["content_hash"] == ch
 
 
 # --- command line ------------------------------------------------------------------------------
