@@ -116,7 +116,7 @@ def run_dataset(args: argparse.Namespace) -> int:
         out = generate_dataset(args.out, spec, workers=args.workers, scheduler=args.scheduler,
                                progress=not args.no_progress)
         manifest = read_manifest(out)
-    except (DatasetError, ValueError, ImportError) as exc:
+    except (DatasetError, ValueError, ImportError, OSError) as exc:
         print(f"hyperno dataset: error: {exc}", file=sys.stderr)
         return 2
     print(f"{out}: {manifest['n_samples']} samples of set {args.set_name} in {spec.n_shards} "

@@ -514,6 +514,8 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
         raise ValueError(f"workers = {workers!r} is out of range; it must be an integer >= 1.")
     spec_json = spec.to_json()
     version = package_version()
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"--out {out} is a file, not a directory.")
     if (out / MANIFEST).exists():
         manifest = read_manifest(out)
         if manifest["package_version"] != version:

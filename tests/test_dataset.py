@@ -441,5 +441,10 @@ def test_cli_reports_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) ->
                          "--out", str(tmp_path / "y"), "--no-progress"])
     assert args.func(args) == 2
     assert "--degree does not apply to --set paper" in capsys.readouterr().err
+    (tmp_path / "file").write_text("not a directory")
+    args = p.parse_args(["dataset", "--set", "theorem", "--n", "1", "--N", str(N),
+                         "--out", str(tmp_path / "file"), "--no-progress"])
+    assert args.func(args) == 2
+    assert "is a file, not a directory" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         p.parse_args(["dataset", "--set", "theorem", "--n", "0", "--N", "20", "--out", "z"])
