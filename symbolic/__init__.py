@@ -6,12 +6,16 @@ from ._arz import kmh as kmh
 from ._arz import paper_arz as paper_arz
 from ._arz import to_veh_per_km as to_veh_per_km
 from ._arz import veh_per_km as veh_per_km
+from ._codegen import CacheDirError as CacheDirError
 from ._codegen import CompiledLibrary as CompiledLibrary
 from ._codegen import CompilerError as CompilerError
 from ._codegen import compile_functions as compile_functions
 from ._codegen import default_cache_dir as default_cache_dir
+from ._codegen import fallback_cache_dir as fallback_cache_dir
 from ._codegen import find_compiler as find_compiler
 from ._codegen import generate_c as generate_c
+from ._codegen import library_problem as library_problem
+from ._codegen import record_path as record_path
 from ._kernel_equations import KERNEL_FORMS as KERNEL_FORMS
 from ._kernel_equations import KernelForm as KernelForm
 from ._kernel_equations import check_kernel_form as check_kernel_form
