@@ -22,6 +22,7 @@ from ._goursat import march_numpy as march_numpy
 from ._identifier import AdaptationOptions as AdaptationOptions
 from ._identifier import PassiveIdentifier as PassiveIdentifier
 from ._kernels import BACKENDS as BACKENDS
+from ._kernels import KernelOverflowError as KernelOverflowError
 from ._kernels import KernelRateSolution as KernelRateSolution
 from ._kernels import KernelSolution as KernelSolution
 from ._kernels import KernelSolver as KernelSolver

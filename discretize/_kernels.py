@@ -26,6 +26,18 @@ Backend = Literal["compiled", "numpy"]
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
 
 
+class KernelOverflowError(ValueError):
+    """The kernels cannot be computed in double precision for these coefficients and ``r``
+    (they overflow, or the implicit step is singular); the message names ``r``, the largest
+    ``|c_i|`` (and the rates) and the remedy."""
+
+
+DET_LIMIT = 1e300
+"""Largest allowed bound on the determinant of the scheme's 2x2 implicit solve (see
+:meth:`KernelSolver._check_scale`); beyond it ``1 / det`` could round to zero and hide an
+overflow."""
+
+
 def check_backend(backend: str) -> Backend:
     """Return ``backend`` if known, else raise a ``ValueError`` naming the choices."""
     if backend not in BACKENDS:
@@ -137,7 +149,11 @@ class KernelSolver:
         else:
             if out is not None:
                 raise ValueError("out is supported by the compiled backend only.")
-            flat, _ = march_numpy(self.scheme, c, r, ct, r_t)
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                flat, _ = march_numpy(self.scheme, c, r, ct, r_t)
+        n = self.N + 1
+        # The last row is non-finite whenever any entry is (see _check_finite): n, not n^2, reads.
+        self._check_finite([f[-n:] for f in flat], c, r, ct, r_t)
         return [triangle_view(f, self.N) for f in flat]
 
     def output_buffers(self, with_rates: bool = False) -> list[NDArray[np.float64]]:
@@ -148,6 +164,7 @@ class KernelSolver:
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """Coefficient samples as float arrays of shape (4, N+1); raise on bad shapes or values."""
         out = []
+        c_max = np.zeros(4)
         for name, v in (("c", c), ("ct", ct)):
             if v is None:
                 out.append(None)
@@ -156,12 +173,75 @@ class KernelSolver:
             if arr.shape != (4, self.N + 1):
                 raise ValueError(f"{name} must have shape (4, {self.N + 1}) (c1..c4 on the "
                                  f"grid); got {arr.shape}.")
-            if not np.all(np.isfinite(arr)):
+            amax = np.abs(arr).max(axis=1)  # NaN if any entry is NaN
+            if not np.all(np.isfinite(amax)):
                 raise ValueError(f"{name} must be finite.")
+            if name == "c":
+                c_max = amax
             out.append(arr)
         if not np.isfinite(r) or not np.isfinite(r_t):
             raise ValueError(f"r and r_t must be finite; got r = {r!r}, r_t = {r_t!r}.")
+        self._check_scale(c_max, r, out[0], out[1], r_t)
         return out[0], out[1]
+
+    def _check_scale(self, c_max: NDArray[np.float64], r: float, c: NDArray[np.float64],
+                     ct: NDArray[np.float64] | None, r_t: float) -> None:
+        r"""Raise :class:`KernelOverflowError` if the scheme's 2x2 implicit solve could overflow.
+
+        Each grid point solves :math:`[a_{11}\ a_{12}; a_{21}\ a_{22}]` with
+        :math:`|a_{11}| \le 1 + 2q(M_1 + M_4)`, :math:`|a_{22}| \le 1 + 2 q M_4`,
+        :math:`|a_{12}| \le 2 q M_3`, :math:`|a_{21}| \le \max(q M_2, \lambda |r| / \mu)`
+        (:math:`q = h / (2\mu)`, :math:`M_i = \max |c_i|`, trapezoid weights at most 2). An
+        overflowing determinant would make ``1 / det`` zero and the kernels finite but wrong:
+        the one way a non-finite intermediate could vanish from the result, so it is excluded
+        here, from the inputs (four maxima, no extra pass over the data).
+        """
+        M1, M2, M3, M4 = (float(v) for v in c_max)
+        q = 0.5 / (self.N * self.mu)
+        bound = ((1 + 2 * q * (M1 + M4)) * (1 + 2 * q * M4)
+                 + 2 * q * M3 * max(q * M2, self.lam * abs(r) / self.mu))
+        if not bound <= DET_LIMIT:
+            raise KernelOverflowError(self._overflow_message(
+                c, r, ct, r_t, f"the implicit step's 2x2 determinant can reach {bound:.3g}, "
+                f"beyond {DET_LIMIT:.0e}, so its inverse would underflow to zero"))
+
+    def _overflow_message(self, c: NDArray[np.float64], r: float,
+                          ct: NDArray[np.float64] | None, r_t: float, why: str) -> str:
+        c_max = np.abs(c).max(axis=1)
+        text = (f"kernels cannot be computed for r = {r:.6g} and max |c1..c4| = "
+                f"({', '.join(f'{v:.3g}' for v in c_max)}) (lam = {self.lam:.6g}, "
+                f"mu = {self.mu:.6g}, N = {self.N})")
+        if ct is not None:
+            ct_max = np.abs(ct).max(axis=1)
+            text += (f" with rates r_t = {r_t:.6g}, max |c1_t..c4_t| = "
+                     f"({', '.join(f'{v:.3g}' for v in ct_max)})")
+        step = float(c_max.max()) / (self.N * self.mu)
+        if step >= 1:
+            fix = (f"h max|c| / mu = {step:.3g} >= 1 (too coarse a grid for such "
+                   f"coefficients): use a finer grid (larger N) or smaller coefficients")
+        else:
+            fix = ("the kernels grow roughly like exp(max|c| / min(lam, mu)) and with "
+                   "|r| lam / mu: use smaller coefficients or a smaller |r|")
+        return f"{text}: {why}; {fix}."
+
+    def _check_finite(self, rows: list[NDArray[np.float64]], c: NDArray[np.float64], r: float,
+                      ct: NDArray[np.float64] | None, r_t: float) -> None:
+        """Raise :class:`KernelOverflowError` unless every entry of ``rows`` is finite.
+
+        ``rows`` are the last rows (x = 1) of the kernels. That suffices for the whole
+        triangle: in the scheme's storage order (position ``k = i - j`` of row ``i``), ``Ku``
+        and ``Km`` at position ``k <= i`` of row ``i < N`` enter ``Km`` at position ``k`` of row
+        ``i + 1`` through ``B = Km + q F_m`` (``point_update``), which every position but the
+        new row's boundary ``k = i + 1`` uses; a non-finite value stays non-finite under
+        ``+``, ``-`` and ``*`` (``0 * inf`` is NaN), and the only division, ``1 / det``,
+        depends on the coefficients alone and is guarded by :meth:`_check_scale`. So by
+        induction a non-finite value anywhere reaches the last row (tests/test_kernels.py
+        checks this against a full scan, for both backends).
+        """
+        for row in rows:
+            if not np.isfinite(row @ np.zeros(row.size)):  # NaN iff some entry is not finite
+                raise KernelOverflowError(self._overflow_message(
+                    c, r, ct, r_t, "they overflow double precision (inf or NaN)"))
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
              r_t: float = 0.0) -> list[NDArray[np.float64]]:
@@ -169,9 +249,13 @@ class KernelSolver:
         with_rates = ct is not None
         c, ct = self._check_inputs(c, r, ct, r_t)
         if self.backend == "compiled":
-            return self._functions(with_rates).gain(c, r, ct, r_t)
-        _, last = march_numpy(self.scheme, c, r, ct, r_t)
-        return [row[::-1].copy() for row in last]
+            gains = self._functions(with_rates).gain(c, r, ct, r_t)
+        else:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                _, last = march_numpy(self.scheme, c, r, ct, r_t)
+            gains = [row[::-1].copy() for row in last]
+        self._check_finite(gains, c, r, ct, r_t)
+        return gains
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,5 +1,7 @@
 """Kernel solver: closed form, convergence order, backends, errors, inverse and time derivative."""
 
+import re
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -293,3 +295,168 @@ def test_output_pool_recycles_only_dropped_results() -> None:
     other = solver.triangle(p2.sample(solver.x), p2.r)[0]
     assert not np.shares_memory(kept, other)
     assert np.nanmax(np.abs(kept - ref1)) <= 1e-10 * np.nanmax(np.abs(ref1))
+
+
+def _raw(solver, backend: str, c: np.ndarray, r: float, ct: np.ndarray | None = None,
+         r_t: float = 0.0) -> list[np.ndarray]:
+    """The backends' flat kernels without the solver's checks, as (N+1, N+1) matrices."""
+    import warnings
+
+    from hyperno.discretize import march_numpy
+
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        if backend == "compiled":
+            flat = solver._functions(ct is not None).triangle(c, r, ct, r_t)
+        else:
+            flat, _ = march_numpy(solver.scheme, c, r, ct, r_t)
+    return [np.array(triangle_view(f, solver.N)) for f in flat]
+
+
+def _first_bad_row(mats: list[np.ndarray]) -> int | None:
+    L = lower(mats[0].shape[0] - 1)
+    bad = np.zeros(L.shape, dtype=bool)
+    for m in mats:
+        bad |= L & ~np.isfinite(m)
+    rows = np.flatnonzero(bad.any(axis=1))
+    return int(rows[0]) if rows.size else None
+
+
+# Sources of non-finite values inside the triangle (first bad row < N): a spike of c3 that
+# overflows only the diagonal value -c3/(lam+mu) at one x, a huge r (Km = lam r Ku / mu at
+# xi = 0, overflowing further up), strong coupling whose kernels outgrow double precision, and
+# the same for the rate system.
+INTERIOR_SOURCES = {
+    "c3 spike at x=0.1": dict(lam=0.25, mu=0.25, spike=("c3", 2, 1e308)),
+    "c3 spike at x=0.5": dict(lam=0.25, mu=0.25, spike=("c3", 10, 1e308)),
+    "c3 spike at x=0.9, lam=2mu": dict(lam=0.5, mu=0.25, spike=("c3", 18, 1e308)),
+    "r = 1e300": dict(lam=1.0, mu=1.0, c=(0.0, 1.0, 1.0, 0.0), r=1e300),
+    "r = 1e200, c2 = 0": dict(lam=1.0, mu=1.0, c=(0.0, 0.0, 1.0, 0.0), r=1e200),
+    "c2 = c3 = 1e100": dict(lam=1.0, mu=1.0, c=(1e100, 1e100, 1e100, 1e100), r=1.0),
+    "rate spike c3_t at x=0.3": dict(lam=0.25, mu=0.25, c=(0.3, 0.2, 1.0, 0.1),
+                                     rate_spike=("c3", 6, 1e308)),
+    "r_t = 1e307": dict(lam=1.0, mu=1.0, c=(0.0, 5.0, 5.0, 0.0), r=1.0, r_t=1e307),
+}
+
+
+def _source_inputs(spec: dict, N: int) -> tuple[np.ndarray, float, np.ndarray | None, float]:
+    c = np.tile(np.array(spec.get("c", (0.2, 0.3, 1.0, -0.1)))[:, None], (1, N + 1))
+    if "spike" in spec:
+        name, j, v = spec["spike"]
+        c[int(name[1]) - 1, j] = v
+    ct = None
+    if "rate_spike" in spec or "r_t" in spec:
+        ct = np.full((4, N + 1), 0.1)
+        if "rate_spike" in spec:
+            name, j, v = spec["rate_spike"]
+            ct[int(name[1]) - 1, j] = v
+    return c, spec.get("r", 0.5), ct, spec.get("r_t", 0.0)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+@pytest.mark.parametrize("case", list(INTERIOR_SOURCES))
+def test_last_row_sees_every_non_finite_value(case: str, backend: str) -> None:
+    """The claim behind the cheap finiteness check: a non-finite value that first appears in an
+    inner row reaches the last row (x = 1), by a full scan of the unchecked results; and the
+    checked solver raises with the parameters."""
+    from hyperno import KernelSolver
+    from hyperno.discretize import KernelOverflowError
+
+    spec, N = INTERIOR_SOURCES[case], 20
+    solver = KernelSolver(spec["lam"], spec["mu"], N, backend=backend)
+    c, r, ct, r_t = _source_inputs(spec, N)
+    mats = _raw(solver, backend, c, r, ct, r_t)
+    first = _first_bad_row(mats)
+    assert first is not None and first < N, first  # a genuine interior source
+    assert not all(np.isfinite(m[-1]).all() for m in mats)
+    with pytest.raises(KernelOverflowError, match=re.escape(f"r = {r:.6g} ")) as info:
+        solver.triangle(c, r, ct, r_t)
+    assert "max |c1..c4| = (" in str(info.value)
+    with pytest.raises(KernelOverflowError):
+        solver.gain(c, r, ct, r_t)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+def test_last_row_check_agrees_with_full_scan_on_random_extremes(backend: str) -> None:
+    """Random coefficients and r with magnitudes up to 1e300: the last row is finite exactly
+    when the whole triangle is (both outcomes occur)."""
+    from hyperno import KernelSolver
+
+    rng = np.random.default_rng(8)
+    N = 20
+    outcomes = set()
+    solvers = [KernelSolver(lam, mu, N, backend=backend)  # the grids compiled above
+               for lam, mu in ((1.0, 1.0), (0.25, 0.25), (0.5, 0.25))]
+    for trial in range(60):
+        solver = solvers[trial % 3]
+        c = np.sign(rng.standard_normal((4, N + 1))) * 10.0 ** rng.uniform(-2, 1, (4, N + 1))
+        c *= 10.0 ** rng.uniform(0, 150, size=(4, 1)) * (rng.uniform(size=(4, 1)) < 0.5)
+        r = float(rng.standard_normal() * 10.0 ** rng.uniform(0, 300))
+        mats = _raw(solver, backend, c, r)
+        full = _first_bad_row(mats) is None
+        last = all(np.isfinite(m[-1]).all() for m in mats)
+        assert full == last
+        outcomes.add(full)
+    assert outcomes == {True, False}
+
+
+def test_overflow_reported_for_the_issue_cases() -> None:
+    """r = 1e200 or c = 1e100 gave NaN/inf kernels silently (compiled) or with a numpy
+    RuntimeWarning; now both backends raise a ValueError naming r and max |c_i|."""
+    import warnings
+
+    from hyperno import KernelSolver
+    from hyperno.discretize import KernelOverflowError
+
+    cases = [(Plant2x2(lam=1.0, mu=1.0, c3=1.0, r=1e200), "r = 1e+200", "(0, 0, 1, 0)"),
+             (Plant2x2(lam=1.0, mu=1.0, c1=1e100, c2=1e100, c3=1e100, c4=1e100, r=1.0),
+              "r = 1", "(1e+100, 1e+100, 1e+100, 1e+100)")]
+    for plant, r_text, c_text in cases:
+        for backend in ("compiled", "numpy"):
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # and no numpy RuntimeWarning on the way
+                with pytest.raises(KernelOverflowError) as info:
+                    solve_kernels(plant, 20, backend=backend)
+                with pytest.raises(ValueError):
+                    solve_kernel_rates(plant, ParameterRates(), 20, backend=backend)
+                solver = KernelSolver(1.0, 1.0, 20, backend=backend)
+                with pytest.raises(KernelOverflowError):
+                    solver.gain(plant.sample(solver.x), plant.r)
+            msg = str(info.value)
+            assert r_text in msg and c_text in msg and "lam = 1, mu = 1, N = 20" in msg
+
+
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+def test_overflowing_determinant_is_refused(backend: str) -> None:
+    """c1 = 1e160 with a varying c4 ~ 1e160 (and a small c3): the 2x2 determinant of the
+    implicit step overflows at inner points (computed here from its entries), 1/det rounds
+    to 0 there, and the unchecked kernels come out finite: the one overflow that the check of
+    the last row cannot see. The solver refuses such inputs before the march."""
+    from hyperno import KernelSolver
+    from hyperno.discretize import KernelOverflowError
+
+    N = 20
+    solver = KernelSolver(1.0, 1.0, N, backend=backend)
+    x, s = solver.x, solver.scheme
+    c = np.stack([np.full(N + 1, 1e160), np.zeros(N + 1), np.full(N + 1, 1e-10), 1e160 * x])
+    Ku, Km = _raw(solver, backend, c, 0.5)
+    L = lower(N)
+    assert np.isfinite(Ku[L]).all() and np.isfinite(Km[L]).all()  # silent before
+    i, j = np.nonzero(L & ~np.eye(N + 1, dtype=bool))  # inner points, xi_j < x_i
+    QR = np.where(i - j < s.nk, s.Q[np.minimum(i - j, s.nk - 1)] / s.q, 1.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        a11 = 1 - QR * s.q * (c[0, j] - c[3, i])
+        a22 = 1 - np.where(j > 0, s.q * (c[3, j] - c[3, i]), 0.0)
+        a12 = -QR * s.q * c[2, j]
+        a21 = np.where(j > 0, -s.q * c[1, j], -solver.lam * 0.5 / solver.mu)
+        det = a11 * a22 - a12 * a21
+    assert np.isinf(det).any()
+    with pytest.raises(KernelOverflowError, match="determinant") as info:
+        solver.triangle(c, 0.5)
+    assert "(1e+160, 0, 1e-10, 1e+160)" in str(info.value)
+    with pytest.raises(KernelOverflowError, match="determinant"):
+        solver.gain(c, 0.5)
+    # just inside the bound, nothing is refused and the result is finite
+    ok = c.copy()
+    ok[[0, 3]] *= 1e-20
+    assert all(np.isfinite(k[-1]).all() for k in solver.triangle(ok, 0.5))
