@@ -70,6 +70,43 @@ def _check_coefficient(name: str, value: object) -> Coefficient:
     return arr
 
 
+def _short(value: object, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _returned_samples(name: str, returned: object, x: NDArray[np.float64]
+                      ) -> NDArray[np.float64]:
+    """What the coefficient callable ``name`` returned at ``x``, as floats of ``x.shape``;
+    a :class:`PlantParameterError` saying what it returned otherwise."""
+    want = (f"it must return an array of shape {x.shape} (one real number per point of x) "
+            f"or a real scalar")
+    if returned is None:
+        raise PlantParameterError(
+            f"{name}(x) returned None (a missing return statement?); {want}."
+        )
+    if isinstance(returned, (bool, np.bool_)):
+        raise PlantParameterError(f"{name}(x) returned the bool {returned!r}; {want}.")
+    arr = np.asarray(returned)
+    if arr.dtype.kind == "O":
+        try:
+            arr = arr.astype(np.float64)
+        except (TypeError, ValueError):
+            pass
+    if arr.dtype.kind not in "fiu":
+        what = ("complex values" if arr.dtype.kind == "c"
+                else f"{type(returned).__name__} {_short(returned)}")
+        raise PlantParameterError(f"{name}(x) returned {what}; {want}.")
+    if arr.ndim == 0:
+        return np.full_like(x, float(arr))
+    if arr.shape != x.shape:
+        raise PlantParameterError(
+            f"{name}(x) returned an array of shape {arr.shape} for x of shape {x.shape}; "
+            f"{want}."
+        )
+    return arr.astype(np.float64)
+
+
 def sample_coefficient(name: str, value: Coefficient,
                        x: NDArray[np.float64]) -> NDArray[np.float64]:
     """Sample a coefficient on grid points.
@@ -90,16 +127,10 @@ def sample_coefficient(name: str, value: Coefficient,
     """
     if callable(value):
         try:
-            out = np.asarray(value(x), dtype=np.float64)
+            returned = value(x)
         except Exception as exc:  # the user's callable failed: say which field
             raise PlantParameterError(f"{name}(x) raised {type(exc).__name__}: {exc}") from exc
-        if out.ndim == 0:
-            out = np.full_like(x, float(out))
-        if out.shape != x.shape:
-            raise PlantParameterError(
-                f"{name}(x) must return an array of shape {x.shape} (or a scalar); "
-                f"got shape {out.shape}."
-            )
+        out = _returned_samples(name, returned, x)
     elif np.ndim(value) == 0:
         out = np.full_like(x, float(value))
     else:
@@ -116,7 +147,8 @@ def sample_coefficient(name: str, value: Coefficient,
     if not np.all(np.isfinite(out)):
         bad = int(np.flatnonzero(~np.isfinite(out))[0])
         raise PlantParameterError(
-            f"{name}(x) must be finite on [0, 1]; it is {out[bad]!r} at x = {x[bad]:.6g}."
+            f"{name}(x) must be finite on [0, 1]; it is {float(out[bad])!r} at "
+            f"x = {x[bad]:.6g}."
         )
     return out
 
