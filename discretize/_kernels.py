@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -65,6 +66,13 @@ def _compiled(lam: float, mu: float, N: int, form: str, with_rates: bool,
               cache_dir: str | None) -> CompiledKernelFunctions:
     scheme = GoursatScheme(lam, mu, N, form)  # type: ignore[arg-type]
     return CompiledKernelFunctions(scheme, with_rates, Path(cache_dir) if cache_dir else None)
+
+
+@functools.lru_cache(maxsize=16)
+def _zeros(n: int) -> NDArray[np.float64]:
+    z = np.zeros(n)
+    z.setflags(write=False)
+    return z
 
 
 @functools.lru_cache(maxsize=16)
@@ -164,7 +172,7 @@ class KernelSolver:
                       ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """Coefficient samples as float arrays of shape (4, N+1); raise on bad shapes or values."""
         out = []
-        c_max = np.zeros(4)
+        c_sq = 0.0
         for name, v in (("c", c), ("ct", ct)):
             if v is None:
                 out.append(None)
@@ -173,18 +181,28 @@ class KernelSolver:
             if arr.shape != (4, self.N + 1):
                 raise ValueError(f"{name} must have shape (4, {self.N + 1}) (c1..c4 on the "
                                  f"grid); got {arr.shape}.")
-            amax = np.abs(arr).max(axis=1)  # NaN if any entry is NaN
-            if not np.all(np.isfinite(amax)):
+            flat = arr.ravel()
+            # one pass (vdot: BLAS, no overflow warning): finite iff all entries are finite and
+            # below ~1e154
+            sq = float(np.vdot(flat, flat))
+            if not math.isfinite(sq) and not np.isfinite(arr).all():
                 raise ValueError(f"{name} must be finite.")
             if name == "c":
-                c_max = amax
+                c_sq = sq
             out.append(arr)
         if not np.isfinite(r) or not np.isfinite(r_t):
             raise ValueError(f"r and r_t must be finite; got r = {r!r}, r_t = {r_t!r}.")
-        self._check_scale(c_max, r, out[0], out[1], r_t)
+        self._check_scale(c_sq, r, out[0], out[1], r_t)
         return out[0], out[1]
 
-    def _check_scale(self, c_max: NDArray[np.float64], r: float, c: NDArray[np.float64],
+    def _det_bound(self, M: tuple[float, float, float, float], r: float) -> float:
+        """Bound on ``|det|`` of the implicit step from bounds ``M`` on ``|c1| .. |c4|``."""
+        M1, M2, M3, M4 = M
+        q = 0.5 / (self.N * self.mu)
+        return ((1 + 2 * q * (M1 + M4)) * (1 + 2 * q * M4)
+                + 2 * q * M3 * max(q * M2, self.lam * abs(r) / self.mu))
+
+    def _check_scale(self, c_sq: float, r: float, c: NDArray[np.float64],
                      ct: NDArray[np.float64] | None, r_t: float) -> None:
         r"""Raise :class:`KernelOverflowError` if the scheme's 2x2 implicit solve could overflow.
 
@@ -194,12 +212,16 @@ class KernelSolver:
         (:math:`q = h / (2\mu)`, :math:`M_i = \max |c_i|`, trapezoid weights at most 2). An
         overflowing determinant would make ``1 / det`` zero and the kernels finite but wrong:
         the one way a non-finite intermediate could vanish from the result, so it is excluded
-        here, from the inputs (four maxima, no extra pass over the data).
+        here, from the inputs. ``c_sq`` is :math:`\sum c^2`, whose root bounds every
+        :math:`M_i`, so the common case costs no pass over ``c``; only if that crude bound is
+        too large are the :math:`M_i` computed.
         """
-        M1, M2, M3, M4 = (float(v) for v in c_max)
-        q = 0.5 / (self.N * self.mu)
-        bound = ((1 + 2 * q * (M1 + M4)) * (1 + 2 * q * M4)
-                 + 2 * q * M3 * max(q * M2, self.lam * abs(r) / self.mu))
+        if math.isfinite(c_sq):
+            M = math.sqrt(c_sq)
+            if self._det_bound((M, M, M, M), r) <= DET_LIMIT:
+                return
+        c_max = np.abs(c).max(axis=1)
+        bound = self._det_bound(tuple(float(v) for v in c_max), r)  # type: ignore[arg-type]
         if not bound <= DET_LIMIT:
             raise KernelOverflowError(self._overflow_message(
                 c, r, ct, r_t, f"the implicit step's 2x2 determinant can reach {bound:.3g}, "
@@ -238,10 +260,13 @@ class KernelSolver:
         induction a non-finite value anywhere reaches the last row (tests/test_kernels.py
         checks this against a full scan, for both backends).
         """
+        z = _zeros(rows[0].size)
+        total = 0.0
         for row in rows:
-            if not np.isfinite(row @ np.zeros(row.size)):  # NaN iff some entry is not finite
-                raise KernelOverflowError(self._overflow_message(
-                    c, r, ct, r_t, "they overflow double precision (inf or NaN)"))
+            total += np.vdot(row, z)  # 0 * inf and 0 * NaN are NaN: NaN iff an entry is
+        if not math.isfinite(total):
+            raise KernelOverflowError(self._overflow_message(
+                c, r, ct, r_t, "they overflow double precision (inf or NaN)"))
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,
              r_t: float = 0.0) -> list[NDArray[np.float64]]:
