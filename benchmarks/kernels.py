@@ -18,7 +18,7 @@ from datetime import date
 import numpy as np
 
 from hyperno import paper_2x2_plant
-from hyperno.discretize import CompiledKernelFunctions, GoursatScheme, march_numpy
+from hyperno.discretize import CompiledKernelFunctions, GoursatScheme, KernelSolver, march_numpy
 from hyperno.discretize._goursat import flat_buffers
 
 TARGETS = {"tri_1000_ms": 5.0, "tri_100_us": 100.0, "compile_1000_s": 20.0}
@@ -55,15 +55,17 @@ def cpu_name() -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--smoke", action="store_true", help="tiny run for CI")
+    ap.add_argument("--sizes", type=int, nargs="+", help="grid sizes N (default: all)")
     args = ap.parse_args()
     sizes = [20, 50] if args.smoke else [20, 50, 100, 200, 500, 1000, 2000]
+    sizes = args.sizes or sizes
     plant = paper_2x2_plant()
     print(f"# kernel solver benchmark, {date.today()}, {cpu_name()}, "
           f"{platform.python_implementation()} {platform.python_version()}")
     print("| N | compile s | C source kB | cache load s | compiled triangle | triangle, reused "
-          "buffers | reused, median | triangle, new arrays | compiled gain | numpy triangle | "
-          "numpy / compiled |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "buffers | reused, median | triangle, new arrays | compiled gain | solver triangle | "
+          "solver gain | numpy triangle | numpy / compiled |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
     with tempfile.TemporaryDirectory() as cache:
         for N in sizes:
@@ -86,9 +88,13 @@ def main() -> None:
             tri, _ = best(lambda f=fns, c=c: f.triangle(c, plant.r), reps)
             tri_new, _ = best(lambda f=fns, c=c, N=N: f.triangle(c, plant.r,
                                                                  out=flat_buffers(N, 2)), reps)
-            (tri_reuse, tri_reuse_med), (gain, _) = interleaved(
+            # "solver": the public KernelSolver calls, with their checks of inputs and results
+            solver = KernelSolver(1.0, 1.0, N, cache_dir=cache)
+            (tri_reuse, tri_reuse_med), (gain, _), (s_tri, _), (s_gain, _) = interleaved(
                 [lambda f=fns, c=c, b=bufs: f.triangle(c, plant.r, out=b),
-                 lambda f=fns, c=c: f.gain(c, plant.r)], reps)
+                 lambda f=fns, c=c: f.gain(c, plant.r),
+                 lambda s=solver, c=c: s.triangle(c, plant.r),
+                 lambda s=solver, c=c: s.gain(c, plant.r)], reps)
             nreps = 2 if N >= 1000 else max(2, min(reps, int(2e5 / N**1.5)) // 20)
             npy, _ = best(lambda s=scheme, c=c: march_numpy(s, c, plant.r), nreps)
             results[N] = (tri, tri_reuse, tri_new, compile_s)
@@ -98,9 +104,9 @@ def main() -> None:
 
             print(f"| {N} | {compile_s:.2f} | {fns.library.source_bytes / 1e3:.0f} | "
                   f"{load_s:.3f} | {fmt(tri)} | {fmt(tri_reuse)} | {fmt(tri_reuse_med)} | "
-                  f"{fmt(tri_new)} | {fmt(gain)} | {fmt(npy)} | "
+                  f"{fmt(tri_new)} | {fmt(gain)} | {fmt(s_tri)} | {fmt(s_gain)} | {fmt(npy)} | "
                   f"{npy / tri:.0f}x |")
-    if not args.smoke:
+    if not args.smoke and 100 in results and 1000 in results:
         tri1000, reuse1000, new1000, comp1000 = results[1000]
         tri100, reuse100, new100, _ = results[100]
         checks = [
