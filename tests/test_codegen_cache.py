@@ -289,7 +289,10 @@ def test_explicit_compiler_that_does_not_exist_is_an_error(monkeypatch: pytest.M
     monkeypatch.setenv("CC", cc)
     assert find_compiler() == cc
     monkeypatch.setenv("CC", "")  # empty means unset
-    assert find_compiler() == shutil.which("cc") or shutil.which("gcc")
+    assert find_compiler() == (shutil.which("cc") or shutil.which("gcc") or shutil.which("clang"))
+    monkeypatch.setenv("CC", "gcc -m64")  # one executable, no arguments: named, not replaced
+    with pytest.raises(CompilerError, match=r"\$CC = 'gcc -m64'.*one executable, no arguments"):
+        find_compiler()
 
 
 def test_missing_compiler_message_names_numpy_backend(monkeypatch: pytest.MonkeyPatch) -> None:
