@@ -452,6 +452,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="transport speed mu of m (> 0), fixed in the generated code")
     c.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
                    help="the kernel equations: corrected (ERRATA item 1) or as printed")
+
+    from ._dataset_cli import add_subcommand as add_dataset
+
+    add_dataset(sub).formatter_class = _HelpFormatter
     return p
 
 

@@ -5,9 +5,10 @@ On the linearised ARZ plant (so the identifier's model is exact) the part of V1 
 estimate, V = int e^{gamma_w x} eps1^2 + ||c - c_hat||^2 / gamma_3, never increases: the sign,
 the weight e^{+gamma_w x}, the slot of c (c3, the m1 equation) and the regressor u1 are those
 for which the cross terms cancel. With the identifier started at zero, V(0) holds the initial
-identifier error, and the law may move that energy into the estimate error: ||c - c_hat|| grows
-a little, as in the nonlinear run. Started at the measured state, it cannot grow. In both
-cases the regressor u1 decays with the state and the estimate freezes.
+identifier error, and the law may move some of it into the estimate error or take it out (with
+the exact local flow of issue 8 ||c - c_hat|| ends 0.06 % lower; with the earlier Lie splitting
+it ended higher): the direction is not a property of the law. Started at the measured state, it
+cannot grow. In both cases the regressor u1 decays with the state and the estimate freezes.
 
 Checked by hand: flipping the sign of the update law, or using m1 as its regressor, fails
 both cases below; the weight e^{-gamma_w x} in place of e^{+gamma_w x} is not distinguishable
@@ -70,10 +71,8 @@ def test_arz_estimate_drifts_without_excitation(init: str) -> None:
     moved = np.abs(res.c_hat[:, 2] - res.c_hat[0, 2]).max()
     assert np.abs(res.c_hat[-1, 2] - res.c_hat[half, 2]).max() < 1e-2 * moved
     if init == "zero":
-        # V never increases (a flipped update law or another regressor makes it rise), and
-        # the initial identifier error moves into the estimate error: it ends larger
+        # V never increases (a flipped update law or another regressor makes it rise)
         assert np.diff(V).max() <= 1e-6 * V[0], np.diff(V).max() / V[0]
-        assert err[-1] > err[0]
     else:
         # nothing to move: the estimate error cannot grow (it grows by 0.9 % with the update
         # law's sign flipped)
