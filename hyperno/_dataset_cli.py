@@ -7,7 +7,7 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
+from ._cli import _positive_float
 
 
 def _int_at_least(low: int) -> Any:
@@ -22,16 +22,6 @@ def _int_at_least(low: int) -> Any:
         return value
 
     return parse
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not np.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
 
 
 def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
