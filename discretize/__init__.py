@@ -30,6 +30,9 @@ from ._kernels import inverse_kernels as inverse_kernels
 from ._kernels import solve_kernel_rates as solve_kernel_rates
 from ._kernels import solve_kernels as solve_kernels
 from ._kernels import triangle_view as triangle_view
+from ._richardson import KernelErrorEstimate as KernelErrorEstimate
+from ._richardson import RichardsonKernelSolution as RichardsonKernelSolution
+from ._richardson import interpolate_correction as interpolate_correction
 from ._transport import SCHEMES as SCHEMES
 from ._transport import CFLError as CFLError
 from ._transport import TransportScheme as TransportScheme

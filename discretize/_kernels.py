@@ -231,8 +231,8 @@ def _solver(plant: Plant2x2, N: int, kernel_form: str, backend: str,
 
 
 def solve_kernels(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "corrected",
-                  backend: Backend = "compiled",
-                  cache_dir: str | Path | None = None) -> KernelSolution:
+                  backend: Backend = "compiled", cache_dir: str | Path | None = None,
+                  extrapolate: bool = False, error_estimate: bool = False) -> KernelSolution:
     r"""Solve the backstepping kernel equations (ERRATA item 1) on the triangle.
 
     .. math::
@@ -253,12 +253,28 @@ def solve_kernels(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "correct
         Generated C (compiled once, cached on disk) or plain numpy; same answers.
     cache_dir : path, optional
         Directory of compiled libraries (default ``$HYPERNO_CACHE_DIR`` or ``~/.cache/hyperno``).
+    extrapolate : bool
+        Return the Richardson-extrapolated kernels ``(4 K_N - K_{N/2}) / 3`` on the full ``N``
+        grid (``N`` even; about 1.25 solves; measured third order), see
+        ``hyperno.discretize._richardson``.
+    error_estimate : bool
+        Attach an a posteriori estimate of the solver's own error (sup norm over the grid) from
+        the ``N/2`` grid (and ``N/4`` if ``N`` is divisible by 4) as ``.error_estimate``.
 
     Returns
     -------
     KernelSolution
-        ``.x`` (N+1,), ``.Ku`` and ``.Km`` (N+1, N+1).
+        ``.x`` (N+1,), ``.Ku`` and ``.Km`` (N+1, N+1); with ``extrapolate`` or
+        ``error_estimate`` a ``RichardsonKernelSolution`` with ``.extrapolated`` and
+        ``.error_estimate`` too.
     """
+    if extrapolate or error_estimate:
+        from ._richardson import richardson_solution
+
+        return richardson_solution(plant, check_grid_size(N), kernel_form=kernel_form,
+                                   backend=backend, cache_dir=cache_dir,
+                                   extrapolate=bool(extrapolate),
+                                   error_estimate=bool(error_estimate))
     solver = _solver(plant, N, kernel_form, backend, cache_dir)
     x = solver.x
     Ku, Km = solver.triangle(plant.sample(x), plant.r)

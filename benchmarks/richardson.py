@@ -1,0 +1,57 @@
+"""Cost and accuracy of the Richardson modes of ``solve_kernels`` (issue 11, section 3).
+
+``python benchmarks/richardson.py`` prints, for the paper's 2x2 plant (lam = mu = 1), the
+compiled solve time of the plain kernels, of ``extrapolate=True`` and of
+``error_estimate=True`` (best of interleaved repetitions), and the relative sup error of the plain
+and the extrapolated kernels against an extrapolated numpy reference at N = 3200.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from hyperno import paper_2x2_plant, solve_kernels
+
+
+def best(fns: list, reps: int) -> list[float]:
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(reps):
+        for fn, ts in zip(fns, times, strict=True):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+    return [min(ts) for ts in times]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[200, 400, 1000])
+    ap.add_argument("--reps", type=int, default=30)
+    args = ap.parse_args()
+    plant = paper_2x2_plant()
+    ref = solve_kernels(plant, 3200, backend="numpy", extrapolate=True)
+    print("| N | plain | extrapolate | ratio | error_estimate | ratio | plain rel err Ku/Km "
+          "| extrapolated rel err Ku/Km | estimate of extrapolated Ku/Km (rel) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for N in args.sizes:
+        kinds = [{}, {"extrapolate": True}, {"error_estimate": True}]
+        for kw in kinds:  # compile / load once
+            solve_kernels(plant, N, **kw)
+        t = best([lambda kw=kw, N=N: solve_kernels(plant, N, **kw) for kw in kinds], args.reps)
+        s = 3200 // N
+        errs = []
+        for sol in (solve_kernels(plant, N), solve_kernels(plant, N, extrapolate=True)):
+            rel = [np.nanmax(np.abs(getattr(sol, k) - getattr(ref, k)[::s, ::s]))
+                   / np.nanmax(np.abs(getattr(ref, k))) for k in ("Ku", "Km")]
+            errs.append(f"{rel[0]:.1e}/{rel[1]:.1e}")
+        est = solve_kernels(plant, N, extrapolate=True, error_estimate=True).error_estimate
+        print(f"| {N} | {t[0] * 1e3:.2f} ms | {t[1] * 1e3:.2f} ms | {t[1] / t[0]:.2f}x "
+              f"| {t[2] * 1e3:.2f} ms | {t[2] / t[0]:.2f}x | {errs[0]} | {errs[1]} "
+              f"| {est.Ku_rel:.1e}/{est.Km_rel:.1e} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,251 @@
+r"""Richardson error estimates and extrapolation of the kernel solver (issue 11, section 3).
+
+The kernel scheme (:mod:`._goursat`) is second order: on the grid ``h = 1/N`` its kernels are
+:math:`K_N = K + a\,h^2 + O(h^3)`. Solving again on ``N/2`` (a quarter of the cost, the scheme
+being :math:`O(N^2)`) gives, at the points the two grids share,
+
+.. math::
+
+    K_N - K \approx \frac{K_{N/2} - K_N}{3}, \qquad
+    K \approx E_N = \frac{4 K_N - K_{N/2}}{3},
+
+the Richardson estimate of the solver's own error and the extrapolated kernels.
+
+**Full-grid result.** The shared points are every second point of the fine grid. Instead of
+returning :math:`E_N` there only, the *correction* :math:`C = E_N - K_N = (K_N - K_{N/2})/3`, a
+smooth field of size :math:`O(h^2)`, is interpolated linearly to the other fine points (along
+``j`` in even rows, along ``i`` in even columns, bilinear at odd-odd points and along the
+diagonal direction ``(1, 1)`` on the diagonal, which keeps every stencil inside the triangle
+``j <= i``) and added to :math:`K_N`. The
+interpolation adds :math:`O(H^2)\cdot O(h^2) = O(h^4)`, below the extrapolated error, so the full
+grid costs ``1 + 1/4`` solves plus a few array passes. (Solving on ``N`` and ``2N`` instead
+would cost 5 solves.)
+
+**What the extrapolation gains, measured.** The scheme's error expansion is not a pure series
+in :math:`h^2`: it has an :math:`h^3` term (measured in ``tests/test_richardson.py``; it does not
+cancel even with a third grid that removes a smooth :math:`h^3` term, so its coefficient depends
+on the grid: the near-diagonal and corner start-up of the characteristics). The extrapolated
+kernels are therefore third order, not fourth: on the closed-form ARZ-type case and on the
+paper's plant the measured self-convergence order is 2.9-3.1. On ``paper-2x2`` at ``N = 400``
+this takes the sup error from 7.4e-4 (1.5e-4 relative) to 6.7e-5 (1.3e-5 relative) for ``Ku``;
+see ``benchmarks/RESULTS.md``.
+
+**Error estimate of the extrapolated kernels.** With ``error_estimate=True`` and
+``extrapolate=True`` a third grid ``N/4`` (1/16 of the cost) gives :math:`E_{N/2}` at the points
+of ``N/4``, and :math:`|E_N - E_{N/2}|/(2^3 - 1)` estimates the error of :math:`E_N`, assuming the
+measured order 3. For the plain kernels the estimate assumes order 2, and with ``N/4`` available
+(``N`` divisible by 4) the observed order :math:`\log_2(|K_{N/2} - K_{N/4}|/|K_N - K_{N/2}|)` is
+reported too, so that a user sees whether the grid is in the asymptotic range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hyperno.symbolic import Plant2x2
+
+from ._compiled import OutputPool
+from ._goursat import GridError
+from ._kernels import Backend, KernelSolution, solve_kernels
+
+EXTRAPOLATED_ORDER = 3
+"""Order assumed for the extrapolated kernels in their error estimate (measured 2.9-3.1)."""
+
+KERNELS = ("Ku", "Km")
+
+
+def interpolate_correction(C: NDArray[np.float64], N: int,
+                           base: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    r"""Linear interpolation of a field on the ``N/2`` triangle grid to the ``N`` grid.
+
+    Parameters
+    ----------
+    C : ndarray, shape (N/2 + 1, N/2 + 1)
+        Values at ``(x_{2a}, xi_{2b})``, ``b <= a`` (NaN above the diagonal).
+    N : int
+        Fine grid intervals (even).
+    base : ndarray, shape (N + 1, N + 1), optional
+        A field on the fine grid to add the interpolant to (in one pass).
+
+    Returns
+    -------
+    ndarray, shape (N + 1, N + 1)
+        ``C`` at even-even points, the mean of the two neighbours along ``j`` (even ``i``) or
+        along ``i`` (odd ``i``, even ``j``), the mean of the four diagonal neighbours at
+        odd-odd points below the diagonal and of the two along the diagonal on it; plus
+        ``base``. Every stencil of a point with ``j <= i`` lies in ``j <= i``, so NaN stays
+        above the diagonal only.
+    """
+    m = N // 2 + 1
+    if C.shape != (m, m):
+        raise ValueError(f"C must have shape ({m}, {m}) for N = {N}; got {C.shape}.")
+    F = _pooled(N)
+    ee, eo, oe, oo = F[::2, ::2], F[::2, 1::2], F[1::2, ::2], F[1::2, 1::2]
+    ee[...] = C
+    np.add(C[:, :-1], C[:, 1:], out=eo)
+    np.add(C[:-1, :], C[1:, :], out=oe)
+    np.add(C[:-1, :-1], C[1:, 1:], out=oo)
+    d = np.arange(m - 1)
+    diag = oo[d, d].copy()  # on the diagonal: along (1, 1); below it: the four corners
+    oo += C[:-1, 1:]
+    oo += C[1:, :-1]
+    oo[d, d] = 2.0 * diag
+    eo *= 0.5
+    oe *= 0.5
+    oo *= 0.25
+    if base is not None:
+        F += base
+    return F
+
+
+_POOLS: dict[int, OutputPool] = {}
+
+
+def _pooled(N: int) -> NDArray[np.float64]:
+    """An ``(N+1, N+1)`` array from a per-``N`` :class:`OutputPool` (recycled once dropped, so a
+    loop of solves does not touch new pages)."""
+    pool = _POOLS.get(N)
+    if pool is None:
+        pool = _POOLS.setdefault(N, OutputPool(N))
+    raw = pool.take(1)[0]
+    return raw[N:].reshape(N + 1, N + 1)
+
+
+@dataclass(frozen=True, eq=False)
+class KernelErrorEstimate:
+    """A posteriori estimate of the kernel solver's discretization error.
+
+    Attributes
+    ----------
+    Ku, Km : float
+        Estimated sup-norm error of the returned kernels (their unit): of the maximum of
+        ``|K - K_exact|`` over the grid points ``(x_i, xi_j)``, ``j <= i``, estimated from the
+        differences at the points of grid ``grids[1]`` (plain kernels) or ``grids[2]``
+        (extrapolated ones). On the closed-form case it is within 20% (plain) and a factor
+        1.1 (extrapolated) of the true sup error over the whole grid.
+    Ku_rel, Km_rel : float
+        The same relative to ``max |K|`` on the returned grid.
+    order : int
+        Convergence order assumed by the estimate (2 plain, 3 extrapolated, see the module
+        docstring).
+    observed_order : float or None
+        Order measured from the three grids (plain kernels, ``N`` divisible by 4); ``None``
+        without a third grid.
+    grids : tuple of int
+        The grid sizes solved.
+    field_Ku, field_Km : ndarray, shape (N+1, N+1), or None
+        Pointwise signed estimate ``K_N - K`` of the plain kernels (linearly interpolated from
+        the ``N/2`` points); ``None`` for extrapolated kernels.
+    norm : str
+        The norm in words.
+    """
+
+    Ku: float
+    Km: float
+    Ku_rel: float
+    Km_rel: float
+    order: int
+    observed_order: float | None
+    grids: tuple[int, ...]
+    field_Ku: NDArray[np.float64] | None
+    field_Km: NDArray[np.float64] | None
+    norm: str
+
+    def __str__(self) -> str:
+        obs = "n/a" if self.observed_order is None else f"{self.observed_order:.2f}"
+        return (f"kernel error estimate (grids {self.grids}, order {self.order} assumed, "
+                f"observed {obs}): |Ku - Ku_exact| <= ~{self.Ku:.2e} ({self.Ku_rel:.1e} rel), "
+                f"|Km - Km_exact| <= ~{self.Km:.2e} ({self.Km_rel:.1e} rel), {self.norm}")
+
+
+@dataclass(frozen=True, eq=False)
+class RichardsonKernelSolution(KernelSolution):
+    """A :class:`KernelSolution` from :func:`solve_kernels` with ``extrapolate`` or
+    ``error_estimate``.
+
+    Attributes
+    ----------
+    extrapolated : bool
+        Whether ``Ku, Km`` are the Richardson-extrapolated kernels (else those of grid ``N``).
+    error_estimate : KernelErrorEstimate or None
+    """
+
+    extrapolated: bool = False
+    error_estimate: KernelErrorEstimate | None = None
+
+
+def check_richardson_grid(N: int, extrapolate: bool, error_estimate: bool) -> None:
+    """Raise :class:`GridError` unless ``N`` allows the requested coarser grids."""
+    need4 = extrapolate and error_estimate
+    step = 4 if need4 else 2
+    what = ("extrapolate=True with error_estimate=True solves on N/2 and N/4" if need4
+            else "extrapolate=True or error_estimate=True solves on N/2 too")
+    if N % step or N // step < 2:
+        fix = max(2 * step, step * round(N / step))
+        raise GridError(f"N = {N} is not allowed here: {what}, so N must be a multiple of "
+                        f"{step} and >= {2 * step}; use N = {fix}.")
+
+
+def _sup(A: NDArray[np.float64]) -> float:
+    return float(np.nanmax(np.abs(A)))
+
+
+def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: Backend,
+                        cache_dir: str | Path | None, extrapolate: bool,
+                        error_estimate: bool) -> RichardsonKernelSolution:
+    """Solve on ``N`` and ``N/2`` (and ``N/4``) and combine; see the module docstring and
+    :func:`solve_kernels`."""
+    check_richardson_grid(N, extrapolate, error_estimate)
+    grids = [N, N // 2]
+    if error_estimate and N % 4 == 0 and N // 4 >= 2:
+        grids.append(N // 4)
+    sols = [solve_kernels(plant, n, kernel_form=kernel_form, backend=backend,  # type: ignore[arg-type]
+                          cache_dir=cache_dir) for n in grids]
+    fine = sols[0]
+    out: dict[str, NDArray[np.float64]] = {}
+    est: dict[str, float] = {}
+    fields: dict[str, NDArray[np.float64] | None] = {}
+    observed: list[float] = []
+    for name in KERNELS:
+        K = [getattr(s, name) for s in sols]
+        corr = (K[0][::2, ::2] - K[1]) / 3.0  # estimate of K - K_N at the N/2 points
+        if extrapolate:
+            full = interpolate_correction(corr, N, base=K[0])
+            full.setflags(write=False)
+            out[name] = full
+            if error_estimate:
+                E_half = (4.0 * K[1][::2, ::2] - K[2]) / 3.0
+                est[name] = _sup(full[::4, ::4] - E_half) / (2**EXTRAPOLATED_ORDER - 1)
+            fields[name] = None
+        else:
+            out[name] = K[0]
+            if error_estimate:
+                est[name] = _sup(corr)
+                f = interpolate_correction(-corr, N)
+                f.setflags(write=False)
+                fields[name] = f
+                if len(K) == 3:
+                    d1 = _sup(K[0][::4, ::4] - K[1][::2, ::2])
+                    d2 = _sup(K[1][::2, ::2] - K[2])
+                    observed.append(math.log2(d2 / d1) if d1 > 0 and d2 > 0 else math.nan)
+    estimate = None
+    if error_estimate:
+        pts = grids[2] if extrapolate else grids[1]
+        scale = {nm: _sup(out[nm]) for nm in KERNELS}
+        estimate = KernelErrorEstimate(
+            Ku=est["Ku"], Km=est["Km"],
+            Ku_rel=est["Ku"] / scale["Ku"] if scale["Ku"] > 0 else math.inf,
+            Km_rel=est["Km"] / scale["Km"] if scale["Km"] > 0 else math.inf,
+            order=EXTRAPOLATED_ORDER if extrapolate else 2,
+            observed_order=min(observed) if observed else None,
+            grids=tuple(grids), field_Ku=fields["Ku"], field_Km=fields["Km"],
+            norm=f"sup over the grid points with xi <= x, from differences at the N = {pts} "
+                 "points")
+    return RichardsonKernelSolution(x=fine.x, Ku=out["Ku"], Km=out["Km"], plant=plant,
+                                    kernel_form=kernel_form, backend=backend,
+                                    extrapolated=extrapolate, error_estimate=estimate)
