@@ -1,0 +1,161 @@
+"""K-bar, L-bar, Gamma-bar over a compact parameter set (issue 11, section 1)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hyperno import Plant2x2, inverse_kernels, paper_2x2_plant, solve_kernels
+from hyperno.verify import (
+    LowerSearchOptions,
+    ParameterSet,
+    ParameterSetError,
+    arz_type_kernels,
+    gronwall_kernel_bound,
+    kernel_bounds,
+    majorant_kernels,
+    parameter_set,
+)
+
+SMALL = dict(lam=1.0, mu=1.5, c_bounds=(1.0, 0.8, 1.2, 0.7), r_bound=1.5,
+             slope_bounds=(3.0, 3.0, 3.0, 2.0), degree=4, name="small")
+
+
+def sup_k(sol) -> float:
+    return float(max(np.nanmax(np.abs(sol.Ku)), np.nanmax(np.abs(sol.Km))))
+
+
+@pytest.mark.parametrize("kw,fragment", [
+    ({"c_bounds": (1.0, -1.0, 1.0, 1.0)}, "c_bounds[1] = -1.0"),
+    ({"c_bounds": (1.0, 1.0, math.inf, 1.0)}, "c_bounds[2] = inf"),
+    ({"r_bound": -2.0}, "r_bound = -2.0"),
+    ({"slope_bounds": (1.0, 1.0, 1.0)}, "slope_bounds needs 4"),
+    ({"slope_bounds": (1.0, 1.0, 1.0, math.nan)}, "slope_bounds[3] = nan"),
+    ({"degree": -1}, "degree"),
+    ({"mu": 0.0}, "mu"),
+])
+def test_bad_parameter_sets(kw: dict, fragment: str) -> None:
+    with pytest.raises(ValueError) as info:
+        ParameterSet(**{**SMALL, **kw})
+    assert fragment in str(info.value)
+
+
+def test_presets_contain_their_plants_and_a_too_small_set_says_why() -> None:
+    s = parameter_set("paper-2x2")
+    assert s.c_bounds == (3.0, 3.0, 3.0, 3.0) and s.r_bound == 6.0
+    assert s.violations(paper_2x2_plant()) == []
+    arz = parameter_set("paper-arz")
+    assert arz.active == (2,)
+    tight = ParameterSet(**{**SMALL, "lam": 1.0, "mu": 1.0, "c_bounds": (3.0, 3.0, 1.5, 3.0),
+                            "r_bound": 6.0, "slope_bounds": (21.0, 1.0, 21.0, 5.0)})
+    with pytest.raises(ParameterSetError) as info:
+        tight.check_contains(paper_2x2_plant())
+    msg = str(info.value)
+    assert "max |c3| = 2" in msg and "c4'" in msg and "Widen" in msg
+    with pytest.raises(ParameterSetError, match="unknown scenario"):
+        parameter_set("paper-3x3")
+
+
+def test_samples_lie_in_the_set() -> None:
+    s = ParameterSet(**SMALL)
+    Z = s.sample(np.random.default_rng(1), 12)
+    for z in Z:
+        assert s.violations(s.plant(z)) == []
+
+
+def test_upper_bounds_dominate_sampled_kernels() -> None:
+    """No sampled kernel (40 plants of the set, N = 100) exceeds either upper estimate, and the
+    majorant is sharper than the Gronwall bound."""
+    s = ParameterSet(**SMALL)
+    gu, gm = gronwall_kernel_bound(s)
+    maj = majorant_kernels(s, 100, backend="numpy")
+    mu_, mm_ = np.nanmax(maj.Ku), np.nanmax(-maj.Km)
+    worst_u = worst_m = 0.0
+    for z in s.sample(np.random.default_rng(2), 40):
+        sol = solve_kernels(s.plant(z), 100, backend="numpy")
+        worst_u = max(worst_u, float(np.nanmax(np.abs(sol.Ku))))
+        worst_m = max(worst_m, float(np.nanmax(np.abs(sol.Km))))
+    assert worst_u <= mu_ <= gu and worst_m <= mm_ <= gm, (worst_u, mu_, gu, worst_m, mm_, gm)
+
+
+def test_majorant_is_attained_when_c4_is_known_zero() -> None:
+    """With c1 = c2 = c4 = 0 known, the majorant is the kernel of the corner plant c3 = -c-bar,
+    r = -r-bar, whose closed form (verify._closed_form, b = 0) it matches; Gronwall is above."""
+    s = ParameterSet(lam=1.3, mu=0.7, c_bounds=(0.0, 0.0, 2.0, 0.0), r_bound=1.5,
+                     slope_bounds=(0.0, 0.0, 1.0, 0.0), degree=3)
+    maj = majorant_kernels(s, 128, backend="numpy")
+    x = maj.x
+    X, XI = np.meshgrid(x, x, indexing="ij")
+    Ku, Km = arz_type_kernels(X, XI, lam=1.3, mu=0.7, r=-1.5, C=-2.0, b=0.0)
+    lower = XI <= X
+    exact = max(np.abs(Ku[lower]).max(), np.abs(Km[lower]).max())
+    assert abs(sup_k(maj) - exact) <= 1e-6 * exact
+    assert max(gronwall_kernel_bound(s)) >= exact
+
+
+def test_closed_form_kernel_below_gronwall() -> None:
+    """Independent: the closed-form ARZ-type kernel with |c3| <= c-bar stays below the bound."""
+    for lam, mu, C, r in ((1.0, 1.0, -1.0, 0.9), (0.5, 1.0, 1.0, -0.9), (2.0, 1.0, -1.0, -0.9)):
+        s = ParameterSet(lam=lam, mu=mu, c_bounds=(0.0, 0.0, 1.0, 0.0), r_bound=1.0,
+                         slope_bounds=(0.0, 0.0, 1.0, 0.0))
+        x = np.linspace(0, 1, 101)
+        X, XI = np.meshgrid(x, x, indexing="ij")
+        Ku, Km = arz_type_kernels(X, XI, lam=lam, mu=mu, r=r, C=C, b=0.7)
+        lower = XI <= X
+        gu, gm = gronwall_kernel_bound(s)
+        assert np.abs(Ku[lower]).max() <= gu and np.abs(Km[lower]).max() <= gm
+
+
+@pytest.fixture(scope="module")
+def small_bounds():
+    s = ParameterSet(**SMALL)
+    opts = LowerSearchOptions(samples=12, starts=1, N_sample=24, N_nlp=16, N_check=64,
+                              max_iter=60, backend="numpy")
+    return s, kernel_bounds(s, opts)
+
+
+def test_lower_kernel_bound_is_attained_by_an_actual_kernel(small_bounds) -> None:
+    """The lower K-bar is reached by the maximizer's kernel, recomputed independently on a
+    finer grid (N = 256, plain solver); lower <= upper; the report explains itself."""
+    s, b = small_bounds
+    plant = s.plant(b.maximizer)
+    assert s.violations(plant) == []
+    fine = solve_kernels(plant, 256, backend="numpy")
+    assert sup_k(fine) >= b.K.lower * (1 - 1e-4)
+    assert sup_k(fine) <= b.K.lower * (1 + 1e-2)
+    assert b.K.lower <= b.K.upper and b.K.upper == min(b.K.uppers.values())
+    assert b.K.gap == pytest.approx(b.K.upper / b.K.lower)
+    assert b.L.lower <= b.L.upper and b.Gamma.lower == pytest.approx(1 + b.L.lower)
+    assert "K_bar" in str(b) and "gap" in str(b.K)
+    json.dumps(b.to_dict())  # serializable
+
+
+def test_lower_inverse_bound_is_attained(small_bounds) -> None:
+    s, b = small_bounds
+    sol = solve_kernels(s.plant(b.maximizer), 256, backend="numpy")
+    Lu, Lm = inverse_kernels(sol)
+    L = float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
+    assert L <= b.L.lower * (1 + 1e-2)  # the L maximizer may be another sample
+    assert b.L.lower <= b.L.upper
+
+
+def test_nlp_improves_on_samples_or_reports(small_bounds) -> None:
+    """The lower estimate is at least the best sample's (recomputed); the IPOPT status is
+    reported, and 'converged' reflects it."""
+    s, b = small_bounds
+    assert b.nlp_status and b.K.converged == any(st == "Solve_Succeeded" for st in b.nlp_status)
+    best_sample = max(sup_k(solve_kernels(s.plant(z), 64, backend="numpy"))
+                      for z in s.sample(np.random.default_rng(0), 12))
+    assert b.K.lower >= best_sample * (1 - 1e-2)
+
+
+def test_upper_bound_holds_for_a_plant_outside_the_chebyshev_subset() -> None:
+    """The set is not only polynomials: a clipped steepest c4 ramp (Lipschitz, in the set)
+    stays below the majorant too."""
+    s = ParameterSet(**SMALL)
+    plant = Plant2x2(lam=1.0, mu=1.5, c1=1.0, c2=-0.8, c3=-1.2,
+                     c4=lambda x: np.clip(0.7 - 2.0 * x, -0.7, 0.7), r=-1.5)
+    assert s.violations(plant) == []
+    maj = majorant_kernels(s, 100, backend="numpy")
+    assert sup_k(solve_kernels(plant, 100, backend="numpy")) <= sup_k(maj)

@@ -1,0 +1,423 @@
+r"""K-bar, L-bar and Gamma-bar over a compact parameter set, each estimated from below and above.
+
+Lemma 2 of the paper bounds the backstepping kernels uniformly over the set
+:class:`~hyperno.verify.ParameterSet` that the projection keeps the estimates in, and Theorem 3
+needs the constants numerically. Every constant here is reported as a :class:`BoundEstimate`:
+a *lower* estimate (the kernel of an actual plant of the set, found by random sampling and then
+maximized with IPOPT, recomputed independently on a finer grid) and *upper* estimates, with the
+gap between them.
+
+Upper estimate 1: Gronwall bound along characteristics
+--------------------------------------------------------
+Write :math:`a = \bar c_3/(\lambda+\mu)`, :math:`\bar\rho = \lambda \bar r/\mu`,
+:math:`A = \bar c_1 + \bar c_4`, and let :math:`\varphi(x)`, :math:`\psi(x)` be the suprema of
+:math:`|K^u|`, :math:`|K^m|` over :math:`\{(x', \xi): \xi \le x' \le x\}` (non-decreasing in x).
+Integrating the kernel equations (ERRATA item 1) along their characteristics,
+
+* :math:`K^u` along :math:`(\mu, -\lambda)` from the diagonal point :math:`(p, p)`, with
+  :math:`ds = dx'/\mu`:
+  :math:`K^u(x,\xi) = -\frac{c_3(p)}{\lambda+\mu} + \frac1\mu\int_p^x
+  [(c_1(\xi') - c_4(x')) K^u + c_3(\xi') K^m]\,dx'`;
+* :math:`K^m` along :math:`(1, 1)` from :math:`(x - \xi, 0)`:
+  :math:`K^m(x,\xi) = \frac{\lambda r}{\mu} K^u(x-\xi, 0) + \frac1\mu\int_{x-\xi}^x
+  [c_2(\xi') K^u + (c_4(\xi') - c_4(x')) K^m]\,dx'`,
+
+and bounding every coefficient by its sup (:math:`|c_4(\xi') - c_4(x')| \le 2\bar c_4`) and every
+integral over :math:`[0, x]`:
+
+.. math::
+
+    \varphi(x) \le a + I_\varphi(x), \quad
+    I_\varphi = \frac1\mu\int_0^x (A\varphi + \bar c_3 \psi), \qquad
+    \psi(x) \le \bar\rho\,\varphi(x) + I_\psi(x), \quad
+    I_\psi = \frac1\mu\int_0^x (\bar c_2 \varphi + 2 \bar c_4 \psi).
+
+With :math:`y = a + I_\varphi` this gives :math:`z = (y, I_\psi)`,
+:math:`z' \le P z`, :math:`z(0) = (a, 0)`,
+
+.. math::
+
+    P = \frac1\mu \begin{pmatrix} A + \bar c_3 \bar\rho & \bar c_3 \\
+        \bar c_2 + 2 \bar c_4 \bar\rho & 2 \bar c_4 \end{pmatrix} \ge 0,
+
+and since :math:`P` is non-negative (a cooperative system) the comparison lemma gives
+:math:`z(x) \le e^{P x} z(0)`, so :math:`\sup|K^u| \le y(1)` and
+:math:`\sup|K^m| \le \bar\rho\,y(1) + I_\psi(1)`. This uses :math:`\bar c_i, \bar r, \lambda, \mu`
+only and holds for merely bounded coefficients; it is loose (exponentially, in the growth
+rate) because every characteristic is charged the length of the whole interval.
+
+Upper estimate 2: the majorant kernel (successive approximations)
+-----------------------------------------------------------------
+The Picard iterates of the characteristic integral equations above are dominated, point by
+point, by those of the same equations with every coefficient replaced by a non-negative
+majorant, so the kernels are dominated by the majorant problem's solution
+:math:`(\bar U, \bar M)`:
+
+.. math::
+
+    \mu\bar U_x - \lambda\bar U_\xi = (\bar c_1 + \bar c_4 + \bar c_4'(x - \xi))\bar U
+        + \bar c_3 \bar M, \quad
+    \mu(\bar M_x + \bar M_\xi) = \bar c_2 \bar U + \bar c_4'(x - \xi)\bar M,
+
+    \bar U(x, x) = a, \qquad \bar M(x, 0) = \bar\rho\,\bar U(x, 0),
+
+using :math:`|c_4(\xi) - c_4(x)| \le \bar c_4'(x - \xi)` from the smoothness class. It is the
+kernel of the (out-of-set) plant :math:`c_1 = \bar c_1 + \bar c_4 - \bar c_4' s`,
+:math:`c_2 = -\bar c_2`, :math:`c_3 = -\bar c_3`, :math:`c_4 = -\bar c_4' s`, :math:`r = -\bar r`,
+whose :math:`(K^u, -K^m) = (\bar U, \bar M)`, so the exact solver computes it; the reported
+value adds the solver's own Richardson error estimate. It is sharp up to the
+:math:`\bar c_4'` terms: for :math:`\bar c_4' = 0` the constant plant at the bounds attains it.
+
+L-bar
+-----
+The inverse kernels solve :math:`L^u = K^u + \int_\xi^x K^m(x,s) L^u(s,\xi) ds` (and the same
+for :math:`L^m`), a Volterra equation with a non-negative majorant kernel, so
+:math:`|L^{u,m}| \le \bar L^{u,m}`, the resolvent of :math:`(\bar U, \bar M)` (upper estimate 2),
+and by Gronwall :math:`|L| \le \bar K e^{\bar K^m}` (upper estimate 1). Gamma-bar = 1 + L-bar.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import expm
+
+from hyperno.discretize import (
+    GoursatScheme,
+    KernelSolution,
+    KernelSolver,
+    build_kernel_functions,
+    inverse_kernels,
+    solve_kernels,
+)
+from hyperno.symbolic import Plant2x2
+
+from ._parameter_set import ParameterSet, chebyshev_matrices
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoundEstimate:
+    """A constant of the proof, estimated from below and from above.
+
+    Attributes
+    ----------
+    name : str
+    lower : float
+        Attained by an actual plant of the set (its kernel recomputed on a fine grid, less the
+        solver's error estimate).
+    upper : float
+        The smallest of the upper estimates in ``uppers``.
+    uppers : dict
+        Each upper estimate by method.
+    lower_method, upper_method : str
+    seconds : float
+        Wall time to compute both.
+    converged : bool
+        Whether the maximization behind ``lower`` converged (IPOPT success for at least one
+        start); ``False`` means the lower value is only the best sample.
+    notes : str
+    """
+
+    name: str
+    lower: float
+    upper: float
+    uppers: dict[str, float]
+    lower_method: str
+    upper_method: str
+    seconds: float
+    converged: bool
+    notes: str = ""
+
+    @property
+    def gap(self) -> float:
+        """``upper / lower`` (inf if the lower estimate is zero)."""
+        return self.upper / self.lower if self.lower > 0 else math.inf
+
+    @property
+    def value(self) -> float:
+        """The value to use in the proof's constants: the (conservative) upper estimate."""
+        return self.upper
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "lower": self.lower, "upper": self.upper,
+                "uppers": dict(self.uppers), "gap": self.gap, "lower_method": self.lower_method,
+                "upper_method": self.upper_method, "seconds": self.seconds,
+                "converged": self.converged, "notes": self.notes}
+
+    def __str__(self) -> str:
+        conv = "" if self.converged else " (NLP NOT converged: lower is the best sample)"
+        others = ", ".join(f"{k} {v:.4g}" for k, v in self.uppers.items())
+        return (f"{self.name}: {self.lower:.4g} <= {self.name} <= {self.upper:.4g} "
+                f"(gap {self.gap:.3g}x; lower: {self.lower_method}; upper: {others}; "
+                f"{self.seconds:.1f} s){conv}")
+
+
+def gronwall_kernel_bound(pset: ParameterSet) -> tuple[float, float]:
+    r"""Upper estimate 1 (module docstring): ``(sup |Ku|, sup |Km|)`` bounds from
+    :math:`\bar c_i, \bar r, \lambda, \mu` alone, :math:`z(1) = e^{P} (a, 0)`."""
+    lam, mu = pset.lam, pset.mu
+    c1, c2, c3, c4 = pset.c_bounds
+    a = c3 / (lam + mu)
+    rho = lam * pset.r_bound / mu
+    P = np.array([[c1 + c4 + c3 * rho, c3], [c2 + 2 * c4 * rho, 2 * c4]]) / mu
+    y, i_psi = expm(P) @ np.array([a, 0.0])
+    return float(y), float(rho * y + i_psi)
+
+
+def majorant_plant(pset: ParameterSet) -> Plant2x2:
+    """The plant whose kernels are ``(U-bar, -M-bar)`` of upper estimate 2."""
+    c1, c2, c3, c4 = pset.c_bounds
+    beta = pset.slope_bounds[3] if c4 > 0 else 0.0
+    return Plant2x2(lam=pset.lam, mu=pset.mu, c1=lambda s: c1 + c4 - beta * np.asarray(s),
+                    c2=-c2, c3=-c3, c4=lambda s: -beta * np.asarray(s), r=-pset.r_bound)
+
+
+def _sup_with_error(sol: KernelSolution) -> tuple[float, float, float, float]:
+    """``(sup|Ku|, sup|Km|, err_u, err_m)`` of a Richardson solution."""
+    est = sol.error_estimate  # type: ignore[attr-defined]
+    return (float(np.nanmax(np.abs(sol.Ku))), float(np.nanmax(np.abs(sol.Km))),
+            est.Ku, est.Km)
+
+
+def majorant_kernels(pset: ParameterSet, N: int = 200, backend: str = "compiled"
+                     ) -> KernelSolution:
+    """Upper estimate 2: the majorant kernels ``U-bar = Ku``, ``M-bar = -Km`` (extrapolated, with
+    the solver's error estimate); raises if they are not non-negative (a sign error)."""
+    sol = solve_kernels(majorant_plant(pset), N, backend=backend,  # type: ignore[arg-type]
+                        extrapolate=True, error_estimate=True)
+    tol = 1e-9 * max(1.0, float(np.nanmax(np.abs(sol.Ku))))
+    if np.nanmin(sol.Ku) < -tol or np.nanmax(sol.Km) > tol:
+        raise RuntimeError("the majorant kernels are not of one sign; the majorant is wrong.")
+    return sol
+
+
+@dataclass(frozen=True, kw_only=True)
+class LowerSearchOptions:
+    """How the lower estimates search the set."""
+
+    samples: int = 64
+    """Random plants of the Chebyshev subset (half at the constant corners)."""
+    starts: int = 3
+    """IPOPT multistart: the best samples (distinct) start a local maximization each."""
+    N_sample: int = 40
+    """Grid of the sampled kernels."""
+    N_nlp: int = 24
+    """Grid of the CasADi kernel scheme the NLP differentiates through (moderate, so that
+    IPOPT with exact gradients and a limited-memory Hessian takes seconds)."""
+    N_check: int = 200
+    """Grid of the independent recomputation (extrapolated, with error estimate)."""
+    max_iter: int = 200
+    seed: int = 0
+    backend: str = "compiled"
+    """Backend of the sampled and recomputed kernels."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Maximizer:
+    """A plant of the set and where its kernel is largest."""
+
+    z: NDArray[np.float64] = field(repr=False)
+    kernel: str
+    i: int
+    j: int
+    value: float
+    sign: float
+    L: float
+    """sup of the inverse kernels of this plant (same grid)."""
+    source: str
+
+
+def _sup_point(Ku: NDArray[np.float64], Km: NDArray[np.float64]
+               ) -> tuple[str, int, int, float, float]:
+    best = ("Ku", 0, 0, -1.0, 1.0)
+    for name, K in (("Ku", Ku), ("Km", Km)):
+        A = np.abs(K)
+        idx = np.unravel_index(int(np.nanargmax(A)), A.shape)
+        if A[idx] > best[3]:
+            best = (name, int(idx[0]), int(idx[1]), float(A[idx]), float(np.sign(K[idx]) or 1))
+    return best
+
+
+def _sample_search(pset: ParameterSet, opts: LowerSearchOptions) -> list[Maximizer]:
+    rng = np.random.default_rng(opts.seed)
+    Z = pset.sample(rng, opts.samples)
+    solver = KernelSolver(pset.lam, pset.mu, opts.N_sample, backend=opts.backend)  # type: ignore[arg-type]
+    x = solver.x
+    out = []
+    for z in Z:
+        Ku, Km = solver.triangle(pset.coefficients(z, x), float(z[-1]))
+        name, i, j, v, sg = _sup_point(Ku, Km)
+        Lu, Lm = inverse_kernels(KernelSolution(x=x, Ku=Ku, Km=Km, plant=None,  # type: ignore[arg-type]
+                                                kernel_form="corrected", backend=opts.backend))
+        L = float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
+        out.append(Maximizer(z=z, kernel=name, i=i, j=j, value=v, sign=sg, L=L, source="sample"))
+    out.sort(key=lambda m: -m.value)
+    return out
+
+
+def _nlp_maximize(pset: ParameterSet, start: Maximizer, opts: LowerSearchOptions
+                  ) -> tuple[NDArray[np.float64], bool, str]:
+    """Maximize ``s K(x_i, xi_j)`` over the Chebyshev subset from ``start`` with IPOPT."""
+    N = opts.N_nlp
+    scheme = GoursatScheme(pset.lam, pset.mu, N)
+    triangle, _ = build_kernel_functions(scheme)
+    x = np.arange(N + 1) / N
+    V, _ = chebyshev_matrices(pset.degree, x)
+    xc = pset.constraint_points()
+    Vc, Dc = chebyshev_matrices(pset.degree, xc)
+    z = ca.MX.sym("z", pset.n_vars)
+    d = pset.degree + 1
+    cs: list[Any] = [ca.MX.zeros(N + 1, 1) for _ in range(4)]
+    g, lbg, ubg = [], [], []
+    for k, i in enumerate(pset.active):
+        zi = z[k * d:(k + 1) * d]
+        cs[i] = ca.mtimes(ca.DM(V), zi)
+        g += [ca.mtimes(ca.DM(Vc), zi), ca.mtimes(ca.DM(Dc), zi)]
+        lbg += [-pset.c_bounds[i]] * len(xc) + [-pset.slope_bounds[i]] * len(xc)
+        ubg += [pset.c_bounds[i]] * len(xc) + [pset.slope_bounds[i]] * len(xc)
+    Ku, Km = triangle(*cs, z[-1])
+    # storage order: column i is row i, position k = i - j
+    i0 = round(start.i * N / opts.N_sample)
+    j0 = min(round(start.j * N / opts.N_sample), i0)
+    K = Ku if start.kernel == "Ku" else Km
+    f = -start.sign * K[i0 - j0, i0] / max(start.value, 1e-300)  # scaled to about -1
+    lbx = [-math.inf] * (pset.n_vars - 1) + [-pset.r_bound]
+    ubx = [math.inf] * (pset.n_vars - 1) + [pset.r_bound]
+    nlp = {"x": z, "f": f, "g": ca.vertcat(*g) if g else ca.MX.zeros(0, 1)}
+    ipopt = {"print_level": 0, "max_iter": opts.max_iter, "tol": 1e-8,
+             "hessian_approximation": "limited-memory", "sb": "yes"}
+    solver = ca.nlpsol("kbar", "ipopt", nlp, {"ipopt": ipopt, "print_time": False})
+    res = solver(x0=start.z, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    stats = solver.stats()
+    return np.array(res["x"]).ravel(), bool(stats["success"]), str(stats["return_status"])
+
+
+def _recompute(pset: ParameterSet, z: NDArray[np.float64], opts: LowerSearchOptions
+               ) -> tuple[NDArray[np.float64], KernelSolution, float]:
+    """Scale ``z`` into the set (checked on a fine grid) and solve it on ``N_check``
+    (extrapolated): returns the admissible ``z``, its solution and ``sup|K| - error``."""
+    z = pset.scale_into(z)
+    plant = pset.plant(z)
+    bad = pset.violations(plant)
+    if bad:
+        raise RuntimeError(f"a maximizer left the set after scaling: {bad}")
+    sol = solve_kernels(plant, opts.N_check, backend=opts.backend,  # type: ignore[arg-type]
+                        extrapolate=True, error_estimate=True)
+    su, sm, eu, em = _sup_with_error(sol)
+    return z, sol, max(su - eu, sm - em)
+
+
+@dataclass(frozen=True, kw_only=True)
+class KernelBounds:
+    """K-bar, L-bar and Gamma-bar of a parameter set, with the plants behind the lower
+    estimates."""
+
+    pset: ParameterSet
+    K: BoundEstimate
+    L: BoundEstimate
+    Gamma: BoundEstimate
+    maximizer: NDArray[np.float64] = field(repr=False)
+    """Variables of the plant that attains the lower K-bar (see :meth:`ParameterSet.plant`)."""
+    nlp_status: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"set": self.pset.name, "K_bar": self.K.to_dict(), "L_bar": self.L.to_dict(),
+                "Gamma_bar": self.Gamma.to_dict(), "maximizer": self.maximizer.tolist(),
+                "nlp_status": list(self.nlp_status)}
+
+    def __str__(self) -> str:
+        return "\n".join(str(b) for b in (self.K, self.L, self.Gamma))
+
+
+def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
+                  ) -> KernelBounds:
+    """Estimate K-bar, L-bar and Gamma-bar over ``pset`` from below and above (module docstring).
+
+    Parameters
+    ----------
+    pset : ParameterSet
+    options : LowerSearchOptions, optional
+
+    Returns
+    -------
+    KernelBounds
+    """
+    opts = options or LowerSearchOptions()
+    t0 = time.perf_counter()
+    # upper estimates
+    gu, gm = gronwall_kernel_bound(pset)
+    maj = majorant_kernels(pset, opts.N_check, opts.backend)
+    su, sm, eu, em = _sup_with_error(maj)
+    maj_K = max(su + eu, sm + em)
+    uppers = {"Gronwall": max(gu, gm), "majorant": maj_K}
+    t_upper = time.perf_counter() - t0
+    # lower estimates: samples, then IPOPT from the best distinct ones
+    t1 = time.perf_counter()
+    ranked = _sample_search(pset, opts)
+    best_z, _, best = _recompute(pset, ranked[0].z, opts)
+    method = f"best of {opts.samples} samples"
+    statuses: list[str] = []
+    converged = False
+    starts: list[Maximizer] = []
+    for m in ranked:
+        if len(starts) >= opts.starts:
+            break
+        if all(np.linalg.norm(m.z - s.z) > 1e-6 * (1 + np.linalg.norm(s.z)) for s in starts):
+            starts.append(m)
+    for s in starts:
+        try:
+            z, ok, status = _nlp_maximize(pset, s, opts)
+        except RuntimeError as exc:  # IPOPT failed outright: report, keep the samples
+            statuses.append(f"error: {exc}")
+            continue
+        statuses.append(status)
+        converged |= ok
+        z, _, v = _recompute(pset, z, opts)
+        if v > best:
+            best, best_z, method = v, z, f"IPOPT from {opts.starts} of {opts.samples} samples"
+    t_lower = time.perf_counter() - t1
+    note = (f"lower recomputed at N = {opts.N_check} (extrapolated, less its error estimate), "
+            f"NLP at N = {opts.N_nlp}, Chebyshev degree {pset.degree}")
+    Kb = BoundEstimate(name="K_bar", lower=best, upper=min(uppers.values()), uppers=uppers,
+                       lower_method=method, upper_method=min(uppers, key=uppers.get),
+                       seconds=t_upper + t_lower, converged=converged, notes=note)
+    # L-bar: inverse kernels of the lower maximizer and of the majorant
+    t2 = time.perf_counter()
+    _, sol, _ = _recompute(pset, best_z, opts)
+    Lu, Lm = inverse_kernels(sol)
+    L_low = float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
+    by_L = sorted(ranked, key=lambda m: -m.L)[:opts.starts]
+    for m in ranked[:opts.starts] + by_L:
+        _, s_sol, _ = _recompute(pset, m.z, opts)
+        a, b = inverse_kernels(s_sol)
+        L_low = max(L_low, float(max(np.nanmax(np.abs(a)), np.nanmax(np.abs(b)))))
+    # the resolvent of the majorant kernels raised by their error estimate (monotone in both)
+    maj_pos = KernelSolution(x=maj.x, Ku=maj.Ku + eu, Km=-maj.Km + em, plant=maj.plant,
+                             kernel_form="corrected", backend=maj.backend)
+    Mu, Mm = inverse_kernels(maj_pos)
+    L_maj = float(max(np.nanmax(Mu), np.nanmax(Mm)))
+    L_gr = max(gu, gm) * math.exp(gm) if gm < 700 else math.inf  # overflow: no bound
+    Luppers = {"Gronwall": L_gr, "majorant": L_maj}
+    secs = time.perf_counter() - t2
+    Lb = BoundEstimate(name="L_bar", lower=L_low, upper=min(Luppers.values()), uppers=Luppers,
+                       lower_method="inverse kernels of the K-bar maximizer and of the samples "
+                       "with the largest K and L",
+                       upper_method=min(Luppers, key=Luppers.get), seconds=secs,
+                       converged=converged, notes="resolvent of the majorant kernels; "
+                       "Gronwall: K-bar exp(K-bar_m)")
+    Gb = BoundEstimate(name="Gamma_bar", lower=1 + Lb.lower, upper=1 + Lb.upper,
+                       uppers={k: 1 + v for k, v in Luppers.items()},
+                       lower_method="1 + L_bar lower", upper_method=Lb.upper_method,
+                       seconds=0.0, converged=converged, notes="Gamma-bar = 1 + L-bar")
+    log.info("K-bar for %s: %s", pset.name, Kb)
+    return KernelBounds(pset=pset, K=Kb, L=Lb, Gamma=Gb, maximizer=best_z,
+                        nlp_status=tuple(statuses))
