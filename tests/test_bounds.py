@@ -144,7 +144,8 @@ def test_nlp_improves_on_samples_or_reports(small_bounds) -> None:
     """The lower estimate is at least the best sample's (recomputed); the IPOPT status is
     reported, and 'converged' reflects it."""
     s, b = small_bounds
-    assert b.nlp_status and b.K.converged == any(st == "Solve_Succeeded" for st in b.nlp_status)
+    ok = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert b.nlp_status and b.K.converged == any(st in ok for st in b.nlp_status)
     best_sample = max(sup_k(solve_kernels(s.plant(z), 64, backend="numpy"))
                       for z in s.sample(np.random.default_rng(0), 12))
     assert b.K.lower >= best_sample * (1 - 1e-2)
@@ -159,3 +160,73 @@ def test_upper_bound_holds_for_a_plant_outside_the_chebyshev_subset() -> None:
     assert s.violations(plant) == []
     maj = majorant_kernels(s, 100, backend="numpy")
     assert sup_k(solve_kernels(plant, 100, backend="numpy")) <= sup_k(maj)
+
+
+def test_sensitivity_norms_match_casadi_ad_and_finite_differences() -> None:
+    """M_1..M_10 from the B2a rate solver equal the same norms of CasADi's Jacobian of the
+    discrete scheme (round-off), and M_5, M_10 (r) equal central differences in r."""
+    import casadi as ca
+
+    from hyperno.discretize import GoursatScheme, build_kernel_functions
+    from hyperno.verify._bounds import _l2_weights, sensitivity_norms
+
+    s = ParameterSet(**SMALL)
+    z = s.sample(np.random.default_rng(3), 1)[0]
+    N = 12
+    M = sensitivity_norms(s, z, N)
+    tri, _ = build_kernel_functions(GoursatScheme(s.lam, s.mu, N))
+    x = np.arange(N + 1) / N
+    c = s.coefficients(z, x)
+    csym = [ca.MX.sym(f"c{j}", N + 1) for j in range(4)]
+    rsym = ca.MX.sym("r")
+    Ku, Km = tri(*csym, rsym)
+    wx, wT = _l2_weights(N)
+    # storage order: entry (k, i) of the output is K(x_i, xi_{i-k}); a column-major vec
+    kk, ii = np.meshgrid(np.arange(N + 1), np.arange(N + 1), indexing="ij")
+    valid = (kk <= ii).ravel(order="F")
+    w = wT[ii.ravel(order="F"), (ii - kk).ravel(order="F").clip(0)][valid]
+    args = [ca.DM(ci) for ci in c] + [float(z[-1])]
+    for j in range(4):
+        for K, slot in ((Ku, j), (Km, 5 + j)):
+            J = np.array(ca.Function("J", [*csym, rsym], [ca.jacobian(ca.vec(K), csym[j])])(*args))
+            A = J[valid] * np.sqrt(w)[:, None] / np.sqrt(wx)[None, :]
+            assert np.linalg.norm(A, 2) == pytest.approx(M[slot], rel=1e-8)
+    eps = 1e-6
+    for K_name, slot in (("Ku", 4), ("Km", 9)):
+        hi = solve_kernels(s.plant(np.r_[z[:-1], z[-1] + eps]), N, backend="numpy")
+        lo = solve_kernels(s.plant(np.r_[z[:-1], z[-1] - eps]), N, backend="numpy")
+        d = (getattr(hi, K_name) - getattr(lo, K_name)) / (2 * eps)
+        low = np.tri(N + 1, dtype=bool)
+        fd = np.sqrt(np.sum(wT[low] * d[low] ** 2))
+        assert fd == pytest.approx(M[slot], rel=1e-6)
+
+
+def _bounds_parser():
+    import argparse
+
+    from hyperno._bounds_cli import add_subcommand
+
+    p = argparse.ArgumentParser(prog="hyperno")
+    add_subcommand(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def test_bounds_cli_registers_and_rejects_bad_input() -> None:
+    p = _bounds_parser()
+    with pytest.raises(SystemExit):
+        p.parse_args(["bounds", "--scenario", "paper-3x3"])
+    args = p.parse_args(["bounds", "--scenario", "paper-arz", "--samples", "0"])
+    with pytest.raises(ValueError, match="--samples"):
+        args.func(args)
+
+
+@pytest.mark.slow
+def test_bounds_cli_paper_arz_writes_json(tmp_path, capsys) -> None:
+    out = tmp_path / "b.json"
+    args = _bounds_parser().parse_args(["bounds", "--scenario", "paper-arz", "--samples", "8",
+                                        "--starts", "1", "--json", str(out)])
+    assert args.func(args) == 0
+    data = json.loads(out.read_text())
+    assert data["set"] == "paper-arz" and len(data["M"]) == 10
+    assert data["K_bar"]["lower"] <= data["K_bar"]["upper"]
+    assert "K_bar" in capsys.readouterr().out

@@ -7,6 +7,8 @@ from ._bounds import gronwall_kernel_bound as gronwall_kernel_bound
 from ._bounds import kernel_bounds as kernel_bounds
 from ._bounds import majorant_kernels as majorant_kernels
 from ._bounds import majorant_plant as majorant_plant
+from ._bounds import sensitivity_bounds as sensitivity_bounds
+from ._bounds import sensitivity_norms as sensitivity_norms
 from ._checks import arz_boundary_coefficient as arz_boundary_coefficient
 from ._checks import identifier_boundary_residual as identifier_boundary_residual
 from ._checks import kernel_pde_residual as kernel_pde_residual

@@ -155,7 +155,7 @@ class BoundEstimate:
 
     def __str__(self) -> str:
         conv = "" if self.converged else " (NLP NOT converged: lower is the best sample)"
-        others = ", ".join(f"{k} {v:.4g}" for k, v in self.uppers.items())
+        others = ", ".join(f"{k} {v:.4g}" for k, v in self.uppers.items()) or "not computed"
         return (f"{self.name}: {self.lower:.4g} <= {self.name} <= {self.upper:.4g} "
                 f"(gap {self.gap:.3g}x; lower: {self.lower_method}; upper: {others}; "
                 f"{self.seconds:.1f} s){conv}")
@@ -289,12 +289,16 @@ def _nlp_maximize(pset: ParameterSet, start: Maximizer, opts: LowerSearchOptions
     i0 = round(start.i * N / opts.N_sample)
     j0 = min(round(start.j * N / opts.N_sample), i0)
     K = Ku if start.kernel == "Ku" else Km
-    f = -start.sign * K[i0 - j0, i0] / max(start.value, 1e-300)  # scaled to about -1
+    # log scale: the kernel grows exponentially in the coefficients; the start is feasible and
+    # close to a maximum, so IPOPT starts with a small barrier and no push off the bounds
+    f = -ca.log(ca.fmax(start.sign * K[i0 - j0, i0], 1e-300))
     lbx = [-math.inf] * (pset.n_vars - 1) + [-pset.r_bound]
     ubx = [math.inf] * (pset.n_vars - 1) + [pset.r_bound]
     nlp = {"x": z, "f": f, "g": ca.vertcat(*g) if g else ca.MX.zeros(0, 1)}
-    ipopt = {"print_level": 0, "max_iter": opts.max_iter, "tol": 1e-8,
-             "hessian_approximation": "limited-memory", "sb": "yes"}
+    ipopt = {"print_level": 0, "max_iter": opts.max_iter, "tol": 1e-6, "acceptable_tol": 1e-4,
+             "acceptable_iter": 5,
+             "hessian_approximation": "limited-memory", "sb": "yes", "mu_init": 1e-4,
+             "bound_push": 1e-6, "bound_frac": 1e-6, "warm_start_init_point": "yes"}
     solver = ca.nlpsol("kbar", "ipopt", nlp, {"ipopt": ipopt, "print_time": False})
     res = solver(x0=start.z, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     stats = solver.stats()
@@ -421,3 +425,78 @@ def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
     log.info("K-bar for %s: %s", pset.name, Kb)
     return KernelBounds(pset=pset, K=Kb, L=Lb, Gamma=Gb, maximizer=best_z,
                         nlp_status=tuple(statuses))
+
+
+def _l2_weights(N: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Quadrature weights on [0, 1] (trapezoid, shape (N+1,)) and on the triangle (shape
+    (N+1, N+1): h^2, halved on the diagonal and on xi = 0, zero above the diagonal)."""
+    h = 1.0 / N
+    wx = np.full(N + 1, h)
+    wx[[0, -1]] *= 0.5
+    wT = np.tri(N + 1) * h * h
+    wT[np.diag_indices(N + 1)] *= 0.5
+    wT[:, 0] *= 0.5
+    return wx, wT
+
+
+def sensitivity_norms(pset: ParameterSet, z: NDArray[np.float64], N: int = 24,
+                      backend: str = "numpy") -> NDArray[np.float64]:
+    r"""``M_1 .. M_10`` at one plant of the set: operator norms of the kernels' time derivative.
+
+    By linearity of the time-differentiated kernel system (corrected eq. B2a,
+    :meth:`KernelSolver.triangle` with rates), :math:`K_t = \sum_j J_j c_{j,t} + J_r \dot r`.
+    ``M_j`` (``K^u``, j = 1..4), ``M_{5+j}`` (``K^m``) is the norm of :math:`J_j` from
+    :math:`L^2(0, 1)` to :math:`L^2(\mathcal T)`, ``M_5``, ``M_10`` the :math:`L^2(\mathcal T)`
+    norm of :math:`J_r` (per unit :math:`|\dot r|`); the norms by the quadrature of
+    :func:`_l2_weights` on the ``N`` grid, the operator norm as the largest singular value of
+    the weighted Jacobian, built column by column from unit rates.
+
+    Returns
+    -------
+    ndarray, shape (10,)
+    """
+    solver = KernelSolver(pset.lam, pset.mu, N, backend=backend)  # type: ignore[arg-type]
+    x = solver.x
+    c, r = pset.coefficients(z, x), float(z[-1])
+    wx, wT = _l2_weights(N)
+    lower = np.tri(N + 1, dtype=bool)
+    sw = np.sqrt(wT[lower])
+    M = np.zeros(10)
+    ct = np.zeros((4, N + 1))
+    for j in range(4):
+        cols_u, cols_m = [], []
+        for m in range(N + 1):
+            ct[:] = 0.0
+            ct[j, m] = 1.0
+            _, _, Kut, Kmt = solver.triangle(c, r, ct, 0.0)
+            cols_u.append(Kut[lower] * sw / math.sqrt(wx[m]))
+            cols_m.append(Kmt[lower] * sw / math.sqrt(wx[m]))
+        M[j] = np.linalg.norm(np.array(cols_u).T, 2)
+        M[5 + j] = np.linalg.norm(np.array(cols_m).T, 2)
+    ct[:] = 0.0
+    _, _, Kut, Kmt = solver.triangle(c, r, ct, 1.0)
+    M[4] = float(np.sqrt(np.sum(wT[lower] * Kut[lower] ** 2)))
+    M[9] = float(np.sqrt(np.sum(wT[lower] * Kmt[lower] ** 2)))
+    return M
+
+
+def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerSearchOptions
+                       | None = None, N: int = 24, extra_samples: int = 4
+                       ) -> list[BoundEstimate]:
+    """Lower estimates of ``M_1 .. M_10`` over the set: the largest :func:`sensitivity_norms`
+    over the K-bar maximizer, the corner plants and ``extra_samples`` random samples. No upper
+    estimate is computed yet (reported as ``inf``)."""
+    opts = options or LowerSearchOptions()
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(opts.seed + 1)
+    Z = [bounds.maximizer, *pset.sample(rng, extra_samples)]
+    best = np.zeros(10)
+    for z in Z:
+        best = np.maximum(best, sensitivity_norms(pset, z, N, backend="numpy"))
+    secs = time.perf_counter() - t0
+    names = [f"M_{k + 1}" for k in range(10)]
+    return [BoundEstimate(name=nm, lower=float(v), upper=math.inf, uppers={},
+                          lower_method=f"max over {len(Z)} plants (K-bar maximizer and samples)",
+                          upper_method="not computed", seconds=secs / 10, converged=False,
+                          notes=f"L2(0,1) -> L2(triangle) operator norm at N = {N} (B2a)")
+            for nm, v in zip(names, best, strict=True)]

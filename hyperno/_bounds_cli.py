@@ -1,0 +1,70 @@
+"""``hyperno bounds``: K-bar, L-bar and Gamma-bar of a scenario's parameter set, both estimates.
+
+Wired into the main CLI by ``add_subcommand(subparsers)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from hyperno.verify import (
+    PARAMETER_SETS,
+    LowerSearchOptions,
+    kernel_bounds,
+    parameter_set,
+    sensitivity_bounds,
+)
+
+
+def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``bounds`` on the ``hyperno`` argument parser's subparsers."""
+    p = subparsers.add_parser(
+        "bounds", help="K-bar, L-bar, Gamma-bar over a scenario's parameter set (lower/upper)",
+        description="Estimate the constants of the paper's Lemma 2 over the scenario's compact "
+                    "parameter set from below (sampling, then IPOPT through the CasADi kernel "
+                    "scheme) and above (Gronwall bound; majorant kernel), with the gap and the "
+                    "time taken.")
+    p.add_argument("--scenario", choices=tuple(PARAMETER_SETS), default="paper-2x2")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE",
+                   help="also write the report as JSON")
+    p.add_argument("--samples", type=int, default=64, help="random plants of the set")
+    p.add_argument("--starts", type=int, default=3, help="IPOPT multistart count")
+    p.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the search")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-sensitivities", action="store_true",
+                   help="skip M_1..M_10 (about 1.5 s per plant at N = 24)")
+    p.set_defaults(func=run_bounds)
+    return p
+
+
+def run_bounds(args: argparse.Namespace) -> int:
+    """Compute and print the report; return the exit status (0; a maximization that did not
+    converge is said so in the report and in the JSON's ``converged``)."""
+    if args.samples < 1 or args.starts < 1:
+        raise ValueError(f"--samples and --starts must be >= 1; got {args.samples}, "
+                         f"{args.starts}.")
+    t0 = time.perf_counter()
+    pset = parameter_set(args.scenario, args.degree)
+    opts = LowerSearchOptions(samples=args.samples, starts=args.starts, seed=args.seed)
+    rep = kernel_bounds(pset, opts)
+    sens = [] if args.no_sensitivities else sensitivity_bounds(pset, rep, opts)
+    total = time.perf_counter() - t0
+    print(f"parameter set {pset.name}: lam = {pset.lam:g}, mu = {pset.mu:g}, "
+          f"c-bar = {pset.c_bounds}, r-bar = {pset.r_bound:g}, |c'| <= {pset.slope_bounds}, "
+          f"Chebyshev degree {pset.degree}")
+    print(rep)
+    for m in sens:
+        print(f"{m.name}: >= {m.lower:.4g} ({m.lower_method}; {m.notes}; upper not computed)")
+    print(f"IPOPT: {', '.join(rep.nlp_status)}")
+    if not rep.K.converged:
+        print("WARNING: no IPOPT start converged; the lower estimates are the best samples.")
+    print(f"total {total:.1f} s")
+    if args.json is not None:
+        data = rep.to_dict()
+        data["M"] = [m.to_dict() for m in sens]
+        data["total_seconds"] = total
+        args.json.write_text(json.dumps(data, indent=2))
+    return 0
