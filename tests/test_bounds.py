@@ -70,13 +70,33 @@ def test_upper_bounds_dominate_sampled_kernels() -> None:
     s = ParameterSet(**SMALL)
     gu, gm = gronwall_kernel_bound(s)
     maj = majorant_kernels(s, 100, backend="numpy")
-    mu_, mm_ = np.nanmax(maj.Ku), np.nanmax(-maj.Km)
+    mu_, mm_ = np.nanmax(maj.U), np.nanmax(maj.M)
     worst_u = worst_m = 0.0
+    valid = ~np.isnan(maj.U)
     for z in s.sample(np.random.default_rng(2), 40):
         sol = solve_kernels(s.plant(z), 100, backend="numpy")
         worst_u = max(worst_u, float(np.nanmax(np.abs(sol.Ku))))
         worst_m = max(worst_m, float(np.nanmax(np.abs(sol.Km))))
+        assert np.all((np.abs(sol.Ku) <= maj.U)[valid]) and np.all((np.abs(sol.Km) <= maj.M)[valid])
     assert worst_u <= mu_ <= gu and worst_m <= mm_ <= gm, (worst_u, mu_, gu, worst_m, mm_, gm)
+
+
+def test_weighted_majorant_needs_no_smoothness() -> None:
+    """Upper estimate 3 uses amplitudes only: plants whose c4 oscillates far faster than the
+    slope bound allows (so outside the set) still stay below it."""
+    from hyperno.verify._bounds import weighted_majorant_plant
+
+    s = ParameterSet(**SMALL)
+    b = solve_kernels(weighted_majorant_plant(s), 200, backend="numpy")
+    w = np.exp(2 * 0.7 * b.x / 1.5)[:, None]
+    rng = np.random.default_rng(5)
+    for k in range(6):
+        sg = rng.choice([-1.0, 1.0], size=4)
+        plant = Plant2x2(lam=1.0, mu=1.5, c1=sg[0] * 1.0, c2=sg[1] * 0.8, c3=sg[2] * 1.2,
+                         c4=lambda x, k=k: 0.7 * np.sign(np.sin((20 + 7 * k) * x)), r=sg[3] * 1.5)
+        sol = solve_kernels(plant, 200, backend="numpy")
+        assert np.nanmax(np.abs(sol.Ku)) <= np.nanmax(w * b.Ku)
+        assert np.nanmax(np.abs(sol.Km)) <= np.nanmax(-w * b.Km)
 
 
 def test_majorant_is_attained_when_c4_is_known_zero() -> None:
@@ -86,11 +106,13 @@ def test_majorant_is_attained_when_c4_is_known_zero() -> None:
                      slope_bounds=(0.0, 0.0, 1.0, 0.0), degree=3)
     maj = majorant_kernels(s, 128, backend="numpy")
     x = maj.x
+    assert len(set(round(v, 9) for v in maj.sups.values())) == 1  # c4-bar = 0: all agree
     X, XI = np.meshgrid(x, x, indexing="ij")
     Ku, Km = arz_type_kernels(X, XI, lam=1.3, mu=0.7, r=-1.5, C=-2.0, b=0.0)
     lower = XI <= X
     exact = max(np.abs(Ku[lower]).max(), np.abs(Km[lower]).max())
-    assert abs(sup_k(maj) - exact) <= 1e-6 * exact
+    # above the exact value by about the solver's error estimate that the majorant adds
+    assert exact <= maj.sup <= exact * (1 + 1e-4)
     assert max(gronwall_kernel_bound(s)) >= exact
 
 
@@ -159,7 +181,9 @@ def test_upper_bound_holds_for_a_plant_outside_the_chebyshev_subset() -> None:
                      c4=lambda x: np.clip(0.7 - 2.0 * x, -0.7, 0.7), r=-1.5)
     assert s.violations(plant) == []
     maj = majorant_kernels(s, 100, backend="numpy")
-    assert sup_k(solve_kernels(plant, 100, backend="numpy")) <= sup_k(maj)
+    sol = solve_kernels(plant, 100, backend="numpy")
+    assert np.all((np.abs(sol.Ku) <= maj.U)[~np.isnan(maj.U)])
+    assert np.all((np.abs(sol.Km) <= maj.M)[~np.isnan(maj.M)])
 
 
 def test_sensitivity_norms_match_casadi_ad_and_finite_differences() -> None:

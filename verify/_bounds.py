@@ -68,12 +68,34 @@ whose :math:`(K^u, -K^m) = (\bar U, \bar M)`, so the exact solver computes it; t
 value adds the solver's own Richardson error estimate. It is sharp up to the
 :math:`\bar c_4'` terms: for :math:`\bar c_4' = 0` the constant plant at the bounds attains it.
 
+Upper estimate 3: the exponentially weighted majorant (no smoothness)
+----------------------------------------------------------------------
+With the constant majorant :math:`\kappa = 2\bar c_4 \ge |c_4(\xi) - c_4(x)|` in the
+:math:`K^m` equation instead, the majorant system is solved exactly through
+:math:`(\bar U, \bar M) = e^{\kappa x/\mu}(\tilde U, \tilde M)`: the weight removes the
+:math:`\kappa` term from the :math:`K^m` equation, turns :math:`\bar c_1 + \bar c_4` into
+:math:`\bar c_1 - \bar c_4` in the :math:`K^u` equation, keeps the boundary condition and
+multiplies the diagonal data by :math:`e^{-\kappa x/\mu} \le 1`. Replacing that data by
+:math:`a` (larger; the solution operator is positive even for a negative zeroth-order
+coefficient, by its integrating factor) gives the kernel of the plant
+:math:`c_1 = \bar c_1 - \bar c_4`, :math:`c_2 = -\bar c_2`, :math:`c_3 = -\bar c_3`,
+:math:`c_4 = 0`, :math:`r = -\bar r`, and
+:math:`|K(x, \xi)| \le e^{\kappa x/\mu} |K_{\tilde P}(x, \xi)|`. Both majorants hold point by
+point, so their pointwise minimum does too; the reported majorant is the sup of that minimum.
+
 L-bar
 -----
 The inverse kernels solve :math:`L^u = K^u + \int_\xi^x K^m(x,s) L^u(s,\xi) ds` (and the same
 for :math:`L^m`), a Volterra equation with a non-negative majorant kernel, so
-:math:`|L^{u,m}| \le \bar L^{u,m}`, the resolvent of :math:`(\bar U, \bar M)` (upper estimate 2),
-and by Gronwall :math:`|L| \le \bar K e^{\bar K^m}` (upper estimate 1). Gamma-bar = 1 + L-bar.
+:math:`|L^{u,m}| \le \bar L^{u,m}`, the resolvent of the pointwise majorant
+:math:`(\bar U, \bar M)`, and by Gronwall :math:`|L| \le \bar K e^{\bar K^m}`. Both grow like
+the exponential of :math:`\bar K^m` and are useless (reported as ``inf``) once that is large: the
+trapezoid resolvent is then not grid-converged either (checked against every second point), and
+the actual inverse kernels of such plants are not grid-converged at ``N = 200`` (for the
+``paper-2x2`` maximizer sup |L| is 3738, 452, 109, 69 at N = 100, 200, 400, 800), so the lower
+estimate only keeps candidates whose inverse kernels agree to 2% on ``N`` and ``N/2``.
+Gamma-bar = 1 + L-bar. A finite upper L-bar for large sets would need a majorant of the inverse
+kernels' own Goursat system (not done).
 """
 
 from __future__ import annotations
@@ -136,6 +158,8 @@ class BoundEstimate:
     seconds: float
     converged: bool
     notes: str = ""
+    failure: str = "NLP NOT converged: lower is the best sample"
+    """What ``converged = False`` means for this constant."""
 
     @property
     def gap(self) -> float:
@@ -151,10 +175,10 @@ class BoundEstimate:
         return {"name": self.name, "lower": self.lower, "upper": self.upper,
                 "uppers": dict(self.uppers), "gap": self.gap, "lower_method": self.lower_method,
                 "upper_method": self.upper_method, "seconds": self.seconds,
-                "converged": self.converged, "notes": self.notes}
+                "converged": self.converged, "notes": self.notes, "failure": self.failure}
 
     def __str__(self) -> str:
-        conv = "" if self.converged else " (NLP NOT converged: lower is the best sample)"
+        conv = "" if self.converged else f" ({self.failure})"
         others = ", ".join(f"{k} {v:.4g}" for k, v in self.uppers.items()) or "not computed"
         return (f"{self.name}: {self.lower:.4g} <= {self.name} <= {self.upper:.4g} "
                 f"(gap {self.gap:.3g}x; lower: {self.lower_method}; upper: {others}; "
@@ -188,16 +212,54 @@ def _sup_with_error(sol: KernelSolution) -> tuple[float, float, float, float]:
             est.Ku, est.Km)
 
 
-def majorant_kernels(pset: ParameterSet, N: int = 200, backend: str = "compiled"
-                     ) -> KernelSolution:
-    """Upper estimate 2: the majorant kernels ``U-bar = Ku``, ``M-bar = -Km`` (extrapolated, with
-    the solver's error estimate); raises if they are not non-negative (a sign error)."""
-    sol = solve_kernels(majorant_plant(pset), N, backend=backend,  # type: ignore[arg-type]
-                        extrapolate=True, error_estimate=True)
+def weighted_majorant_plant(pset: ParameterSet) -> Plant2x2:
+    """The plant of upper estimate 3, whose kernels times ``exp(2 c4-bar x / mu)`` majorize."""
+    c1, c2, c3, c4 = pset.c_bounds
+    return Plant2x2(lam=pset.lam, mu=pset.mu, c1=c1 - c4, c2=-c2, c3=-c3, c4=0.0,
+                    r=-pset.r_bound)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Majorant:
+    """Pointwise majorants ``|Ku| <= U``, ``|Km| <= M`` on the grid ``x`` (NaN above the
+    diagonal), with the solver's error estimate already added, and each method's sup."""
+
+    x: NDArray[np.float64]
+    U: NDArray[np.float64]
+    M: NDArray[np.float64]
+    sups: dict[str, float]
+
+    @property
+    def sup(self) -> float:
+        return float(max(np.nanmax(self.U), np.nanmax(self.M)))
+
+
+def _one_signed(sol: KernelSolution) -> None:
     tol = 1e-9 * max(1.0, float(np.nanmax(np.abs(sol.Ku))))
     if np.nanmin(sol.Ku) < -tol or np.nanmax(sol.Km) > tol:
         raise RuntimeError("the majorant kernels are not of one sign; the majorant is wrong.")
-    return sol
+
+
+def majorant_kernels(pset: ParameterSet, N: int = 200, backend: str = "compiled") -> Majorant:
+    """Upper estimates 2 and 3 (module docstring), point by point, and their minimum: each
+    solved with ``extrapolate=True`` and raised by its Richardson error estimate."""
+    opts = {"backend": backend, "extrapolate": True, "error_estimate": True}
+    a = solve_kernels(majorant_plant(pset), N, **opts)  # type: ignore[arg-type]
+    b = solve_kernels(weighted_majorant_plant(pset), N, **opts)  # type: ignore[arg-type]
+    _one_signed(a)
+    _one_signed(b)
+    ea, eb = a.error_estimate, b.error_estimate  # type: ignore[attr-defined]
+    w = np.exp(2.0 * pset.c_bounds[3] * a.x / pset.mu)[:, None]
+    wmax = float(w[-1, 0])
+    Ua, Ma = a.Ku + ea.Ku, -a.Km + ea.Km
+    Ub, Mb = w * b.Ku + wmax * eb.Ku, -w * b.Km + wmax * eb.Km
+    U, M = np.fmin(Ua, Ub), np.fmin(Ma, Mb)
+    U[np.isnan(a.Ku)] = np.nan
+    M[np.isnan(a.Km)] = np.nan
+    sups = {"majorant (c4 slope)": float(max(np.nanmax(Ua), np.nanmax(Ma))),
+            "majorant (exp weight)": float(max(np.nanmax(Ub), np.nanmax(Mb))),
+            "majorant (pointwise min)": float(max(np.nanmax(U), np.nanmax(M)))}
+    return Majorant(x=a.x, U=U, M=M, sups=sups)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -320,6 +382,36 @@ def _recompute(pset: ParameterSet, z: NDArray[np.float64], opts: LowerSearchOpti
     return z, sol, max(su - eu, sm - em)
 
 
+def _inverse_sup(sol: KernelSolution) -> float:
+    Lu, Lm = inverse_kernels(sol)
+    return float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
+
+
+def _converged_inverse_sup(plant: Plant2x2, N: int, backend: str, rtol: float = 0.02
+                           ) -> float | None:
+    """``sup |L|`` on grid ``N`` if it agrees with grid ``N/2`` to ``rtol``, else ``None``."""
+    a = _inverse_sup(solve_kernels(plant, N, backend=backend))  # type: ignore[arg-type]
+    b = _inverse_sup(solve_kernels(plant, N // 2, backend=backend))  # type: ignore[arg-type]
+    return a if abs(a - b) <= rtol * a else None
+
+
+def _majorant_resolvent(maj: Majorant, pset: ParameterSet, rtol: float = 0.02
+                        ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    """Resolvent of the majorant kernels (non-negative; monotone in both), or ``(None, None)``
+    unless it is non-negative and agrees with the one on every second point to ``rtol``."""
+    def res(U: NDArray[np.float64], M: NDArray[np.float64], x: NDArray[np.float64]
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return inverse_kernels(KernelSolution(x=x, Ku=U, Km=M, plant=majorant_plant(pset),
+                                              kernel_form="corrected", backend="numpy"))
+    Lu, Lm = res(maj.U, maj.M, maj.x)
+    Lu2, Lm2 = res(maj.U[::2, ::2], maj.M[::2, ::2], maj.x[::2])
+    top = float(max(np.nanmax(Lu), np.nanmax(Lm)))
+    top2 = float(max(np.nanmax(Lu2), np.nanmax(Lm2)))
+    ok = (np.nanmin(Lu) >= 0 and np.nanmin(Lm) >= 0 and math.isfinite(top)
+          and abs(top - top2) <= rtol * top)
+    return (Lu, Lm) if ok else (None, None)
+
+
 @dataclass(frozen=True, kw_only=True)
 class KernelBounds:
     """K-bar, L-bar and Gamma-bar of a parameter set, with the plants behind the lower
@@ -360,9 +452,7 @@ def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
     # upper estimates
     gu, gm = gronwall_kernel_bound(pset)
     maj = majorant_kernels(pset, opts.N_check, opts.backend)
-    su, sm, eu, em = _sup_with_error(maj)
-    maj_K = max(su + eu, sm + em)
-    uppers = {"Gronwall": max(gu, gm), "majorant": maj_K}
+    uppers = {"Gronwall": max(gu, gm), **maj.sups}
     t_upper = time.perf_counter() - t0
     # lower estimates: samples, then IPOPT from the best distinct ones
     t1 = time.perf_counter()
@@ -394,34 +484,35 @@ def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
     Kb = BoundEstimate(name="K_bar", lower=best, upper=min(uppers.values()), uppers=uppers,
                        lower_method=method, upper_method=min(uppers, key=uppers.get),
                        seconds=t_upper + t_lower, converged=converged, notes=note)
-    # L-bar: inverse kernels of the lower maximizer and of the majorant
+    # L-bar: inverse kernels of candidate plants, kept only where grid-converged (the
+    # trapezoid resolvent needs h |Km| small), and the resolvent of the majorant
     t2 = time.perf_counter()
-    _, sol, _ = _recompute(pset, best_z, opts)
-    Lu, Lm = inverse_kernels(sol)
-    L_low = float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
-    by_L = sorted(ranked, key=lambda m: -m.L)[:opts.starts]
-    for m in ranked[:opts.starts] + by_L:
-        _, s_sol, _ = _recompute(pset, m.z, opts)
-        a, b = inverse_kernels(s_sol)
-        L_low = max(L_low, float(max(np.nanmax(np.abs(a)), np.nanmax(np.abs(b)))))
-    # the resolvent of the majorant kernels raised by their error estimate (monotone in both)
-    maj_pos = KernelSolution(x=maj.x, Ku=maj.Ku + eu, Km=-maj.Km + em, plant=maj.plant,
-                             kernel_form="corrected", backend=maj.backend)
-    Mu, Mm = inverse_kernels(maj_pos)
-    L_maj = float(max(np.nanmax(Mu), np.nanmax(Mm)))
+    L_low, rejected = 0.0, 0
+    for z in [best_z] + [m.z for m in ranked]:
+        v = _converged_inverse_sup(pset.plant(pset.scale_into(z)), opts.N_check, opts.backend)
+        if v is None:
+            rejected += 1
+        else:
+            L_low = max(L_low, v)
+    Mu, Mm = _majorant_resolvent(maj, pset)
+    L_maj = math.inf if Mu is None else float(max(np.nanmax(Mu), np.nanmax(Mm)))
     L_gr = max(gu, gm) * math.exp(gm) if gm < 700 else math.inf  # overflow: no bound
-    Luppers = {"Gronwall": L_gr, "majorant": L_maj}
+    Luppers = {"Gronwall": L_gr, "majorant resolvent": L_maj}
     secs = time.perf_counter() - t2
+    note = ("lower: candidates whose inverse kernels agree to 2% on N and N/2 "
+            f"({rejected} of {1 + len(ranked)} rejected as not grid-converged); upper: "
+            "resolvent of the pointwise majorant (inf when it is not grid-converged either), "
+            "Gronwall K-bar exp(K-bar_m) (inf on overflow)")
     Lb = BoundEstimate(name="L_bar", lower=L_low, upper=min(Luppers.values()), uppers=Luppers,
-                       lower_method="inverse kernels of the K-bar maximizer and of the samples "
-                       "with the largest K and L",
+                       lower_method="inverse kernels of the K-bar maximizer and the samples",
                        upper_method=min(Luppers, key=Luppers.get), seconds=secs,
-                       converged=converged, notes="resolvent of the majorant kernels; "
-                       "Gronwall: K-bar exp(K-bar_m)")
+                       converged=L_low > 0, notes=note,
+                       failure="no grid-converged candidate: no lower estimate")
     Gb = BoundEstimate(name="Gamma_bar", lower=1 + Lb.lower, upper=1 + Lb.upper,
                        uppers={k: 1 + v for k, v in Luppers.items()},
                        lower_method="1 + L_bar lower", upper_method=Lb.upper_method,
-                       seconds=0.0, converged=converged, notes="Gamma-bar = 1 + L-bar")
+                       seconds=0.0, converged=Lb.converged, notes="Gamma-bar = 1 + L-bar",
+                       failure=Lb.failure)
     log.info("K-bar for %s: %s", pset.name, Kb)
     return KernelBounds(pset=pset, K=Kb, L=Lb, Gamma=Gb, maximizer=best_z,
                         nlp_status=tuple(statuses))
@@ -498,5 +589,6 @@ def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerS
     return [BoundEstimate(name=nm, lower=float(v), upper=math.inf, uppers={},
                           lower_method=f"max over {len(Z)} plants (K-bar maximizer and samples)",
                           upper_method="not computed", seconds=secs / 10, converged=False,
-                          notes=f"L2(0,1) -> L2(triangle) operator norm at N = {N} (B2a)")
+                          notes=f"L2(0,1) -> L2(triangle) operator norm at N = {N} (B2a)",
+                          failure="sampling only, no maximization")
             for nm, v in zip(names, best, strict=True)]
