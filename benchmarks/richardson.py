@@ -28,7 +28,7 @@ def best(fns: list, reps: int) -> list[float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="+", default=[200, 400, 1000])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[200, 400, 800])
     ap.add_argument("--reps", type=int, default=30)
     args = ap.parse_args()
     plant = paper_2x2_plant()
@@ -37,6 +37,9 @@ def main() -> None:
           "| extrapolated rel err Ku/Km | estimate of extrapolated Ku/Km (rel) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for N in args.sizes:
+        if 3200 % N or N % 4:
+            raise SystemExit(f"N = {N}: sizes must divide 3200 (the reference) and be "
+                             "multiples of 4")
         kinds = [{}, {"extrapolate": True}, {"error_estimate": True}]
         for kw in kinds:  # compile / load once
             solve_kernels(plant, N, **kw)
