@@ -57,7 +57,8 @@ def run_bounds(args: argparse.Namespace) -> int:
           f"Chebyshev degree {pset.degree}")
     print(rep)
     for m in sens:
-        print(f"{m.name}: >= {m.lower:.4g} ({m.lower_method}; {m.notes}; upper not computed)")
+        print(f"{m.name}: {m.lower:.4g} <= {m.name} <= {m.upper:.4g} ({m.lower_method}; "
+              f"upper: {m.upper_method}; {m.notes})")
     print(f"IPOPT: {', '.join(rep.nlp_status)}")
     if not rep.K.converged:
         print("WARNING: no IPOPT start converged; the lower estimates are the best samples.")

@@ -254,3 +254,26 @@ def test_bounds_cli_paper_arz_writes_json(tmp_path, capsys) -> None:
     assert data["set"] == "paper-arz" and len(data["M"]) == 10
     assert data["K_bar"]["lower"] <= data["K_bar"]["upper"]
     assert "K_bar" in capsys.readouterr().out
+
+
+def test_sensitivity_upper_dominates_sampled_plants_and_is_attained_without_c4() -> None:
+    """M upper (weighted majorant rate map) >= M of every sampled plant (same grid), for the
+    eight constants it covers; with c1 = c2 = c4 = 0 known the corner plant attains it."""
+    from hyperno.verify import sensitivity_upper
+    from hyperno.verify._bounds import sensitivity_norms
+
+    s = ParameterSet(**SMALL)
+    up = sensitivity_upper(s, 12)
+    assert np.isnan(up[3]) and np.isnan(up[8]) and np.all(np.isfinite(np.delete(up, [3, 8])))
+    for z in s.sample(np.random.default_rng(4), 8):
+        M = sensitivity_norms(s, z, 12)
+        ok = np.isfinite(up)
+        assert np.all(M[ok] <= up[ok] * (1 + 1e-9)), (M, up)
+    arz_like = ParameterSet(lam=1.3, mu=0.7, c_bounds=(0.0, 0.0, 2.0, 0.0), r_bound=1.5,
+                            slope_bounds=(0.0, 0.0, 1.0, 0.0), degree=3)
+    corner = np.zeros(arz_like.n_vars)
+    corner[0], corner[-1] = -2.0, -1.5  # c3 = -c3-bar, r = -r-bar
+    M = sensitivity_norms(arz_like, corner, 12)
+    up = sensitivity_upper(arz_like, 12)
+    for k in (2, 4, 7, 9):  # c3 and r directions
+        assert M[k] == pytest.approx(up[k], rel=1e-9)

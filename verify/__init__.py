@@ -9,6 +9,8 @@ from ._bounds import majorant_kernels as majorant_kernels
 from ._bounds import majorant_plant as majorant_plant
 from ._bounds import sensitivity_bounds as sensitivity_bounds
 from ._bounds import sensitivity_norms as sensitivity_norms
+from ._bounds import sensitivity_upper as sensitivity_upper
+from ._bounds import weighted_majorant_plant as weighted_majorant_plant
 from ._checks import arz_boundary_coefficient as arz_boundary_coefficient
 from ._checks import identifier_boundary_residual as identifier_boundary_residual
 from ._checks import kernel_pde_residual as kernel_pde_residual

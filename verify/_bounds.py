@@ -574,9 +574,9 @@ def sensitivity_norms(pset: ParameterSet, z: NDArray[np.float64], N: int = 24,
 def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerSearchOptions
                        | None = None, N: int = 24, extra_samples: int = 4
                        ) -> list[BoundEstimate]:
-    """Lower estimates of ``M_1 .. M_10`` over the set: the largest :func:`sensitivity_norms`
-    over the K-bar maximizer, the corner plants and ``extra_samples`` random samples. No upper
-    estimate is computed yet (reported as ``inf``)."""
+    """``M_1 .. M_10`` over the set: lower estimates, the largest :func:`sensitivity_norms` over
+    the K-bar maximizer and ``extra_samples`` random samples; upper estimates from
+    :func:`sensitivity_upper` (``inf`` for ``M_4``, ``M_9``: not computed)."""
     opts = options or LowerSearchOptions()
     t0 = time.perf_counter()
     rng = np.random.default_rng(opts.seed + 1)
@@ -584,11 +584,72 @@ def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerS
     best = np.zeros(10)
     for z in Z:
         best = np.maximum(best, sensitivity_norms(pset, z, N, backend="numpy"))
+    up = sensitivity_upper(pset, N)
     secs = time.perf_counter() - t0
     names = [f"M_{k + 1}" for k in range(10)]
-    return [BoundEstimate(name=nm, lower=float(v), upper=math.inf, uppers={},
-                          lower_method=f"max over {len(Z)} plants (K-bar maximizer and samples)",
-                          upper_method="not computed", seconds=secs / 10, converged=False,
-                          notes=f"L2(0,1) -> L2(triangle) operator norm at N = {N} (B2a)",
-                          failure="sampling only, no maximization")
-            for nm, v in zip(names, best, strict=True)]
+    out = []
+    for nm, v, u in zip(names, best, up, strict=True):
+        have = bool(np.isfinite(u))
+        out.append(BoundEstimate(
+            name=nm, lower=float(v), upper=float(u) if have else math.inf,
+            uppers={"weighted majorant rate map": float(u)} if have else {},
+            lower_method=f"max over {len(Z)} plants (K-bar maximizer and samples)",
+            upper_method="weighted majorant rate map" if have else "not computed",
+            seconds=secs / 10, converged=False,
+            notes=f"L2(0,1) -> L2(triangle) operator norm at N = {N} (B2a)",
+            failure="lower by sampling only, no maximization"))
+    return out
+
+
+def sensitivity_upper(pset: ParameterSet, N: int = 24) -> NDArray[np.float64]:
+    r"""Upper estimates of ``M_1 .. M_10`` (NaN for ``M_4``, ``M_9``: not computed).
+
+    The time-differentiated kernels solve the kernel system with the same coefficients, the
+    sources :math:`(c_{1t}(\xi) - c_{4t}(x))K^u + c_{3t}(\xi)K^m`,
+    :math:`c_{2t}(\xi)K^u + (c_{4t}(\xi) - c_{4t}(x))K^m`, the diagonal data
+    :math:`-c_{3t}/(\lambda+\mu)` and the boundary term :math:`(\lambda\dot r/\mu)K^u(x, 0)`.
+    Bounding :math:`|K|` by the exponentially weighted majorant (upper estimate 3) and every
+    coefficient by its majorant, :math:`|K_t| \le e^{\kappa x/\mu} G_j |c_{j,t}|` point by
+    point, where :math:`G_j` is the (entrywise non-negative) rate map of the plant
+    :math:`\tilde P` of :func:`weighted_majorant_plant` in the direction
+    :math:`c_{1t} = |c_{1t}|`, :math:`c_{2t} = -|c_{2t}|`, :math:`c_{3t} = -|c_{3t}|`,
+    :math:`\dot r = -|\dot r|` (the signs that make every source and datum of
+    :math:`(K^u_t, -K^m_t)` non-negative). So :math:`\|K_t\| \le \|e^{\kappa x/\mu}G_j\|\,
+    \|c_{j,t}\|`, the operator norm computed as in :func:`sensitivity_norms` (from the discrete
+    rate map, whose near-diagonal interpolation has small negative weights, so it approximates
+    the non-negative continuous map to the grid's accuracy). For ``c4`` the
+    rate enters the :math:`K^m` equation as :math:`c_{4t}(\xi) - c_{4t}(x)`, which no signed
+    direction of :math:`\tilde P` majorizes; ``M_4`` and ``M_9`` are left open.
+    """
+    P = weighted_majorant_plant(pset)
+    solver = KernelSolver(pset.lam, pset.mu, N, backend="numpy")
+    x = solver.x
+    c = P.sample(x)
+    w = np.exp(2.0 * pset.c_bounds[3] * x / pset.mu)[:, None]
+    wx, wT = _l2_weights(N)
+    lower = np.tri(N + 1, dtype=bool)
+    sw = np.sqrt(wT[lower])
+    M = np.full(10, np.nan)
+    signs = {0: 1.0, 1: -1.0, 2: -1.0}
+    ct = np.zeros((4, N + 1))
+    for j, sg in signs.items():  # the sign convention: a constant rate gives one-signed K_t
+        ct[:] = 0.0
+        ct[j] = sg
+        _, _, Vu, Vm = solver.triangle(c, P.r, ct, 0.0)
+        if np.nanmin(Vu) < 0 or np.nanmax(Vm) > 0:
+            raise RuntimeError("the rate majorant is not of one sign; the majorant is wrong.")
+    for j, sg in signs.items():
+        cols_u, cols_m = [], []
+        for m in range(N + 1):
+            ct[:] = 0.0
+            ct[j, m] = sg
+            _, _, Vu, Vm = solver.triangle(c, P.r, ct, 0.0)
+            cols_u.append((w * Vu)[lower] * sw / math.sqrt(wx[m]))
+            cols_m.append((-w * Vm)[lower] * sw / math.sqrt(wx[m]))
+        M[j] = np.linalg.norm(np.array(cols_u).T, 2)
+        M[5 + j] = np.linalg.norm(np.array(cols_m).T, 2)
+    ct[:] = 0.0
+    _, _, Vu, Vm = solver.triangle(c, P.r, ct, -1.0)
+    M[4] = float(np.sqrt(np.sum(wT[lower] * (w * Vu)[lower] ** 2)))
+    M[9] = float(np.sqrt(np.sum(wT[lower] * (w * Vm)[lower] ** 2)))
+    return M
