@@ -32,7 +32,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="also write the report as JSON")
     p.add_argument("--samples", type=int, default=64, help="random plants of the set")
     p.add_argument("--starts", type=int, default=3, help="IPOPT multistart count")
-    p.add_argument("--degree", type=int, default=6, help="Chebyshev degree of the search")
+    p.add_argument("--degree", type=int, default=12, help="Chebyshev degree of the search")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sensitivities", action="store_true",
                    help="skip M_1..M_10 (about 1.5 s per plant at N = 24)")

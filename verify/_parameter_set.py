@@ -94,7 +94,7 @@ class ParameterSet:
     c_bounds: tuple[float, float, float, float]
     r_bound: float
     slope_bounds: tuple[float, float, float, float]
-    degree: int = 6
+    degree: int = 12
     name: str = "custom"
 
     def __post_init__(self) -> None:
@@ -248,7 +248,7 @@ PAPER_2X2_SLOPES = (21.0, 1.0, 21.0, 11.0)
 :math:`|c_4'| \\le \\sigma_4 \\le 11`; rounded up."""
 
 
-def paper_2x2_set(degree: int = 6) -> ParameterSet:
+def paper_2x2_set(degree: int = 12) -> ParameterSet:
     """``paper-2x2``: lam = mu = 1, c-bar = 3 each and r-bar = 6 (the scenario's
     ``AdaptationOptions``), slopes :data:`PAPER_2X2_SLOPES`; contains the paper's test plant."""
     from hyperno._scenarios import paper_2x2_plant, paper_2x2_scenario
@@ -261,7 +261,7 @@ def paper_2x2_set(degree: int = 6) -> ParameterSet:
     return s
 
 
-def paper_arz_set(degree: int = 6) -> ParameterSet:
+def paper_arz_set(degree: int = 12) -> ParameterSet:
     r"""``paper-arz``: the linearized ARZ model on the unit interval (lam = v*/L,
     mu = (gamma p* - v*)/L), only :math:`c_3 = c(x)` estimated, with
     :math:`\bar c_3` from :func:`hyperno.discretize.arz_adaptation` (twice the larger of
@@ -287,7 +287,7 @@ PARAMETER_SETS = {"paper-2x2": paper_2x2_set, "paper-arz": paper_arz_set}
 """Presets by scenario name."""
 
 
-def parameter_set(name: str, degree: int = 6) -> ParameterSet:
+def parameter_set(name: str, degree: int = 12) -> ParameterSet:
     """The preset ``name`` (one of :data:`PARAMETER_SETS`)."""
     if name not in PARAMETER_SETS:
         raise ParameterSetError(f"unknown scenario {name!r}; choose one of "
