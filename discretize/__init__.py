@@ -35,6 +35,9 @@ from ._linear_loop import LOOPS as LOOPS
 from ._linear_loop import LinearLoop as LinearLoop
 from ._linear_loop import linear_loop as linear_loop
 from ._linear_loop import numpy_rhs as numpy_rhs
+from ._richardson import KernelErrorEstimate as KernelErrorEstimate
+from ._richardson import RichardsonKernelSolution as RichardsonKernelSolution
+from ._richardson import interpolate_correction as interpolate_correction
 from ._transport import SCHEMES as SCHEMES
 from ._transport import CFLError as CFLError
 from ._transport import TransportScheme as TransportScheme

@@ -1,0 +1,655 @@
+r"""K-bar, L-bar and Gamma-bar over a compact parameter set, each estimated from below and above.
+
+Lemma 2 of the paper bounds the backstepping kernels uniformly over the set
+:class:`~hyperno.verify.ParameterSet` that the projection keeps the estimates in, and Theorem 3
+needs the constants numerically. Every constant here is reported as a :class:`BoundEstimate`:
+a *lower* estimate (the kernel of an actual plant of the set, found by random sampling and then
+maximized with IPOPT, recomputed independently on a finer grid) and *upper* estimates, with the
+gap between them.
+
+Upper estimate 1: Gronwall bound along characteristics
+--------------------------------------------------------
+Write :math:`a = \bar c_3/(\lambda+\mu)`, :math:`\bar\rho = \lambda \bar r/\mu`,
+:math:`A = \bar c_1 + \bar c_4`, and let :math:`\varphi(x)`, :math:`\psi(x)` be the suprema of
+:math:`|K^u|`, :math:`|K^m|` over :math:`\{(x', \xi): \xi \le x' \le x\}` (non-decreasing in x).
+Integrating the kernel equations (ERRATA item 1) along their characteristics,
+
+* :math:`K^u` along :math:`(\mu, -\lambda)` from the diagonal point :math:`(p, p)`, with
+  :math:`ds = dx'/\mu`:
+  :math:`K^u(x,\xi) = -\frac{c_3(p)}{\lambda+\mu} + \frac1\mu\int_p^x
+  [(c_1(\xi') - c_4(x')) K^u + c_3(\xi') K^m]\,dx'`;
+* :math:`K^m` along :math:`(1, 1)` from :math:`(x - \xi, 0)`:
+  :math:`K^m(x,\xi) = \frac{\lambda r}{\mu} K^u(x-\xi, 0) + \frac1\mu\int_{x-\xi}^x
+  [c_2(\xi') K^u + (c_4(\xi') - c_4(x')) K^m]\,dx'`,
+
+and bounding every coefficient by its sup (:math:`|c_4(\xi') - c_4(x')| \le 2\bar c_4`) and every
+integral over :math:`[0, x]`:
+
+.. math::
+
+    \varphi(x) \le a + I_\varphi(x), \quad
+    I_\varphi = \frac1\mu\int_0^x (A\varphi + \bar c_3 \psi), \qquad
+    \psi(x) \le \bar\rho\,\varphi(x) + I_\psi(x), \quad
+    I_\psi = \frac1\mu\int_0^x (\bar c_2 \varphi + 2 \bar c_4 \psi).
+
+With :math:`y = a + I_\varphi` this gives :math:`z = (y, I_\psi)`,
+:math:`z' \le P z`, :math:`z(0) = (a, 0)`,
+
+.. math::
+
+    P = \frac1\mu \begin{pmatrix} A + \bar c_3 \bar\rho & \bar c_3 \\
+        \bar c_2 + 2 \bar c_4 \bar\rho & 2 \bar c_4 \end{pmatrix} \ge 0,
+
+and since :math:`P` is non-negative (a cooperative system) the comparison lemma gives
+:math:`z(x) \le e^{P x} z(0)`, so :math:`\sup|K^u| \le y(1)` and
+:math:`\sup|K^m| \le \bar\rho\,y(1) + I_\psi(1)`. This uses :math:`\bar c_i, \bar r, \lambda, \mu`
+only and holds for merely bounded coefficients; it is loose (exponentially, in the growth
+rate) because every characteristic is charged the length of the whole interval.
+
+Upper estimate 2: the majorant kernel (successive approximations)
+-----------------------------------------------------------------
+The Picard iterates of the characteristic integral equations above are dominated, point by
+point, by those of the same equations with every coefficient replaced by a non-negative
+majorant, so the kernels are dominated by the majorant problem's solution
+:math:`(\bar U, \bar M)`:
+
+.. math::
+
+    \mu\bar U_x - \lambda\bar U_\xi = (\bar c_1 + \bar c_4 + \bar c_4'(x - \xi))\bar U
+        + \bar c_3 \bar M, \quad
+    \mu(\bar M_x + \bar M_\xi) = \bar c_2 \bar U + \bar c_4'(x - \xi)\bar M,
+
+    \bar U(x, x) = a, \qquad \bar M(x, 0) = \bar\rho\,\bar U(x, 0),
+
+using :math:`|c_4(\xi) - c_4(x)| \le \bar c_4'(x - \xi)` from the smoothness class. It is the
+kernel of the (out-of-set) plant :math:`c_1 = \bar c_1 + \bar c_4 - \bar c_4' s`,
+:math:`c_2 = -\bar c_2`, :math:`c_3 = -\bar c_3`, :math:`c_4 = -\bar c_4' s`, :math:`r = -\bar r`,
+whose :math:`(K^u, -K^m) = (\bar U, \bar M)`, so the exact solver computes it; the reported
+value adds the solver's own Richardson error estimate. It is sharp up to the
+:math:`\bar c_4'` terms: for :math:`\bar c_4' = 0` the constant plant at the bounds attains it.
+
+Upper estimate 3: the exponentially weighted majorant (no smoothness)
+----------------------------------------------------------------------
+With the constant majorant :math:`\kappa = 2\bar c_4 \ge |c_4(\xi) - c_4(x)|` in the
+:math:`K^m` equation instead, the majorant system is solved exactly through
+:math:`(\bar U, \bar M) = e^{\kappa x/\mu}(\tilde U, \tilde M)`: the weight removes the
+:math:`\kappa` term from the :math:`K^m` equation, turns :math:`\bar c_1 + \bar c_4` into
+:math:`\bar c_1 - \bar c_4` in the :math:`K^u` equation, keeps the boundary condition and
+multiplies the diagonal data by :math:`e^{-\kappa x/\mu} \le 1`. Replacing that data by
+:math:`a` (larger; the solution operator is positive even for a negative zeroth-order
+coefficient, by its integrating factor) gives the kernel of the plant
+:math:`c_1 = \bar c_1 - \bar c_4`, :math:`c_2 = -\bar c_2`, :math:`c_3 = -\bar c_3`,
+:math:`c_4 = 0`, :math:`r = -\bar r`, and
+:math:`|K(x, \xi)| \le e^{\kappa x/\mu} |K_{\tilde P}(x, \xi)|`. Both majorants hold point by
+point, so their pointwise minimum does too; the reported majorant is the sup of that minimum.
+
+L-bar
+-----
+The inverse kernels solve :math:`L^u = K^u + \int_\xi^x K^m(x,s) L^u(s,\xi) ds` (and the same
+for :math:`L^m`), a Volterra equation with a non-negative majorant kernel, so
+:math:`|L^{u,m}| \le \bar L^{u,m}`, the resolvent of the pointwise majorant
+:math:`(\bar U, \bar M)`, and by Gronwall :math:`|L| \le \bar K e^{\bar K^m}`. Both grow like
+the exponential of :math:`\bar K^m` and are useless (reported as ``inf``) once that is large: the
+trapezoid resolvent is then not grid-converged either (checked against every second point), and
+the actual inverse kernels of such plants are not grid-converged at ``N = 200`` (for the
+``paper-2x2`` maximizer sup |L| is 3738, 452, 109, 69 at N = 100, 200, 400, 800), so the lower
+estimate only keeps candidates whose inverse kernels agree to 2% on ``N`` and ``N/2``.
+Gamma-bar = 1 + L-bar. A finite upper L-bar for large sets would need a majorant of the inverse
+kernels' own Goursat system (not done).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import expm
+
+from hyperno.discretize import (
+    GoursatScheme,
+    KernelSolution,
+    KernelSolver,
+    build_kernel_functions,
+    inverse_kernels,
+    solve_kernels,
+)
+from hyperno.symbolic import Plant2x2
+
+from ._parameter_set import ParameterSet, chebyshev_matrices
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoundEstimate:
+    """A constant of the proof, estimated from below and from above.
+
+    Attributes
+    ----------
+    name : str
+    lower : float
+        Attained by an actual plant of the set (its kernel recomputed on a fine grid, less the
+        solver's error estimate).
+    upper : float
+        The smallest of the upper estimates in ``uppers``.
+    uppers : dict
+        Each upper estimate by method.
+    lower_method, upper_method : str
+    seconds : float
+        Wall time to compute both.
+    converged : bool
+        Whether the maximization behind ``lower`` converged (IPOPT success for at least one
+        start); ``False`` means the lower value is only the best sample.
+    notes : str
+    """
+
+    name: str
+    lower: float
+    upper: float
+    uppers: dict[str, float]
+    lower_method: str
+    upper_method: str
+    seconds: float
+    converged: bool
+    notes: str = ""
+    failure: str = "NLP NOT converged: lower is the best sample"
+    """What ``converged = False`` means for this constant."""
+
+    @property
+    def gap(self) -> float:
+        """``upper / lower`` (inf if the lower estimate is zero)."""
+        return self.upper / self.lower if self.lower > 0 else math.inf
+
+    @property
+    def value(self) -> float:
+        """The value to use in the proof's constants: the (conservative) upper estimate."""
+        return self.upper
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "lower": self.lower, "upper": self.upper,
+                "uppers": dict(self.uppers), "gap": self.gap, "lower_method": self.lower_method,
+                "upper_method": self.upper_method, "seconds": self.seconds,
+                "converged": self.converged, "notes": self.notes, "failure": self.failure}
+
+    def __str__(self) -> str:
+        conv = "" if self.converged else f" ({self.failure})"
+        others = ", ".join(f"{k} {v:.4g}" for k, v in self.uppers.items()) or "not computed"
+        return (f"{self.name}: {self.lower:.4g} <= {self.name} <= {self.upper:.4g} "
+                f"(gap {self.gap:.3g}x; lower: {self.lower_method}; upper: {others}; "
+                f"{self.seconds:.1f} s){conv}")
+
+
+def gronwall_kernel_bound(pset: ParameterSet) -> tuple[float, float]:
+    r"""Upper estimate 1 (module docstring): ``(sup |Ku|, sup |Km|)`` bounds from
+    :math:`\bar c_i, \bar r, \lambda, \mu` alone, :math:`z(1) = e^{P} (a, 0)`."""
+    lam, mu = pset.lam, pset.mu
+    c1, c2, c3, c4 = pset.c_bounds
+    a = c3 / (lam + mu)
+    rho = lam * pset.r_bound / mu
+    P = np.array([[c1 + c4 + c3 * rho, c3], [c2 + 2 * c4 * rho, 2 * c4]]) / mu
+    y, i_psi = expm(P) @ np.array([a, 0.0])
+    return float(y), float(rho * y + i_psi)
+
+
+def majorant_plant(pset: ParameterSet) -> Plant2x2:
+    """The plant whose kernels are ``(U-bar, -M-bar)`` of upper estimate 2."""
+    c1, c2, c3, c4 = pset.c_bounds
+    beta = pset.slope_bounds[3] if c4 > 0 else 0.0
+    return Plant2x2(lam=pset.lam, mu=pset.mu, c1=lambda s: c1 + c4 - beta * np.asarray(s),
+                    c2=-c2, c3=-c3, c4=lambda s: -beta * np.asarray(s), r=-pset.r_bound)
+
+
+def _sup_with_error(sol: KernelSolution) -> tuple[float, float, float, float]:
+    """``(sup|Ku|, sup|Km|, err_u, err_m)`` of a Richardson solution."""
+    est = sol.error_estimate  # type: ignore[attr-defined]
+    return (float(np.nanmax(np.abs(sol.Ku))), float(np.nanmax(np.abs(sol.Km))),
+            est.Ku, est.Km)
+
+
+def weighted_majorant_plant(pset: ParameterSet) -> Plant2x2:
+    """The plant of upper estimate 3, whose kernels times ``exp(2 c4-bar x / mu)`` majorize."""
+    c1, c2, c3, c4 = pset.c_bounds
+    return Plant2x2(lam=pset.lam, mu=pset.mu, c1=c1 - c4, c2=-c2, c3=-c3, c4=0.0,
+                    r=-pset.r_bound)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Majorant:
+    """Pointwise majorants ``|Ku| <= U``, ``|Km| <= M`` on the grid ``x`` (NaN above the
+    diagonal), with the solver's error estimate already added, and each method's sup."""
+
+    x: NDArray[np.float64]
+    U: NDArray[np.float64]
+    M: NDArray[np.float64]
+    sups: dict[str, float]
+
+    @property
+    def sup(self) -> float:
+        return float(max(np.nanmax(self.U), np.nanmax(self.M)))
+
+
+def _one_signed(sol: KernelSolution) -> None:
+    tol = 1e-9 * max(1.0, float(np.nanmax(np.abs(sol.Ku))))
+    if np.nanmin(sol.Ku) < -tol or np.nanmax(sol.Km) > tol:
+        raise RuntimeError("the majorant kernels are not of one sign; the majorant is wrong.")
+
+
+def majorant_kernels(pset: ParameterSet, N: int = 200, backend: str = "compiled") -> Majorant:
+    """Upper estimates 2 and 3 (module docstring), point by point, and their minimum: each
+    solved with ``extrapolate=True`` and raised by its Richardson error estimate."""
+    opts = {"backend": backend, "extrapolate": True, "error_estimate": True}
+    a = solve_kernels(majorant_plant(pset), N, **opts)  # type: ignore[arg-type]
+    b = solve_kernels(weighted_majorant_plant(pset), N, **opts)  # type: ignore[arg-type]
+    _one_signed(a)
+    _one_signed(b)
+    ea, eb = a.error_estimate, b.error_estimate  # type: ignore[attr-defined]
+    w = np.exp(2.0 * pset.c_bounds[3] * a.x / pset.mu)[:, None]
+    wmax = float(w[-1, 0])
+    Ua, Ma = a.Ku + ea.Ku, -a.Km + ea.Km
+    Ub, Mb = w * b.Ku + wmax * eb.Ku, -w * b.Km + wmax * eb.Km
+    U, M = np.fmin(Ua, Ub), np.fmin(Ma, Mb)
+    U[np.isnan(a.Ku)] = np.nan
+    M[np.isnan(a.Km)] = np.nan
+    sups = {"majorant (c4 slope)": float(max(np.nanmax(Ua), np.nanmax(Ma))),
+            "majorant (exp weight)": float(max(np.nanmax(Ub), np.nanmax(Mb))),
+            "majorant (pointwise min)": float(max(np.nanmax(U), np.nanmax(M)))}
+    return Majorant(x=a.x, U=U, M=M, sups=sups)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LowerSearchOptions:
+    """How the lower estimates search the set."""
+
+    samples: int = 64
+    """Random plants of the Chebyshev subset (half at the constant corners)."""
+    starts: int = 3
+    """IPOPT multistart: the best samples (distinct) start a local maximization each."""
+    N_sample: int = 40
+    """Grid of the sampled kernels."""
+    N_nlp: int = 24
+    """Grid of the CasADi kernel scheme the NLP differentiates through (moderate, so that
+    IPOPT with exact gradients and a limited-memory Hessian takes seconds)."""
+    N_check: int = 200
+    """Grid of the independent recomputation (extrapolated, with error estimate)."""
+    max_iter: int = 200
+    seed: int = 0
+    backend: str = "compiled"
+    """Backend of the sampled and recomputed kernels."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Maximizer:
+    """A plant of the set and where its kernel is largest."""
+
+    z: NDArray[np.float64] = field(repr=False)
+    kernel: str
+    i: int
+    j: int
+    value: float
+    sign: float
+    L: float
+    """sup of the inverse kernels of this plant (same grid)."""
+    source: str
+
+
+def _sup_point(Ku: NDArray[np.float64], Km: NDArray[np.float64]
+               ) -> tuple[str, int, int, float, float]:
+    best = ("Ku", 0, 0, -1.0, 1.0)
+    for name, K in (("Ku", Ku), ("Km", Km)):
+        A = np.abs(K)
+        idx = np.unravel_index(int(np.nanargmax(A)), A.shape)
+        if A[idx] > best[3]:
+            best = (name, int(idx[0]), int(idx[1]), float(A[idx]), float(np.sign(K[idx]) or 1))
+    return best
+
+
+def _sample_search(pset: ParameterSet, opts: LowerSearchOptions) -> list[Maximizer]:
+    rng = np.random.default_rng(opts.seed)
+    Z = pset.sample(rng, opts.samples)
+    solver = KernelSolver(pset.lam, pset.mu, opts.N_sample, backend=opts.backend)  # type: ignore[arg-type]
+    x = solver.x
+    out = []
+    for z in Z:
+        Ku, Km = solver.triangle(pset.coefficients(z, x), float(z[-1]))
+        name, i, j, v, sg = _sup_point(Ku, Km)
+        Lu, Lm = inverse_kernels(KernelSolution(x=x, Ku=Ku, Km=Km, plant=None,  # type: ignore[arg-type]
+                                                kernel_form="corrected", backend=opts.backend))
+        L = float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
+        out.append(Maximizer(z=z, kernel=name, i=i, j=j, value=v, sign=sg, L=L, source="sample"))
+    out.sort(key=lambda m: -m.value)
+    return out
+
+
+def _nlp_maximize(pset: ParameterSet, start: Maximizer, opts: LowerSearchOptions
+                  ) -> tuple[NDArray[np.float64], bool, str]:
+    """Maximize ``s K(x_i, xi_j)`` over the Chebyshev subset from ``start`` with IPOPT."""
+    N = opts.N_nlp
+    scheme = GoursatScheme(pset.lam, pset.mu, N)
+    triangle, _ = build_kernel_functions(scheme)
+    x = np.arange(N + 1) / N
+    V, _ = chebyshev_matrices(pset.degree, x)
+    xc = pset.constraint_points()
+    Vc, Dc = chebyshev_matrices(pset.degree, xc)
+    z = ca.MX.sym("z", pset.n_vars)
+    d = pset.degree + 1
+    cs: list[Any] = [ca.MX.zeros(N + 1, 1) for _ in range(4)]
+    g, lbg, ubg = [], [], []
+    for k, i in enumerate(pset.active):
+        zi = z[k * d:(k + 1) * d]
+        cs[i] = ca.mtimes(ca.DM(V), zi)
+        g += [ca.mtimes(ca.DM(Vc), zi), ca.mtimes(ca.DM(Dc), zi)]
+        lbg += [-pset.c_bounds[i]] * len(xc) + [-pset.slope_bounds[i]] * len(xc)
+        ubg += [pset.c_bounds[i]] * len(xc) + [pset.slope_bounds[i]] * len(xc)
+    Ku, Km = triangle(*cs, z[-1])
+    # storage order: column i is row i, position k = i - j
+    i0 = round(start.i * N / opts.N_sample)
+    j0 = min(round(start.j * N / opts.N_sample), i0)
+    K = Ku if start.kernel == "Ku" else Km
+    # log scale: the kernel grows exponentially in the coefficients; the start is feasible and
+    # close to a maximum, so IPOPT starts with a small barrier and no push off the bounds
+    f = -ca.log(ca.fmax(start.sign * K[i0 - j0, i0], 1e-300))
+    lbx = [-math.inf] * (pset.n_vars - 1) + [-pset.r_bound]
+    ubx = [math.inf] * (pset.n_vars - 1) + [pset.r_bound]
+    nlp = {"x": z, "f": f, "g": ca.vertcat(*g) if g else ca.MX.zeros(0, 1)}
+    ipopt = {"print_level": 0, "max_iter": opts.max_iter, "tol": 1e-6, "acceptable_tol": 1e-4,
+             "acceptable_iter": 5,
+             "hessian_approximation": "limited-memory", "sb": "yes", "mu_init": 1e-4,
+             "bound_push": 1e-6, "bound_frac": 1e-6, "warm_start_init_point": "yes"}
+    solver = ca.nlpsol("kbar", "ipopt", nlp, {"ipopt": ipopt, "print_time": False})
+    res = solver(x0=start.z, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    stats = solver.stats()
+    return np.array(res["x"]).ravel(), bool(stats["success"]), str(stats["return_status"])
+
+
+def _recompute(pset: ParameterSet, z: NDArray[np.float64], opts: LowerSearchOptions
+               ) -> tuple[NDArray[np.float64], KernelSolution, float]:
+    """Scale ``z`` into the set (checked on a fine grid) and solve it on ``N_check``
+    (extrapolated): returns the admissible ``z``, its solution and ``sup|K| - error``."""
+    z = pset.scale_into(z)
+    plant = pset.plant(z)
+    bad = pset.violations(plant)
+    if bad:
+        raise RuntimeError(f"a maximizer left the set after scaling: {bad}")
+    sol = solve_kernels(plant, opts.N_check, backend=opts.backend,  # type: ignore[arg-type]
+                        extrapolate=True, error_estimate=True)
+    su, sm, eu, em = _sup_with_error(sol)
+    return z, sol, max(su - eu, sm - em)
+
+
+def _inverse_sup(sol: KernelSolution) -> float:
+    Lu, Lm = inverse_kernels(sol)
+    return float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
+
+
+def _converged_inverse_sup(plant: Plant2x2, N: int, backend: str, rtol: float = 0.02
+                           ) -> float | None:
+    """``sup |L|`` on grid ``N`` if it agrees with grid ``N/2`` to ``rtol``, else ``None``."""
+    a = _inverse_sup(solve_kernels(plant, N, backend=backend))  # type: ignore[arg-type]
+    b = _inverse_sup(solve_kernels(plant, N // 2, backend=backend))  # type: ignore[arg-type]
+    return a if abs(a - b) <= rtol * a else None
+
+
+def _majorant_resolvent(maj: Majorant, pset: ParameterSet, rtol: float = 0.02
+                        ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    """Resolvent of the majorant kernels (non-negative; monotone in both), or ``(None, None)``
+    unless it is non-negative and agrees with the one on every second point to ``rtol``."""
+    def res(U: NDArray[np.float64], M: NDArray[np.float64], x: NDArray[np.float64]
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return inverse_kernels(KernelSolution(x=x, Ku=U, Km=M, plant=majorant_plant(pset),
+                                              kernel_form="corrected", backend="numpy"))
+    Lu, Lm = res(maj.U, maj.M, maj.x)
+    Lu2, Lm2 = res(maj.U[::2, ::2], maj.M[::2, ::2], maj.x[::2])
+    top = float(max(np.nanmax(Lu), np.nanmax(Lm)))
+    top2 = float(max(np.nanmax(Lu2), np.nanmax(Lm2)))
+    ok = (np.nanmin(Lu) >= 0 and np.nanmin(Lm) >= 0 and math.isfinite(top)
+          and abs(top - top2) <= rtol * top)
+    return (Lu, Lm) if ok else (None, None)
+
+
+@dataclass(frozen=True, kw_only=True)
+class KernelBounds:
+    """K-bar, L-bar and Gamma-bar of a parameter set, with the plants behind the lower
+    estimates."""
+
+    pset: ParameterSet
+    K: BoundEstimate
+    L: BoundEstimate
+    Gamma: BoundEstimate
+    maximizer: NDArray[np.float64] = field(repr=False)
+    """Variables of the plant that attains the lower K-bar (see :meth:`ParameterSet.plant`)."""
+    nlp_status: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"set": self.pset.name, "K_bar": self.K.to_dict(), "L_bar": self.L.to_dict(),
+                "Gamma_bar": self.Gamma.to_dict(), "maximizer": self.maximizer.tolist(),
+                "nlp_status": list(self.nlp_status)}
+
+    def __str__(self) -> str:
+        return "\n".join(str(b) for b in (self.K, self.L, self.Gamma))
+
+
+def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
+                  ) -> KernelBounds:
+    """Estimate K-bar, L-bar and Gamma-bar over ``pset`` from below and above (module docstring).
+
+    Parameters
+    ----------
+    pset : ParameterSet
+    options : LowerSearchOptions, optional
+
+    Returns
+    -------
+    KernelBounds
+    """
+    opts = options or LowerSearchOptions()
+    t0 = time.perf_counter()
+    # upper estimates
+    gu, gm = gronwall_kernel_bound(pset)
+    maj = majorant_kernels(pset, opts.N_check, opts.backend)
+    uppers = {"Gronwall": max(gu, gm), **maj.sups}
+    t_upper = time.perf_counter() - t0
+    # lower estimates: samples, then IPOPT from the best distinct ones
+    t1 = time.perf_counter()
+    ranked = _sample_search(pset, opts)
+    best_z, _, best = _recompute(pset, ranked[0].z, opts)
+    method = f"best of {opts.samples} samples"
+    statuses: list[str] = []
+    converged = False
+    starts: list[Maximizer] = []
+    for m in ranked:
+        if len(starts) >= opts.starts:
+            break
+        if all(np.linalg.norm(m.z - s.z) > 1e-6 * (1 + np.linalg.norm(s.z)) for s in starts):
+            starts.append(m)
+    for s in starts:
+        try:
+            z, ok, status = _nlp_maximize(pset, s, opts)
+        except RuntimeError as exc:  # IPOPT failed outright: report, keep the samples
+            statuses.append(f"error: {exc}")
+            continue
+        statuses.append(status)
+        converged |= ok
+        z, _, v = _recompute(pset, z, opts)
+        if v > best:
+            best, best_z, method = v, z, f"IPOPT from {opts.starts} of {opts.samples} samples"
+    t_lower = time.perf_counter() - t1
+    note = (f"lower recomputed at N = {opts.N_check} (extrapolated, less its error estimate), "
+            f"NLP at N = {opts.N_nlp}, Chebyshev degree {pset.degree}")
+    Kb = BoundEstimate(name="K_bar", lower=best, upper=min(uppers.values()), uppers=uppers,
+                       lower_method=method, upper_method=min(uppers, key=uppers.get),
+                       seconds=t_upper + t_lower, converged=converged, notes=note)
+    # L-bar: inverse kernels of candidate plants, kept only where grid-converged (the
+    # trapezoid resolvent needs h |Km| small), and the resolvent of the majorant
+    t2 = time.perf_counter()
+    L_low, rejected = 0.0, 0
+    for z in [best_z] + [m.z for m in ranked]:
+        v = _converged_inverse_sup(pset.plant(pset.scale_into(z)), opts.N_check, opts.backend)
+        if v is None:
+            rejected += 1
+        else:
+            L_low = max(L_low, v)
+    Mu, Mm = _majorant_resolvent(maj, pset)
+    L_maj = math.inf if Mu is None else float(max(np.nanmax(Mu), np.nanmax(Mm)))
+    L_gr = max(gu, gm) * math.exp(gm) if gm < 700 else math.inf  # overflow: no bound
+    Luppers = {"Gronwall": L_gr, "majorant resolvent": L_maj}
+    secs = time.perf_counter() - t2
+    note = ("lower: candidates whose inverse kernels agree to 2% on N and N/2 "
+            f"({rejected} of {1 + len(ranked)} rejected as not grid-converged); upper: "
+            "resolvent of the pointwise majorant (inf when it is not grid-converged either), "
+            "Gronwall K-bar exp(K-bar_m) (inf on overflow)")
+    Lb = BoundEstimate(name="L_bar", lower=L_low, upper=min(Luppers.values()), uppers=Luppers,
+                       lower_method="inverse kernels of the K-bar maximizer and the samples",
+                       upper_method=min(Luppers, key=Luppers.get), seconds=secs,
+                       converged=L_low > 0, notes=note,
+                       failure="no grid-converged candidate: no lower estimate")
+    Gb = BoundEstimate(name="Gamma_bar", lower=1 + Lb.lower, upper=1 + Lb.upper,
+                       uppers={k: 1 + v for k, v in Luppers.items()},
+                       lower_method="1 + L_bar lower", upper_method=Lb.upper_method,
+                       seconds=0.0, converged=Lb.converged, notes="Gamma-bar = 1 + L-bar",
+                       failure=Lb.failure)
+    log.info("K-bar for %s: %s", pset.name, Kb)
+    return KernelBounds(pset=pset, K=Kb, L=Lb, Gamma=Gb, maximizer=best_z,
+                        nlp_status=tuple(statuses))
+
+
+def _l2_weights(N: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Quadrature weights on [0, 1] (trapezoid, shape (N+1,)) and on the triangle (shape
+    (N+1, N+1): h^2, halved on the diagonal and on xi = 0, zero above the diagonal)."""
+    h = 1.0 / N
+    wx = np.full(N + 1, h)
+    wx[[0, -1]] *= 0.5
+    wT = np.tri(N + 1) * h * h
+    wT[np.diag_indices(N + 1)] *= 0.5
+    wT[:, 0] *= 0.5
+    return wx, wT
+
+
+def sensitivity_norms(pset: ParameterSet, z: NDArray[np.float64], N: int = 24,
+                      backend: str = "numpy") -> NDArray[np.float64]:
+    r"""``M_1 .. M_10`` at one plant of the set: operator norms of the kernels' time derivative.
+
+    By linearity of the time-differentiated kernel system (corrected eq. B2a,
+    :meth:`KernelSolver.triangle` with rates), :math:`K_t = \sum_j J_j c_{j,t} + J_r \dot r`.
+    ``M_j`` (``K^u``, j = 1..4), ``M_{5+j}`` (``K^m``) is the norm of :math:`J_j` from
+    :math:`L^2(0, 1)` to :math:`L^2(\mathcal T)`, ``M_5``, ``M_10`` the :math:`L^2(\mathcal T)`
+    norm of :math:`J_r` (per unit :math:`|\dot r|`); the norms by the quadrature of
+    :func:`_l2_weights` on the ``N`` grid, the operator norm as the largest singular value of
+    the weighted Jacobian, built column by column from unit rates.
+
+    Returns
+    -------
+    ndarray, shape (10,)
+    """
+    solver = KernelSolver(pset.lam, pset.mu, N, backend=backend)  # type: ignore[arg-type]
+    x = solver.x
+    c, r = pset.coefficients(z, x), float(z[-1])
+    wx, wT = _l2_weights(N)
+    lower = np.tri(N + 1, dtype=bool)
+    sw = np.sqrt(wT[lower])
+    M = np.zeros(10)
+    ct = np.zeros((4, N + 1))
+    for j in range(4):
+        cols_u, cols_m = [], []
+        for m in range(N + 1):
+            ct[:] = 0.0
+            ct[j, m] = 1.0
+            _, _, Kut, Kmt = solver.triangle(c, r, ct, 0.0)
+            cols_u.append(Kut[lower] * sw / math.sqrt(wx[m]))
+            cols_m.append(Kmt[lower] * sw / math.sqrt(wx[m]))
+        M[j] = np.linalg.norm(np.array(cols_u).T, 2)
+        M[5 + j] = np.linalg.norm(np.array(cols_m).T, 2)
+    ct[:] = 0.0
+    _, _, Kut, Kmt = solver.triangle(c, r, ct, 1.0)
+    M[4] = float(np.sqrt(np.sum(wT[lower] * Kut[lower] ** 2)))
+    M[9] = float(np.sqrt(np.sum(wT[lower] * Kmt[lower] ** 2)))
+    return M
+
+
+def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerSearchOptions
+                       | None = None, N: int = 24, extra_samples: int = 4
+                       ) -> list[BoundEstimate]:
+    """``M_1 .. M_10`` over the set: lower estimates, the largest :func:`sensitivity_norms` over
+    the K-bar maximizer and ``extra_samples`` random samples; upper estimates from
+    :func:`sensitivity_upper` (``inf`` for ``M_4``, ``M_9``: not computed)."""
+    opts = options or LowerSearchOptions()
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(opts.seed + 1)
+    Z = [bounds.maximizer, *pset.sample(rng, extra_samples)]
+    best = np.zeros(10)
+    for z in Z:
+        best = np.maximum(best, sensitivity_norms(pset, z, N, backend="numpy"))
+    up = sensitivity_upper(pset, N)
+    secs = time.perf_counter() - t0
+    names = [f"M_{k + 1}" for k in range(10)]
+    out = []
+    for nm, v, u in zip(names, best, up, strict=True):
+        have = bool(np.isfinite(u))
+        out.append(BoundEstimate(
+            name=nm, lower=float(v), upper=float(u) if have else math.inf,
+            uppers={"weighted majorant rate map": float(u)} if have else {},
+            lower_method=f"max over {len(Z)} plants (K-bar maximizer and samples)",
+            upper_method="weighted majorant rate map" if have else "not computed",
+            seconds=secs / 10, converged=False,
+            notes=f"L2(0,1) -> L2(triangle) operator norm at N = {N} (B2a)",
+            failure="lower by sampling only, no maximization"))
+    return out
+
+
+def sensitivity_upper(pset: ParameterSet, N: int = 24) -> NDArray[np.float64]:
+    r"""Upper estimates of ``M_1 .. M_10`` (NaN for ``M_4``, ``M_9``: not computed).
+
+    The time-differentiated kernels solve the kernel system with the same coefficients, the
+    sources :math:`(c_{1t}(\xi) - c_{4t}(x))K^u + c_{3t}(\xi)K^m`,
+    :math:`c_{2t}(\xi)K^u + (c_{4t}(\xi) - c_{4t}(x))K^m`, the diagonal data
+    :math:`-c_{3t}/(\lambda+\mu)` and the boundary term :math:`(\lambda\dot r/\mu)K^u(x, 0)`.
+    Bounding :math:`|K|` by the exponentially weighted majorant (upper estimate 3) and every
+    coefficient by its majorant, :math:`|K_t| \le e^{\kappa x/\mu} G_j |c_{j,t}|` point by
+    point, where :math:`G_j` is the (entrywise non-negative) rate map of the plant
+    :math:`\tilde P` of :func:`weighted_majorant_plant` in the direction
+    :math:`c_{1t} = |c_{1t}|`, :math:`c_{2t} = -|c_{2t}|`, :math:`c_{3t} = -|c_{3t}|`,
+    :math:`\dot r = -|\dot r|` (the signs that make every source and datum of
+    :math:`(K^u_t, -K^m_t)` non-negative). So :math:`\|K_t\| \le \|e^{\kappa x/\mu}G_j\|\,
+    \|c_{j,t}\|`, the operator norm computed as in :func:`sensitivity_norms` (from the discrete
+    rate map, whose near-diagonal interpolation has small negative weights, so it approximates
+    the non-negative continuous map to the grid's accuracy). For ``c4`` the
+    rate enters the :math:`K^m` equation as :math:`c_{4t}(\xi) - c_{4t}(x)`, which no signed
+    direction of :math:`\tilde P` majorizes; ``M_4`` and ``M_9`` are left open.
+    """
+    P = weighted_majorant_plant(pset)
+    solver = KernelSolver(pset.lam, pset.mu, N, backend="numpy")
+    x = solver.x
+    c = P.sample(x)
+    w = np.exp(2.0 * pset.c_bounds[3] * x / pset.mu)[:, None]
+    wx, wT = _l2_weights(N)
+    lower = np.tri(N + 1, dtype=bool)
+    sw = np.sqrt(wT[lower])
+    M = np.full(10, np.nan)
+    signs = {0: 1.0, 1: -1.0, 2: -1.0}
+    ct = np.zeros((4, N + 1))
+    for j, sg in signs.items():  # the sign convention: a constant rate gives one-signed K_t
+        ct[:] = 0.0
+        ct[j] = sg
+        _, _, Vu, Vm = solver.triangle(c, P.r, ct, 0.0)
+        if np.nanmin(Vu) < 0 or np.nanmax(Vm) > 0:
+            raise RuntimeError("the rate majorant is not of one sign; the majorant is wrong.")
+    for j, sg in signs.items():
+        cols_u, cols_m = [], []
+        for m in range(N + 1):
+            ct[:] = 0.0
+            ct[j, m] = sg
+            _, _, Vu, Vm = solver.triangle(c, P.r, ct, 0.0)
+            cols_u.append((w * Vu)[lower] * sw / math.sqrt(wx[m]))
+            cols_m.append((-w * Vm)[lower] * sw / math.sqrt(wx[m]))
+        M[j] = np.linalg.norm(np.array(cols_u).T, 2)
+        M[5 + j] = np.linalg.norm(np.array(cols_m).T, 2)
+    ct[:] = 0.0
+    _, _, Vu, Vm = solver.triangle(c, P.r, ct, -1.0)
+    M[4] = float(np.sqrt(np.sum(wT[lower] * (w * Vu)[lower] ** 2)))
+    M[9] = float(np.sqrt(np.sum(wT[lower] * (w * Vm)[lower] ** 2)))
+    return M
