@@ -27,13 +27,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                     "parameter set from below (sampling, then IPOPT through the CasADi kernel "
                     "scheme) and above (Gronwall bound; majorant kernel), with the gap and the "
                     "time taken.")
-    p.add_argument("--scenario", choices=tuple(PARAMETER_SETS), default="paper-2x2")
+    p.add_argument("--scenario", choices=tuple(PARAMETER_SETS), default="paper-2x2",
+                   help="the parameter set (hyperno.verify.PARAMETER_SETS)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="also write the report as JSON")
     p.add_argument("--samples", type=int, default=64, help="random plants of the set")
     p.add_argument("--starts", type=int, default=3, help="IPOPT multistart count")
     p.add_argument("--degree", type=int, default=12, help="Chebyshev degree of the search")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
     p.add_argument("--no-sensitivities", action="store_true",
                    help="skip M_1..M_10 (about 1.5 s per plant at N = 24)")
     p.set_defaults(func=run_bounds)
@@ -60,12 +61,53 @@ def run_bounds(args: argparse.Namespace) -> int:
         print(f"{m.name}: {m.lower:.4g} <= {m.name} <= {m.upper:.4g} ({m.lower_method}; "
               f"upper: {m.upper_method}; {m.notes})")
     print(f"IPOPT: {', '.join(rep.nlp_status)}")
+    eps = _epsilon0(pset, rep)
+    for line in eps["lines"]:
+        print(line)
     if not rep.K.converged:
         print("WARNING: no IPOPT start converged; the lower estimates are the best samples.")
     print(f"total {total:.1f} s")
     if args.json is not None:
         data = rep.to_dict()
         data["M"] = [m.to_dict() for m in sens]
+        data["epsilon0"] = eps["json"]
         data["total_seconds"] = total
         args.json.write_text(json.dumps(data, indent=2))
     return 0
+
+
+def _epsilon0(pset, rep) -> dict:
+    """Theorem 3's epsilon_0 (maximized over the Lyapunov parameters) from the lower and from
+    the upper estimates of L-bar and Gamma-bar.
+
+    epsilon_0 depends on c-bar, r-bar, L-bar, Gamma-bar, lam and mu only (``docs/bounds.md``);
+    the M_j enter theta_1, theta_2, which the printed proof does not determine, so they are passed
+    as zeros here. Only the value from the upper estimates is a certificate; the one from the
+    lower estimates is what the proof could give at best with these constants.
+    """
+    import math
+
+    from hyperno.verify import ProofBounds, maximize_epsilon0
+
+    lines, out = [], {}
+    for side in ("lower", "upper"):
+        L, G = getattr(rep.L, side), getattr(rep.Gamma, side)
+        if not (math.isfinite(L) and math.isfinite(G)):
+            lines.append(f"epsilon_0 from the {side} estimates: none (L-bar {side} = {L:g}): "
+                         "the proof certifies no kernel accuracy over this set")
+            out[side] = None
+            continue
+        res = maximize_epsilon0(ProofBounds(
+            K_bar=float(getattr(rep.K, side)), M=(0.0,) * 10, L_bar=float(L),
+            Gamma_bar=float(G), c_bar=tuple(float(c) for c in pset.c_bounds),
+            r_bar=float(pset.r_bound), lam=float(pset.lam), mu=float(pset.mu)))
+        what = "a certificate" if side == "upper" else "not a certificate: the best the proof " \
+            "could give"
+        status = "" if res.converged else " (NOT converged)"
+        lines.append(f"epsilon_0 from the {side} estimates ({what}): 1e{res.log10_value:.1f}"
+                     f"{status}; active: {'; '.join(res.active)}")
+        out[side] = {"log10_epsilon0": res.log10_value, "converged": res.converged,
+                     "maximizer": res.maximizer, "active": list(res.active)}
+    lines.append("epsilon_0 bounds the gain error max ||K_hat(1, .) - K(1, .)||_L2 only "
+                 "(Gamma(t) of eq. target_NO_4)")
+    return {"lines": lines, "json": out}

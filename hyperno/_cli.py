@@ -453,9 +453,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
                    help="the kernel equations: corrected (ERRATA item 1) or as printed")
 
+    from ._bounds_cli import add_subcommand as add_bounds
     from ._dataset_cli import add_subcommand as add_dataset
 
-    add_dataset(sub).formatter_class = _HelpFormatter
+    for add in (add_dataset, add_bounds):
+        add(sub).formatter_class = _HelpFormatter
     return p
 
 

@@ -7,6 +7,8 @@ import sys
 import time
 from typing import Any
 
+from hyperno.symbolic import KERNEL_FORMS
+
 from ._cli import _positive_float
 
 
@@ -51,8 +53,10 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                    help="draws per shard (default: 1 trajectory, or 256 functions)")
     d.add_argument("--lam", type=_positive_float, default=None,
                    help="transport speed (default 1; the ARZ set fixes its own)")
-    d.add_argument("--mu", type=_positive_float, default=None)
-    d.add_argument("--kernel-form", choices=["corrected", "as_printed"], default="corrected")
+    d.add_argument("--mu", type=_positive_float, default=None,
+                   help="transport speed of m (default 1; the ARZ set fixes its own)")
+    d.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
+                   help="the kernel equations: corrected (ERRATA item 1) or as printed")
     g = d.add_argument_group("sets paper and arz")
     g.add_argument("--T", type=_positive_float, default=None,
                    help="horizon (s), default 10 (paper), 300 (arz)")

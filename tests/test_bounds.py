@@ -277,3 +277,21 @@ def test_sensitivity_upper_dominates_sampled_plants_and_is_attained_without_c4()
     up = sensitivity_upper(arz_like, 12)
     for k in (2, 4, 7, 9):  # c3 and r directions
         assert M[k] == pytest.approx(up[k], rel=1e-9)
+
+
+def test_bounds_command_reports_epsilon0_from_both_estimates(tmp_path, capsys) -> None:
+    """``hyperno bounds`` (through the main CLI) gives epsilon_0 from the lower and the upper
+    estimates; epsilon_0 falls as Gamma-bar grows, so the certified value (upper estimates) can
+    never exceed the optimistic one (lower estimates)."""
+    from hyperno._cli import main
+
+    out = tmp_path / "b.json"
+    assert main(["bounds", "--scenario", "paper-arz", "--samples", "4", "--starts", "1",
+                 "--no-sensitivities", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    eps = data["epsilon0"]
+    assert eps["lower"]["converged"] and eps["upper"]["converged"]
+    assert data["Gamma_bar"]["lower"] < data["Gamma_bar"]["upper"]
+    assert eps["upper"]["log10_epsilon0"] < eps["lower"]["log10_epsilon0"] < 0
+    text = capsys.readouterr().out
+    assert "epsilon_0 from the upper estimates (a certificate)" in text
