@@ -316,7 +316,10 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
                     k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in sid.items()}
             if n % controller.kernel_every == 0:
                 t0 = clock()
-                gain = provider.gains(sid["ch"], sid["rh"])
+                # at t = 0 from the initial estimates, so that every recorded (c_hat, r_hat)
+                # is the one its recorded gain was computed from
+                est = id_initial if n == 0 else sid
+                gain = provider.gains(est["ch"], est["rh"])
                 tm["kernel"] = tm.get("kernel", 0.0) + clock() - t0
         U_hist.append(control(state, gain))
         U_app = U_hist[0]  # U(t - delay)

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from hyperno import Plant2x2, inverse_kernels, paper_2x2_plant, solve_kernels
+from hyperno import SCENARIOS, Plant2x2, inverse_kernels, paper_2x2_plant, solve_kernels
 from hyperno.verify import (
     LowerSearchOptions,
     ParameterSet,
@@ -43,7 +43,8 @@ def test_bad_parameter_sets(kw: dict, fragment: str) -> None:
 
 def test_presets_contain_their_plants_and_a_too_small_set_says_why() -> None:
     s = parameter_set("paper-2x2")
-    assert s.c_bounds == (3.0, 3.0, 3.0, 3.0) and s.r_bound == 6.0
+    opts = SCENARIOS["paper-2x2"]().adaptation  # the set is the projection box of the scenario
+    assert s.c_bounds == tuple(opts.c_bounds) and s.r_bound == opts.r_bound
     assert s.violations(paper_2x2_plant()) == []
     arz = parameter_set("paper-arz")
     assert arz.active == (2,)
