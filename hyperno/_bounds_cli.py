@@ -76,6 +76,11 @@ def run_bounds(args: argparse.Namespace) -> int:
     return 0
 
 
+YOUNG_WEIGHTS = (1.0, 1e-2, 1e-4)
+"""The Young weights nu reported: smaller nu gives a larger epsilon_0 and larger theta_1, theta_2
+(``docs/bounds.md``), so nu is a trade-off the report shows rather than optimizes."""
+
+
 def _epsilon0(pset, rep) -> dict:
     """Theorem 3's epsilon_0 (maximized over the Lyapunov parameters) from the lower and from
     the upper estimates of L-bar and Gamma-bar.
@@ -97,17 +102,22 @@ def _epsilon0(pset, rep) -> dict:
                          "the proof certifies no kernel accuracy over this set")
             out[side] = None
             continue
-        res = maximize_epsilon0(ProofBounds(
+        bounds = ProofBounds(
             K_bar=float(getattr(rep.K, side)), M=(0.0,) * 10, L_bar=float(L),
             Gamma_bar=float(G), c_bar=tuple(float(c) for c in pset.c_bounds),
-            r_bar=float(pset.r_bound), lam=float(pset.lam), mu=float(pset.mu)))
+            r_bar=float(pset.r_bound), lam=float(pset.lam), mu=float(pset.mu))
         what = "a certificate" if side == "upper" else "not a certificate: the best the proof " \
             "could give"
-        status = "" if res.converged else " (NOT converged)"
-        lines.append(f"epsilon_0 from the {side} estimates ({what}): 1e{res.log10_value:.1f}"
-                     f"{status}; active: {'; '.join(res.active)}")
-        out[side] = {"log10_epsilon0": res.log10_value, "converged": res.converged,
-                     "maximizer": res.maximizer, "active": list(res.active)}
+        out[side] = []
+        for nu in YOUNG_WEIGHTS:
+            res = maximize_epsilon0(bounds, young_weight=nu)
+            status = "" if res.converged else " (NOT converged)"
+            lines.append(f"epsilon_0 from the {side} estimates ({what}), Young weight nu = "
+                         f"{nu:g}: 1e{res.log10_value:.1f}{status}; active: "
+                         f"{'; '.join(res.active)}")
+            out[side].append({"young_weight": nu, "log10_epsilon0": res.log10_value,
+                              "converged": res.converged, "maximizer": res.maximizer,
+                              "active": list(res.active)})
     lines.append("epsilon_0 bounds the gain error max ||K_hat(1, .) - K(1, .)||_L2 only "
                  "(Gamma(t) of eq. target_NO_4)")
     return {"lines": lines, "json": out}

@@ -291,8 +291,12 @@ def test_bounds_command_reports_epsilon0_from_both_estimates(tmp_path, capsys) -
                  "--no-sensitivities", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     eps = data["epsilon0"]
-    assert eps["lower"]["converged"] and eps["upper"]["converged"]
     assert data["Gamma_bar"]["lower"] < data["Gamma_bar"]["upper"]
-    assert eps["upper"]["log10_epsilon0"] < eps["lower"]["log10_epsilon0"] < 0
+    for lo, up in zip(eps["lower"], eps["upper"], strict=True):
+        assert lo["converged"] and up["converged"] and lo["young_weight"] == up["young_weight"]
+        assert up["log10_epsilon0"] < lo["log10_epsilon0"] < 0
+    # a smaller Young weight trades larger theta_1, theta_2 for a larger epsilon_0
+    logs = [e["log10_epsilon0"] for e in eps["lower"]]
+    assert logs == sorted(logs)
     text = capsys.readouterr().out
     assert "epsilon_0 from the upper estimates (a certificate)" in text
