@@ -85,9 +85,9 @@ class GainNetConfig:
     trunk_width: int = 64
     """Hidden width of the ``"mlp"`` trunk (2 hidden layers)."""
     std_floor: float = 0.05
-    """Input spreads are floored at this fraction of the channel's RMS spread, so that grid points
-    where the training inputs do not vary (``c1(1) = 1`` for the paper family) are not divided by
-    a near-zero spread."""
+    """Input spreads are floored at this fraction of the channel's RMS spread (and at 1e-3 of the
+    channel's RMS value), so that grid points where the training inputs do not vary
+    (``c1(1) = 1`` for the paper family) are not divided by a near-zero spread."""
 
     def __post_init__(self) -> None:
         _check_int("N", self.N, 2)
@@ -196,11 +196,15 @@ def kernel_targets(config: ModelConfig, data: KernelData) -> NDArray[np.float64]
     return out
 
 
-def _floored_std(a: NDArray[np.float64], axis: int, frac: float) -> NDArray[np.float64]:
-    """Per-point spread of ``a`` over ``axis``, floored at ``frac`` times its RMS over points."""
+def _floored_std(a: NDArray[np.float64], axis: int, frac: float,
+                 abs_frac: float) -> NDArray[np.float64]:
+    """Per-point spread of ``a`` over ``axis``, floored at ``frac`` times its RMS over points
+    and at ``abs_frac`` times the RMS of the values (so a channel that never varies, whose
+    spreads are round-off, is not divided by round-off)."""
     s = a.std(axis=axis)
     rms = float(np.sqrt(np.mean(s**2)))
-    floor = frac * rms if rms > 0 else 1.0
+    scale = float(np.sqrt(np.mean(a**2)))
+    floor = max(frac * rms, abs_frac * scale, 1e-12)
     return np.maximum(s, floor)
 
 
@@ -219,9 +223,9 @@ def fit_statistics(config: ModelConfig, data: KernelData) -> dict[str, NDArray[n
     c = np.asarray(data.c, dtype=np.float64)
     r = np.asarray(data.r, dtype=np.float64)
     y = kernel_targets(config, data)
-    c_std = np.stack([_floored_std(c[:, k], 0, config.std_floor) for k in range(4)])
+    c_std = np.stack([_floored_std(c[:, k], 0, config.std_floor, 1e-3) for k in range(4)])
     r_std = float(r.std()) or 1.0
-    y_std = np.stack([_floored_std(y[:, k], 0, 1e-3) for k in range(2)])
+    y_std = np.stack([_floored_std(y[:, k], 0, 1e-3, 1e-6) for k in range(2)])
     st = {"c_mean": c.mean(axis=0), "c_std": c_std, "c_min": c.min(axis=0),
           "c_max": c.max(axis=0),
           "r_stats": np.array([r.mean(), r_std, r.min(), r.max()]),
@@ -393,10 +397,12 @@ def build_model(config: ModelConfig, stats: dict[str, NDArray[np.float64]] | Non
     return model
 
 
-def relative_l2(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
-    r"""Per-sample relative error :math:`\|\hat K - K\|_2 / \|K\|_2` over both kernels, shape (B,).
+def relative_l2(pred: torch.Tensor, target: torch.Tensor, floor: float = 1e-12) -> torch.Tensor:
+    r"""Per-sample relative error :math:`\|\hat K - K\|_2 / \max(\|K\|_2, f)`, shape (B,).
 
-    The norm is the plain Euclidean norm of the grid values (both kernels together).
+    The norm is the plain Euclidean norm of the grid values of both kernels together; the floor
+    :math:`f` keeps samples with (near-)zero kernels (zero estimates at the start of an adaptive
+    run) from dividing by zero.
     """
     num = (pred - target).flatten(1).norm(dim=1)
-    return num / (target.flatten(1).norm(dim=1) + eps)
+    return num / target.flatten(1).norm(dim=1).clamp_min(floor)

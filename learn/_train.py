@@ -101,6 +101,9 @@ class TrainOptions:
     """Fraction of groups (trajectories or independent draws) held out for the test curve."""
     seed: int = 0
     """Seed of the split, the initial weights and the batch order."""
+    norm_floor: float = 1e-2
+    """The relative error divides by ``max(||K||, norm_floor * median ||K||)`` (median over the
+    training split), so a sample with zero kernels (zero estimates) does not divide by zero."""
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "seed"):
@@ -113,6 +116,8 @@ class TrainOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise TrainingError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
+        if not (math.isfinite(self.norm_floor) and 0 <= self.norm_floor < 1):
+            raise TrainingError(f"norm_floor = {self.norm_floor!r} must lie in [0, 1).")
         if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
             raise TrainingError(f"weight_decay = {self.weight_decay!r} must be >= 0.")
         if not 0.0 < self.test_fraction < 1.0:
@@ -186,6 +191,9 @@ class Trainer:
         self._train = _tensors(config, self.train_data, self.device)
         self._test = _tensors(config, self.test_data, self.device)
         n = len(self.train_data)
+        y = self._train[2]
+        med = float(y.flatten(1).norm(dim=1).median())
+        self.floor = max(o.norm_floor * med, 1e-12)
         self.steps_per_epoch = max(1, math.ceil(n / o.batch_size))
         self.total_steps = o.epochs * self.steps_per_epoch
         self.step = 0
@@ -237,7 +245,7 @@ class Trainer:
                 idx = self._batch(self.step)
                 for g in self.optimizer.param_groups:
                     g["lr"] = self.lr_at(self.step)
-                loss = relative_l2(self.model(c[idx], r[idx]), y[idx]).mean()
+                loss = relative_l2(self.model(c[idx], r[idx]), y[idx], self.floor).mean()
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimizer.step()
@@ -274,7 +282,7 @@ class Trainer:
         """Per-sample relative L2 error of the model's full output on the held-out split."""
         self.model.eval()
         c, r, y = self._test
-        out = [relative_l2(self.model(c[k:k + 1024], r[k:k + 1024]), y[k:k + 1024])
+        out = [relative_l2(self.model(c[k:k + 1024], r[k:k + 1024]), y[k:k + 1024], self.floor)
                for k in range(0, len(r), 1024)]
         return torch.cat(out).double().cpu().numpy()
 
@@ -463,8 +471,11 @@ def plot_losses(history: dict[str, list[float]], path: str | Path) -> Path:
 
 
 @torch.no_grad()
-def gain_errors(model: KernelOperator, data: KernelData) -> NDArray[np.float64]:
-    """Per-sample relative L2 error of the predicted gains ``K(1, .)`` (both kernels), (n,)."""
+def gain_errors(model: KernelOperator, data: KernelData, floor: float = 0.0
+                ) -> NDArray[np.float64]:
+    """Per-sample relative L2 error of the predicted gains ``K(1, .)`` (both kernels), (n,).
+
+    Divides by ``max(||K(1, .)||, floor)`` (the plain Euclidean norm over the grid)."""
     model.eval()
     dev = next(model.buffers()).device
     c = torch.as_tensor(np.asarray(data.c), dtype=torch.float32, device=dev)
@@ -473,7 +484,7 @@ def gain_errors(model: KernelOperator, data: KernelData) -> NDArray[np.float64]:
                       for k in range(0, len(r), 1024)]).double().cpu().numpy()
     y = np.stack([data.Ku1, data.Km1], axis=1)
     return np.linalg.norm((pred - y).reshape(len(y), -1), axis=1) / \
-        np.linalg.norm(y.reshape(len(y), -1), axis=1)
+        np.maximum(np.linalg.norm(y.reshape(len(y), -1), axis=1), floor)
 
 
 PAPER_RANGES = {"sigma1": (3.5, 4.5), "sigma2": (0.8, 1.0), "sigma3": (20.0, 21.0),
@@ -482,7 +493,9 @@ PAPER_RANGES = {"sigma1": (3.5, 4.5), "sigma2": (0.8, 1.0), "sigma3": (20.0, 21.
 
 
 def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool = False,
-                        lam: float = 1.0, mu: float = 1.0) -> KernelData:
+                        lam: float = 1.0, mu: float = 1.0,
+                        r_range: tuple[float, float] | None = None,
+                        sigma: tuple[float, float, float, float] | None = None) -> KernelData:
     """Independent draws of the paper family with their exact kernels (a test/benchmark helper).
 
     Draws ``sigma_i``, ``r`` from :data:`PAPER_RANGES`, samples ``c`` of
@@ -498,6 +511,10 @@ def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool 
     rng : numpy.random.Generator
     full : bool
         Keep the full triangles ``Ku``, ``Km`` too.
+    r_range : (float, float), optional
+        Draw ``r`` from this range instead of the paper's (2, 5).
+    sigma : 4 floats, optional
+        Fix ``sigma`` (only ``r`` varies).
     """
     from hyperno import KernelSolver, paper_2x2_plant
 
@@ -505,6 +522,10 @@ def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool 
     x = solver.x
     lo = np.array([v[0] for v in PAPER_RANGES.values()])
     hi = np.array([v[1] for v in PAPER_RANGES.values()])
+    if r_range is not None:
+        lo[4], hi[4] = r_range
+    if sigma is not None:
+        lo[:4] = hi[:4] = sigma
     draws = lo + (hi - lo) * rng.random((n, 5))
     c = np.empty((n, 4, N + 1))
     Ku1 = np.empty((n, N + 1))
@@ -521,4 +542,57 @@ def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool 
             Ku1[k], Km1[k] = solver.gain(c[k], d[4])
     return KernelData(x=x, lam=lam, mu=mu, c=c, r=draws[:, 4].copy(), Ku1=Ku1, Km1=Km1,
                       group=np.arange(n), Ku=Ku, Km=Km,
-                      meta={"generator": "paper-family draws", "ranges": PAPER_RANGES})
+                      meta={"generator": "paper-family draws",
+                            "ranges": {**PAPER_RANGES, "r": (float(lo[4]), float(hi[4]))},
+                            "sigma": sigma})
+
+
+def sample_paper_trajectories(n_traj: int, N: int, *, rng: np.random.Generator, T: float = 4.0,
+                              dt: float = 0.005, record_every: int = 10,
+                              c_bound: float = 3.0, r_bound: float = 6.0) -> KernelData:
+    """Estimates along exact adaptive runs of the paper family (a small set-(a)-like helper).
+
+    Each run draws ``sigma``, ``r`` from :data:`PAPER_RANGES`, simulates the adaptive loop with
+    the exact compiled kernels (``u0 = sin(2 pi x)``, ``m0 = x``, projection bounds ``c_bound``
+    and ``r_bound``, zero initial estimates) and records ``(c_hat, r_hat, Ku1, Km1)`` every
+    ``record_every`` steps; each run is one group. A draw whose exact loop blows up on this grid
+    (it happens for large ``r`` at ``N = 20``) is skipped and replaced by a new draw; their
+    number is ``meta["blown_up"]``.
+    """
+    from hyperno import (
+        AdaptationOptions,
+        AdaptiveBackstepping,
+        SimulationBlowUp,
+        paper_2x2_plant,
+        simulate,
+    )
+
+    lo = np.array([v[0] for v in PAPER_RANGES.values()])
+    hi = np.array([v[1] for v in PAPER_RANGES.values()])
+    opt = AdaptationOptions(c_bounds=(c_bound,) * 4, r_bound=r_bound)
+    parts: dict[str, list] = {"c": [], "r": [], "Ku1": [], "Km1": [], "group": []}
+    blown = 0
+    g = 0
+    while g < n_traj:
+        d = lo + (hi - lo) * rng.random(5)
+        try:
+            res = simulate(paper_2x2_plant(tuple(d[:4]), d[4]),
+                           AdaptiveBackstepping(options=opt), T=T, dt=dt, N=N,
+                           u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x,
+                           record_every=record_every)
+        except SimulationBlowUp:
+            blown += 1
+            if blown > 10 * n_traj:
+                raise
+            continue
+        parts["c"].append(res.c_hat)
+        parts["r"].append(res.r_hat)
+        parts["Ku1"].append(res.Ku1)
+        parts["Km1"].append(res.Km1)
+        parts["group"].append(np.full(res.t.size, g))
+        g += 1
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
+    return KernelData(x=np.arange(N + 1) / N, lam=1.0, mu=1.0, **cat,
+                      meta={"generator": "paper-family adaptive trajectories", "T": T, "dt": dt,
+                            "record_every": record_every, "ranges": PAPER_RANGES,
+                            "blown_up": blown})

@@ -1,0 +1,247 @@
+r"""A :class:`~hyperno.KernelProvider` backed by a trained kernel operator.
+
+The loop's grid is fixed, so everything after the branch net is precomputed once: the trunk on
+the output points :math:`\xi_j` (the last row :math:`x = 1` for the full-kernel ``paper``
+preset), the two linear heads and the target statistics fold into one matrix :math:`M` and one
+vector :math:`m_0`,
+
+.. math::
+
+    [\hat K^u(1, \xi_j), \hat K^m(1, \xi_j)] = h(\hat c, \hat r)\, M + m_0,
+
+with :math:`h` the last hidden layer of the branch. For the ``gain`` preset the input
+normalization folds into the first layer too, so one evaluation is the branch MLP on the raw
+samples and one matrix product.
+
+Inputs outside the training statistics are not silently accepted: a call is *out of
+distribution* when some :math:`\hat c_k(x_i)` leaves
+:math:`[\min_k(x_i) - \delta R_k, \max_k(x_i) + \delta R_k]` (the training minimum and maximum at
+that grid point, widened by ``margin`` :math:`\delta` times the channel's whole training range
+:math:`R_k`), or :math:`\hat r` leaves its widened training range. Such calls are counted
+(``ood_count``); by default a warning is issued once, or, with ``on_ood="raise"``, an
+:class:`OutOfDistributionError` stops the run.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
+
+log = logging.getLogger(__name__)
+
+ON_OOD: tuple[str, ...] = ("count", "warn", "raise")
+BACKENDS: tuple[str, ...] = ("torch", "numpy")
+
+
+class OutOfDistributionError(ValueError):
+    """An input left the training statistics of the network (``on_ood="raise"``)."""
+
+
+class OutOfDistributionWarning(UserWarning):
+    """An input left the training statistics of the network (issued once per provider)."""
+
+
+_ACT_NP = {
+    "relu": lambda a: np.maximum(a, 0.0, out=a),
+    "tanh": lambda a: np.tanh(a, out=a),
+    "silu": lambda a: a * (0.5 + 0.5 * np.tanh(0.5 * a)),  # a sigmoid(a), no overflow
+    "gelu": None,  # erf is not in numpy; the numpy backend refuses GELU models
+}
+
+
+class NetworkKernels:
+    """Gains :math:`K(1, \\xi_j)` from a trained network, for :func:`hyperno.simulate`.
+
+    Parameters
+    ----------
+    model : KernelOperator
+        A trained ``gain`` or ``paper`` model (see :func:`from_checkpoint` for a file).
+    margin : float
+        Widening of the training ranges, as a fraction of each channel's range, before an input
+        counts as out of distribution.
+    on_ood : {"warn", "count", "raise"}
+        Count and warn once (default), only count, or raise :class:`OutOfDistributionError`.
+    backend : {"torch", "numpy"}
+        Evaluate with torch (float32, the trained arithmetic) or with numpy in float64 on the
+        same weights (``gain`` preset only; fewer per-call overheads at batch 1).
+    name : str
+        Label (for example the checkpoint path).
+
+    Attributes
+    ----------
+    calls, ood_count : int
+        Evaluations so far, and how many of them had an out-of-distribution input.
+    """
+
+    def __init__(self, model: KernelOperator, *, margin: float = 0.1, on_ood: str = "warn",
+                 backend: str = "torch", name: str = "network") -> None:
+        if not isinstance(model, KernelOperator):
+            raise TypeError(f"model must be a KernelOperator; got {type(model).__name__}.")
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin = {margin!r} is out of range; it must be finite and >= 0.")
+        if on_ood not in ON_OOD:
+            raise ValueError(f"on_ood must be one of {ON_OOD}; got {on_ood!r}.")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}.")
+        cfg = model.config
+        if backend == "numpy" and not (isinstance(model, GainDeepONet)
+                                       and _ACT_NP[cfg.activation] is not None):
+            act = getattr(cfg, "activation", "relu")
+            raise ValueError("backend = 'numpy' supports the 'gain' preset with relu, tanh or "
+                             f"silu; this model is {cfg.preset!r} ({act}).")
+        self.model = model.cpu().eval()
+        self.N = cfg.N
+        self.name = name
+        self.margin = float(margin)
+        self.on_ood = on_ood
+        self.backend = backend
+        self.calls = 0
+        self.ood_count = 0
+        self._warned = False
+        st = model.statistics()
+        rng_c = st["c_max"].max(axis=1) - st["c_min"].min(axis=1)  # (4,)
+        self._lo = st["c_min"] - margin * rng_c[:, None]
+        self._hi = st["c_max"] + margin * rng_c[:, None]
+        r_mean, r_std, r_min, r_max = st["r_stats"]
+        self._r_lo = r_min - margin * (r_max - r_min)
+        self._r_hi = r_max + margin * (r_max - r_min)
+        self._build(model)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, *, N: int | None = None, **kwargs: object
+                        ) -> NetworkKernels:
+        """The provider of checkpoint ``path`` (its grid must have ``N`` intervals if given)."""
+        from ._train import load_checkpoint
+
+        ck = load_checkpoint(path, N=N)
+        return cls(ck.model, name=str(path), **kwargs)  # type: ignore[arg-type]
+
+    # -- the cached evaluation ------------------------------------------------------------------
+    @torch.no_grad()
+    def _build(self, model: KernelOperator) -> None:
+        W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
+        n1 = self.N + 1
+        if isinstance(model, GainDeepONet):
+            head, p = model.head, model.config.n_basis
+        else:
+            head, p = None, W.shape[1]
+        heads = [model.head_u, model.head_m] if isinstance(model, PaperDeepONet) else None
+        blocks, offsets = [], []
+        for k in range(2):
+            if head is not None:
+                A, a = head.weight[k * p:(k + 1) * p], head.bias[k * p:(k + 1) * p]
+            else:
+                A, a = heads[k].weight, heads[k].bias  # type: ignore[index]
+            blocks.append(A.T.double() @ W[k].double())  # (hidden, N+1)
+            offsets.append(a.double() @ W[k].double() + w0[k].double())
+        M = torch.cat(blocks, dim=1)  # (hidden, 2 (N+1))
+        m0 = torch.cat(offsets)
+        self._readout = (M.float(), m0.float())
+        self._n1 = n1
+        if isinstance(model, GainDeepONet):
+            layers = [m for m in model.body if isinstance(m, torch.nn.Linear)]
+            std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).double()
+            mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).double()
+            W1, b1 = layers[0].weight.double(), layers[0].bias.double()
+            fused = [(W1 / std, b1 - (W1 / std) @ mean)]  # normalization folded in
+            fused += [(L.weight.double(), L.bias.double()) for L in layers[1:]]
+            self._act = model.config.activation
+            self._layers64 = [(w.T.numpy().copy(), b.numpy().copy()) for w, b in fused]
+            self._readout64 = (M.numpy().copy(), m0.numpy().copy())
+            # torch: normalize in float32 as the trained model does, into the input buffer, then
+            # the trained float32 layers (folding 1/std into float32 weights costs digits where
+            # std is floored)
+            self._mean32 = mean.float().numpy().copy()
+            self._std32 = std.float().numpy().copy()
+            self._layers = [(L.weight.T.float().contiguous(), L.bias.float()) for L in layers]
+            self._act_t = {"relu": torch.relu, "tanh": torch.tanh,
+                           "silu": torch.nn.functional.silu,
+                           "gelu": torch.nn.functional.gelu}[self._act]
+            self._x = np.zeros(4 * n1 + 1, dtype=np.float32)
+            self._xt = torch.from_numpy(self._x).unsqueeze(0)  # shares memory with _x
+            self._x64 = np.zeros(4 * n1 + 1)
+
+    def _branch_torch(self, c: NDArray[np.float64], r: float) -> torch.Tensor:
+        if isinstance(self.model, GainDeepONet):
+            x = self._x
+            x[:-1] = c.ravel()
+            x[-1] = r
+            np.divide(np.subtract(x, self._mean32, out=x), self._std32, out=x)
+            h = self._xt
+            act = self._act_t
+            for w, b in self._layers:
+                h = act(torch.addmm(b, h, w))
+            return h
+        m = self.model
+        ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
+        rt = torch.tensor([r], dtype=torch.float32)
+        cn, rn = m.normalize_inputs(ct, rt)
+        n1 = self._n1
+        img = torch.cat([cn.unsqueeze(2).expand(-1, 4, n1, n1),
+                         rn.reshape(-1, 1, 1, 1).expand(-1, 1, n1, n1)], dim=1)
+        return m.fc(m.conv(img))
+
+    @torch.no_grad()
+    def _evaluate(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        if self.backend == "numpy":
+            h = self._x64
+            h[:-1] = c.ravel()
+            h[-1] = r
+            h[:] = h.astype(np.float32)  # the inputs as the float32 model sees them
+            act = _ACT_NP[self._act]
+            for w, b in self._layers64:
+                h = act(h @ w + b)
+            M, m0 = self._readout64
+            return h @ M + m0
+        M, m0 = self._readout
+        return torch.addmm(m0, self._branch_torch(c, r), M)[0].double().numpy()
+
+    # -- the KernelProvider protocol ------------------------------------------------------------
+    def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:
+        """Whether ``(c, r)`` lies outside the widened training ranges (see the module doc)."""
+        return bool((c < self._lo).any() or (c > self._hi).any()
+                    or not (self._r_lo <= r <= self._r_hi))
+
+    def gains(self, c: NDArray[np.float64], r: float
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(Ku(1, xi_j), Km(1, xi_j))``, each (N+1,), from ``c`` (4, N+1) and ``r``."""
+        c = np.asarray(c, dtype=np.float64)
+        if c.shape != (4, self.N + 1):
+            raise ValueError(f"c has shape {c.shape}; the network {self.name} was trained on a "
+                             f"grid of N = {self.N} intervals and takes shape (4, {self.N + 1}).")
+        r = float(r)
+        self.calls += 1
+        if self.is_out_of_distribution(c, r):
+            self.ood_count += 1
+            msg = (f"input outside the training statistics of {self.name} (call {self.calls}, "
+                   f"{self.ood_count} so far; margin {self.margin}): its gains are extrapolated.")
+            if self.on_ood == "raise":
+                raise OutOfDistributionError(msg)
+            if self.on_ood == "warn" and not self._warned:
+                self._warned = True
+                warnings.warn(msg, OutOfDistributionWarning, stacklevel=2)
+                log.warning(msg)
+        out = self._evaluate(c, r)
+        n1 = self._n1
+        return out[:n1], out[n1:]
+
+    def gains_batch(self, c: NDArray[np.float64], r: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Gains for a batch, ``c`` (B, 4, N+1), ``r`` (B,): two (B, N+1) arrays (no OOD count)."""
+        with torch.no_grad():
+            g = self.model.gains(torch.as_tensor(np.asarray(c), dtype=torch.float32),
+                                 torch.as_tensor(np.asarray(r), dtype=torch.float32))
+        g = g.double().numpy()
+        return g[:, 0], g[:, 1]
+
+    def __repr__(self) -> str:
+        return (f"NetworkKernels({self.name!r}, N={self.N}, preset={self.model.config.preset!r}, "
+                f"calls={self.calls}, ood_count={self.ood_count})")
