@@ -1,7 +1,37 @@
 """Datasets, DeepONet models and training of the parameter-to-kernel operator.
 
-Importing this room does not import torch; the modules that need it import it themselves.
+Importing this room does not import torch; the modules that need it import it themselves, and
+the torch-backed names below are resolved on first access (module ``__getattr__``).
 """
 
 from ._data import DatasetError as DatasetError
 from ._data import KernelData as KernelData
+
+# torch-backed names, imported lazily: ``import hyperno.learn`` stays free of torch
+_LAZY = {
+    # _deeponet: the presets
+    "GainNetConfig": "_deeponet", "PaperNetConfig": "_deeponet", "ModelConfigError": "_deeponet",
+    "KernelOperator": "_deeponet", "build_model": "_deeponet", "make_config": "_deeponet",
+    # _train: training and checkpoints
+    "Trainer": "_train", "TrainOptions": "_train", "TrainingError": "_train", "train": "_train",
+    "Checkpoint": "_train", "CheckpointError": "_train", "load_checkpoint": "_train",
+    "load_model": "_train", "gain_errors": "_train",
+    # _provider: the network in the loop
+    "NetworkKernels": "_provider", "OutOfDistributionError": "_provider",
+    "OutOfDistributionWarning": "_provider",
+}
+
+
+def __getattr__(name: str) -> object:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'hyperno.learn' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

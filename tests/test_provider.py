@@ -193,3 +193,18 @@ def test_bad_inputs(r_model, family_model) -> None:
     with pytest.raises(TypeError, match="KernelOperator"):
         NetworkKernels(object())
     assert "ood_count=0" in repr(p) and "N=20" in repr(p)
+
+
+def test_import_hyperno_and_learn_stay_free_of_torch() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, hyperno, hyperno.learn; assert 'torch' not in sys.modules, 'eager'; "
+            "hyperno.learn.NetworkKernels; assert 'torch' in sys.modules, 'lazy'; "
+            "assert hyperno.learn.load_checkpoint.__module__ == 'hyperno.learn._train'")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    import hyperno.learn
+
+    with pytest.raises(AttributeError, match="no attribute 'Nope'"):
+        hyperno.learn.Nope  # noqa: B018
+    assert "NetworkKernels" in dir(hyperno.learn)
