@@ -229,3 +229,53 @@ def test_bad_device_and_grid(data) -> None:
             Trainer(config=CFG, data=data, device="cuda")
     with pytest.raises(TrainingError, match="N = 20 but the model config has N = 30"):
         Trainer(config=GainNetConfig(N=30), data=data)
+
+
+def _train_parser():
+    import argparse
+
+    from hyperno._train_cli import add_subcommand
+
+    p = argparse.ArgumentParser(prog="hyperno")
+    add_subcommand(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypatch,
+                                                        capsys) -> None:
+    import hyperno.learn
+
+    seen = []
+
+    def fake_load(path):
+        seen.append(path)
+        return data
+
+    monkeypatch.setattr(hyperno.learn, "load_dataset", fake_load, raising=False)
+    (tmp_path / "ds").mkdir()
+    ck = tmp_path / "m.pt"
+    argv = ["train", "--data", str(tmp_path / "ds"), "--preset", "gain", "--out", str(ck),
+            "--epochs", "2", "--seed", "3", "--no-progress"]
+    args = _train_parser().parse_args(argv)
+    assert args.func(args) == 0
+    assert seen == [tmp_path / "ds"]
+    first = load_checkpoint(ck)
+    assert first.options.epochs == 2 and first.options.seed == 3
+    assert (tmp_path / "m.loss.png").stat().st_size > 1000
+    assert "wrote" in capsys.readouterr().out
+    args = _train_parser().parse_args(argv[:7] + ["--epochs", "4", "--resume", "--no-progress"])
+    assert args.func(args) == 0
+    again = load_checkpoint(ck)
+    assert again.step == 2 * first.step and again.options.epochs == 4
+    # bad input: a message naming the problem, exit status 2, no traceback
+    args = _train_parser().parse_args(["train", "--data", str(tmp_path / "none"), "--out",
+                                       str(ck), "--no-progress"])
+    assert args.func(args) == 2
+    assert "none does not exist" in capsys.readouterr().err
+    args = _train_parser().parse_args(["train", "--data", str(tmp_path / "ds"), "--out",
+                                       str(tmp_path / "missing.pt"), "--resume",
+                                       "--no-progress"])
+    assert args.func(args) == 2
+    assert "missing.pt does not exist" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _train_parser().parse_args(["train", "--data", "d", "--out", "o", "--epochs", "0"])

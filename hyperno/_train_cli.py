@@ -1,0 +1,93 @@
+"""``hyperno train``: train a kernel operator on a dataset directory and write a checkpoint.
+
+Registered by :func:`add_subcommand` on the ``hyperno`` parser's subparsers. torch is imported
+only when the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def _positive_int(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text} is out of range; it must be an integer >= 1.")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    v = int(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text} is out of range; it must be an integer >= 0.")
+    return v
+
+
+def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``train`` on ``subparsers``; returns its parser."""
+    t = subparsers.add_parser(
+        "train", help="train a DeepONet kernel operator on a dataset directory",
+        description="Train the 'gain' (K(1, xi) only) or 'paper' (full triangle) DeepONet on a "
+                    "dataset written by 'hyperno dataset', split by trajectory/draw, and write a "
+                    "checkpoint (JSON config, dataset hash, version, normalization statistics) "
+                    "and its loss curves.")
+    t.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
+    t.add_argument("--preset", choices=["gain", "paper"], default="gain")
+    t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
+    t.add_argument("--epochs", type=_positive_int, default=100)
+    t.add_argument("--batch-size", type=_positive_int, default=256)
+    t.add_argument("--lr", type=float, default=1e-3, help="initial learning rate")
+    t.add_argument("--seed", type=_nonneg_int, default=0)
+    t.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    t.add_argument("--threads", type=_positive_int, default=1,
+                   help="torch CPU threads (default 1: shared cores spin with more)")
+    t.add_argument("--resume", action="store_true",
+                   help="continue from the checkpoint at --out (same dataset); --epochs may "
+                        "extend the schedule")
+    t.add_argument("--plot", metavar="PNG", help="loss figure (default: CKPT with .loss.png)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=run_train)
+    return t
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``hyperno train``; print a message and return 2 on bad input."""
+    import torch
+
+    import hyperno.learn as learn
+    from hyperno.learn._data import DatasetError
+    from hyperno.learn._deeponet import ModelConfigError, make_config
+    from hyperno.learn._train import CheckpointError, Trainer, TrainingError, TrainOptions
+
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    plot = Path(args.plot) if args.plot else out.with_suffix(".loss.png")
+    try:
+        data_dir = Path(args.data)
+        if not data_dir.exists():
+            raise DatasetError(f"--data {data_dir} does not exist.")
+        data = learn.load_dataset(data_dir)
+        if args.resume:
+            trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
+                                     progress=not args.no_progress)
+        else:
+            config = make_config(args.preset, N=data.N)
+            options = TrainOptions(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                                   seed=args.seed)
+            trainer = Trainer(config=config, data=data, options=options, device=args.device,
+                              progress=not args.no_progress)
+        trainer.fit(checkpoint=out)
+        trainer.plot_losses(plot)
+    except (DatasetError, ModelConfigError, CheckpointError, TrainingError) as exc:
+        print(f"hyperno train: {exc}", file=sys.stderr)
+        return 2
+    h = trainer.history
+    print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
+          f"{h['seconds'][-1] if h['seconds'] else 0.0:.1f} s; test relative L2 "
+          f"{h['test'][-1] if h['test'] else float('nan'):.3e}; wrote {out} and {plot}")
+    return 0
