@@ -84,6 +84,10 @@ class GainNetConfig:
     """Trunk functions per kernel (at most ``N + 1`` for ``"pod"``); default ``min(32, N + 1)``."""
     trunk_width: int = 64
     """Hidden width of the ``"mlp"`` trunk (2 hidden layers)."""
+    input_modes: int | None = None
+    """If set, the normalized inputs are projected on their leading ``input_modes`` principal
+    directions (of the training inputs) and whitened before the MLP; in the loop this folds into
+    the first layer, so it costs nothing there."""
     std_floor: float = 0.05
     """Input spreads are floored at this fraction of the channel's RMS spread (and at 1e-3 of the
     channel's RMS value), so that grid points where the training inputs do not vary
@@ -97,6 +101,11 @@ class GainNetConfig:
         _check_int("depth", self.depth, 1)
         _check_int("n_basis", self.n_basis, 1)
         _check_int("trunk_width", self.trunk_width, 1)
+        if self.input_modes is not None:
+            _check_int("input_modes", self.input_modes, 1)
+            if self.input_modes > 4 * (self.N + 1) + 1:
+                raise ModelConfigError(f"input_modes = {self.input_modes} is out of range; it "
+                                       f"must be <= 4 (N + 1) + 1 = {4 * (self.N + 1) + 1}.")
         _check_choice("activation", self.activation, ACTIVATIONS)
         _check_choice("trunk", self.trunk, TRUNKS)
         if self.trunk == "pod" and self.n_basis > self.N + 1:
@@ -230,6 +239,17 @@ def fit_statistics(config: ModelConfig, data: KernelData) -> dict[str, NDArray[n
           "c_max": c.max(axis=0),
           "r_stats": np.array([r.mean(), r_std, r.min(), r.max()]),
           "y_mean": y.mean(axis=0), "y_std": y_std}
+    if isinstance(config, GainNetConfig) and config.input_modes is not None:
+        z = np.concatenate([((c - st["c_mean"]) / c_std).reshape(len(c), -1),
+                            ((r - r.mean()) / r_std)[:, None]], axis=1)
+        _, s, vt = np.linalg.svd(z, full_matrices=False)
+        k = config.input_modes
+        basis = np.zeros((k, z.shape[1]))
+        scale = np.ones(k)
+        m = min(k, vt.shape[0])
+        basis[:m] = vt[:m]
+        scale[:m] = np.maximum(s[:m] / np.sqrt(len(z)), 1e-6 * max(s[0], 1e-12))
+        st["in_basis"], st["in_scale"] = basis, scale
     if isinstance(config, GainNetConfig) and config.trunk == "pod":
         z = (y - st["y_mean"]) / y_std
         basis = np.zeros((2, config.n_basis, config.N + 1))
@@ -318,7 +338,12 @@ class GainDeepONet(KernelOperator):
         n1 = config.N + 1
         super().__init__(config, n1)
         p = config.n_basis
-        sizes = [4 * n1 + 1] + [config.width] * config.depth
+        n_in = 4 * n1 + 1
+        if config.input_modes is not None:
+            self.register_buffer("in_basis", torch.zeros(config.input_modes, n_in))
+            self.register_buffer("in_scale", torch.ones(config.input_modes))
+            n_in = config.input_modes
+        sizes = [n_in] + [config.width] * config.depth
         self.body = _mlp(sizes, config.activation, last_activation=True)
         self.head = nn.Linear(config.width, 2 * p)  # split heads: p for Ku, p for Km
         if config.trunk == "pod":
@@ -333,6 +358,8 @@ class GainDeepONet(KernelOperator):
     def features(self, c: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
         cn, rn = self.normalize_inputs(c, r)
         z = torch.cat([cn.flatten(1), rn.unsqueeze(1)], dim=1)
+        if self.config.input_modes is not None:
+            z = (z @ self.in_basis.T) / self.in_scale
         return self.head(self.body(z)).reshape(-1, 2, self.config.n_basis)
 
     def readout(self, gains_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:

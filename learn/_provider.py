@@ -9,9 +9,9 @@ vector :math:`m_0`,
 
     [\hat K^u(1, \xi_j), \hat K^m(1, \xi_j)] = h(\hat c, \hat r)\, M + m_0,
 
-with :math:`h` the last hidden layer of the branch. For the ``gain`` preset the input
-normalization folds into the first layer too, so one evaluation is the branch MLP on the raw
-samples and one matrix product.
+with :math:`h` the last hidden layer of the branch. For the ``gain`` preset one evaluation is
+the input normalization, the branch MLP (an input PCA, if the model has one, folds into its
+first layer) and one matrix product.
 
 Inputs outside the training statistics are not silently accepted: a call is *out of
 distribution* when some :math:`\hat c_k(x_i)` leaves
@@ -70,8 +70,8 @@ class NetworkKernels:
     on_ood : {"warn", "count", "raise"}
         Count and warn once (default), only count, or raise :class:`OutOfDistributionError`.
     backend : {"torch", "numpy"}
-        Evaluate with torch (float32, the trained arithmetic) or with numpy in float64 on the
-        same weights (``gain`` preset only; fewer per-call overheads at batch 1).
+        Evaluate with torch, or with numpy on the same float32 weights (``gain`` preset only;
+        fewer per-call overheads at batch 1). Both compute in float32, the trained arithmetic.
     name : str
         Label (for example the checkpoint path).
 
@@ -151,23 +151,29 @@ class NetworkKernels:
             std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).double()
             mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).double()
             W1, b1 = layers[0].weight.double(), layers[0].bias.double()
-            fused = [(W1 / std, b1 - (W1 / std) @ mean)]  # normalization folded in
-            fused += [(L.weight.double(), L.bias.double()) for L in layers[1:]]
+            if model.config.input_modes is not None:  # the input PCA folds into layer 1
+                W1 = (W1 / model.in_scale.double()) @ model.in_basis.double()
+            first = (W1, b1)
             self._act = model.config.activation
-            self._layers64 = [(w.T.numpy().copy(), b.numpy().copy()) for w, b in fused]
-            self._readout64 = (M.numpy().copy(), m0.numpy().copy())
+            self._readout_np = (M.float().numpy().copy(), m0.float().numpy().copy())
             # torch: normalize in float32 as the trained model does, into the input buffer, then
             # the trained float32 layers (folding 1/std into float32 weights costs digits where
             # std is floored)
             self._mean32 = mean.float().numpy().copy()
             self._std32 = std.float().numpy().copy()
-            self._layers = [(L.weight.T.float().contiguous(), L.bias.float()) for L in layers]
+            self._layers = [(first[0].T.float().contiguous(), first[1].float())]
+            self._layers += [(L.weight.T.float().contiguous(), L.bias.float())
+                             for L in layers[1:]]
+            # numpy: the same float32 weights and the same explicit normalization (float64
+            # doubles the bytes that stream through the cache per call for no digits the
+            # training gave; folding 1/std into float32 weights would lose digits)
+            self._layers_np = [(w.numpy().copy(), b.numpy().copy()) for w, b in self._layers]
             self._act_t = {"relu": torch.relu, "tanh": torch.tanh,
                            "silu": torch.nn.functional.silu,
                            "gelu": torch.nn.functional.gelu}[self._act]
             self._x = np.zeros(4 * n1 + 1, dtype=np.float32)
             self._xt = torch.from_numpy(self._x).unsqueeze(0)  # shares memory with _x
-            self._x64 = np.zeros(4 * n1 + 1)
+            self._x_np = np.zeros(4 * n1 + 1, dtype=np.float32)
 
     def _branch_torch(self, c: NDArray[np.float64], r: float) -> torch.Tensor:
         if isinstance(self.model, GainDeepONet):
@@ -192,15 +198,15 @@ class NetworkKernels:
     @torch.no_grad()
     def _evaluate(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
         if self.backend == "numpy":
-            h = self._x64
+            h = self._x_np
             h[:-1] = c.ravel()
             h[-1] = r
-            h[:] = h.astype(np.float32)  # the inputs as the float32 model sees them
+            np.divide(np.subtract(h, self._mean32, out=h), self._std32, out=h)
             act = _ACT_NP[self._act]
-            for w, b in self._layers64:
+            for w, b in self._layers_np:
                 h = act(h @ w + b)
-            M, m0 = self._readout64
-            return h @ M + m0
+            M, m0 = self._readout_np
+            return (h @ M + m0).astype(np.float64)
         M, m0 = self._readout
         return torch.addmm(m0, self._branch_torch(c, r), M)[0].double().numpy()
 

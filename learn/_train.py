@@ -57,6 +57,7 @@ log = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = "hyperno-deeponet"
 CHECKPOINT_VERSION = 1
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
+LOSSES: tuple[str, ...] = ("relative_l2", "relative_l2_squared")
 
 
 class CheckpointError(ValueError):
@@ -101,6 +102,9 @@ class TrainOptions:
     """Fraction of groups (trajectories or independent draws) held out for the test curve."""
     seed: int = 0
     """Seed of the split, the initial weights and the batch order."""
+    loss: str = "relative_l2"
+    """``"relative_l2"``: the batch mean of the per-sample relative L2 error;
+    ``"relative_l2_squared"``: the mean of its square (smoother near zero error)."""
     norm_floor: float = 1e-2
     """The relative error divides by ``max(||K||, norm_floor * median ||K||)`` (median over the
     training split), so a sample with zero kernels (zero estimates) does not divide by zero."""
@@ -116,6 +120,8 @@ class TrainOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise TrainingError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
+        if self.loss not in LOSSES:
+            raise TrainingError(f"loss must be one of {LOSSES}; got {self.loss!r}.")
         if not (math.isfinite(self.norm_floor) and 0 <= self.norm_floor < 1):
             raise TrainingError(f"norm_floor = {self.norm_floor!r} must lie in [0, 1).")
         if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
@@ -194,6 +200,7 @@ class Trainer:
         y = self._train[2]
         med = float(y.flatten(1).norm(dim=1).median())
         self.floor = max(o.norm_floor * med, 1e-12)
+        self._squared = o.loss == "relative_l2_squared"
         self.steps_per_epoch = max(1, math.ceil(n / o.batch_size))
         self.total_steps = o.epochs * self.steps_per_epoch
         self.step = 0
@@ -245,11 +252,12 @@ class Trainer:
                 idx = self._batch(self.step)
                 for g in self.optimizer.param_groups:
                     g["lr"] = self.lr_at(self.step)
-                loss = relative_l2(self.model(c[idx], r[idx]), y[idx], self.floor).mean()
+                rel = relative_l2(self.model(c[idx], r[idx]), y[idx], self.floor)
+                loss = (rel.square() if self._squared else rel).mean()
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimizer.step()
-                self._epoch_losses.append(float(loss.detach()))
+                self._epoch_losses.append(float(rel.detach().mean()))
                 self.step += 1
                 bar.update(1)
                 if self.step % self.steps_per_epoch == 0:

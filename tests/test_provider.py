@@ -208,3 +208,21 @@ def test_import_hyperno_and_learn_stay_free_of_torch() -> None:
     with pytest.raises(AttributeError, match="no attribute 'Nope'"):
         hyperno.learn.Nope  # noqa: B018
     assert "NetworkKernels" in dir(hyperno.learn)
+
+
+def test_input_pca_folds_into_the_first_layer(family_model) -> None:
+    """With ``input_modes`` the model projects its normalized inputs on principal directions;
+    the provider folds that into its first layer and must give the same gains."""
+    data = sample_paper_family(200, N, rng=np.random.default_rng(6))
+    t = train(config=GainNetConfig(N=N, width=16, depth=2, input_modes=12), data=data,
+              options=TrainOptions(epochs=3), progress=False)
+    st = t.model.statistics()
+    np.testing.assert_allclose(st["in_basis"] @ st["in_basis"].T, np.eye(12), atol=1e-5)
+    d = t.test_data
+    for backend in ("torch", "numpy"):
+        p = NetworkKernels(t.model, backend=backend, on_ood="count")
+        bu, bm = p.gains_batch(d.c[:3], d.r[:3])
+        for k in range(3):
+            gu, gm = p.gains(d.c[k], d.r[k])
+            scale = np.abs(np.concatenate([bu[k], bm[k]])).max()
+            np.testing.assert_allclose(np.r_[gu, gm], np.r_[bu[k], bm[k]], atol=1e-4 * scale)
