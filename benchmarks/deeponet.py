@@ -50,12 +50,14 @@ def accuracy(args: argparse.Namespace) -> tuple[list[str], dict]:
                           seed=args.seed)),
             ("paper", {}, TrainOptions(epochs=args.paper_epochs, batch_size=128, lr=1e-3,
                                        lr_final=1e-6, seed=args.seed))]
+    if args.skip_paper:
+        runs = runs[:1]
     for preset, kw, opts in runs:
         cfg = make_config(preset, N=20, **kw)
-        out = Path(args.out) / f"{preset}_N20.pt"
+        out = Path(args.out) / f"{preset}_N20_w{args.width}.pt"
         t0 = time.perf_counter()
         tr = train(config=cfg, data=data, options=opts, out=out, progress=not args.smoke,
-                   plot=Path(args.out) / f"{preset}_N20_loss.png")
+                   plot=out.with_suffix(".loss.png"))
         t_train = time.perf_counter() - t0
         e = gain_errors(tr.model, tr.test_data)
         tri = float(np.median(tr.test_errors())) if preset == "paper" else float("nan")
@@ -73,24 +75,24 @@ def accuracy(args: argparse.Namespace) -> tuple[list[str], dict]:
 def timing(args: argparse.Namespace, models: dict) -> list[str]:
     rows = []
     reps = 50 if args.smoke else 2000
-    for N in (20, 100):
+    for N, width in [(20, w) for w in args.time_widths] + [(100, w) for w in args.time_widths]:
         solver = KernelSolver(1.0, 1.0, N)
         x = solver.x
         c = paper_2x2_plant().sample(x)
         t_exact = per_call_us(lambda s=solver, c=c: s.gain(c, 4.0), reps)
-        if N == 20 and "gain" in models:
+        if N == 20 and "gain" in models and width == args.width:
             model, note = models["gain"], "trained"
         else:  # same architecture; the time does not depend on the weights
             data = sample_paper_family(64, N, rng=np.random.default_rng(0))
-            cfg = make_config("gain", N=N, width=args.width, depth=3, activation="silu",
+            cfg = make_config("gain", N=N, width=width, depth=3, activation="silu",
                               n_basis=16)
             model, note = build_model(cfg, fit_statistics(cfg, data)), "untrained, same shape"
         res = {}
         for backend in ("torch", "numpy"):
             p = NetworkKernels(model, backend=backend, on_ood="count")
             res[backend] = per_call_us(lambda p=p, c=c: p.gains(c, 4.0), reps)
-        rows.append(f"| {N} | {t_exact:.1f} | {res['torch']:.1f} | {res['numpy']:.1f} | "
-                    f"{note} |")
+        rows.append(f"| {N} | {width} | {t_exact:.1f} | {res['torch']:.1f} | "
+                    f"{res['numpy']:.1f} | {note} |")
         print(rows[-1], flush=True)
     return rows
 
@@ -106,9 +108,13 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default="/tmp/hyperno-deeponet-bench")
     ap.add_argument("--skip-training", action="store_true", help="timing only")
+    ap.add_argument("--skip-paper", action="store_true", help="train the gain preset only")
+    ap.add_argument("--time-widths", type=int, nargs="+", default=[256, 128, 64],
+                    help="gain-model widths to time (depth 3)")
     args = ap.parse_args()
     if args.smoke:
         args.draws, args.gain_epochs, args.paper_epochs, args.width = 200, 2, 1, 64
+        args.time_widths = [64]
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} thread(s)")
     models: dict = {}
@@ -117,9 +123,9 @@ def main() -> None:
               "gain error median | gain error max | triangle error median |")
         print("|---|---|---|---|---|---|---|---|")
         _, models = accuracy(args)
-    print("| N | exact compiled gains (us) | network, torch (us) | network, numpy (us) | "
-          "model |")
-    print("|---|---|---|---|---|")
+    print("| N | width | exact compiled gains (us) | network, torch (us) | "
+          "network, numpy (us) | model |")
+    print("|---|---|---|---|---|---|")
     timing(args, models)
 
 

@@ -58,6 +58,7 @@ CHECKPOINT_FORMAT = "hyperno-deeponet"
 CHECKPOINT_VERSION = 1
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
 LOSSES: tuple[str, ...] = ("relative_l2", "relative_l2_squared")
+SCHEDULES: tuple[str, ...] = ("cosine", "exponential")
 
 
 class CheckpointError(ValueError):
@@ -95,7 +96,10 @@ class TrainOptions:
     lr: float = 1e-3
     """Initial Adam learning rate."""
     lr_final: float = 1e-5
-    """Learning rate at the last step; cosine decay from ``lr`` in between."""
+    """Learning rate at the last step."""
+    schedule: str = "cosine"
+    """Decay from ``lr`` to ``lr_final``: ``"cosine"``, or ``"exponential"`` (geometric: equal
+    numbers of steps per decade of learning rate)."""
     weight_decay: float = 0.0
     """Adam weight decay."""
     test_fraction: float = 0.2
@@ -120,6 +124,8 @@ class TrainOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise TrainingError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
+        if self.schedule not in SCHEDULES:
+            raise TrainingError(f"schedule must be one of {SCHEDULES}; got {self.schedule!r}.")
         if self.loss not in LOSSES:
             raise TrainingError(f"loss must be one of {LOSSES}; got {self.loss!r}.")
         if not (math.isfinite(self.norm_floor) and 0 <= self.norm_floor < 1):
@@ -211,10 +217,12 @@ class Trainer:
 
     # -- schedule -----------------------------------------------------------------------------
     def lr_at(self, step: int) -> float:
-        """Cosine decay from ``lr`` at step 0 to ``lr_final`` at the last step."""
+        """The learning rate of ``step``: ``lr`` at step 0, ``lr_final`` at the last step."""
         o = self.options
-        frac = step / max(1, self.total_steps - 1)
-        return o.lr_final + 0.5 * (o.lr - o.lr_final) * (1.0 + math.cos(math.pi * min(1.0, frac)))
+        frac = min(1.0, step / max(1, self.total_steps - 1))
+        if o.schedule == "exponential":
+            return o.lr * (o.lr_final / o.lr) ** frac
+        return o.lr_final + 0.5 * (o.lr - o.lr_final) * (1.0 + math.cos(math.pi * frac))
 
     def _batch(self, step: int) -> torch.Tensor:
         epoch, k = divmod(step, self.steps_per_epoch)

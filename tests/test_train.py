@@ -216,6 +216,7 @@ def test_failed_save_leaves_the_old_checkpoint(ckpt, tmp_path, monkeypatch) -> N
     ({"epochs": 0}, "epochs = 0"), ({"lr": -1.0}, "lr = -1.0"),
     ({"test_fraction": 1.0}, "test_fraction = 1.0"), ({"batch_size": 2.5}, "batch_size = 2.5"),
     ({"loss": "mse"}, "loss must be one of"), ({"norm_floor": 1.0}, "norm_floor = 1.0"),
+    ({"schedule": "step"}, "schedule must be one of"),
 ])
 def test_bad_options(kwargs: dict, fragment: str) -> None:
     with pytest.raises(TrainingError, match=fragment):
