@@ -52,6 +52,8 @@ def accuracy(args: argparse.Namespace) -> tuple[list[str], dict]:
                                        lr_final=1e-6, seed=args.seed))]
     if args.skip_paper:
         runs = runs[:1]
+    if args.skip_gain:
+        runs = runs[1:]
     for preset, kw, opts in runs:
         cfg = make_config(preset, N=20, **kw)
         out = Path(args.out) / f"{preset}_N20_w{args.width}.pt"
@@ -109,6 +111,7 @@ def main() -> None:
     ap.add_argument("--out", default="/tmp/hyperno-deeponet-bench")
     ap.add_argument("--skip-training", action="store_true", help="timing only")
     ap.add_argument("--skip-paper", action="store_true", help="train the gain preset only")
+    ap.add_argument("--skip-gain", action="store_true", help="train the paper preset only")
     ap.add_argument("--time-widths", type=int, nargs="+", default=[256, 128, 64],
                     help="gain-model widths to time (depth 3)")
     args = ap.parse_args()

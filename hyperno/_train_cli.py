@@ -71,7 +71,11 @@ def run_train(args: argparse.Namespace) -> int:
         data_dir = Path(args.data)
         if not data_dir.exists():
             raise DatasetError(f"--data {data_dir} does not exist.")
-        data = learn.load_dataset(data_dir)
+        load_dataset = getattr(learn, "load_dataset", None)
+        if load_dataset is None:
+            raise DatasetError("this hyperno has no dataset reader (hyperno.learn.load_dataset); "
+                               "install a version with 'hyperno dataset'.")
+        data = load_dataset(data_dir)
         if args.resume:
             trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
                                      progress=not args.no_progress)

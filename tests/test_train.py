@@ -281,3 +281,8 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
     assert "missing.pt does not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         _train_parser().parse_args(["train", "--data", "d", "--out", "o", "--epochs", "0"])
+    monkeypatch.delattr(hyperno.learn, "load_dataset")
+    args = _train_parser().parse_args(argv)
+    if not hasattr(hyperno.learn, "load_dataset"):  # no dataset reader in this build
+        assert args.func(args) == 2
+        assert "no dataset reader" in capsys.readouterr().err
