@@ -45,7 +45,7 @@ def accuracy(args: argparse.Namespace) -> tuple[list[str], dict]:
     data = sample_paper_family(args.draws, 20, rng=rng, full=True)
     t_data = time.perf_counter() - t0
     rows, models = [], {}
-    runs = [("gain", dict(width=args.width, depth=3, activation="silu", n_basis=16),
+    runs = [("gain", dict(width=args.width, depth=3, activation="silu", n_basis=args.n_basis),
              TrainOptions(epochs=args.gain_epochs, batch_size=256, lr=2e-3, lr_final=1e-6,
                           seed=args.seed)),
             ("paper", {}, TrainOptions(epochs=args.paper_epochs, batch_size=128, lr=1e-3,
@@ -56,7 +56,7 @@ def accuracy(args: argparse.Namespace) -> tuple[list[str], dict]:
         runs = runs[1:]
     for preset, kw, opts in runs:
         cfg = make_config(preset, N=20, **kw)
-        out = Path(args.out) / f"{preset}_N20_w{args.width}.pt"
+        out = Path(args.out) / f"{preset}_N20_w{args.width}_p{args.n_basis}.pt"
         t0 = time.perf_counter()
         tr = train(config=cfg, data=data, options=opts, out=out, progress=not args.smoke,
                    plot=out.with_suffix(".loss.png"))
@@ -87,7 +87,7 @@ def timing(args: argparse.Namespace, models: dict) -> list[str]:
         else:  # same architecture; the time does not depend on the weights
             data = sample_paper_family(64, N, rng=np.random.default_rng(0))
             cfg = make_config("gain", N=N, width=width, depth=3, activation="silu",
-                              n_basis=16)
+                              n_basis=min(args.n_basis, N + 1))
             model, note = build_model(cfg, fit_statistics(cfg, data)), "untrained, same shape"
         res = {}
         for backend in ("torch", "numpy"):
@@ -96,6 +96,14 @@ def timing(args: argparse.Namespace, models: dict) -> list[str]:
         rows.append(f"| {N} | {width} | {t_exact:.1f} | {res['torch']:.1f} | "
                     f"{res['numpy']:.1f} | {note} |")
         print(rows[-1], flush=True)
+    # the paper preset in the loop: conv branch on the 2-D grid, then the cached last-row readout
+    data = sample_paper_family(64, 20, rng=np.random.default_rng(0), full=True)
+    cfg = make_config("paper", N=20)
+    model = models.get("paper") or build_model(cfg, fit_statistics(cfg, data))
+    p = NetworkKernels(model, on_ood="count")
+    c = data.c[0]
+    t_paper = per_call_us(lambda: p.gains(c, 4.0), max(10, reps // 10))
+    print(f"paper preset at N = 20, torch, batch 1: {t_paper:.1f} us per gain evaluation")
     return rows
 
 
@@ -106,6 +114,7 @@ def main() -> None:
     ap.add_argument("--gain-epochs", type=int, default=400)
     ap.add_argument("--paper-epochs", type=int, default=40)
     ap.add_argument("--width", type=int, default=256)
+    ap.add_argument("--n-basis", type=int, default=16, help="POD modes per kernel (<= 21)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default="/tmp/hyperno-deeponet-bench")
@@ -117,6 +126,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.smoke:
         args.draws, args.gain_epochs, args.paper_epochs, args.width = 200, 2, 1, 64
+        args.n_basis = min(args.n_basis, 16)
         args.time_widths = [64]
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} thread(s)")
