@@ -8,7 +8,7 @@ held-out draws: median and max. Then times one gain evaluation as the loop calls
 (``NetworkKernels.gains``, batch 1, CPU, torch and numpy backends) at N = 20 and N = 100 beside
 the compiled exact gains (``KernelSolver.gain``) in the same run.
 
-    python benchmarks/deeponet.py            # the full run (about 15 min on the 2-core dev VM)
+    python benchmarks/deeponet.py            # the full run (about 10 min on the quiet 2-core VM)
     python benchmarks/deeponet.py --smoke    # seconds: tiny data, 2 epochs, few repetitions
 """
 
@@ -111,10 +111,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="tiny run, seconds")
     ap.add_argument("--draws", type=int, default=10000)
-    ap.add_argument("--gain-epochs", type=int, default=400)
-    ap.add_argument("--paper-epochs", type=int, default=40)
+    ap.add_argument("--gain-epochs", type=int, default=1000)
+    ap.add_argument("--paper-epochs", type=int, default=100)
     ap.add_argument("--width", type=int, default=256)
-    ap.add_argument("--n-basis", type=int, default=16, help="POD modes per kernel (<= 21)")
+    ap.add_argument("--n-basis", type=int, default=21, help="POD modes per kernel (<= 21)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default="/tmp/hyperno-deeponet-bench")
