@@ -286,3 +286,16 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
     if not hasattr(hyperno.learn, "load_dataset"):  # no dataset reader in this build
         assert args.func(args) == 2
         assert "no dataset reader" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("schedule", ["cosine", "exponential"])
+def test_learning_rate_schedules(data, schedule: str) -> None:
+    t = Trainer(config=CFG, data=data, options=dataclasses.replace(
+        OPTS, lr=1e-2, lr_final=1e-5, schedule=schedule, batch_size=64, epochs=5),
+        progress=False)
+    assert t.total_steps == 15  # 192 training samples, 3 steps per epoch
+    lrs = np.array([t.lr_at(k) for k in range(t.total_steps)])
+    assert lrs[0] == pytest.approx(1e-2) and lrs[-1] == pytest.approx(1e-5)
+    assert np.all(np.diff(lrs) < 0)
+    want = np.sqrt(1e-2 * 1e-5) if schedule == "exponential" else 0.5 * (1e-2 + 1e-5)
+    assert lrs[7] == pytest.approx(want)  # half way
