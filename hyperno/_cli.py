@@ -455,8 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     from ._bounds_cli import add_subcommand as add_bounds
     from ._dataset_cli import add_subcommand as add_dataset
+    from ._train_cli import add_subcommand as add_train
 
-    for add in (add_dataset, add_bounds):
+    for add in (add_dataset, add_train, add_bounds):
         add(sub).formatter_class = _HelpFormatter
     return p
 

@@ -37,15 +37,18 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                     "checkpoint (JSON config, dataset hash, version, normalization statistics) "
                     "and its loss curves.")
     t.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
-    t.add_argument("--preset", choices=["gain", "paper"], default="gain")
+    t.add_argument("--preset", choices=["gain", "paper"], default="gain",
+                   help="gain: MLP branch on the samples, gains only; paper: the paper's conv "
+                        "DeepONet on the full triangle")
     t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
-    t.add_argument("--epochs", type=_positive_int, default=100)
-    t.add_argument("--batch-size", type=_positive_int, default=256)
+    t.add_argument("--epochs", type=_positive_int, default=100, help="passes over the training set")
+    t.add_argument("--batch-size", type=_positive_int, default=256, help="samples per step")
     t.add_argument("--lr", type=float, default=1e-3, help="initial learning rate")
-    t.add_argument("--seed", type=_nonneg_int, default=0)
-    t.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    t.add_argument("--seed", type=_nonneg_int, default=0,
+                   help="seed of the split, the initial weights and the batches")
+    t.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="torch device")
     t.add_argument("--threads", type=_positive_int, default=1,
-                   help="torch CPU threads (default 1: shared cores spin with more)")
+                   help="torch CPU threads (shared cores spin with more)")
     t.add_argument("--resume", action="store_true",
                    help="continue from the checkpoint at --out (same dataset); --epochs may "
                         "extend the schedule")
@@ -88,7 +91,7 @@ def run_train(args: argparse.Namespace) -> int:
         trainer.fit(checkpoint=out)
         trainer.plot_losses(plot)
     except (DatasetError, ModelConfigError, CheckpointError, TrainingError) as exc:
-        print(f"hyperno train: {exc}", file=sys.stderr)
+        print(f"hyperno train: error: {exc}", file=sys.stderr)
         return 2
     h = trainer.history
     print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
