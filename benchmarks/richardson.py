@@ -30,21 +30,26 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[200, 400, 800])
     ap.add_argument("--reps", type=int, default=30)
+    ap.add_argument("--ref", type=int, default=3200, help="reference grid (extrapolated numpy)")
+    ap.add_argument("--smoke", action="store_true",
+                    help="CI: N = 40, 80 against a reference at N = 320, 2 repetitions")
     args = ap.parse_args()
+    if args.smoke:
+        args.sizes, args.reps, args.ref = [40, 80], 2, 320
     plant = paper_2x2_plant()
-    ref = solve_kernels(plant, 3200, backend="numpy", extrapolate=True)
+    ref = solve_kernels(plant, args.ref, backend="numpy", extrapolate=True)
     print("| N | plain | extrapolate | ratio | error_estimate | ratio | plain rel err Ku/Km "
           "| extrapolated rel err Ku/Km | estimate of extrapolated Ku/Km (rel) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for N in args.sizes:
-        if 3200 % N or N % 4:
-            raise SystemExit(f"N = {N}: sizes must divide 3200 (the reference) and be "
+        if args.ref % N or N % 4:
+            raise SystemExit(f"N = {N}: sizes must divide {args.ref} (the reference) and be "
                              "multiples of 4")
         kinds = [{}, {"extrapolate": True}, {"error_estimate": True}]
         for kw in kinds:  # compile / load once
             solve_kernels(plant, N, **kw)
         t = best([lambda kw=kw, N=N: solve_kernels(plant, N, **kw) for kw in kinds], args.reps)
-        s = 3200 // N
+        s = args.ref // N
         errs = []
         for sol in (solve_kernels(plant, N), solve_kernels(plant, N, extrapolate=True)):
             rel = [np.nanmax(np.abs(getattr(sol, k) - getattr(ref, k)[::s, ::s]))
