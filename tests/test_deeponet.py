@@ -20,13 +20,7 @@ from hyperno.learn._deeponet import (  # noqa: E402
 )
 from hyperno.learn._train import sample_paper_family  # noqa: E402
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)  # the dev VM's 2 cores are shared: 2 threads spin and crawl
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -36,12 +36,7 @@ N = 20
 X = np.arange(N + 1) / N
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)  # the dev VM's 2 cores are shared: 2 threads spin and crawl
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -24,12 +24,7 @@ CFG = GainNetConfig(N=20, width=32, depth=2, n_basis=8)
 OPTS = TrainOptions(epochs=6, batch_size=32, lr=3e-3, seed=5)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)  # the dev VM's 2 cores are shared: 2 threads spin and crawl
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
