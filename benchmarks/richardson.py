@@ -9,21 +9,16 @@ and the extrapolated kernels against an extrapolated numpy reference at N = 3200
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
+from kernels import interleaved  # the sibling benchmark script (benchmarks/ on sys.path)
 
 from hyperno import paper_2x2_plant, solve_kernels
 
 
 def best(fns: list, reps: int) -> list[float]:
-    times: list[list[float]] = [[] for _ in fns]
-    for _ in range(reps):
-        for fn, ts in zip(fns, times, strict=True):
-            t = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t)
-    return [min(ts) for ts in times]
+    """Best wall time of each ``fn()``, interleaved as in ``kernels.py``."""
+    return [b for b, _ in interleaved(fns, reps)]
 
 
 def main() -> None:
