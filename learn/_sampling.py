@@ -185,10 +185,10 @@ class PaperSet:
     """What to do with a draw whose exact adaptive loop blows up: ``"keep"`` the estimates
     recorded up to the blow-up (they are valid inputs, inside the projection bounds, and their
     kernels are exact), with ``t_stop`` saying when it stopped and a warning in the log; or
-    ``"error"``: raise. It happens: seed 0, draw 1, sigma = (4.18, 0.85, 20.6, 10.4),
-    r = 4.47 diverges at t = 6.4 s at N = 20 and at t = 5.1 s at N = 40 with dt = 0.005, but
-    converges at N = 80 with dt = 0.002 on both plant schemes: a resolution effect of the
-    coarse grid on c3 = sin(1 - 20.6 x) + 1."""
+    ``"error"``: raise. It happens on coarse grids: seed 0, draw 1, sigma = (4.18, 0.85, 20.6, 10.4),
+    r = 4.47 diverges at t = 1.47 s at N = 8 (upwind1), a resolution effect on
+    c3 = sin(1 - 20.6 x) + 1. Since the identifier's exact local flow (issue 8) all ten draws
+    of seed 0 converge at N = 20 up to T = 20 s; before it, draw 1 diverged at N = 20 too."""
 
     name = "paper"
 

@@ -153,16 +153,18 @@ def test_arz_set_records_the_exact_adaptive_arz_loop(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_paper_set_keeps_a_diverging_loop_and_says_so() -> None:
-    # seed 0, draw 1 diverges at t = 6.35 s on N = 20 (measured): stop at t = 7 s
-    spec = paper_spec(generator=PaperSet(T=7.0, record_every=100), n=2, shard_size=2)
+    # seed 0, draw 1 (r = 4.47) diverges at t = 1.47 s on N = 8 with upwind1 (measured; too
+    # coarse a grid for c3 = sin(1 - 20.6 x) + 1), draw 0 does not: stop at t = 7 s
+    spec = paper_spec(generator=PaperSet(T=7.0, record_every=100, scheme="upwind1"), n=2,
+                      shard_size=2, N=8)
     _, arrays = make_shard(spec, 0)
     stop = arrays["t_stop"][arrays["group"] == 1]
     assert stop[0] < 7.0 and np.all(stop == stop[0])
     assert np.all(arrays["t_stop"][arrays["group"] == 0] == 7.0)
     assert np.all(np.isfinite(arrays["Ku1"]))
     with pytest.raises(DatasetError, match="blew up"):
-        make_shard(paper_spec(generator=PaperSet(T=7.0, record_every=100, on_blowup="error"),
-                              n=2, shard_size=2), 0)
+        make_shard(paper_spec(generator=PaperSet(T=7.0, record_every=100, scheme="upwind1",
+                                                 on_blowup="error"), n=2, shard_size=2, N=8), 0)
 
 
 # --- determinism, storage, resumption ----------------------------------------------------------
