@@ -186,9 +186,10 @@ class PaperSet:
     recorded up to the blow-up (they are valid inputs, inside the projection bounds, and their
     kernels are exact), with ``t_stop`` saying when it stopped and a warning in the log; or
     ``"error"``: raise. It happens on coarse grids: seed 0, draw 1,
-    sigma = (4.18, 0.85, 20.6, 10.4), r = 4.47 diverges at t = 1.47 s at N = 8 (upwind1), a resolution effect on
-    c3 = sin(1 - 20.6 x) + 1. Since the identifier's exact local flow (issue 8) all ten draws
-    of seed 0 converge at N = 20 up to T = 20 s; before it, draw 1 diverged at N = 20 too."""
+    sigma = (4.18, 0.85, 20.6, 10.4), r = 4.47 diverges at t = 1.47 s at N = 8 (upwind1), a
+    resolution effect on c3 = sin(1 - 20.6 x) + 1. Since the identifier's exact local flow
+    (issue 8) all ten draws of seed 0 converge at N = 20 up to T = 20 s; before it, draw 1
+    diverged at N = 20 too."""
 
     name = "paper"
 
