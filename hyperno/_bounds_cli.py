@@ -10,6 +10,7 @@ import json
 import time
 from pathlib import Path
 
+from hyperno._outputs import check_output_file
 from hyperno.verify import (
     PARAMETER_SETS,
     LowerSearchOptions,
@@ -47,6 +48,8 @@ def run_bounds(args: argparse.Namespace) -> int:
     if args.samples < 1 or args.starts < 1:
         raise ValueError(f"--samples and --starts must be >= 1; got {args.samples}, "
                          f"{args.starts}.")
+    if args.json is not None:
+        check_output_file(args.json, what="--json")
     t0 = time.perf_counter()
     pset = parameter_set(args.scenario, args.degree)
     opts = LowerSearchOptions(samples=args.samples, starts=args.starts, seed=args.seed)

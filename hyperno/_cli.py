@@ -286,10 +286,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     T = args.T if args.T is not None else sc.T
     N = args.N if args.N is not None else sc.N
     dt = args.dt if args.dt is not None else sc.dt
+    if arz and args.scheme is not None:
+        raise CLIError("--scheme applies to the 2x2 scenario only; paper-arz runs its own "
+                       "finite-volume scheme.")
+    scheme = args.scheme or "upwind2"
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
     plant = sc.arz.to_plant2x2() if arz else sc.plant
     provider = None
     if args.controller != "open-loop":
+        # the controller's kernel solver needs at least the kernel triangles
+        check_kernel_memory(N, plot=False, available=available_memory())
         if args.backend == "compiled":
             _announce_compile(N)
         provider = ExactKernels.for_grid(plant.lam, plant.mu, N, backend=args.backend)
@@ -305,7 +311,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                        record_every=max(1, int(round(1.0 / dt))))
                 else:
                     res = simulate(sc.plant, ctrl, T=T, dt=dt, N=N, u0=sc.u0, m0=sc.m0,
-                                   scheme=args.scheme,
+                                   scheme=scheme,
                                    record_every=max(1, int(round(0.02 / dt))))
             status = ""
         except SimulationBlowUp as exc:
@@ -337,7 +343,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         last = runs[blew_up[0]].t[-1]
         _report(f"the closed loop ({', '.join(blew_up)}) blew up after t = {last:g} s, at "
                 f"dt = {dt:g} s and N = {N}: either the closed loop is unstable or its time "
-                "stepping is at this dt and N; try a smaller --dt or a larger --N.")
+                "stepping is unstable at this dt and N; try a smaller --dt or a larger --N.")
         return EXIT_BLOWUP
     return EXIT_OK
 
@@ -427,9 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller", choices=list(_controller_classes()), default="adaptive",
                    help="the controller run after the open loop (open-loop: only the open "
                         "loop)")
-    s.add_argument("--scheme", choices=list(SCHEMES), default="upwind2",
-                   help="plant scheme of the 2x2 scenario: second-order upwind with RK4, or "
-                        "first-order upwind with forward Euler (the ARZ scenario has its own)")
+    s.add_argument("--scheme", choices=list(SCHEMES), default=None,
+                   help="plant scheme of the 2x2 scenario: upwind2 (second-order upwind with "
+                        "RK4, the default) or upwind1 (first-order upwind with forward Euler); "
+                        "not for paper-arz, which has its own")
     s.add_argument("--backend", choices=list(BACKENDS), default="compiled",
                    help="kernel solver of the controller: generated C or plain numpy")
     s.add_argument("--T", type=_positive_float,
@@ -458,7 +465,10 @@ def build_parser() -> argparse.ArgumentParser:
     from ._train_cli import add_subcommand as add_train
 
     for add in (add_dataset, add_train, add_bounds):
-        add(sub).formatter_class = _HelpFormatter
+        sp = add(sub)
+        sp.formatter_class = _HelpFormatter
+        sp.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show debug messages, and the full traceback of an error")
     return p
 
 

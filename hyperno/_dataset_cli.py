@@ -10,6 +10,7 @@ from typing import Any
 from hyperno.symbolic import KERNEL_FORMS
 
 from ._cli import _positive_float
+from ._outputs import check_output_dir
 
 
 def _int_at_least(low: int) -> Any:
@@ -107,6 +108,7 @@ def run_dataset(args: argparse.Namespace) -> int:
         spec = DatasetSpec(generator=_generator(args), n=args.n, N=args.N, lam=args.lam,
                            mu=args.mu, kernel_form=args.kernel_form, full=args.full,
                            seed=args.seed, shard_size=args.shard_size)
+        check_output_dir(args.out, what="--out")
         out = generate_dataset(args.out, spec, workers=args.workers, scheduler=args.scheduler,
                                progress=not args.no_progress)
         manifest = read_manifest(out)

@@ -67,9 +67,12 @@ def run_train(args: argparse.Namespace) -> int:
     from hyperno.learn._deeponet import ModelConfigError, make_config
     from hyperno.learn._train import CheckpointError, Trainer, TrainingError, TrainOptions
 
+    from ._outputs import check_output_file, image_path
+
     torch.set_num_threads(args.threads)
-    out = Path(args.out)
-    plot = Path(args.plot) if args.plot else out.with_suffix(".loss.png")
+    out = check_output_file(args.out, what="--out")
+    plot = image_path(args.plot, what="--plot") if args.plot else out.with_suffix(".loss.png")
+    check_output_file(plot, what="the loss figure")
     try:
         data_dir = Path(args.data)
         if not data_dir.exists():
@@ -88,7 +91,8 @@ def run_train(args: argparse.Namespace) -> int:
                                    seed=args.seed)
             trainer = Trainer(config=config, data=data, options=options, device=args.device,
                               progress=not args.no_progress)
-        trainer.fit(checkpoint=out)
+        # a checkpoint after every epoch: a killed run resumes with --resume
+        trainer.fit(checkpoint=out, checkpoint_every=trainer.steps_per_epoch)
         trainer.plot_losses(plot)
     except (DatasetError, ModelConfigError, CheckpointError, TrainingError) as exc:
         print(f"hyperno train: error: {exc}", file=sys.stderr)

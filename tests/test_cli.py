@@ -407,3 +407,64 @@ def test_unknown_preset_or_scenario_lists_the_names() -> None:
     assert PRESETS["paper-2x2"]().r == paper_2x2_plant().r
     with pytest.raises(TypeError):
         PRESETS["foo"] = paper_2x2_plant  # read-only
+
+
+# ---- the new-user trial of 2026-12-14: checks before work in every command ----------------
+
+def test_simulate_refuses_a_huge_grid_before_any_run(capsys: pytest.CaptureFixture) -> None:
+    t0 = time.perf_counter()
+    assert main(["simulate", "--N", "100000", "--T", "0.001", "--dt", "0.000001"]) == 2
+    captured = capsys.readouterr()
+    line = _one_error_line(captured.err)
+    assert "--N 100000 needs about" in line and "use N <=" in line
+    assert captured.out == "" and time.perf_counter() - t0 < 30  # no open-loop run first
+
+
+def test_scheme_is_refused_for_the_arz_scenario(capsys: pytest.CaptureFixture) -> None:
+    assert main(["simulate", "--scenario", "paper-arz", "--scheme", "upwind1"]) == 2
+    assert "--scheme applies to the 2x2 scenario only" in _one_error_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("argv", [
+    ["bounds", "--scenario", "paper-arz", "--json", "{blocker}/b.json"],
+    ["dataset", "--set", "theorem", "--n", "2", "--N", "10", "--out", "{blocker}/ds"],
+])
+def test_learning_and_bounds_outputs_checked_first(tmp_path: Path, argv: list,
+                                                   capsys: pytest.CaptureFixture) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    t0 = time.perf_counter()
+    code = main([a.format(blocker=blocker) for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and "a-file" in err
+    assert "Errno" not in err and time.perf_counter() - t0 < 5
+
+
+def test_train_checks_its_outputs_first_and_takes_debug(tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture) -> None:
+    pytest.importorskip("torch")
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    ds = tmp_path / "ds"
+    assert main(["dataset", "--set", "theorem", "--n", "40", "--N", "10", "--out", str(ds),
+                 "--workers", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    argv = ["train", "--data", str(ds), "--out", str(blocker / "g.pt"), "--epochs", "2",
+            "--no-progress"]
+    assert main(argv) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "--out" in line and "Errno" not in line
+    assert main([*argv, "-v"]) == 2  # every subcommand takes --debug: then the traceback
+    assert "Traceback" in capsys.readouterr().err
+    # a checkpoint is written after every epoch, so a killed run can resume: stop after the
+    # first epoch's steps and find the checkpoint of that epoch
+    from hyperno.learn import Trainer, load_dataset
+    from hyperno.learn._deeponet import make_config
+    from hyperno.learn._train import TrainOptions, load_checkpoint
+
+    data = load_dataset(ds)
+    t = Trainer(config=make_config("gain", N=10), data=data,
+                options=TrainOptions(epochs=3, batch_size=8), progress=False)
+    ckpt = tmp_path / "g.pt"
+    t.fit(t.steps_per_epoch, checkpoint=ckpt, checkpoint_every=t.steps_per_epoch)
+    assert load_checkpoint(ckpt).step == t.steps_per_epoch
