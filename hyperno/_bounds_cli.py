@@ -116,7 +116,7 @@ def _epsilon0(pset, rep) -> dict:
             res = maximize_epsilon0(bounds, young_weight=nu)
             status = "" if res.converged else " (NOT converged)"
             lines.append(f"epsilon_0 from the {side} estimates ({what}), Young weight nu = "
-                         f"{nu:g}: 1e{res.log10_value:.1f}{status}; active: "
+                         f"{nu:g}: 10^{res.log10_value:.1f}{status}; active: "
                          f"{'; '.join(res.active)}")
             out[side].append({"young_weight": nu, "log10_epsilon0": res.log10_value,
                               "converged": res.converged, "maximizer": res.maximizer,

@@ -50,8 +50,10 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--threads", type=_positive_int, default=1,
                    help="torch CPU threads (shared cores spin with more)")
     t.add_argument("--resume", action="store_true",
-                   help="continue from the checkpoint at --out (same dataset); --epochs may "
-                        "extend the schedule")
+                   help="continue from the checkpoint at --out (same dataset); with the same "
+                        "--epochs the result equals an uninterrupted run; a larger --epochs "
+                        "stretches the learning-rate schedule, so it differs from a run of "
+                        "that length from scratch")
     t.add_argument("--plot", metavar="PNG", help="loss figure (default: CKPT with .loss.png)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=run_train)

@@ -447,6 +447,6 @@ def test_cli_reports_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) ->
     args = p.parse_args(["dataset", "--set", "theorem", "--n", "1", "--N", str(N),
                          "--out", str(tmp_path / "file"), "--no-progress"])
     assert args.func(args) == 2
-    assert "is a file, not a directory" in capsys.readouterr().err
+    assert "is a file, not a folder" in capsys.readouterr().err  # checked before any work
     with pytest.raises(SystemExit):
         p.parse_args(["dataset", "--set", "theorem", "--n", "0", "--N", "20", "--out", "z"])
