@@ -9,22 +9,8 @@ from typing import Any
 
 from hyperno.symbolic import KERNEL_FORMS
 
-from ._cli import _positive_float
+from ._cli import _int_at_least, _positive_float
 from ._outputs import check_output_dir
-
-
-def _int_at_least(low: int) -> Any:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}"
-                                             ) from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
-        return value
-
-    return parse
 
 
 def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:

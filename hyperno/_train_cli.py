@@ -11,21 +11,9 @@ import logging
 import sys
 from pathlib import Path
 
+from ._cli import _int_at_least
+
 log = logging.getLogger(__name__)
-
-
-def _positive_int(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text} is out of range; it must be an integer >= 1.")
-    return v
-
-
-def _nonneg_int(text: str) -> int:
-    v = int(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{text} is out of range; it must be an integer >= 0.")
-    return v
 
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -41,13 +29,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="gain: MLP branch on the samples, gains only; paper: the paper's conv "
                         "DeepONet on the full triangle")
     t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
-    t.add_argument("--epochs", type=_positive_int, default=100, help="passes over the training set")
-    t.add_argument("--batch-size", type=_positive_int, default=256, help="samples per step")
+    t.add_argument("--epochs", type=_int_at_least(1), default=100,
+                   help="passes over the training set")
+    t.add_argument("--batch-size", type=_int_at_least(1), default=256, help="samples per step")
     t.add_argument("--lr", type=float, default=1e-3, help="initial learning rate")
-    t.add_argument("--seed", type=_nonneg_int, default=0,
+    t.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the split, the initial weights and the batches")
     t.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="torch device")
-    t.add_argument("--threads", type=_positive_int, default=1,
+    t.add_argument("--threads", type=_int_at_least(1), default=1,
                    help="torch CPU threads (shared cores spin with more)")
     t.add_argument("--resume", action="store_true",
                    help="continue from the checkpoint at --out (same dataset); with the same "
