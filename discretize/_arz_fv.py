@@ -1,11 +1,6 @@
 r"""Nonlinear ARZ on [0, L]: a conservative finite-volume scheme and its closed loop.
 
-Conservative variables :math:`(\rho, y = \rho w)`, :math:`w = v + p(\rho)`, with flux
-:math:`(\rho v, y v)`, the Rusanov (local Lax-Friedrichs) flux, forward Euler (first order,
-density-positive for CFL <= 1) and the relaxation :math:`w_t = (v_m - w)/\tau` applied by its exact
-flow (Lie splitting). Boundaries by ghost cells: at x = 0 the outgoing speed ``v`` is copied from
-the first cell and :math:`\rho = q^*/v` (constant inflow flux); at x = L the outgoing ``w`` is
-copied from the last cell and :math:`v = v^* + U` (the speed limit).
+The finite-volume step itself is :func:`hyperno.discretize._arz_schemes.arz_fv_step`.
 
 The controller measures (rho, v) in every cell, maps them to :math:`(u_1, m_1)` (ERRATA item 3),
 interpolates to the nodes of the unit interval and acts through ``U``.
@@ -21,6 +16,7 @@ from numpy.typing import NDArray
 
 from hyperno.symbolic import ARZ, Coefficient, sample_coefficient
 
+from ._arz_schemes import arz_fv_step
 from ._closed_loop import (
     AdaptiveBackstepping,
     Backstepping,
@@ -35,7 +31,7 @@ from ._closed_loop import (
     resolve_provider,
 )
 from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
-from ._transport import CFLError, explicit_step, trapezoid
+from ._transport import explicit_step, trapezoid
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,15 +165,8 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
     loop_kind = "open" if isinstance(controller, OpenLoop) else "closed"
     dev0 = float(relative_deviation(arz, rho, v))
     gain = provider.gains(c_true, plant.r) if isinstance(controller, Backstepping) else None
-    vmax, tau = arz.v_max, arz.tau
-    relax = np.exp(-dt / tau)
     rec = Recorder(adaptive)
     rec_rho, rec_v = [], []
-
-    def flux(r_: NDArray[np.float64], y_: NDArray[np.float64]):
-        vv = y_ / r_ - arz.p(r_)
-        speed = np.maximum(np.abs(vv), np.abs(vv - arz.gamma * arz.p(r_)))
-        return r_ * vv, y_ * vv, speed
 
     for n in range(n_steps + 1):
         t = n * dt
@@ -205,30 +194,8 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
             rec_v.append(v.copy())
         if n == n_steps:
             break
-        # ghost cells
         t0 = clock()
-        v_l = v[0]
-        rho_l = arz.q_star / v_l
-        w_r = v[-1] + arz.p(rho[-1])
-        v_r = arz.v_star + U
-        rho_r = arz.rho_of_p(w_r - v_r)
-        R = np.concatenate([[rho_l], rho, [rho_r]])
-        Y = np.concatenate([[rho_l * (v_l + arz.p(rho_l))], y, [rho_r * w_r]])
-        f1, f2, a = flux(R, Y)
-        amax = np.maximum(a[:-1], a[1:])
-        cfl = float(amax.max()) * dt / dxc
-        if cfl > 1.0:
-            raise CFLError(f"CFL = {cfl:.3g} > 1 for the ARZ finite-volume scheme at t = {t:.4g}"
-                           f" s; use dt <= {dxc / float(amax.max()):.3g} s.")
-        F1 = 0.5 * (f1[:-1] + f1[1:]) - 0.5 * amax * (R[1:] - R[:-1])
-        F2 = 0.5 * (f2[:-1] + f2[1:]) - 0.5 * amax * (Y[1:] - Y[:-1])
-        rho = rho - dt / dxc * (F1[1:] - F1[:-1])
-        y = y - dt / dxc * (F2[1:] - F2[:-1])
-        if np.any(rho <= 0) or not np.all(np.isfinite(rho)):
-            raise RuntimeError(f"density lost positivity at t = {t + dt:.4g} s.")
-        w = vmax + (y / rho - vmax) * relax
-        y = rho * w
-        v = w - arz.p(rho)
+        rho, y, v = arz_fv_step(arz, rho, y, v, U, dt, dxc, t=t)
         add("plant", t0)
         if ident is not None:
             # the measurement is held over the step (first order in dt), so a Lie splitting:
