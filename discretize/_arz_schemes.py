@@ -86,8 +86,9 @@ class ARZSchemeError(ParameterError):
 
 def arz_flux(arz: ARZ, rho: Arr, y: Arr) -> tuple[Arr, Arr, Arr]:
     """Physical flux ``(rho v, y v)`` and the largest characteristic speed, each shape (n,)."""
-    v = y / rho - arz.p(rho)
-    speed = np.maximum(np.abs(v), np.abs(v - arz.gamma * arz.p(rho)))
+    p = arz.p(rho)
+    v = y / rho - p
+    speed = np.maximum(np.abs(v), np.abs(v - arz.gamma * p))
     return rho * v, y * v, speed
 
 
@@ -132,7 +133,7 @@ def _rusanov(rho_a: Arr, y_a: Arr, fa: tuple[Arr, Arr, Arr], rho_b: Arr, y_b: Ar
 
 
 def mc_half_slopes(u: Arr) -> Arr:
-    r"""Monotonized-central half-slopes of the cells ``u`` (shape (n,), n >= 3, -> (n,)).
+    r"""Monotonized-central half-slopes of the cells ``u`` along its last axis (n >= 3 cells).
 
     Inside, :math:`\tfrac12 \operatorname{minmod}(2\Delta_-, (\Delta_- + \Delta_+)/2,
     2\Delta_+)`: zero at a local extremum and never more than either one-sided difference, so
@@ -141,37 +142,52 @@ def mc_half_slopes(u: Arr) -> Arr:
     :math:`\Delta_{5/2}` for :math:`\Delta_{1/2}`): a one-sided slope, first-order accurate
     as the face values need, and zero where the two inner differences change sign.
     """
-    d = np.diff(u)
-    dm = np.concatenate([d[1:2], d])
-    dp = np.concatenate([d, d[-2:-1]])
+    d = u[..., 1:] - u[..., :-1]
+    dm = np.empty_like(u)
+    dm[..., 1:] = d
+    dm[..., 0] = d[..., 1]
+    dp = np.empty_like(u)
+    dp[..., :-1] = d
+    dp[..., -1] = d[..., -2]
     mag = np.minimum(np.minimum(np.abs(dm), np.abs(dp)), 0.25 * np.abs(dm + dp))
-    return np.where(dm * dp > 0.0, np.sign(dm) * mag, 0.0)
+    return 0.5 * (np.sign(dm) + np.sign(dp)) * mag
 
 
-def muscl_faces(arz: ARZ, rho: Arr, y: Arr, U: float) -> tuple[Arr, Arr, Arr, Arr]:
+def muscl_faces(arz: ARZ, q: Arr, U: float) -> Arr:
     """Reconstructed face states of the MUSCL scheme (see the module doc).
+
+    Parameters
+    ----------
+    q : (2, N) array
+        Cell averages ``(rho, y)`` (veh/m, veh/s).
+    U : float
+        Outlet speed offset (m/s).
 
     Returns
     -------
-    rho_L, y_L, rho_R, y_R : (N + 1,) arrays
-        The states left and right of each face x_{1/2}, ..., x_{N+1/2} (the first and last
-        faces are the boundaries, with the ghost states built from the reconstructed values).
+    (2, 2, N + 1) array
+        ``[0]`` the states ``(rho, y)`` left of the faces x_{1/2}, ..., x_{N+1/2}, ``[1]`` those
+        right of them; the first and last faces are the boundaries, with the ghost states of
+        :func:`boundary_states` built from the reconstructed values of the end cells.
     """
+    rho, y = q
     w = y / rho
-    drho = mc_half_slopes(rho)
+    d = mc_half_slopes(np.stack([rho, w]))
+    drho = d[0]
     # the first and last cells' one-sided slopes are capped so that their faces keep rho >= rho/2
     for i in (0, -1):
-        drho[i] = np.clip(drho[i], -0.5 * rho[i], 0.5 * rho[i])
-    dy = w * drho + (rho - np.abs(drho)) * mc_half_slopes(w)  # rho s dw, s = 1 - |drho|/rho
-    rho_m, rho_p = rho - drho, rho + drho
-    y_m, y_p = y - dy, y + dy
-    v_in = y_m[0] / rho_m[0] - arz.p(rho_m[0])
-    w_out = y_p[-1] / rho_p[-1]
-    rho_l, y_l, rho_r, y_r = boundary_states(
-        arz, v_in if v_in > 0 else w[0] - arz.p(rho[0]), rho_p[-1],
-        w_out if w_out > arz.v_star + U else w[-1], U)
-    return (np.concatenate([[rho_l], rho_p]), np.concatenate([[y_l], y_p]),
-            np.concatenate([rho_m, [rho_r]]), np.concatenate([y_m, [y_r]]))
+        drho[i] = min(max(drho[i], -0.5 * rho[i]), 0.5 * rho[i])
+    d[1] = w * drho + (rho - np.abs(drho)) * d[1]  # the y-slope: rho s dw, s = 1 - |drho|/rho
+    faces = np.empty((2, 2, rho.size + 1))
+    np.add(q, d, out=faces[0, :, 1:])
+    np.subtract(q, d, out=faces[1, :, :-1])
+    (rho_p, y_p), (rho_m, y_m) = faces[0, :, -1], faces[1, :, 0]
+    v_in = float(y_m / rho_m - arz.p(rho_m))
+    w_out = float(y_p / rho_p)
+    faces[0, 0, 0], faces[0, 1, 0], faces[1, 0, -1], faces[1, 1, -1] = boundary_states(
+        arz, v_in if v_in > 0 else float(w[0] - arz.p(rho[0])), float(rho_p),
+        w_out if w_out > arz.v_star + U else float(w[-1]), U)
+    return faces
 
 
 def _cfl_check(scheme: str, speed: float, dt: float, dx: float, t: float) -> None:
@@ -187,19 +203,21 @@ def _relax(arz: ARZ, rho: Arr, y: Arr, dt: float) -> Arr:
     return rho * (arz.v_max + (y / rho - arz.v_max) * np.exp(-dt / arz.tau))
 
 
-def _muscl_transport(arz: ARZ, rho: Arr, y: Arr, U: float, dt: float, dx: float, t: float
-                     ) -> tuple[Arr, Arr]:
-    """Heun's SSP-RK2 over dt of the reconstructed Rusanov fluxes (no source)."""
-    def euler(r: Arr, q: Arr) -> tuple[Arr, Arr]:
-        F1, F2, speed = rusanov_flux(arz, *muscl_faces(arz, r, q, U))
+def _muscl_transport(arz: ARZ, q: Arr, U: float, dt: float, dx: float, t: float) -> Arr:
+    """Heun's SSP-RK2 over dt of the reconstructed Rusanov fluxes (no source); q is (2, N)."""
+    def euler(qs: Arr) -> Arr:
+        faces = muscl_faces(arz, qs, U)
+        f1, f2, a = arz_flux(arz, faces[:, 0], faces[:, 1])
+        F1, F2, speed = _rusanov(faces[0, 0], faces[0, 1], (f1[0], f2[0], a[0]),
+                                 faces[1, 0], faces[1, 1], (f1[1], f2[1], a[1]))
         _cfl_check("muscl", speed, dt, dx, t)
-        return r - dt / dx * (F1[1:] - F1[:-1]), q - dt / dx * (F2[1:] - F2[:-1])
+        F = np.stack([F1, F2])
+        return qs - dt / dx * (F[:, 1:] - F[:, :-1])
 
-    r1, q1 = euler(rho, y)
-    if np.any(r1 <= 0) or not np.all(np.isfinite(r1)):
+    q1 = euler(q)
+    if np.any(q1[0] <= 0) or not np.all(np.isfinite(q1[0])):
         raise RuntimeError(f"density lost positivity at t = {t + dt:.4g} s (first stage).")
-    r2, q2 = euler(r1, q1)
-    return 0.5 * (rho + r2), 0.5 * (y + q2)
+    return 0.5 * (q + euler(q1))
 
 
 def arz_fv_step(arz: ARZ, rho: Arr, y: Arr, v: Arr, U: float, dt: float, dx: float, *,
@@ -241,7 +259,7 @@ def arz_fv_step(arz: ARZ, rho: Arr, y: Arr, v: Arr, U: float, dt: float, dx: flo
             raise ARZSchemeError(name="number of cells", value=rho.size,
                                  allowed="at least 3 cells for scheme 'muscl'")
         y = _relax(arz, rho, y, 0.5 * dt)
-        rho, y = _muscl_transport(arz, rho, y, U, dt, dx, t)
+        rho, y = _muscl_transport(arz, np.stack([rho, y]), U, dt, dx, t)
         if np.any(rho <= 0) or not np.all(np.isfinite(rho)):
             raise RuntimeError(f"density lost positivity at t = {t + dt:.4g} s.")
         y = _relax(arz, rho, y, 0.5 * dt)

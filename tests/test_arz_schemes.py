@@ -235,6 +235,30 @@ def test_muscl_is_sharper_on_the_shock() -> None:
     assert err["muscl"] < 0.5 * err["rusanov"], err
 
 
+def test_reconstruction_keeps_the_means_and_the_ranges() -> None:
+    """The two facts the positivity and maximum-principle argument needs, on random cells: the
+    mean of a cell's two face values is its average, in rho and in y (the product-rule y; a
+    plain rho^+- w^+- breaks it by drho dw), and the face values of rho and w lie between the
+    neighbours' averages (inner cells) or keep rho >= rho/2 (the two boundary cells)."""
+    a = _no_source()
+    rng = np.random.default_rng(3)
+    N = 300
+    rho = rng.uniform(0.01, 0.15, N)
+    y = rho * (rng.uniform(2.0, 25.0, N) + a.p(rho))
+    (rho_L, y_L), (rho_R, y_R) = muscl_faces(a, np.stack([rho, y]), 0.0)
+    rho_m, rho_p, y_m, y_p = rho_R[:-1], rho_L[1:], y_R[:-1], y_L[1:]
+    assert 0.5 * (rho_m + rho_p) == pytest.approx(rho, rel=1e-14, abs=0)
+    assert 0.5 * (y_m + y_p) == pytest.approx(y, rel=1e-14, abs=0)
+    ends = [0, -1]
+    assert np.all(rho_m[ends] >= 0.5 * rho[ends]) and np.all(rho_p[ends] >= 0.5 * rho[ends])
+    w = y / rho
+    for u, faces in ((rho, (rho_m, rho_p)), (w, (y_m / rho_m, y_p / rho_p))):
+        lo = np.minimum(np.minimum(u[:-2], u[1:-1]), u[2:])
+        hi = np.maximum(np.maximum(u[:-2], u[1:-1]), u[2:])
+        for f in faces:
+            assert np.all(f[1:-1] >= lo * (1 - 1e-14)) and np.all(f[1:-1] <= hi * (1 + 1e-14))
+
+
 def test_w_maximum_principle_on_rough_data() -> None:
     """Random cells (rho in (0.01, 0.15) veh/m, v in (2, 25) m/s), one MUSCL step at CFL 1/2:
     rho stays positive and every new w of a cell lies within the range of the old w over the
@@ -249,7 +273,7 @@ def test_w_maximum_principle_on_rough_data() -> None:
         v = rng.uniform(2.0, 25.0, N)
         y = rho * (v + a.p(rho))
         w = y / rho
-        speed = rusanov_flux(a, *muscl_faces(a, rho, y, 0.0))[2]  # of the face states
+        speed = rusanov_flux(a, *muscl_faces(a, np.stack([rho, y]), 0.0).reshape(4, -1))[2]
         dt = 0.3 * dx / speed  # the second stage's faces may be faster still
         r1, y1, _ = arz_fv_step(a, rho, y, v, 0.0, dt, dx, scheme="muscl")
         w1 = y1 / r1
@@ -300,7 +324,7 @@ def test_paper_arz_open_loop_both_schemes() -> None:
     for scheme in ARZ_SCHEMES:
         dev = []
         _run(a, state(100), scheme, 600.0, CFL[scheme], 24.0,
-             each=lambda r, q, s: dev.append(relative_deviation(a, r, s)))
+             each=lambda r, q, s, d=dev: d.append(relative_deviation(a, r, s)))
         t = np.linspace(0, 600.0, len(dev) + 1)[1:]
         late = t >= 300
         rate = np.polyfit(t[late], np.log(np.array(dev)[late]), 1)[0]

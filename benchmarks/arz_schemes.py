@@ -1,0 +1,147 @@
+"""ARZ finite-volume schemes side by side: accuracy on paper-arz and the cost of a step.
+
+``python benchmarks/arz_schemes.py`` prints, for each scheme of ``ARZ_SCHEMES``:
+
+* open loop on the ``paper-arz`` configuration: the relative deviation from (rho*, v*) at
+  t = 30 s at 100, 400 and 1600 cells, and the error at 100 and 400 cells against the same
+  scheme's 1600-cell run and against MUSCL's (in the deviation norm, as a fraction of the
+  1600-cell deviation: issue 9 gives Rusanov's 0.30 and 0.08);
+* the same under a simple feedback ``U = k (w(L) - w*)`` of the last cell's ``w`` (k = 0.25,
+  which speeds the decay from -0.011 to about -0.019 1/s);
+* the late decay rate of the open loop (fit of log deviation over 300 s <= t <= 600 s, 100
+  cells) beside the root of the linearisation's characteristic equation (ERRATA item 10);
+* the cost of one step at 100 and 400 cells (best of 5 repetitions) and of the 30 s run.
+
+Time steps: each scheme at a fixed CFL number on every grid, Rusanov at the scenario's
+dt = 0.2 s per 100 cells (CFL 0.77, limit 1) and MUSCL at dt = 0.1 s per 100 cells (CFL 0.39,
+limit 1/2). ``--smoke`` runs a small version (25/50 cells against 200, T = 10 s) in seconds.
+The loop here calls ``arz_fv_step`` directly (no identifier, no measurement map).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from collections.abc import Callable
+from datetime import date
+
+import numpy as np
+from scipy.optimize import brentq
+
+from hyperno import SCENARIOS
+from hyperno.discretize._arz_fv import relative_deviation
+from hyperno.discretize._arz_schemes import ARZ_SCHEMES, arz_fv_step
+from hyperno.symbolic import ARZ
+
+DT_PER_100_CELLS = {"rusanov": 0.2, "muscl": 0.1}
+GAIN = 0.25
+
+
+def initial(sc, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell averages (6-point Gauss) of the scenario's rho0 and y0 = rho0 (v0 + p(rho0))."""
+    a = sc.arz
+    gx, gw = np.polynomial.legendre.leggauss(6)
+    s = (np.arange(N)[:, None] + 0.5 * (gx + 1)[None, :]) / N
+
+    def avg(f):
+        return (f(s) * gw).sum(axis=1) / 2
+
+    rho = avg(sc.rho0)
+    y = avg(lambda z: sc.rho0(z) * (sc.v0(z) + a.p(sc.rho0(z))))
+    return rho, y, y / rho - a.p(rho)
+
+
+def march(a: ARZ, state, scheme: str, T: float, feedback: Callable | None,
+          record_every: float = 0.0):
+    """Run to T; returns the final (rho, y, v), the recorded (t, deviation) and s per step."""
+    rho, y, v = state
+    N = rho.size
+    dt = DT_PER_100_CELLS[scheme] * 100 / N
+    n = round(T / dt)
+    every = max(1, round(record_every / dt)) if record_every else n
+    w_star = a.v_star + a.p_star
+    rec = []
+    t0 = time.perf_counter()
+    for k in range(n):
+        U = 0.0 if feedback is None else feedback(y[-1] / rho[-1] - w_star)
+        rho, y, v = arz_fv_step(a, rho, y, v, U, dt, a.length / N, scheme=scheme, t=k * dt)
+        if (k + 1) % every == 0:
+            rec.append(((k + 1) * dt, relative_deviation(a, rho, v)))
+    return (rho, y, v), np.array(rec), (time.perf_counter() - t0) / n
+
+
+def error(a: ARZ, coarse, fine) -> float:
+    """The deviation norm of coarse minus the fine run averaged onto the coarse cells."""
+    f = fine[0].size // coarse[0].size
+    return float(relative_deviation(a, a.rho_star + coarse[0] - fine[0].reshape(-1, f).mean(1),
+                                    a.v_star + coarse[2] - fine[2].reshape(-1, f).mean(1)))
+
+
+def decay_root(a: ARZ) -> float:
+    """Real root of the open loop's characteristic equation (ERRATA item 10), 1/s."""
+    lam, mu, tau, L = a.lam, a.mu, a.tau, a.length
+
+    def char(s: float) -> float:
+        beta = 1 / (tau * lam) + s * (1 / lam + 1 / mu)
+        return abs(a.r0) / (mu * tau) * (1 - np.exp(-beta * L)) / beta - 1
+
+    return brentq(char, -0.5, 0.5)
+
+
+def accuracy_table(sc, grids: tuple[int, ...], T: float, feedback) -> None:
+    a = sc.arz
+    fine = {s: march(a, initial(sc, grids[-1]), s, T, feedback)[0] for s in ARZ_SCHEMES}
+    d_ref = {s: relative_deviation(a, fine[s][0], fine[s][2]) for s in ARZ_SCHEMES}
+    print(f"| scheme | cells | deviation at {T:g} s | error / deviation, own {grids[-1]} "
+          f"| error / deviation, MUSCL {grids[-1]} |")
+    print("|---|---|---|---|---|")
+    for s in ARZ_SCHEMES:
+        for N in grids:
+            end = fine[s] if N == grids[-1] else march(a, initial(sc, N), s, T, feedback)[0]
+            dev = relative_deviation(a, end[0], end[2])
+            own = "-" if N == grids[-1] else f"{error(a, end, fine[s]) / d_ref[s]:.4f}"
+            cross = ("-" if N == grids[-1] and s == "muscl"
+                     else f"{error(a, end, fine['muscl']) / d_ref['muscl']:.4f}")
+            print(f"| {s} | {N} | {dev:.5f} | {own} | {cross} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="a small version that runs in seconds")
+    args = ap.parse_args()
+    sc = SCENARIOS["paper-arz"]()
+    a = sc.arz
+    grids, T, T_late = ((25, 50, 200), 10.0, 120.0) if args.smoke else ((100, 400, 1600), 30.0,
+                                                                          600.0)
+    print(f"# ARZ schemes, {date.today()}, {platform.processor() or platform.machine()}, "
+          f"CPython {platform.python_version()}" + (" (smoke)" if args.smoke else ""))
+    print("\n## open loop")
+    accuracy_table(sc, grids, T, None)
+    print(f"\n## feedback U = {GAIN:g} (w(L) - w*)")
+    accuracy_table(sc, grids, T, lambda dw: GAIN * dw)
+
+    print(f"\n## late decay rate, {grids[0]} cells (characteristic root {decay_root(a):.5f} 1/s)")
+    print("| scheme | loop | rate 1/s |")
+    print("|---|---|---|")
+    for s in ARZ_SCHEMES:
+        for name, fb in (("open", None), (f"U = {GAIN:g} (w(L) - w*)", lambda dw: GAIN * dw)):
+            _, rec, _ = march(a, initial(sc, grids[0]), s, T_late, fb, record_every=5.0)
+            late = rec[:, 0] >= T_late / 2
+            rate = np.polyfit(rec[late, 0], np.log(rec[late, 1]), 1)[0]
+            print(f"| {s} | {name} | {rate:.5f} |")
+
+    print("\n## cost")
+    print(f"| scheme | cells | dt s | us per step (best of 5) | s per {T:g} s run |")
+    print("|---|---|---|---|---|")
+    for s in ARZ_SCHEMES:
+        for N in grids[:2]:
+            per = min(march(a, initial(sc, N), s, 20 * DT_PER_100_CELLS[s] * 100 / N, None)[2]
+                      for _ in range(5))
+            steps = round(T / (DT_PER_100_CELLS[s] * 100 / N))
+            print(f"| {s} | {N} | {DT_PER_100_CELLS[s] * 100 / N:.4g} | {1e6 * per:.1f} | "
+                  f"{per * steps:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
