@@ -8,9 +8,11 @@
   1600-cell deviation: issue 9 gives Rusanov's 0.30 and 0.08);
 * the same under a simple feedback ``U = k (w(L) - w*)`` of the last cell's ``w`` (k = 0.25,
   which speeds the decay from -0.011 to about -0.019 1/s);
-* the late decay rate of the open loop (fit of log deviation over 300 s <= t <= 600 s, 100
-  cells) beside the root of the linearisation's characteristic equation (ERRATA item 10);
-* the cost of one step at 100 and 400 cells (best of 5 repetitions) and of the 30 s run.
+* the late decay rate, open loop and with the feedback (fit of log deviation over
+  300 s <= t <= 600 s, 100 and 400 cells), beside the root of the open loop's characteristic
+  equation (ERRATA item 10);
+* the cost of one step at 100 and 400 cells (the two schemes alternating, best of 15 runs of
+  50 steps, and the median of the paired ratios) and of the 30 s run.
 
 Time steps: each scheme at a fixed CFL number on every grid, Rusanov at the scenario's
 dt = 0.2 s per 100 cells (CFL 0.77, limit 1) and MUSCL at dt = 0.1 s per 100 cells (CFL 0.39,
@@ -54,7 +56,7 @@ def initial(sc, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def march(a: ARZ, state, scheme: str, T: float, feedback: Callable | None,
           record_every: float = 0.0):
-    """Run to T; returns the final (rho, y, v), the recorded (t, deviation) and s per step."""
+    """Run to T; returns the final (rho, y, v), the recorded (t, deviation) and CPU s per step."""
     rho, y, v = state
     N = rho.size
     dt = DT_PER_100_CELLS[scheme] * 100 / N
@@ -62,13 +64,13 @@ def march(a: ARZ, state, scheme: str, T: float, feedback: Callable | None,
     every = max(1, round(record_every / dt)) if record_every else n
     w_star = a.v_star + a.p_star
     rec = []
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: the host is shared
     for k in range(n):
         U = 0.0 if feedback is None else feedback(y[-1] / rho[-1] - w_star)
         rho, y, v = arz_fv_step(a, rho, y, v, U, dt, a.length / N, scheme=scheme, t=k * dt)
         if (k + 1) % every == 0:
             rec.append(((k + 1) * dt, relative_deviation(a, rho, v)))
-    return (rho, y, v), np.array(rec), (time.perf_counter() - t0) / n
+    return (rho, y, v), np.array(rec), (time.process_time() - t0) / n
 
 
 def error(a: ARZ, coarse, fine) -> float:
@@ -121,26 +123,35 @@ def main() -> None:
     print(f"\n## feedback U = {GAIN:g} (w(L) - w*)")
     accuracy_table(sc, grids, T, lambda dw: GAIN * dw)
 
-    print(f"\n## late decay rate, {grids[0]} cells (characteristic root {decay_root(a):.5f} 1/s)")
-    print("| scheme | loop | rate 1/s |")
-    print("|---|---|---|")
+    print(f"\n## late decay rate, fit over {T_late / 2:g} s <= t <= {T_late:g} s "
+          f"(characteristic root of the open loop {decay_root(a):.5f} 1/s)")
+    print("| scheme | loop | cells | rate 1/s |")
+    print("|---|---|---|---|")
     for s in ARZ_SCHEMES:
         for name, fb in (("open", None), (f"U = {GAIN:g} (w(L) - w*)", lambda dw: GAIN * dw)):
-            _, rec, _ = march(a, initial(sc, grids[0]), s, T_late, fb, record_every=5.0)
-            late = rec[:, 0] >= T_late / 2
-            rate = np.polyfit(rec[late, 0], np.log(rec[late, 1]), 1)[0]
-            print(f"| {s} | {name} | {rate:.5f} |")
+            for N in grids[:2]:
+                _, rec, _ = march(a, initial(sc, N), s, T_late, fb, record_every=5.0)
+                late = rec[:, 0] >= T_late / 2
+                rate = np.polyfit(rec[late, 0], np.log(rec[late, 1]), 1)[0]
+                print(f"| {s} | {name} | {N} | {rate:.5f} |")
 
-    print("\n## cost")
-    print(f"| scheme | cells | dt s | us per step (best of 5) | s per {T:g} s run |")
-    print("|---|---|---|---|---|")
-    for s in ARZ_SCHEMES:
-        for N in grids[:2]:
-            per = min(march(a, initial(sc, N), s, 20 * DT_PER_100_CELLS[s] * 100 / N, None)[2]
-                      for _ in range(5))
-            steps = round(T / (DT_PER_100_CELLS[s] * 100 / N))
-            print(f"| {s} | {N} | {DT_PER_100_CELLS[s] * 100 / N:.4g} | {1e6 * per:.1f} | "
-                  f"{per * steps:.3f} |")
+    print("\n## cost, CPU time (the schemes alternate, 15 pairs of 50-step runs)")
+    print(f"| scheme | cells | dt s | us per step (best) | MUSCL / Rusanov (median of pairs) "
+          f"| s per {T:g} s run (best) |")
+    print("|---|---|---|---|---|---|")
+    for N in grids[:2]:
+        best = {s: np.inf for s in ARZ_SCHEMES}
+        ratios = []
+        for _ in range(15):
+            per = {s: march(a, initial(sc, N), s, 50 * DT_PER_100_CELLS[s] * 100 / N, None)[2]
+                   for s in ARZ_SCHEMES}
+            ratios.append(per["muscl"] / per["rusanov"])
+            best = {s: min(best[s], per[s]) for s in ARZ_SCHEMES}
+        for s in ARZ_SCHEMES:
+            dt = DT_PER_100_CELLS[s] * 100 / N
+            ratio = f"{np.median(ratios):.2f}" if s == "muscl" else "1"
+            print(f"| {s} | {N} | {dt:.4g} | {1e6 * best[s]:.1f} | {ratio} | "
+                  f"{best[s] * round(T / dt):.3f} |")
 
 
 if __name__ == "__main__":

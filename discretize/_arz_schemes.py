@@ -74,8 +74,10 @@ ARZ_CFL_LIMITS: dict[str, float] = {"rusanov": 1.0, "muscl": 0.5}
 ARZ_SCHEME_ORDERS: dict[str, int] = {"rusanov": 1, "muscl": 2}
 """Formal order of accuracy of each scheme on smooth solutions."""
 
-DEFAULT_ARZ_SCHEME: str = "rusanov"
-"""The scheme the ARZ plant uses unless told otherwise (see ``docs/arz_schemes.md``)."""
+DEFAULT_ARZ_SCHEME: str = "muscl"
+"""The scheme the ARZ scenarios use unless told otherwise: measured on ``paper-arz`` its error
+at 100 cells is 1/12 of Rusanov's (``benchmarks/arz_schemes.py``, ``docs/arz_schemes.md``).
+It needs CFL <= 1/2, i.e. dt <= 0.1 s at 100 cells (Rusanov ran at 0.2 s)."""
 
 Arr = NDArray[np.float64]
 

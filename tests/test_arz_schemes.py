@@ -182,7 +182,8 @@ def test_riemann_problem(scheme: str, case: str) -> None:
     Where a contact is present, every conservative ARZ scheme mixes two states of equal v in
     a cell and gets a larger v there (the artifact of Chalons and Goatin), which sends small
     1-waves off the contact: the variation of rho then grows by 3-4 % (MUSCL; 0 for the more
-    diffusive Rusanov) and by 30-50 % at the near-vacuum contact (both); docs/arz_schemes.md.
+    diffusive Rusanov), and at the near-vacuum contact by 30 % (Rusanov) and 50 % (MUSCL);
+    see docs/arz_schemes.md.
     """
     a = _no_source()
     left, right = RIEMANN[case]
