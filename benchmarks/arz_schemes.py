@@ -29,7 +29,6 @@ from collections.abc import Callable
 from datetime import date
 
 import numpy as np
-from scipy.optimize import brentq
 
 from hyperno import SCENARIOS
 from hyperno.discretize._arz_fv import relative_deviation
@@ -80,17 +79,6 @@ def error(a: ARZ, coarse, fine) -> float:
                                     a.v_star + coarse[2] - fine[2].reshape(-1, f).mean(1)))
 
 
-def decay_root(a: ARZ) -> float:
-    """Real root of the open loop's characteristic equation (ERRATA item 10), 1/s."""
-    lam, mu, tau, L = a.lam, a.mu, a.tau, a.length
-
-    def char(s: float) -> float:
-        beta = 1 / (tau * lam) + s * (1 / lam + 1 / mu)
-        return abs(a.r0) / (mu * tau) * (1 - np.exp(-beta * L)) / beta - 1
-
-    return brentq(char, -0.5, 0.5)
-
-
 def accuracy_table(sc, grids: tuple[int, ...], T: float, feedback) -> None:
     a = sc.arz
     fine = {s: march(a, initial(sc, grids[-1]), s, T, feedback)[0] for s in ARZ_SCHEMES}
@@ -124,7 +112,8 @@ def main() -> None:
     accuracy_table(sc, grids, T, lambda dw: GAIN * dw)
 
     print(f"\n## late decay rate, fit over {T_late / 2:g} s <= t <= {T_late:g} s "
-          f"(characteristic root of the open loop {decay_root(a):.5f} 1/s)")
+          "(the open loop's characteristic root, ERRATA item 10, is -0.01111 1/s; "
+          "tests/test_arz_schemes.py checks both schemes against it)")
     print("| scheme | loop | cells | rate 1/s |")
     print("|---|---|---|---|")
     for s in ARZ_SCHEMES:

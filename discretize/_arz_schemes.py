@@ -18,12 +18,16 @@ Schemes (``ARZ_SCHEMES``; the CFL number is :math:`a_{\max} \delta t / \delta x`
     Second order: a limited linear reconstruction, the same Rusanov flux at the faces, Heun's
     SSP-RK2 in time, the source by a Strang splitting (exact flow over dt/2, transport over dt,
     exact flow over dt/2). The boundary conditions above are applied to the reconstructed face
-    values of the first and last cells (not the cell averages), so they are second order too.
+    values of the first and last cells (not the cell averages), so they are second order too;
+    those two cells take one-sided slopes (see :func:`mc_half_slopes`), the density slope
+    capped at half the cell's density. Should the reconstructed inflow speed not be positive, or
+    the outlet ``w`` not exceed ``v* + U``, the end cell's average is used instead.
     ``CFLError`` for CFL > 1/2, the bound under which the properties below are proved; the
     speed is taken over the reconstructed face states of each of the two stages.
 
-    Reconstruction in :math:`\rho` and :math:`w` (not in the conservative :math:`y`, which
-    oscillates at contacts, where :math:`w` jumps and :math:`v` does not): half-slopes
+    Reconstruction in :math:`\rho` and :math:`w` (reconstructing :math:`(\rho, y)` or
+    :math:`(\rho, v)` instead makes new extrema of 1e-8 to 1e-7 at a pure shock, measured in
+    ``docs/arz_schemes.md``; this one stays at round-off): half-slopes
     :math:`\delta\rho_i, \delta w_i` by the monotonized-central limiter
     :math:`\tfrac12 \operatorname{minmod}(2\Delta_-, (\Delta_- + \Delta_+)/2, 2\Delta_+)`, so
     each face value lies between the cell average and its neighbour's, and
@@ -46,8 +50,9 @@ Schemes (``ARZ_SCHEMES``; the CFL number is :math:`a_{\max} \delta t / \delta x`
 
     * the density stays positive;
     * :math:`w` obeys a discrete maximum principle: each new :math:`w_i` is a mean of old face
-      values, within the range of :math:`w` over the cells and the ghost states of the step
-      (the exact relaxation flow only pulls :math:`w` towards :math:`v_m`);
+      values, so within the range of :math:`w` over the nine cells around it, for the cells
+      whose stencil avoids the one-sided end cells (the exact relaxation flow only pulls
+      :math:`w` towards :math:`v_m`);
     * for a scalar law the step is TVD.
 
     Speed positivity and :math:`\rho < \rho_m` are not implied for every state (they follow
@@ -60,7 +65,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno._validation import ParameterError, check_choice
+from hyperno._validation import ParameterError, check_choice, check_positive
 from hyperno.symbolic import ARZ
 
 from ._transport import CFLError
@@ -77,7 +82,8 @@ ARZ_SCHEME_ORDERS: dict[str, int] = {"rusanov": 1, "muscl": 2}
 DEFAULT_ARZ_SCHEME: str = "muscl"
 """The scheme the ARZ scenarios use unless told otherwise: measured on ``paper-arz`` its error
 at 100 cells is 1/12 of Rusanov's (``benchmarks/arz_schemes.py``, ``docs/arz_schemes.md``).
-It needs CFL <= 1/2, i.e. dt <= 0.1 s at 100 cells (Rusanov ran at 0.2 s)."""
+It needs CFL <= 1/2: on ``paper-arz`` at 100 cells dt <= 0.13 s, so dt = 0.1 s where Rusanov
+ran at 0.2 s."""
 
 Arr = NDArray[np.float64]
 
@@ -249,13 +255,17 @@ def arz_fv_step(arz: ARZ, rho: Arr, y: Arr, v: Arr, U: float, dt: float, dx: flo
     Raises
     ------
     ARZSchemeError
-        If ``scheme`` is not one of ``ARZ_SCHEMES``, or ``"muscl"`` gets fewer than 3 cells.
+        If ``scheme`` is not one of ``ARZ_SCHEMES``, ``dt`` or ``dx`` is not a positive number,
+        or ``"muscl"`` gets fewer than 3 cells.
     CFLError
         If the step violates the scheme's CFL condition.
     RuntimeError
         If the density loses positivity.
     """
     check_choice("scheme", scheme, ARZ_SCHEMES, error=ARZSchemeError)
+    if not (dt > 0 and dx > 0 and np.isfinite(dt) and np.isfinite(dx)):  # cheap: every step
+        check_positive("dt", dt, error=ARZSchemeError)
+        check_positive("dx", dx, error=ARZSchemeError)
     if scheme == "muscl":
         if rho.size < 3:
             raise ARZSchemeError(name="number of cells", value=rho.size,

@@ -77,6 +77,11 @@ def test_scheme_tables_and_bad_input() -> None:
         arz_fv_step(a, rho, y, v, 0.0, 0.1, 30.0, scheme="weno")
     with pytest.raises(ValueError):  # ARZSchemeError is a ValueError too
         arz_fv_step(a, rho, y, v, 0.0, 0.1, 30.0, scheme="MUSCL")
+    for bad in (-0.1, 0.0, float("nan")):
+        with pytest.raises(ARZSchemeError, match=r"dt = .* allowed: finite and > 0"):
+            arz_fv_step(a, rho, y, v, 0.0, bad, 30.0)
+    with pytest.raises(ARZSchemeError, match=r"dx = -30\.0 is out of range"):
+        arz_fv_step(a, rho, y, v, 0.0, 0.1, -30.0, scheme="muscl")
     with pytest.raises(ARZSchemeError, match="at least 3 cells"):
         arz_fv_step(a, rho[:2], y[:2], v[:2], 0.0, 0.1, 30.0, scheme="muscl")
 
