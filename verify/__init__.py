@@ -15,6 +15,7 @@ from ._checks import arz_boundary_coefficient as arz_boundary_coefficient
 from ._checks import identifier_boundary_residual as identifier_boundary_residual
 from ._checks import kernel_pde_residual as kernel_pde_residual
 from ._checks import target_system_residual as target_system_residual
+from ._checks import transformation_matrices as transformation_matrices
 from ._closed_form import arz_type_kernels as arz_type_kernels
 from ._epsilon import BoundsError as BoundsError
 from ._epsilon import DesignGains as DesignGains
@@ -28,6 +29,16 @@ from ._parameter_set import PARAMETER_SETS as PARAMETER_SETS
 from ._parameter_set import ParameterSet as ParameterSet
 from ._parameter_set import ParameterSetError as ParameterSetError
 from ._parameter_set import parameter_set as parameter_set
+from ._proof_checks import IdentifierRun as IdentifierRun
+from ._proof_checks import RateCheck as RateCheck
+from ._proof_checks import identifier_run as identifier_run
+from ._proof_checks import kernel_rate_crosscheck as kernel_rate_crosscheck
+from ._proof_checks import measured_hypotheses as measured_hypotheses
+from ._proof_checks import stability_functional as stability_functional
+from ._proof_checks import target_residual_along_run as target_residual_along_run
+from ._proof_checks import theorem3_estimate as theorem3_estimate
+from ._proof_checks import triangle_norm as triangle_norm
+from ._proof_checks import v6_functional as v6_functional
 from ._spectrum import SpectrumRow as SpectrumRow
 from ._spectrum import SpectrumTable as SpectrumTable
 from ._spectrum import paper_spectra as paper_spectra

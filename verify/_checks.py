@@ -105,6 +105,29 @@ def _manufactured_state(x: NDArray[np.float64], r: float, rng: np.random.Generat
     return u, u_x, m, m_x
 
 
+def transformation_matrices(sol: KernelSolution
+                            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""The backstepping transformation on the grid as two matrices.
+
+    ``z = m - Au @ u - Am @ m`` is :math:`z(x_i) = m(x_i) - \int_0^{x_i} K^u(x_i, \xi) u(\xi)
+    d\xi - \int_0^{x_i} K^m(x_i, \xi) m(\xi) d\xi` by the trapezoidal rule on each row.
+
+    Returns
+    -------
+    (Au, Am) : ndarray, shape (N+1, N+1)
+        Trapezoid weights times the kernels, zero above the diagonal (and in row 0).
+    """
+    N = sol.N
+    h = 1.0 / N
+    lower = np.tri(N + 1, dtype=bool)
+    # trapezoid weights of each row i over xi_0 .. xi_i (row 0 has zero length)
+    W = np.where(lower, h, 0.0)
+    W[np.arange(N + 1), np.arange(N + 1)] *= 0.5
+    W[:, 0] *= 0.5
+    W[0, 0] = 0.0
+    return W * np.where(lower, sol.Ku, 0.0), W * np.where(lower, sol.Km, 0.0)
+
+
 def target_system_residual(sol: KernelSolution, *, samples: int = 4, seed: int = 0) -> float:
     r"""Relative residual of the target system :math:`z_t = \mu z_x + c_4(x) z` under the
     backstepping transformation built from ``sol`` (ERRATA item 1, independently of the kernel
@@ -151,17 +174,10 @@ def target_system_residual(sol: KernelSolution, *, samples: int = 4, seed: int =
     plant, x, N = sol.plant, sol.x, sol.N
     h = 1.0 / N
     c1, c2, c3, c4 = plant.sample(x)
-    lower = np.tri(N + 1, dtype=bool)
-    Ku = np.where(lower, sol.Ku, 0.0)
-    Km = np.where(lower, sol.Km, 0.0)
-    # trapezoid weights of each row i over xi_0 .. xi_i (row 0 has zero length)
-    W = np.where(lower, h, 0.0)
-    W[np.arange(N + 1), np.arange(N + 1)] *= 0.5
-    W[:, 0] *= 0.5
-    W[0, 0] = 0.0
+    Au, Am = transformation_matrices(sol)
 
     def transform(u: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
-        return m - (W * Ku) @ u - (W * Km) @ m
+        return m - Au @ u - Am @ m
 
     rng = np.random.default_rng(seed)
     worst = 0.0
