@@ -39,6 +39,9 @@ from hyperno.verify import (
 SIZE = os.environ.get("HYPERNO_NOTEBOOK_SIZE", "full")
 assert SIZE in ("small", "full"), f"HYPERNO_NOTEBOOK_SIZE = {SIZE!r}; use 'small' or 'full'"
 GRIDS = (40, 80) if SIZE == "small" else (80, 160, 320)
+# small mode solves single kernels in numpy: every new (lam, mu, N, form) would otherwise
+# compile C once (1-10 s each; the suite runs with a fresh cache)
+BACKEND = "numpy" if SIZE == "small" else "compiled"
 plant = hyperno.paper_2x2_plant()
 
 # %% [markdown]
@@ -57,9 +60,10 @@ def u0(x):
 rows = []
 for N in GRIDS:
     run = hyperno.simulate(plant, hyperno.OpenLoop(), T=1.5, dt=0.4 / N, N=N, u0=u0, m0=u0)
-    res_c = target_residual_along_run(run, hyperno.solve_kernels(plant, N), t_min=0.1)
-    res_p = target_residual_along_run(
-        run, hyperno.solve_kernels(plant, N, kernel_form="as_printed"), t_min=0.1)
+    kc = hyperno.solve_kernels(plant, N, backend=BACKEND)
+    kp = hyperno.solve_kernels(plant, N, kernel_form="as_printed", backend=BACKEND)
+    res_c = target_residual_along_run(run, kc, t_min=0.1)
+    res_p = target_residual_along_run(run, kp, t_min=0.1)
     rows.append((N, res_c, res_p))
     print(f"N = {N:4d}: relative residual, corrected kernels {res_c:.3e}, printed {res_p:.3e}")
 
@@ -81,9 +85,9 @@ assert np.all(printed > 5 * corr)
 # `hyperno.verify.target_system_residual`, for comparison.
 
 # %%
-manu = [(target_system_residual(hyperno.solve_kernels(plant, N)),
-         target_system_residual(hyperno.solve_kernels(plant, N, kernel_form="as_printed")))
-        for N in GRIDS]
+manu = [tuple(target_system_residual(hyperno.solve_kernels(plant, N, kernel_form=f,
+                                                           backend=BACKEND))
+              for f in ("corrected", "as_printed")) for N in GRIDS]
 for N, (c, p) in zip(GRIDS, manu, strict=True):
     print(f"N = {N:4d}: manufactured states, corrected {c:.3e}, printed {p:.3e}")
 assert manu[-1][0] < manu[0][0] and all(p > 10 * c for c, p in manu)
@@ -115,10 +119,12 @@ T = 4.0
 
 
 def closed_loop(N, form):
-    prov = hyperno.ExactKernels.for_grid(plant.lam, plant.mu, N, kernel_form=form)
+    prov = hyperno.ExactKernels.for_grid(plant.lam, plant.mu, N, kernel_form=form,
+                                         backend=BACKEND)
     run = hyperno.simulate(plant, hyperno.Backstepping(provider=prov), T=T, dt=0.4 / N, N=N,
                            u0=u0, m0=u0)
-    Au, Am = transformation_matrices(hyperno.solve_kernels(plant, N, kernel_form=form))
+    Au, Am = transformation_matrices(hyperno.solve_kernels(plant, N, kernel_form=form,
+                                                             backend=BACKEND))
     return run, run.m - run.u @ Au.T - run.m @ Am.T
 
 

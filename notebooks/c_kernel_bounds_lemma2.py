@@ -63,8 +63,8 @@ for m in sens:
 # %% [markdown]
 # ## K-bar against kernels drawn from the set
 #
-# Every drawn kernel must lie below the upper estimate (and point by point below the majorant
-# kernels); the lower estimate is attained by a plant of the set, so it is at most the upper
+# Every drawn kernel (Richardson-extrapolated, as the majorants are) must lie below the upper
+# estimate and point by point below the majorant kernels; the lower estimate is attained by a plant of the set, so it is at most the upper
 # one and, being a maximization, usually above the draws.
 
 # %%
@@ -74,7 +74,10 @@ maj = majorant_kernels(pset, opts.N_check, backend=opts.backend)
 valid = ~np.isnan(maj.U)
 sups = []
 for z in Z:
-    sol = hyperno.solve_kernels(pset.plant(z), opts.N_check, backend=opts.backend)
+    # extrapolated like the majorant, so that the plain solver's O(h^2) error (1e-5 relative on
+    # the corner plants of paper-arz, which attain the majorant) does not enter the comparison
+    sol = hyperno.solve_kernels(pset.plant(z), opts.N_check, backend=opts.backend,
+                                extrapolate=True)
     sups.append(float(max(np.nanmax(np.abs(sol.Ku)), np.nanmax(np.abs(sol.Km)))))
     assert np.all((np.abs(sol.Ku) <= maj.U)[valid]) and np.all((np.abs(sol.Km) <= maj.M)[valid])
 sups = np.array(sups)

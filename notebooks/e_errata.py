@@ -40,6 +40,9 @@ from hyperno.verify import (
 SIZE = os.environ.get("HYPERNO_NOTEBOOK_SIZE", "full")
 assert SIZE in ("small", "full"), f"HYPERNO_NOTEBOOK_SIZE = {SIZE!r}; use 'small' or 'full'"
 SMALL = SIZE == "small"
+# small mode solves single kernels in numpy: every new (lam, mu, N, form) would otherwise
+# compile C once (1-10 s each; the suite runs with a fresh cache)
+BACKEND = "numpy" if SIZE == "small" else "compiled"
 
 # %% [markdown]
 # ## 1. Kernel equations with spatially varying $c_4$
@@ -54,7 +57,8 @@ SMALL = SIZE == "small"
 # %%
 plant = hyperno.paper_2x2_plant()
 N1 = 100 if SMALL else 200
-sc_, sp_ = (hyperno.solve_kernels(plant, N1, kernel_form=f) for f in ("corrected", "as_printed"))
+sc_, sp_ = (hyperno.solve_kernels(plant, N1, kernel_form=f, backend=BACKEND)
+            for f in ("corrected", "as_printed"))
 rel = max(np.nanmax(np.abs(sc_.Ku - sp_.Ku)) / np.nanmax(np.abs(sc_.Ku)),
           np.nanmax(np.abs(sc_.Km - sp_.Km)) / np.nanmax(np.abs(sc_.Km)))
 pde = {f: max(kernel_pde_residual(s)) for f, s in (("corrected", sc_), ("as_printed", sp_))}
@@ -70,7 +74,7 @@ grids = (50, 100) if SMALL else (100, 200, 400)
 norms = {}
 for form in ("corrected", "as_printed"):
     for N in grids:
-        prov = hyperno.ExactKernels.for_grid(1.0, 1.0, N, kernel_form=form)
+        prov = hyperno.ExactKernels.for_grid(1.0, 1.0, N, kernel_form=form, backend=BACKEND)
         run = hyperno.simulate(plant_r1, hyperno.Backstepping(provider=prov), T=2.5,
                                dt=0.25 / N, N=N, u0=lambda x: np.sin(2 * np.pi * x),
                                m0=lambda x: x)
@@ -158,7 +162,7 @@ for tau in (arz.tau, 10.0):
     p2 = arz.to_plant2x2(tau=tau)
     errs = []
     for N in (50, 100):
-        sol = hyperno.solve_kernels(p2, N)
+        sol = hyperno.solve_kernels(p2, N, backend=BACKEND)
         X, XI = np.meshgrid(sol.x, sol.x, indexing="ij")
         Ku, Km = arz_type_kernels(X, XI, lam=p2.lam, mu=p2.mu, r=p2.r, C=-1.0 / tau,
                                   b=arz.length / (tau * arz.v_star))
@@ -195,7 +199,7 @@ assert "gamma" in arz_fields and "rho" not in arz_fields
 # %%
 for lam, mu in ((1.0, 1.0), (2.0, 1.0), (0.5, 1.0)):
     p = hyperno.Plant2x2(lam=lam, mu=mu, c3=lambda x: -np.exp(-0.7 * x), r=0.9)
-    sol = hyperno.solve_kernels(p, 100)
+    sol = hyperno.solve_kernels(p, 100, backend=BACKEND)
     X, XI = np.meshgrid(sol.x, sol.x, indexing="ij")
     Ku, Km = arz_type_kernels(X, XI, lam=lam, mu=mu, r=0.9, C=-1.0, b=0.7)
     low = XI <= X
@@ -208,15 +212,16 @@ for lam, mu in ((1.0, 1.0), (2.0, 1.0), (0.5, 1.0)):
 # ## 8. Table 1's grid sizes
 #
 # The paper lists dx = 0.01 as cheaper than dx = 0.05. Measured here (shown, not asserted: the
-# suite makes no timing assertions): the kernel solve on the finer grid costs more, as it must.
+# suite makes no timing assertions; the small size times the numpy backend, the full size the
+# compiled one): the kernel solve on the finer grid costs more, as it must.
 
 # %%
 times = {}
 for N in (20, 100):
-    hyperno.solve_kernels(plant, N)  # compile / load once
+    hyperno.solve_kernels(plant, N, backend=BACKEND)  # compile / load once
     t0 = time.perf_counter()
     for _ in range(20):
-        hyperno.solve_kernels(plant, N)
+        hyperno.solve_kernels(plant, N, backend=BACKEND)
     times[N] = (time.perf_counter() - t0) / 20
 print(", ".join(f"dx = {1 / N:g}: {1e3 * t:.3f} ms per solve" for N, t in times.items()))
 
@@ -235,8 +240,10 @@ rates9 = {}
 fig, ax = plt.subplots(figsize=(5.5, 3.5))
 for scheme, delay in (("upwind1", 0.0), ("upwind2", 0.0), ("upwind2", 0.01)):
     dt = 0.4 / N9 if scheme == "upwind2" else 0.8 / N9
-    run = hyperno.simulate(fam, hyperno.Backstepping(), T=T9, dt=dt, N=N9, scheme=scheme,
-                           delay=delay, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+    prov = hyperno.ExactKernels.for_grid(1.0, 1.0, N9, backend=BACKEND)
+    run = hyperno.simulate(fam, hyperno.Backstepping(provider=prov), T=T9, dt=dt, N=N9,
+                           scheme=scheme, delay=delay, u0=lambda x: np.sin(2 * np.pi * x),
+                           m0=lambda x: x)
     nrm = run.norm()
     late = run.t >= 2.5
     rate = np.polyfit(run.t[late], np.log(nrm[late]), 1)[0]
