@@ -64,8 +64,9 @@ for m in sens:
 # ## K-bar against kernels drawn from the set
 #
 # Every drawn kernel (Richardson-extrapolated, as the majorants are) must lie below the upper
-# estimate and point by point below the majorant kernels; the lower estimate is attained by a plant of the set, so it is at most the upper
-# one and, being a maximization, usually above the draws.
+# estimate and point by point below the majorant kernels; the lower estimate is attained by a
+# plant of the set, so it is at most the upper one and, being a maximization, usually above the
+# draws.
 
 # %%
 rng = np.random.default_rng(123)
