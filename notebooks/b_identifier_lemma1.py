@@ -84,6 +84,30 @@ fig.tight_layout()
 plt.show()
 
 # %% [markdown]
+# ## Without projection the dissipation is the whole decrease
+#
+# Above, the projection is active (the estimates reach their bounds), so part of the decrease of
+# $V_1$ is the projection's. On a mildly coupled plant with bounds the projection never reaches,
+# $\dot V_1 = -D$ holds with equality for the PDEs; on the grid $\int D$ falls short of the
+# decrease only by the upwind schemes' numerical dissipation, which must shrink with the grid.
+
+# %%
+mild = hyperno.Plant2x2(lam=1.0, mu=1.0, c1=0.3, c2=-0.25, c3=lambda x: 0.5 * np.cos(2 * x),
+                        c4=lambda x: 0.3 * np.sin(3 * x), r=0.8)
+wide = hyperno.AdaptationOptions(c_bounds=(5.0, 5.0, 5.0, 5.0), r_bound=10.0)
+share = {}
+for Nm in ((20, 40) if SIZE == "small" else (20, 40, 80)):
+    rm = hyperno.simulate(mild, hyperno.AdaptiveBackstepping(options=wide), T=2.0, dt=0.16 / Nm,
+                          N=Nm, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+    assert rm.clips.crossings == 0 and rm.clips.violations == 0  # projection idle
+    ir = identifier_run(rm, mild, wide)
+    share[Nm] = ir.dissipated[-1] / (ir.V1[0] - ir.V1[-1])
+    assert np.all(ir.dissipated <= ir.V1[0] - ir.V1 + 1e-9 * ir.V1[0])
+    print(f"N = {Nm}: int_0^T D / (V1(0) - V1(T)) = {share[Nm]:.4f}")
+gaps = [1 - v for v in share.values()]
+assert all(gaps[i + 1] < 0.6 * gaps[i] for i in range(len(gaps) - 1)) and gaps[-1] < 0.1, gaps
+
+# %% [markdown]
 # ## The memberships, with the bounds the identity gives
 #
 # From $\dot V_1 \le -D$: $\|e_1\|^2 \le e^{\gamma_w} V_1(0)$ and $\|e_2\|^2 \le V_1(0)$ for all

@@ -30,11 +30,11 @@ def bump(x):
 
 @pytest.fixture(scope="module")
 def adaptive():
-    plant = hyperno.Plant2x2(lam=1.0, mu=1.5, c1=0.3, c2=-0.25, c3=lambda x: 0.5 * np.cos(2 * x),
+    plant = hyperno.Plant2x2(lam=1.0, mu=1.0, c1=0.3, c2=-0.25, c3=lambda x: 0.5 * np.cos(2 * x),
                              c4=lambda x: 0.3 * np.sin(3 * x), r=0.8)
     opts = hyperno.AdaptationOptions(c_bounds=(0.5, 0.4, 0.6, 0.35), r_bound=1.0)
     res = hyperno.simulate(plant, hyperno.AdaptiveBackstepping(options=opts), T=2.0, dt=0.01,
-                           N=16, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+                           N=20, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
     return plant, opts, res
 
 
@@ -79,14 +79,14 @@ def test_identifier_run_dissipation_and_memberships(adaptive) -> None:
     run = identifier_run(res, plant, opts)
     assert np.all(np.diff(run.V1) <= 1e-8 * run.V1[0])
     assert np.all(run.dissipated <= (run.V1[0] - run.V1) + 1e-9 * run.V1[0])
-    dx = 1.0 / 16
+    dx = 1.0 / 20
     u0 = np.sin(2 * np.pi * res.x)
     assert run.e1_norm2[0] == pytest.approx(np.sum(u0**2) * dx - 0.5 * dx * (u0[0]**2 + u0[-1]**2))
     assert run.integral(np.ones_like(run.t)) == pytest.approx(2.0)
     assert run.integral(np.ones_like(run.t_mid)) == pytest.approx(2.0)
     with pytest.raises(ParameterError, match="samples"):
         run.integral(np.ones(3))
-    bs = hyperno.simulate(plant, hyperno.OpenLoop(), T=0.1, dt=0.01, N=16, u0=bump, m0=bump)
+    bs = hyperno.simulate(plant, hyperno.OpenLoop(), T=0.1, dt=0.01, N=20, u0=bump, m0=bump)
     with pytest.raises(ParameterError, match="adaptive run"):
         identifier_run(bs, plant, opts)
     frozen = hyperno.AdaptationOptions(adapt=(True, True, True, False, True))
@@ -97,12 +97,12 @@ def test_identifier_run_dissipation_and_memberships(adaptive) -> None:
 def test_dissipation_is_the_whole_decrease_without_projection(adaptive) -> None:
     """With bounds the projection never reaches, dV1/dt = -D exactly for the PDEs: on the grid
     the integral of D falls short of the decrease of V1 only by the schemes' numerical
-    dissipation, which halves with the grid (measured 0.81, 0.91, 0.955 of it for N = 16, 32,
-    64). A wrong term in D (a factor 2 on the damping term, say) breaks either side."""
+    dissipation, which halves with the grid (measured 0.85, 0.93, 0.966 of it for N = 20, 40,
+    80). A wrong term in D (a factor 2 on the damping term, say) breaks either side."""
     plant = adaptive[0]
     opts = hyperno.AdaptationOptions(c_bounds=(5.0, 5.0, 5.0, 5.0), r_bound=10.0)
     share = []
-    for N in (16, 32):
+    for N in (20, 40):
         res = hyperno.simulate(plant, hyperno.AdaptiveBackstepping(options=opts), T=2.0,
                                dt=0.16 / N, N=N, u0=lambda x: np.sin(2 * np.pi * x),
                                m0=lambda x: x)
@@ -145,6 +145,9 @@ def test_measured_hypotheses_and_the_theorem3_estimate(adaptive) -> None:
     S0 = 0.7
     direct = math.log10(2 * C.k2 / C.k1 * C.theta2 * S0) + C.theta1 * C.k2 * S0 / math.log(10)
     assert theorem3_estimate(C, S0) == pytest.approx(direct)
+    huge = proof_constants(b, delta=800.0, k=2.0, a=1.0, young_weight=0.1,
+                           hypotheses=L1Hypotheses(rates=1.0, e1_boundary=0.1, rz_boundary=0.1))
+    assert huge.k1 == 0.0 and theorem3_estimate(huge, S0) == math.inf  # e^delta overflows
     with pytest.raises(ParameterError, match="theta1, theta2 are not determined"):
         theorem3_estimate(proof_constants(b, delta=3.0, k=2.0, a=1.0), S0)
 

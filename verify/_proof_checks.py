@@ -332,15 +332,20 @@ def theorem3_estimate(constants: TheoremConstants, S0: float) -> float:
     float for any realistic :math:`\theta_1 k_2 S(0)`).
 
     ``constants`` must carry :math:`\theta_1, \theta_2`, i.e. come from
-    :func:`~hyperno.verify.proof_constants` with ``hypotheses``.
+    :func:`~hyperno.verify.proof_constants` with ``hypotheses``. Returns ``inf`` (no bound)
+    when :math:`k_1` underflows to zero or a constant is infinite.
     """
     if constants.theta1 is None or constants.theta2 is None:
         raise ParameterError("theta1, theta2 are not determined; compute the constants with "
                              "hypotheses=L1Hypotheses(...) (e.g. measured_hypotheses(run)).",
                              name="constants.theta1", value=None, allowed="a number")
     S0 = check_positive("S0", S0)
-    ln = (math.log(2 * constants.k2 / constants.k1 * constants.theta2 * S0)
-          + constants.theta1 * constants.k2 * S0)
+    c = constants
+    parts = (c.k1, c.k2, c.theta1, c.theta2)
+    if c.k1 <= 0.0 or not all(math.isfinite(v) for v in parts):
+        return math.inf  # k1 underflowed (e^delta overflows) or a constant is infinite: no bound
+    ln = (math.log(2.0 * S0) + math.log(c.k2) - math.log(c.k1) + math.log(c.theta2)
+          + c.theta1 * c.k2 * S0)
     return ln / math.log(10.0)
 
 
