@@ -213,7 +213,10 @@ for lam, mu in ((1.0, 1.0), (2.0, 1.0), (0.5, 1.0)):
 #
 # The paper lists dx = 0.01 as cheaper than dx = 0.05. Measured here (shown, not asserted: the
 # suite makes no timing assertions; the small size times the numpy backend, the full size the
-# compiled one): the kernel solve on the finer grid costs more, as it must.
+# compiled one). The finer grid has 25 times the triangle's nodes; measured on the 2-core dev VM,
+# the numpy solve costs more on it, while a compiled solve at these sizes is dominated by its
+# fixed call overhead (about 1 ms for either grid), so neither is cheaper. Table 1's order is
+# not reproduced; our own timings are in `benchmarks/RESULTS.md`.
 
 # %%
 times = {}
