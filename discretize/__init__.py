@@ -14,6 +14,7 @@ from ._closed_loop import SimulationResult as SimulationResult
 from ._closed_loop import simulate as simulate
 from ._compiled import CompiledKernelFunctions as CompiledKernelFunctions
 from ._compiled import build_kernel_functions as build_kernel_functions
+from ._executor import run_tasks as run_tasks
 from ._goursat import GoursatScheme as GoursatScheme
 from ._goursat import GridError as GridError
 from ._goursat import check_grid_size as check_grid_size

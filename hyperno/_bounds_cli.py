@@ -14,6 +14,7 @@ from hyperno._outputs import check_output_file
 from hyperno.verify import (
     PARAMETER_SETS,
     LowerSearchOptions,
+    RunOptions,
     kernel_bounds,
     parameter_set,
     sensitivity_bounds,
@@ -36,6 +37,13 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     p.add_argument("--starts", type=int, default=3, help="IPOPT multistart count")
     p.add_argument("--degree", type=int, default=12, help="Chebyshev degree of the search")
     p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
+    p.add_argument("--workers", type=int, default=1,
+                   help="local processes for the sampling and multistart runs (default 1: in "
+                        "this process; on the shared 2-core dev VM 2 processes were slower, "
+                        "67 s against 45 s for paper-arz); the numbers do not depend on it")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run them on this Dask distributed scheduler instead (needs "
+                        "hyperno[cluster])")
     p.add_argument("--no-sensitivities", action="store_true",
                    help="skip M_1..M_10 (about 1.5 s per plant at N = 24)")
     p.set_defaults(func=run_bounds)
@@ -48,13 +56,16 @@ def run_bounds(args: argparse.Namespace) -> int:
     if args.samples < 1 or args.starts < 1:
         raise ValueError(f"--samples and --starts must be >= 1; got {args.samples}, "
                          f"{args.starts}.")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1; got {args.workers}.")
     if args.json is not None:
         check_output_file(args.json, what="--json")
     t0 = time.perf_counter()
     pset = parameter_set(args.scenario, args.degree)
     opts = LowerSearchOptions(samples=args.samples, starts=args.starts, seed=args.seed)
-    rep = kernel_bounds(pset, opts)
-    sens = [] if args.no_sensitivities else sensitivity_bounds(pset, rep, opts)
+    run = RunOptions(workers=args.workers, scheduler=args.scheduler, progress=True)
+    rep = kernel_bounds(pset, opts, run=run)
+    sens = [] if args.no_sensitivities else sensitivity_bounds(pset, rep, opts, run=run)
     total = time.perf_counter() - t0
     print(f"parameter set {pset.name}: lam = {pset.lam:g}, mu = {pset.mu:g}, "
           f"c-bar = {pset.c_bounds}, r-bar = {pset.r_bound:g}, |c'| <= {pset.slope_bounds}, "

@@ -51,22 +51,21 @@ samples has the same content hash.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import hashlib
 import json
 import logging
-import multiprocessing
 import os
 import threading
 import zipfile
 import zlib
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from hyperno.discretize import run_tasks
 
 from ._data import DatasetError, KernelData
 from ._sampling import GENERATORS, ArzSet, Generator, PaperSet, TheoremSet, make_generator
@@ -433,43 +432,6 @@ def read_manifest(directory: str | os.PathLike) -> dict:
 # generation
 
 
-def _tasks_local(spec: DatasetSpec, indices: list[int], workers: int
-                 ) -> Iterator[tuple[int, dict[str, NDArray]]]:
-    if workers == 1 or len(indices) == 1:
-        for i in indices:
-            yield make_shard(spec, i)
-        return
-    ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(indices)), mp_context=ctx) as ex:
-        futures = [ex.submit(make_shard, spec, i) for i in indices]
-        try:
-            for fut in cf.as_completed(futures):
-                yield fut.result()
-        finally:
-            for fut in futures:
-                fut.cancel()
-
-
-def _tasks_dask(spec: DatasetSpec, indices: list[int], scheduler: Any
-                ) -> Iterator[tuple[int, dict[str, NDArray]]]:
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise ImportError("scheduler= needs Dask distributed: pip install 'hyperno[cluster]'"
-                          ) from None
-    own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
-    try:
-        futures = client.map(make_shard, [spec] * len(indices), indices, pure=False)
-        for fut in as_completed(futures):
-            result = fut.result()
-            fut.release()
-            yield result
-    finally:
-        if own:
-            client.close()
-
-
 def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int | None = None,
                      scheduler: Any = None, progress: bool = True) -> Path:
     """Generate (or finish) the dataset ``spec`` in directory ``out``; return the directory.
@@ -561,8 +523,8 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
     todo = [i for i in range(spec.n_shards) if i not in hashes]
     if todo:
         n_workers = workers or os.cpu_count() or 1
-        tasks = (_tasks_dask(spec, todo, scheduler) if scheduler is not None
-                 else _tasks_local(spec, todo, n_workers))
+        tasks = (result for _, result in run_tasks(make_shard, [(spec, i) for i in todo],
+                                                   workers=n_workers, scheduler=scheduler))
         with tqdm(total=spec.n_shards, initial=len(hashes), desc=f"{spec.generator.name} shards",
                   unit="shard", disable=not progress) as bar:
             for i, arrays in tasks:

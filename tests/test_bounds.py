@@ -300,3 +300,25 @@ def test_bounds_command_reports_epsilon0_from_both_estimates(tmp_path, capsys) -
     assert logs == sorted(logs)
     text = capsys.readouterr().out
     assert "epsilon_0 from the upper estimates (a certificate)" in text
+
+
+def test_bounds_runs_through_the_dataset_executor_with_the_same_numbers(small_bounds) -> None:
+    """Sampling, IPOPT starts and M_j samples through run_tasks on a Dask LocalCluster (the
+    CLI's --scheduler path, RunOptions(scheduler=ADDRESS)) give the numbers of the in-process
+    run. (run_tasks on local processes is exercised by the dataset tests, which use it too.)"""
+    distributed = pytest.importorskip("distributed")
+    from hyperno.verify import RunOptions, sensitivity_bounds
+
+    s, b = small_bounds
+    opts = LowerSearchOptions(samples=12, starts=1, N_sample=24, N_nlp=16, N_check=64,
+                              max_iter=60, backend="numpy")
+    serial_M = [m.lower for m in sensitivity_bounds(s, b, opts, N=8, extra_samples=2)]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        run = RunOptions(scheduler=cluster.scheduler_address)
+        d = kernel_bounds(s, opts, run=run)
+        d_M = [m.lower for m in sensitivity_bounds(s, d, opts, N=8, extra_samples=2, run=run)]
+    assert (d.K.lower, d.L.lower, d.nlp_status) == (b.K.lower, b.L.lower, b.nlp_status)
+    assert np.array_equal(d.maximizer, b.maximizer) and d_M == serial_M
+    with pytest.raises(ValueError, match="workers"):
+        RunOptions(workers=0)

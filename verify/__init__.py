@@ -3,6 +3,7 @@
 from ._bounds import BoundEstimate as BoundEstimate
 from ._bounds import KernelBounds as KernelBounds
 from ._bounds import LowerSearchOptions as LowerSearchOptions
+from ._bounds import RunOptions as RunOptions
 from ._bounds import gronwall_kernel_bound as gronwall_kernel_bound
 from ._bounds import kernel_bounds as kernel_bounds
 from ._bounds import majorant_kernels as majorant_kernels

@@ -111,12 +111,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
+from hyperno._validation import check_int
 from hyperno.discretize import (
     GoursatScheme,
     KernelSolution,
     KernelSolver,
     build_kernel_functions,
     inverse_kernels,
+    run_tasks,
     solve_kernels,
 )
 from hyperno.symbolic import Plant2x2
@@ -284,6 +286,32 @@ class LowerSearchOptions:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    """Where the sampling and multistart runs of the bounds execute
+    (:func:`hyperno.discretize.run_tasks`, the executor of dataset generation too). The results
+    do not depend on it."""
+
+    workers: int = 1
+    """1: in this process; more: that many spawned local processes."""
+    scheduler: Any = None
+    """A Dask distributed scheduler address or ``Client`` (overrides ``workers``)."""
+    progress: bool = False
+    """Show tqdm progress bars."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "workers", check_int("workers", self.workers, low=1))
+
+
+def _nlp_task(pset: ParameterSet, start: Maximizer, opts: LowerSearchOptions
+              ) -> tuple[NDArray[np.float64] | None, bool, str]:
+    """:func:`_nlp_maximize`, with IPOPT failing outright reported rather than raised."""
+    try:
+        return _nlp_maximize(pset, start, opts)
+    except RuntimeError as exc:
+        return None, False, f"error: {exc}"
+
+
+@dataclass(frozen=True, kw_only=True)
 class Maximizer:
     """A plant of the set and where its kernel is largest."""
 
@@ -309,9 +337,26 @@ def _sup_point(Ku: NDArray[np.float64], Km: NDArray[np.float64]
     return best
 
 
-def _sample_search(pset: ParameterSet, opts: LowerSearchOptions) -> list[Maximizer]:
+def _sample_search(pset: ParameterSet, opts: LowerSearchOptions, run: RunOptions | None = None
+                   ) -> list[Maximizer]:
+    """The samples of the set, ranked by their largest kernel value; chunks of them go through
+    :func:`hyperno.discretize.run_tasks` (same result whatever the executor)."""
+    run = run or RunOptions()
     rng = np.random.default_rng(opts.seed)
     Z = pset.sample(rng, opts.samples)
+    n_chunks = 1 if run.scheduler is None and run.workers == 1 else min(len(Z), 4 * run.workers)
+    chunks = [c for c in np.array_split(Z, n_chunks) if len(c)]
+    done = dict(run_tasks(_sample_chunk, [(pset, opts, c) for c in chunks], workers=run.workers,
+                          scheduler=run.scheduler,
+                          progress="K-bar samples" if run.progress else None))
+    out = [m for k in range(len(chunks)) for m in done[k]]
+    out.sort(key=lambda m: -m.value)
+    return out
+
+
+def _sample_chunk(pset: ParameterSet, opts: LowerSearchOptions, Z: NDArray[np.float64]
+                  ) -> list[Maximizer]:
+    """Kernels, their largest value and the inverse kernels' sup at the samples ``Z``."""
     solver = KernelSolver(pset.lam, pset.mu, opts.N_sample, backend=opts.backend)  # type: ignore[arg-type]
     x = solver.x
     out = []
@@ -322,7 +367,6 @@ def _sample_search(pset: ParameterSet, opts: LowerSearchOptions) -> list[Maximiz
                                                 kernel_form="corrected", backend=opts.backend))
         L = float(max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))))
         out.append(Maximizer(z=z, kernel=name, i=i, j=j, value=v, sign=sg, L=L, source="sample"))
-    out.sort(key=lambda m: -m.value)
     return out
 
 
@@ -434,14 +478,16 @@ class KernelBounds:
         return "\n".join(str(b) for b in (self.K, self.L, self.Gamma))
 
 
-def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
-                  ) -> KernelBounds:
+def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None, *,
+                  run: RunOptions | None = None) -> KernelBounds:
     """Estimate K-bar, L-bar and Gamma-bar over ``pset`` from below and above (module docstring).
 
     Parameters
     ----------
     pset : ParameterSet
     options : LowerSearchOptions, optional
+    run : RunOptions, optional
+        Executor of the sampling and of the IPOPT starts (default: this process).
 
     Returns
     -------
@@ -456,7 +502,7 @@ def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
     t_upper = time.perf_counter() - t0
     # lower estimates: samples, then IPOPT from the best distinct ones
     t1 = time.perf_counter()
-    ranked = _sample_search(pset, opts)
+    ranked = _sample_search(pset, opts, run)
     best_z, _, best = _recompute(pset, ranked[0].z, opts)
     method = f"best of {opts.samples} samples"
     statuses: list[str] = []
@@ -467,13 +513,15 @@ def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None
             break
         if all(np.linalg.norm(m.z - s.z) > 1e-6 * (1 + np.linalg.norm(s.z)) for s in starts):
             starts.append(m)
-    for s in starts:
-        try:
-            z, ok, status = _nlp_maximize(pset, s, opts)
-        except RuntimeError as exc:  # IPOPT failed outright: report, keep the samples
-            statuses.append(f"error: {exc}")
-            continue
+    run = run or RunOptions()
+    found = dict(run_tasks(_nlp_task, [(pset, s, opts) for s in starts], workers=run.workers,
+                           scheduler=run.scheduler,
+                           progress="IPOPT starts" if run.progress else None))
+    for k in range(len(starts)):
+        z, ok, status = found[k]
         statuses.append(status)
+        if z is None:  # IPOPT failed outright: reported, the samples kept
+            continue
         converged |= ok
         z, _, v = _recompute(pset, z, opts)
         if v > best:
@@ -572,18 +620,22 @@ def sensitivity_norms(pset: ParameterSet, z: NDArray[np.float64], N: int = 24,
 
 
 def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerSearchOptions
-                       | None = None, N: int = 24, extra_samples: int = 4
-                       ) -> list[BoundEstimate]:
+                       | None = None, N: int = 24, extra_samples: int = 4, *,
+                       run: RunOptions | None = None) -> list[BoundEstimate]:
     """``M_1 .. M_10`` over the set: lower estimates, the largest :func:`sensitivity_norms` over
-    the K-bar maximizer and ``extra_samples`` random samples; upper estimates from
-    :func:`sensitivity_upper` (``inf`` for ``M_4``, ``M_9``: not computed)."""
+    the K-bar maximizer and ``extra_samples`` random samples (one task each on the executor
+    ``run``); upper estimates from :func:`sensitivity_upper` (``inf`` for ``M_4``, ``M_9``: not
+    computed)."""
     opts = options or LowerSearchOptions()
+    run = run or RunOptions()
     t0 = time.perf_counter()
     rng = np.random.default_rng(opts.seed + 1)
     Z = [bounds.maximizer, *pset.sample(rng, extra_samples)]
     best = np.zeros(10)
-    for z in Z:
-        best = np.maximum(best, sensitivity_norms(pset, z, N, backend="numpy"))
+    for _, Mz in run_tasks(sensitivity_norms, [(pset, z, N, "numpy") for z in Z],
+                           workers=run.workers, scheduler=run.scheduler,
+                           progress="M_j samples" if run.progress else None):
+        best = np.maximum(best, Mz)
     up = sensitivity_upper(pset, N)
     secs = time.perf_counter() - t0
     names = [f"M_{k + 1}" for k in range(10)]
