@@ -148,6 +148,7 @@ plt.show()
 
 # %% [markdown]
 # **How loose?** The printed estimate is an exponential of $\theta_1 k_2 S(0)$, and $\theta_1$
-# carries $e^{k + \delta}$ of the maximizer; the factor printed above (a power of ten with an
-# exponent in the hundreds or more) is the answer for this run. It holds, but it says nothing
+# carries $e^{k + \delta}$ of the maximizer and the $1/\nu$ of the Young splits; the factor
+# printed above is the answer for this run (measured at the small size: $10^{3.6 \cdot 10^8}$ at
+# $\nu = 0.01$ and $10^{1.1 \cdot 10^{32}}$ at $\nu = 1$). It holds, but it says nothing
 # quantitative: the run's $S$ stays within a few times $S(0)$.

@@ -174,6 +174,8 @@ class IdentifierRun:
 
         :math:`\|f\|^2_{\pm\gamma_w} = \int_0^1 e^{\pm\gamma_w x} f^2`; equality without
         projection, so :math:`\int_0^t D \le V_1(0) - V_1(t)`.
+    c_bounds, r_bound
+        The run's projection bounds :math:`\bar c_i, \bar r`.
     """
 
     t: Array
