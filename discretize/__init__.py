@@ -4,6 +4,8 @@ compiled evaluation, and the public kernel solvers."""
 from ._arz_fv import ARZResult as ARZResult
 from ._arz_fv import arz_adaptation as arz_adaptation
 from ._arz_fv import simulate_arz as simulate_arz
+from ._arz_plant import ARZPlant as ARZPlant
+from ._arz_plant import ARZState as ARZState
 from ._closed_loop import AdaptiveBackstepping as AdaptiveBackstepping
 from ._closed_loop import Backstepping as Backstepping
 from ._closed_loop import ExactKernels as ExactKernels
@@ -14,6 +16,8 @@ from ._closed_loop import SimulationResult as SimulationResult
 from ._closed_loop import simulate as simulate
 from ._compiled import CompiledKernelFunctions as CompiledKernelFunctions
 from ._compiled import build_kernel_functions as build_kernel_functions
+from ._failures import PositivityLoss as PositivityLoss
+from ._failures import SimulationError as SimulationError
 from ._goursat import GoursatScheme as GoursatScheme
 from ._goursat import GridError as GridError
 from ._goursat import check_grid_size as check_grid_size
@@ -35,6 +39,9 @@ from ._linear_loop import LOOPS as LOOPS
 from ._linear_loop import LinearLoop as LinearLoop
 from ._linear_loop import linear_loop as linear_loop
 from ._linear_loop import numpy_rhs as numpy_rhs
+from ._loop_api import Measurement as Measurement
+from ._plant_2x2 import Linear2x2Plant as Linear2x2Plant
+from ._plant_2x2 import PlantState as PlantState
 from ._richardson import KernelErrorEstimate as KernelErrorEstimate
 from ._richardson import RichardsonKernelSolution as RichardsonKernelSolution
 from ._richardson import interpolate_correction as interpolate_correction

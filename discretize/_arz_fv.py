@@ -9,13 +9,13 @@ interpolates to the nodes of the unit interval and acts through ``U``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hyperno.symbolic import ARZ, Coefficient, sample_coefficient
 
+from ._arz_plant import ARZResult, cells_to_nodes, relative_deviation
 from ._arz_schemes import arz_fv_step
 from ._closed_loop import (
     AdaptiveBackstepping,
@@ -24,7 +24,6 @@ from ._closed_loop import (
     OpenLoop,
     Recorder,
     SimulationBlowUp,
-    SimulationResult,
     check_blowup,
     check_controller,
     check_run,
@@ -32,39 +31,6 @@ from ._closed_loop import (
 )
 from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._transport import explicit_step, trapezoid
-
-
-@dataclass(frozen=True, eq=False)
-class ARZResult:
-    """A run of the nonlinear ARZ model.
-
-    Attributes
-    ----------
-    t : (n_t,) s
-    x : (M,) cell centres (m)
-    rho, v : (n_t, M) density (veh/m) and speed (m/s)
-    loop : SimulationResult
-        The controller's view on the unit-interval nodes: ``u``, ``m`` are the measured
-        :math:`u_1, m_1`, ``U`` the speed-limit offset (m/s), plus estimates and gains.
-    """
-
-    t: NDArray[np.float64]
-    x: NDArray[np.float64]
-    rho: NDArray[np.float64]
-    v: NDArray[np.float64]
-    loop: SimulationResult
-
-    def deviation(self, arz: ARZ) -> NDArray[np.float64]:
-        """Relative L2 distance from equilibrium over time (see :func:`relative_deviation`)."""
-        return relative_deviation(arz, self.rho, self.v)
-
-
-def relative_deviation(arz: ARZ, rho: NDArray[np.float64], v: NDArray[np.float64]
-                       ) -> NDArray[np.float64]:
-    """:math:`\\|\\rho - \\rho^*\\|/(\\rho^* \\sqrt L) + \\|v - v^*\\|/(v^* \\sqrt L)`
-    over equal cells (the last axis), i.e. RMS relative deviations of density and speed."""
-    return (np.sqrt(np.mean((rho / arz.rho_star - 1) ** 2, axis=-1))
-            + np.sqrt(np.mean((v / arz.v_star - 1) ** 2, axis=-1)))
 
 
 def arz_adaptation(arz: ARZ, tau_guess: float, **kw: object) -> AdaptationOptions:
@@ -78,15 +44,6 @@ def arz_adaptation(arz: ARZ, tau_guess: float, **kw: object) -> AdaptationOption
                       c_hat0=(0.0, 0.0, c_guess, 0.0), gains=(1.0, 1.0, 1e-3, 1.0, 1.0))
     opts.update(kw)
     return AdaptationOptions(**opts)
-
-
-def _cells_to_nodes(values: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Cell averages (M,) to the M+1 cell faces: midpoints inside, linear extrapolation at ends."""
-    out = np.empty(values.size + 1)
-    out[1:-1] = 0.5 * (values[1:] + values[:-1])
-    out[0] = 1.5 * values[0] - 0.5 * values[1]
-    out[-1] = 1.5 * values[-1] - 0.5 * values[-2]
-    return out
 
 
 def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: int,
@@ -152,7 +109,7 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
     def measure() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(u1, m1) of the current cells, on the unit-interval nodes."""
         u1c, m1c = arz.to_characteristic(rho, v, xc)
-        return _cells_to_nodes(u1c), _cells_to_nodes(m1c)
+        return cells_to_nodes(u1c), cells_to_nodes(m1c)
 
     adaptive = isinstance(controller, AdaptiveBackstepping)
     provider = resolve_provider(controller, plant.lam, plant.mu, N)

@@ -38,6 +38,7 @@ from hyperno.symbolic import Coefficient, Plant2x2, sample_coefficient
 from ._goursat import check_grid_size
 from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._kernels import KernelSolver
+from ._results import SimulationResult
 from ._transport import TransportScheme, explicit_step, get_scheme, trapezoid
 
 
@@ -115,62 +116,6 @@ class AdaptiveBackstepping:
 
 
 Controller = OpenLoop | Backstepping | AdaptiveBackstepping
-
-
-@dataclass(frozen=True, eq=False)
-class SimulationResult:
-    """A closed-loop run, recorded every ``record_every`` steps.
-
-    Attributes
-    ----------
-    t : (n_t,) s
-    x : (N+1,) grid of [0, 1]
-    u, m : (n_t, N+1) plant states
-    U : (n_t,) control input applied at ``t``
-    u_hat, m_hat : (n_t, N+1) identifier states (adaptive runs; else None)
-    c_hat : (n_t, 4, N+1) estimates of c1..c4 (adaptive runs; else None)
-    r_hat : (n_t,) estimate of r (adaptive runs; else None)
-    Ku1, Km1 : (n_t, N+1) gains K(1, xi, t) used (closed-loop runs; else None)
-    V1 : (n_t,) identifier Lyapunov functional, paper eq. (V_1) (adaptive runs; else None)
-    clips : ClipCount or None
-        How often the discrete projection clipped an estimate back onto its bound, and whether
-        it ever had to do the projection law's work (adaptive runs; else None).
-
-    The sample at t = 0 is the initial data ``u0, m0`` as given, **before** the first boundary
-    update (which depends on the controller through ``m(1, 0) = U(0)``); every later sample is
-    the state after the boundary values of its time have been set. Identifier samples (``u_hat,
-    m_hat, c_hat, r_hat, V1``) are exact at t = 0 and t = T; in between they are the identifier
-    state that the step from ``t`` starts from, half a local step (dt/2) ahead of ``t`` (see
-    :func:`simulate`).
-    """
-
-    t: NDArray[np.float64]
-    x: NDArray[np.float64]
-    u: NDArray[np.float64]
-    m: NDArray[np.float64]
-    U: NDArray[np.float64]
-    controller: str
-    scheme: str
-    u_hat: NDArray[np.float64] | None = None
-    m_hat: NDArray[np.float64] | None = None
-    c_hat: NDArray[np.float64] | None = None
-    r_hat: NDArray[np.float64] | None = None
-    Ku1: NDArray[np.float64] | None = None
-    Km1: NDArray[np.float64] | None = None
-    V1: NDArray[np.float64] | None = None
-    clips: ClipCount | None = None
-
-    def norm(self) -> NDArray[np.float64]:
-        """:math:`(\\int_0^1 u^2 + m^2 dx)^{1/2}` (trapezoidal rule) of the recorded samples,
-        shape (n_t,).
-
-        The value at t = 0 is the norm of the initial data before the first boundary update, so
-        it is the same for every controller; it is the value the blow-up rule of
-        :func:`simulate` is relative to and that its message quotes.
-        """
-        dx = self.x[1] - self.x[0]
-        return np.sqrt(np.array([trapezoid(a**2 + b**2, dx) for a, b in zip(self.u, self.m,
-                                                                              strict=True)]))
 
 
 def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N: int,
