@@ -1,22 +1,24 @@
 """Grids and schemes: the second-order characteristic kernel scheme, its CasADi Functions and
-compiled evaluation, and the public kernel solvers."""
+compiled evaluation, the public kernel solvers; the steppable plants (2x2 method of lines, ARZ
+finite volumes), the controllers and the one closed-loop driver."""
 
+from ._adaptive import AdaptiveBackstepping as AdaptiveBackstepping
 from ._arz_fv import ARZResult as ARZResult
 from ._arz_fv import arz_adaptation as arz_adaptation
 from ._arz_fv import simulate_arz as simulate_arz
 from ._arz_plant import ARZPlant as ARZPlant
 from ._arz_plant import ARZState as ARZState
-from ._closed_loop import AdaptiveBackstepping as AdaptiveBackstepping
-from ._closed_loop import Backstepping as Backstepping
-from ._closed_loop import ExactKernels as ExactKernels
-from ._closed_loop import KernelProvider as KernelProvider
-from ._closed_loop import OpenLoop as OpenLoop
-from ._closed_loop import SimulationBlowUp as SimulationBlowUp
-from ._closed_loop import SimulationResult as SimulationResult
 from ._closed_loop import simulate as simulate
 from ._compiled import CompiledKernelFunctions as CompiledKernelFunctions
 from ._compiled import build_kernel_functions as build_kernel_functions
+from ._controllers import Backstepping as Backstepping
+from ._controllers import ExactKernels as ExactKernels
+from ._controllers import HeldPolicy as HeldPolicy
+from ._controllers import KernelProvider as KernelProvider
+from ._controllers import OpenLoop as OpenLoop
+from ._driver import run_loop as run_loop
 from ._failures import PositivityLoss as PositivityLoss
+from ._failures import SimulationBlowUp as SimulationBlowUp
 from ._failures import SimulationError as SimulationError
 from ._goursat import GoursatScheme as GoursatScheme
 from ._goursat import GridError as GridError
@@ -39,9 +41,14 @@ from ._linear_loop import LOOPS as LOOPS
 from ._linear_loop import LinearLoop as LinearLoop
 from ._linear_loop import linear_loop as linear_loop
 from ._linear_loop import numpy_rhs as numpy_rhs
+from ._loop_api import Controller as Controller
+from ._loop_api import ControllerRecord as ControllerRecord
+from ._loop_api import LoopContext as LoopContext
 from ._loop_api import Measurement as Measurement
+from ._loop_api import StageCoupling as StageCoupling
 from ._plant_2x2 import Linear2x2Plant as Linear2x2Plant
 from ._plant_2x2 import PlantState as PlantState
+from ._results import SimulationResult as SimulationResult
 from ._richardson import KernelErrorEstimate as KernelErrorEstimate
 from ._richardson import RichardsonKernelSolution as RichardsonKernelSolution
 from ._richardson import interpolate_correction as interpolate_correction

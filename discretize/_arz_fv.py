@@ -1,36 +1,24 @@
-r"""Nonlinear ARZ on [0, L]: a conservative finite-volume scheme and its closed loop.
+r"""Nonlinear ARZ on [0, L] in closed loop: :func:`simulate_arz` and :func:`arz_adaptation`.
 
-The finite-volume step itself is :func:`hyperno.discretize._arz_schemes.arz_fv_step`.
-
-The controller measures (rho, v) in every cell, maps them to :math:`(u_1, m_1)` (ERRATA item 3),
-interpolates to the nodes of the unit interval and acts through ``U``.
+The plant is :class:`~._arz_plant.ARZPlant` (finite volumes of
+:func:`~._arz_schemes.arz_fv_step`, the measurement map to :math:`(u_1, m_1)` on the nodes of
+the unit interval); the loop is :func:`~._driver.run_loop`.
 """
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
-from numpy.typing import NDArray
 
-from hyperno.symbolic import ARZ, Coefficient, sample_coefficient
+from hyperno._validation import ParameterError
+from hyperno.symbolic import ARZ, Coefficient
 
-from ._arz_plant import ARZResult, cells_to_nodes, relative_deviation
-from ._arz_schemes import arz_fv_step
-from ._closed_loop import (
-    AdaptiveBackstepping,
-    Backstepping,
-    Controller,
-    OpenLoop,
-    Recorder,
-    SimulationBlowUp,
-    check_blowup,
-    check_controller,
-    check_run,
-    resolve_provider,
-)
-from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
-from ._transport import explicit_step, trapezoid
+from ._arz_plant import ARZPlant
+from ._arz_plant import ARZResult as ARZResult
+from ._arz_plant import relative_deviation as relative_deviation
+from ._driver import run_loop
+from ._identifier import AdaptationOptions
+from ._loop_api import Controller
+from ._transport import SCHEMES
 
 
 def arz_adaptation(arz: ARZ, tau_guess: float, **kw: object) -> AdaptationOptions:
@@ -49,18 +37,19 @@ def arz_adaptation(arz: ARZ, tau_guess: float, **kw: object) -> AdaptationOption
 def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: int,
                  rho0: Coefficient, v0: Coefficient, record_every: int = 1,
                  identifier_scheme: str = "upwind1", blowup: float = 1e3,
-                 timings: dict | None = None) -> ARZResult:
+                 timings: dict | None = None, fv_scheme: str = "rusanov") -> ARZResult:
     """Simulate the nonlinear ARZ model under a boundary controller.
 
     Parameters
     ----------
     arz : ARZ
         The true model (its ``tau`` is unknown to an adaptive controller).
-    controller : OpenLoop, Backstepping or AdaptiveBackstepping
+    controller : Controller
         Backstepping uses the true kernels; AdaptiveBackstepping should estimate only ``c``
         (see :func:`arz_adaptation`).
     T, dt : float
-        Horizon and time step (s); ``dt`` must satisfy the CFL condition of the scheme.
+        Horizon and time step (s); ``T`` must be a whole number of steps, ``dt`` must satisfy
+        the CFL condition of the finite volumes and of the identifier.
     N : int
         Number of cells; the controller works on the ``N + 1`` cell faces.
     rho0, v0 : Coefficient
@@ -73,112 +62,22 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         (:func:`relative_deviation`) exceeds ``blowup`` times (1 + its value at t = 0), the
         same rule as :func:`simulate`.
     timings : dict, optional
-        If given, seconds spent are accumulated under "plant" (finite volumes and the
-        measurement), "identifier" (its transport), "update" (the exact local flow of
-        identifier errors and estimates), "kernel", "control" and "total".
+        If given, seconds spent are accumulated under "plant" (finite volumes), "identifier"
+        (its transport), "update" (the exact local flow of identifier errors and estimates),
+        "kernel", "control" and "total".
+    fv_scheme : str
+        The finite-volume scheme, one of ``ARZ_SCHEMES``.
 
     Returns
     -------
     ARZResult
     """
-    clock = time.perf_counter
-    t_start = clock()
-    tm: dict = timings if timings is not None else {}
-
-    def add(key: str, t0: float) -> None:
-        tm[key] = tm.get(key, 0.0) + clock() - t0
-
-    N, sch, n_steps, _ = check_run(N, identifier_scheme, T, dt, record_every, 0.0)
-    check_controller(controller)
-    if not isinstance(arz, ARZ):
-        raise TypeError(f"arz must be an ARZ; got {type(arz).__name__}.")
-    L = arz.length
-    dxc = L / N
-    xc = (np.arange(N) + 0.5) * dxc
-    xn = np.arange(N + 1) / N  # nodes of the unit interval
-    plant = arz.to_plant2x2()
-    c_true = plant.sample(xn)
-    rho = sample_coefficient("rho0", rho0, xc / L).copy()
-    v = sample_coefficient("v0", v0, xc / L).copy()
-    if np.any(rho <= 0) or np.any(rho >= arz.rho_max):
-        raise ValueError(f"rho0 must lie in (0, rho_max = {arz.rho_max:g} veh/m) everywhere.")
-    if np.any(v <= 0):
-        raise ValueError("v0 must be > 0 everywhere (the inflow density is q*/v(0)).")
-    y = rho * (v + arz.p(rho))
-
-    def measure() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(u1, m1) of the current cells, on the unit-interval nodes."""
-        u1c, m1c = arz.to_characteristic(rho, v, xc)
-        return cells_to_nodes(u1c), cells_to_nodes(m1c)
-
-    adaptive = isinstance(controller, AdaptiveBackstepping)
-    provider = resolve_provider(controller, plant.lam, plant.mu, N)
-    ident = (PassiveIdentifier(plant.lam, plant.mu, xn, sch, controller.options)
-             if adaptive else None)
-    ist = ident.initial_state(*measure()) if ident else None
-    if ident is not None:
-        ident.check_step(dt)
-    clips = ClipCount()
-    loop_kind = "open" if isinstance(controller, OpenLoop) else "closed"
-    dev0 = float(relative_deviation(arz, rho, v))
-    gain = provider.gains(c_true, plant.r) if isinstance(controller, Backstepping) else None
-    rec = Recorder(adaptive)
-    rec_rho, rec_v = [], []
-
-    for n in range(n_steps + 1):
-        t = n * dt
-        t0 = clock()
-        u1, m1 = measure()
-        add("plant", t0)
-        if ident is not None and n % controller.kernel_every == 0:
-            t0 = clock()
-            gain = provider.gains(ist["ch"], ist["rh"])
-            add("kernel", t0)
-        t0 = clock()
-        if gain is None:
-            U = 0.0
-        elif ident is not None:
-            U = trapezoid(gain[0] * ist["uh"] + gain[1] * ist["mh"], 1.0 / N)
-        else:
-            U = trapezoid(gain[0] * u1 + gain[1] * m1, 1.0 / N)
-        add("control", t0)
-        if ident is not None:
-            ident.apply_bc(ist, u1, m1, U)
-        if n % record_every == 0 or n == n_steps:
-            V1 = ident.lyapunov(ist, u1, m1, c_true, plant.r) if ident else None
-            rec.add(t, u1, m1, U, gain, ist, V1)
-            rec_rho.append(rho.copy())
-            rec_v.append(v.copy())
-        if n == n_steps:
-            break
-        t0 = clock()
-        rho, y, v = arz_fv_step(arz, rho, y, v, U, dt, dxc, t=t)
-        add("plant", t0)
-        if ident is not None:
-            # the measurement is held over the step (first order in dt), so a Lie splitting:
-            # the explicit step (transport, r-hat law), then the exact local flow over dt
-            t0 = clock()
-            r_start, tau_start = ist["rh"], ident.r_tau(ist, u1, m1)
-            ist = explicit_step(
-                ist, lambda s, u_=u1, m_=m1: ident.transport_rates(s, u_, m_),
-                lambda s, a_, d: {**{k: s[k] + a_ * d[k] for k in d}, "ch": s["ch"]},
-                dt, sch.stages, lambda s, u_=u1, m_=m1, U_=U: ident.apply_bc(s, u_, m_, U_))
-            add("identifier", t0)
-            t0 = clock()
-            clips += ident.clip_r(ist, r_start, tau_start)
-            clips += ident.local_flow(ist, u1, m1, dt)
-            add("update", t0)
-        dev = float(relative_deviation(arz, rho, v))
-        try:
-            check_blowup(dev, dev0, blowup, t + dt, loop=loop_kind,
-                         quantity="relative deviation from (rho*, v*)")
-        except SimulationBlowUp as exc:
-            loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}",
-                              clips if ident else None)
-            exc.result = ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v),
-                                   loop=loop)
-            raise
-    loop = rec.result(xn, controller.name, f"arz-rusanov/{identifier_scheme}",
-                      clips if ident else None)
-    add("total", t_start)
-    return ARZResult(t=loop.t, x=xc, rho=np.array(rec_rho), v=np.array(rec_v), loop=loop)
+    plant = ARZPlant(arz=arz, N=N, scheme=fv_scheme)
+    if identifier_scheme not in SCHEMES:
+        raise ParameterError(f"identifier_scheme must be one of {tuple(SCHEMES)}; got "
+                             f"{identifier_scheme!r}.", name="identifier_scheme",
+                             value=identifier_scheme,
+                             allowed="one of " + ", ".join(map(repr, SCHEMES)))
+    return run_loop(plant, controller, plant.reset(rho0, v0), T=T, dt=dt,
+                    record_every=record_every, blowup=blowup,
+                    scheme=SCHEMES[identifier_scheme], timings=timings)

@@ -203,3 +203,8 @@ class ARZPlant:
     def label(self, controller_scheme: str) -> str:
         """The scheme name recorded in a result: ``arz-<fv scheme>/<identifier scheme>``."""
         return f"arz-{self.scheme}/{controller_scheme}"
+
+    def result(self, loop: SimulationResult, extras: dict[str, NDArray[np.float64]]
+               ) -> ARZResult:
+        """The cells' record beside the controller's view ``loop``."""
+        return ARZResult(t=loop.t, x=self.xc, rho=extras["rho"], v=extras["v"], loop=loop)

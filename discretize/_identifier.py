@@ -28,10 +28,13 @@ after the step (a Lie splitting, as before issue 8) gives the slow mode the rate
 :math:`\Omega^2 dt/2` instead of :math:`\Omega^2/k` once :math:`k\,dt \gg 1`: the paper-2x2 run
 blew up at dt = 0.02 and depended on dt below. :meth:`PassiveIdentifier.local_flow` therefore
 integrates this local part **exactly** (closed form of the 2x2 system, the estimates follow from
-:math:`\int e\,dt`), and the driver composes it with an explicit step of the rest (transport of
-:math:`\hat u, \hat m` plus the term :math:`f`, the plant and the :math:`\hat r` law) in a
-Strang splitting. Moving :math:`f` between the two parts changes nothing in exact arithmetic;
-it makes the local flow relax to the true equilibrium :math:`\tilde c \cdot (u, m) = 0`, whereas
+:math:`\int e\,dt`), and the adaptive controller composes it with an explicit step of the
+rest (transport of :math:`\hat u, \hat m` plus the term :math:`f`, the plant and the
+:math:`\hat r` law) in a Strang splitting. The controller does not know :math:`f`: it
+recovers it from the measured time derivative, :math:`f = u_t + \lambda u_x` with its own
+difference operator (:meth:`PassiveIdentifier.measured_source`). Moving :math:`f` between the
+two parts changes nothing in exact arithmetic; it makes the local flow relax to the true
+equilibrium :math:`\tilde c \cdot (u, m) = 0`, whereas
 without it the local flow would drive :math:`\hat c \cdot (u, m)` to zero and the explicit step
 undo it (the split then was first order with a large constant and unstable at dt = 0.02). What
 stays explicit has the transport CFL limit and the :math:`\hat r` law's rate
@@ -223,10 +226,12 @@ class PassiveIdentifier:
 
     The identifier state is a dict with ``uh, mh`` (N+1,), ``ch`` (4, N+1) and ``rh`` (float).
     A time step is :meth:`local_flow` over ``dt/2``, an explicit step of
-    :meth:`transport_rates` (with the plant, in the driver) followed by :meth:`clip_r`, and
-    :meth:`local_flow` over ``dt/2`` (Strang splitting; see the module docstring). The 2x2 driver
-    merges the two half flows between consecutive steps; the ARZ driver, whose measurement is
-    held over a step anyway, takes one flow over ``dt`` after the explicit step.
+    :meth:`transport_rates` (with the plant's stages, :meth:`transport_rates_measured`)
+    followed by :meth:`clip_r`, and :meth:`local_flow` over ``dt/2`` (Strang splitting; see the
+    module docstring). The adaptive controller (:mod:`._adaptive`) merges the two half flows
+    between consecutive steps on a stage-coupled plant; on a sampled plant (ARZ), whose
+    measurement is held over a step anyway, it takes one flow over ``dt`` after the explicit
+    step.
     """
 
     lam: float
@@ -272,7 +277,8 @@ class PassiveIdentifier:
     def check_step(self, dt: float) -> None:
         r"""Raise ``ValueError`` if the explicit part of the step is unstable for ``dt``.
 
-        The explicit part holds the transport (checked against the CFL limit by the driver) and
+        The explicit part holds the transport (checked against the CFL limit by
+        :meth:`AdaptiveBackstepping.check_step`) and
         the :math:`\hat r` law, :math:`\dot{\hat r} = \gamma_5 m_0 (u_0 - \hat r m_0)/(1 +
         m_0^2)`, whose rate :math:`\gamma_5 m_0^2/(1 + m_0^2)` is below :math:`\gamma_5`; forward
         Euler is stable for :math:`\gamma_5\,dt \le 2`, RK4 for :math:`\gamma_5\,dt \le 2.78`.
@@ -308,6 +314,42 @@ class PassiveIdentifier:
             dmh += source[1]
             duh[0] = 0.0
             dmh[-1] = 0.0
+        return {"uh": duh, "mh": dmh, "rh": self.r_rate(s, u, m)}
+
+    def measured_source(self, u: NDArray[np.float64], m: NDArray[np.float64],
+                        u_t: NDArray[np.float64], m_t: NDArray[np.float64]
+                        ) -> NDArray[np.float64]:
+        r"""The reaction term recovered from measured time derivatives with this identifier's
+        own difference operators, shape (2, N+1):
+
+        .. math::
+
+            f_u = u_t + \lambda D^+ u, \qquad f_m = m_t - \mu D^- m.
+
+        At the algebraic boundary nodes (``u(0)``, ``m(1)``, where the plant's rate is zero) the
+        value is meaningless and unused: :meth:`local_flow` holds the error there and
+        :meth:`transport_rates_measured` sets the rate to zero.
+        """
+        sch, dx = self.scheme, self.dx
+        return np.stack([u_t + self.lam * sch.d_right(u, dx), m_t - self.mu * sch.d_left(m, dx)])
+
+    def transport_rates_measured(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
+                                 u_t: NDArray[np.float64], m_t: NDArray[np.float64]) -> dict:
+        r""":meth:`transport_rates` with the source :meth:`measured_source` substituted:
+
+        .. math::
+
+            \hat u_t = u_t + \lambda D^+ (u - \hat u), \qquad
+            \hat m_t = m_t + \mu D^- (\hat m - m)
+
+        (one difference per field; equal to ``transport_rates(s, u, m, measured_source(...))``
+        up to round-off).
+        """
+        sch, dx = self.scheme, self.dx
+        duh = u_t + self.lam * sch.d_right(u - s["uh"], dx)
+        dmh = m_t + self.mu * sch.d_left(s["mh"] - m, dx)
+        duh[0] = 0.0
+        dmh[-1] = 0.0
         return {"uh": duh, "mh": dmh, "rh": self.r_rate(s, u, m)}
 
     def r_rate(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64]) -> float:
@@ -346,9 +388,10 @@ class PassiveIdentifier:
         (and the same for :math:`\hat m, \hat c_3, \hat c_4` with :math:`e^{+\gamma_w x}`) is the
         damped oscillator of :func:`damped_flow` in :math:`e_1` and
         :math:`q = \hat c_1 u + \hat c_2 m - f`; each estimate moves by its gain times
-        :math:`\int e_1 dt`. ``source`` (2, N+1) is :math:`f` for the two blocks; the driver
-        passes the plant's reaction terms :math:`(c_1 u + c_2 m, c_3 u + c_4 m)` and adds the same
-        term to ``uh, mh`` in the explicit step (:meth:`transport_rates`), so that this flow is the
+        :math:`\int e_1 dt`. ``source`` (2, N+1) is :math:`f` for the two blocks; the adaptive
+        controller passes the plant's reaction terms :math:`(c_1 u + c_2 m, c_3 u + c_4 m)`,
+        recovered from measured rates (:meth:`measured_source`), and adds the same term to
+        ``uh, mh`` in the explicit step (:meth:`transport_rates_measured`), so that this flow is the
         error system :math:`e_t = \tilde c \cdot (u, m) - k e` with its true equilibrium; with
         ``source=None`` (:math:`f = 0`) it is the identifier's own local part. At the boundary
         nodes (``uh(0)``, ``mh(1)`` algebraic) the error is

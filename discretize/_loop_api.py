@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -140,8 +140,10 @@ class Controller(ABC):
     """
 
     name: str = "controller"
-    dynamic: bool = False
+    dynamic: ClassVar[bool] = False
     """True when the controller advances a state of its own after each plant step."""
+    open_loop: ClassVar[bool] = False
+    """True when the controller never acts (for the blow-up message: "the open loop")."""
 
     def reset(self, y0: Measurement, context: LoopContext) -> None:  # noqa: B027
         """Start a run from the initial measurement ``y0`` (taken before the first boundary
@@ -218,4 +220,12 @@ class Plant(Protocol):
 
     def extras(self, state: Any) -> dict[str, NDArray[np.float64]]:
         """Plant-specific arrays to record beside the measurement (copies)."""
+        ...
+
+    def label(self, controller_scheme: str) -> str:
+        """The scheme name a result records."""
+        ...
+
+    def result(self, loop: Any, extras: dict[str, NDArray[np.float64]]) -> Any:
+        """The plant's result type from the recorded loop and extras (each (n_t, ...))."""
         ...

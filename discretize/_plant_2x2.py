@@ -25,6 +25,7 @@ from hyperno.symbolic import Coefficient, Plant2x2, sample_coefficient
 
 from ._goursat import check_grid_size
 from ._loop_api import Measurement, StageCoupling
+from ._results import SimulationResult
 from ._transport import SCHEMES, TransportScheme, explicit_step
 
 
@@ -209,6 +210,10 @@ class Linear2x2Plant:
     def label(self, controller_scheme: str) -> str:
         """The scheme name recorded in a result."""
         return self.scheme
+
+    def result(self, loop: SimulationResult, extras: dict) -> SimulationResult:
+        """The recorded loop itself (the measurement is the state)."""
+        return loop
 
 
 def _axpy(s: PlantState, a: float, d: PlantState) -> PlantState:
