@@ -141,6 +141,8 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
     loop = "open" if controller.open_loop else "closed"
     U_hist = deque([0.0] * (n_delay + 1), maxlen=n_delay + 1)
     rec = Recorder()
+    stepped, stepped_size = None, size0
+    y_next, y_next_of = y0, None
     label = plant.label(sch.name)  # type: ignore[attr-defined]
 
     def result() -> Any:
@@ -155,7 +157,7 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
     try:
         for n in range(n_steps + 1):
             t = n * dt
-            y = y0 if n == 0 else plant.measure(state)
+            y = y0 if n == 0 else (y_next if y_next_of is state else plant.measure(state))
             t0 = clock()
             kernel0 = tm.get("kernel", 0.0)
             U_hist.append(controller.control(y))
@@ -167,7 +169,8 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
             state = acted
             controller.observe(y_bc, U_app)
             if n > 0:
-                size = plant.size(state)
+                # the size after the step, unless the boundary update made a new state
+                size = stepped_size if state is stepped else plant.size(state)
                 if not size <= limit:  # also NaN
                     raise fail(size, t)
             if n % record_every == 0 or n == n_steps:
@@ -185,14 +188,17 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
                 state = plant.step(state, U_app, dt, t=t)
             else:
                 state, z = plant.step_with(state, U_app, dt, cp[0], cp[1],  # type: ignore
-                                           clock=clock, timings=tm)
+                                           actuated=True, clock=clock, timings=tm)
             tm["plant"] = (tm.get("plant", 0.0) + clock() - t0
                            - (tm.get("identifier", 0.0) - ident0))
-            if not np.isfinite(plant.size(state)):
+            stepped, stepped_size = state, plant.size(state)
+            if not np.isfinite(stepped_size):
                 raise fail(float("nan"), t + dt)
             if dynamic:
                 t0 = clock()
-                y_next = plant.measure(plant.settle(state), rates=coupled)
+                settled = plant.settle(state)
+                y_next = plant.measure(settled, rates=coupled)
+                y_next_of = settled  # the next sample measures this same state again
                 tm["plant"] += clock() - t0
                 controller.advance(y_next, z, last=n + 1 == n_steps)
     except SimulationError as exc:

@@ -331,7 +331,10 @@ class PassiveIdentifier:
         :meth:`transport_rates_measured` sets the rate to zero.
         """
         sch, dx = self.scheme, self.dx
-        return np.stack([u_t + self.lam * sch.d_right(u, dx), m_t - self.mu * sch.d_left(m, dx)])
+        out = np.empty((2, u.size))
+        out[0] = u_t + self.lam * sch.d_right(u, dx)
+        out[1] = m_t - self.mu * sch.d_left(m, dx)
+        return out
 
     def transport_rates_measured(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64],
                                  u_t: NDArray[np.float64], m_t: NDArray[np.float64]) -> dict:

@@ -148,19 +148,21 @@ class Linear2x2Plant:
         return explicit_step(state, self.rates, _axpy, dt, self.transport.stages, stage_bc)
 
     def step_with(self, state: PlantState, U: float, dt: float, coupling: StageCoupling,
-                  z: Any, *, clock: Callable[[], float] | None = None,
+                  z: Any, *, actuated: bool = False, clock: Callable[[], float] | None = None,
                   timings: dict | None = None) -> tuple[PlantState, Any]:
         """Advance the pair (state, ``z``) by ``dt`` with the plant's stages.
 
         At each intermediate stage ``U = coupling.stage_input(z, y)`` (``y`` the stage's
         measurement before its boundary update; None holds ``U``), then the plant's boundary
         values and ``coupling.boundary``; ``coupling.rates`` gets the stage measurement with
-        the plant's ``u_t, m_t``. If ``timings`` is given, the seconds in ``coupling.rates``
-        are added under "identifier".
+        the plant's ``u_t, m_t``. ``actuated``: ``state`` and ``z`` already have the boundary
+        values of ``U`` (the driver's sample sets them), else they are set first. If
+        ``timings`` is given, the seconds in ``coupling.rates`` are added under "identifier".
         """
         r = self.model.r
-        state = self.actuate(state, U)
-        coupling.boundary(z, Measurement(state.u, state.m), U)
+        if not actuated:
+            state = self.actuate(state, U)
+            coupling.boundary(z, Measurement(state.u, state.m), U)
         tm = timings
 
         def rhs(s: tuple[PlantState, Any]) -> tuple[PlantState, Any]:

@@ -7,6 +7,7 @@ algebraic (set by boundary conditions), so the derivatives there are returned as
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -40,7 +41,17 @@ class TransportScheme:
     stages: int
 
     def d_right(self, v: NDArray[np.float64], dx: float) -> NDArray[np.float64]:
-        """Upwind :math:`v_x` for a field moving right; zero at node 0."""
+        """Upwind :math:`v_x` for a field moving right; zero at node 0.
+
+        A float vector of up to ``DENSE_MAX`` nodes is differentiated by one product with the
+        operator's matrix (the same stencil; one numpy call instead of eight), anything else
+        (longer vectors, CasADi object arrays) by slices.
+        """
+        if v.dtype == np.float64 and v.ndim == 1 and v.size <= DENSE_MAX:
+            return _matrix(self, True, v.size, dx) @ v
+        return self._d_right(v, dx)
+
+    def _d_right(self, v: NDArray[np.float64], dx: float) -> NDArray[np.float64]:
         out = np.zeros_like(v)
         if self.order == 1:
             out[1:] = (v[1:] - v[:-1]) / dx
@@ -50,7 +61,13 @@ class TransportScheme:
         return out
 
     def d_left(self, v: NDArray[np.float64], dx: float) -> NDArray[np.float64]:
-        """Upwind :math:`v_x` for a field moving left; zero at the last node."""
+        """Upwind :math:`v_x` for a field moving left; zero at the last node (see
+        :meth:`d_right` for the evaluation)."""
+        if v.dtype == np.float64 and v.ndim == 1 and v.size <= DENSE_MAX:
+            return _matrix(self, False, v.size, dx) @ v
+        return self._d_left(v, dx)
+
+    def _d_left(self, v: NDArray[np.float64], dx: float) -> NDArray[np.float64]:
         out = np.zeros_like(v)
         if self.order == 1:
             out[:-1] = (v[1:] - v[:-1]) / dx
@@ -69,6 +86,22 @@ class TransportScheme:
                 f"{self.cfl_limit * dx / speed:.3g} or a coarser grid."
             )
         return cfl
+
+
+DENSE_MAX = 200
+"""Longest float vector that :meth:`TransportScheme.d_right` / ``d_left`` differentiate by a
+dense matrix product (measured break-even against slices: a few hundred nodes)."""
+
+
+@functools.lru_cache(maxsize=64)
+def _matrix(scheme: TransportScheme, right: bool, n: int, dx: float) -> NDArray[np.float64]:
+    """The (n, n) matrix of the scheme's upwind difference, built column by column from the
+    sliced stencil (so both evaluations are the same operator)."""
+    eye = np.eye(n)
+    f = scheme._d_right if right else scheme._d_left
+    out = np.stack([f(eye[j], dx) for j in range(n)], axis=1)
+    out.setflags(write=False)
+    return out
 
 
 SCHEMES: dict[str, TransportScheme] = {
