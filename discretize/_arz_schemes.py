@@ -199,6 +199,9 @@ def muscl_faces(arz: ARZ, q: Arr, U: float) -> Arr:
 
 
 def _cfl_check(scheme: str, speed: float, dt: float, dx: float, t: float) -> None:
+    if not np.isfinite(speed):  # e.g. an outlet speed that needs a ghost density <= 0
+        raise RuntimeError(f"density lost positivity at t = {t:.4g} s: a cell or ghost-cell "
+                           f"state is not physical (characteristic speed {speed}).")
     limit = ARZ_CFL_LIMITS[scheme]
     cfl = speed * dt / dx
     if not cfl <= limit:
