@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError
 from hyperno.symbolic import ARZ
 
 from ._transport import CFLError
@@ -80,7 +81,7 @@ def arz_fv_step(arz: ARZ, rho: NDArray[np.float64], y: NDArray[np.float64],
         If the density loses positivity.
     """
     if scheme != "rusanov":
-        raise ValueError(f"scheme = {scheme!r} is not an ARZ scheme; allowed: one of "
+        raise ParameterError(f"scheme = {scheme!r} is not an ARZ scheme; allowed: one of "
                          + ", ".join(repr(s) for s in ARZ_SCHEMES) + ".")
     R, Y = ghost_cells(arz, rho, y, v, U)
     f1, f2, a = arz_flux(arz, R, Y)

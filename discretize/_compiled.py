@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError
 from hyperno.symbolic import compile_functions
 
 from ._goursat import (
@@ -428,7 +429,9 @@ class CompiledKernelFunctions:
         args.append(np.array([r], dtype=np.float64))
         if self.with_rates:
             if ct is None:
-                raise ValueError("this solver marches the rate system: pass ct and r_t")
+                raise ParameterError("ct = None, but this solver marches the rate system: "
+                                     "pass ct and r_t.", name="ct", value=None,
+                                     allowed="coefficient rates, shape (4, N+1)")
             args += [np.ascontiguousarray(ci, dtype=np.float64) for ci in ct]
             args.append(np.array([r_t], dtype=np.float64))
         return args

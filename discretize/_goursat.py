@@ -41,20 +41,18 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError, check_int
 from hyperno.symbolic import KernelForm, check_kernel_form, kernel_rate_rhs, kernel_rhs
 
 
-class GridError(ValueError):
+class GridError(ParameterError):
     """Bad grid size."""
 
 
 def check_grid_size(N: object) -> int:
-    """Return ``N`` as int if it is an integer >= 2, else raise :class:`GridError`."""
-    if isinstance(N, bool) or not isinstance(N, (int, np.integer)):
-        raise GridError(f"N must be an integer >= 2 (number of grid intervals); got {N!r}.")
-    if N < 2:
-        raise GridError(f"N = {N} is out of range; it must be >= 2.")
-    return int(N)
+    """Return ``N`` (the number of grid intervals) as int if it is an integer >= 2, else raise
+    :class:`GridError`."""
+    return check_int("N", N, low=2, error=GridError)
 
 
 def lagrange_weights(nodes: NDArray[np.float64], t: float) -> NDArray[np.float64]:
@@ -423,17 +421,19 @@ def flat_buffers(N: int, count: int) -> list[NDArray[np.float64]]:
 
 
 def check_flat_buffers(out: object, N: int, count: int) -> None:
-    """Raise ``ValueError`` unless ``out`` is a list of ``count`` buffers from
-    :func:`flat_buffers` for this ``N``."""
+    """Raise :class:`~hyperno._validation.ParameterError` unless ``out`` is a list of
+    ``count`` buffers from :func:`flat_buffers` for this ``N``."""
     size = N + (N + 1) ** 2
     ok = (isinstance(out, (list, tuple)) and len(out) == count
           and all(isinstance(o, np.ndarray) and o.dtype == np.float64 and o.shape == (size,)
                   and o.flags.c_contiguous and o.flags.writeable for o in out))
     if not ok:
-        raise ValueError(f"out must be a list of {count} writable contiguous float64 arrays of "
-                         f"shape ({size},), as made by flat_buffers({N}, {count}).")
+        raise ParameterError(f"out must be a list of {count} writable contiguous float64 arrays "
+                             f"of shape ({size},), as made by flat_buffers({N}, {count}).",
+                             name="out", value=out, allowed=f"flat_buffers({N}, {count})")
     if not all(np.isnan(o[:N]).all() for o in out):
-        raise ValueError("out buffers must start with N NaN (use flat_buffers).")
+        raise ParameterError("out buffers must start with N NaN (use flat_buffers).",
+                             name="out", value=out, allowed=f"flat_buffers({N}, {count})")
 
 
 def march_numpy(scheme: GoursatScheme, c: NDArray[np.float64], r: float,

@@ -11,8 +11,8 @@ from typing import Literal
 import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
-from scipy.linalg import solve_triangular
 
+from hyperno._validation import ParameterError, check_choice, check_finite
 from hyperno.symbolic import (
     KernelForm,
     ParameterRates,
@@ -27,7 +27,7 @@ Backend = Literal["compiled", "numpy"]
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
 
 
-class KernelOverflowError(ValueError):
+class KernelOverflowError(ParameterError):
     """The kernels cannot be computed in double precision for these coefficients and ``r``
     (they overflow, or the implicit step is singular); the message names ``r``, the largest
     ``|c_i|`` (and the rates) and the remedy."""
@@ -40,10 +40,9 @@ overflow."""
 
 
 def check_backend(backend: str) -> Backend:
-    """Return ``backend`` if known, else raise a ``ValueError`` naming the choices."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}.")
-    return backend  # type: ignore[return-value]
+    """Return ``backend`` if known, else raise a
+    :class:`~hyperno._validation.ParameterError` naming the choices."""
+    return check_choice("backend", backend, BACKENDS)  # type: ignore[return-value]
 
 
 def triangle_view(flat: NDArray[np.float64], N: int) -> NDArray[np.float64]:
@@ -56,7 +55,9 @@ def triangle_view(flat: NDArray[np.float64], N: int) -> NDArray[np.float64]:
     """
     n = N + 1
     if flat.shape != (N + n * n,):
-        raise ValueError(f"expected a flat array of {N + n * n} values, got shape {flat.shape}")
+        raise ParameterError(f"flat must be a flat array of {N + n * n} values for N = {N}; got "
+                             f"shape {flat.shape}.", name="flat", value=flat.shape,
+                             allowed=f"shape ({N + n * n},)")
     s = flat.strides[0]
     return as_strided(flat[N:], shape=(n, n), strides=((n + 1) * s, -s), writeable=False)
 
@@ -156,7 +157,9 @@ class KernelSolver:
             flat = self._functions(with_rates).triangle(c, r, ct, r_t, out)
         else:
             if out is not None:
-                raise ValueError("out is supported by the compiled backend only.")
+                raise ParameterError("out is supported by the compiled backend only; leave it "
+                                     "out with backend = 'numpy'.", name="out", value=out,
+                                     allowed="None with backend = 'numpy'")
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 flat, _ = march_numpy(self.scheme, c, r, ct, r_t)
         n = self.N + 1
@@ -179,19 +182,23 @@ class KernelSolver:
                 continue
             arr = np.asarray(v, dtype=np.float64)
             if arr.shape != (4, self.N + 1):
-                raise ValueError(f"{name} must have shape (4, {self.N + 1}) (c1..c4 on the "
-                                 f"grid); got {arr.shape}.")
+                raise ParameterError(f"{name} must have shape (4, {self.N + 1}) (c1..c4 on the "
+                                     f"grid); got {arr.shape}.", name=name, value=arr.shape,
+                                     allowed=f"shape (4, {self.N + 1})")
             flat = arr.ravel()
             # one pass (vdot: BLAS, no overflow warning): finite iff all entries are finite and
             # below ~1e154
             sq = float(np.vdot(flat, flat))
             if not math.isfinite(sq) and not np.isfinite(arr).all():
-                raise ValueError(f"{name} must be finite.")
+                bad = arr.flat[int(np.flatnonzero(~np.isfinite(arr))[0])]
+                raise ParameterError(f"{name} must be finite; it holds {bad!r}.", name=name,
+                                     value=bad, allowed="finite entries")
             if name == "c":
                 c_sq = sq
             out.append(arr)
         if not np.isfinite(r) or not np.isfinite(r_t):
-            raise ValueError(f"r and r_t must be finite; got r = {r!r}, r_t = {r_t!r}.")
+            check_finite("r", r)
+            check_finite("r_t", r_t)
         self._check_scale(c_sq, r, out[0], out[1], r_t)
         return out[0], out[1]
 
@@ -472,6 +479,8 @@ def inverse_kernels(sol: KernelSolution) -> tuple[NDArray[np.float64], NDArray[n
     for K in (Ku, Km):
         # Lower end s = xi has weight h/2 and L(xi, xi) = K(xi, xi): move it to the right side.
         rhs = K - 0.5 * h * Km * np.diag(K)[None, :]
+        from scipy.linalg import solve_triangular  # not at import: scipy.linalg takes ~0.5 s
+
         L = solve_triangular(A, rhs, lower=True, check_finite=False)
         out.append(np.where(lower, L, np.nan))
     return out[0], out[1]

@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError, check_choice
 from hyperno.symbolic import Plant2x2
 
 from ._closed_loop import ExactKernels, KernelProvider
@@ -221,8 +222,7 @@ def linear_loop(plant: Plant2x2, N: int, *, scheme: str = "upwind2", loop: str =
         raise TypeError(f"plant must be a Plant2x2; got {type(plant).__name__}.")
     N = check_grid_size(N)
     sch = get_scheme(scheme)
-    if loop not in LOOPS:
-        raise ValueError(f"loop must be one of {LOOPS}; got {loop!r}.")
+    check_choice("loop", loop, LOOPS)
     gains = None
     if loop == "backstepping":
         prov = provider or ExactKernels.for_grid(plant.lam, plant.mu, N)
@@ -230,10 +230,13 @@ def linear_loop(plant: Plant2x2, N: int, *, scheme: str = "upwind2", loop: str =
         Ku, Km = prov.gains(plant.sample(x), plant.r)
         gains = (np.asarray(Ku, dtype=float).copy(), np.asarray(Km, dtype=float).copy())
         if gains[0].shape != (N + 1,) or gains[1].shape != (N + 1,):
-            raise ValueError(f"the provider's gains must have shape ({N + 1},).")
+            raise ParameterError(f"the provider's gains must have shape ({N + 1},); got "
+                                 f"{gains[0].shape} and {gains[1].shape}.", name="provider",
+                                 value=provider, allowed=f"gains of shape ({N + 1},)")
         if abs(gains[1][-1]) / (2 * N) >= 1.0:
-            raise ValueError("dx Km(1, 1) / 2 >= 1: the trapezoidal control law has no unique "
-                             "solution on this grid; refine the grid.")
+            raise ParameterError("dx Km(1, 1) / 2 >= 1: the trapezoidal control law has no "
+                                 "unique solution on this grid; refine the grid.", name="N",
+                                 value=N, allowed=f"N > |Km(1, 1)| / 2 = {abs(gains[1][-1]) / 2:g}")
     q, v, qdot = _symbolic_rhs(plant, N, sch, gains)
     f = ca.Function("mol_rhs", [q, v], [qdot])
     zq, zv = np.zeros(2 * N), 0.0

@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError
 from hyperno.symbolic import Plant2x2
 
 from ._compiled import OutputPool
@@ -83,7 +84,8 @@ def interpolate_correction(C: NDArray[np.float64], N: int,
     """
     m = N // 2 + 1
     if C.shape != (m, m):
-        raise ValueError(f"C must have shape ({m}, {m}) for N = {N}; got {C.shape}.")
+        raise ParameterError(f"C must have shape ({m}, {m}) for N = {N}; got {C.shape}.",
+                             name="C", value=C.shape, allowed=f"shape ({m}, {m})")
     F = _pooled(N)
     ee, eo, oe, oo = F[::2, ::2], F[::2, 1::2], F[1::2, ::2], F[1::2, 1::2]
     ee[...] = C
@@ -188,7 +190,8 @@ def check_richardson_grid(N: int, extrapolate: bool, error_estimate: bool) -> No
     if N % step or N // step < 2:
         fix = max(2 * step, step * round(N / step))
         raise GridError(f"N = {N} is not allowed here: {what}, so N must be a multiple of "
-                        f"{step} and >= {2 * step}; use N = {fix}.")
+                        f"{step} and >= {2 * step}; use N = {fix}.", name="N", value=N,
+                        allowed=f"a multiple of {step}, >= {2 * step}")
 
 
 def _sup(A: NDArray[np.float64]) -> float:

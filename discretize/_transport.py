@@ -14,8 +14,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError
 
-class CFLError(ValueError):
+
+class CFLError(ParameterError):
     """The time step violates the scheme's CFL condition."""
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
+from ._validation import HypernoError
 
-class UnknownNameError(KeyError):
+
+class UnknownNameError(HypernoError, KeyError):
     """A name that is not in a :class:`NamedFactories`; the message lists the valid names."""
 
     def __str__(self) -> str:  # KeyError's own __str__ would print the message in quotes

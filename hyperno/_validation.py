@@ -109,7 +109,9 @@ def check_real(name: str, value: object, *, low: float | None = None, high: floa
         The :class:`ParameterError` subclass to raise.
     """
     if not _is_real(value):
-        raise _kind_error(error, name, "a real number", value)
+        bounds = _describe(low, high, low_open, high_open)
+        kind = "a real number" if bounds == "finite" else f"a real number ({bounds})"
+        raise _kind_error(error, name, kind, value)
     v = float(value)  # type: ignore[arg-type]
     ok = math.isfinite(v)
     if ok and low is not None:

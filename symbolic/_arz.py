@@ -22,7 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ._plant import Plant2x2, PlantParameterError, _check_positive_finite
+from hyperno._validation import check_positive
+
+from ._plant import Plant2x2, PlantParameterError
 
 
 def veh_per_km(value: float) -> float:
@@ -73,10 +75,13 @@ class ARZ:
 
     def __post_init__(self) -> None:
         for name in ("v_max", "rho_max", "rho_star", "tau", "gamma", "length"):
-            object.__setattr__(self, name, _check_positive_finite(name, getattr(self, name)))
+            object.__setattr__(self, name, check_positive(name, getattr(self, name),
+                                                         error=PlantParameterError))
         if self.rho_star >= self.rho_max:
             raise PlantParameterError(
-                f"rho_star = {self.rho_star:g} veh/m must be below rho_max = {self.rho_max:g}.")
+                f"rho_star = {self.rho_star:g} veh/m is out of range; allowed: below "
+                f"rho_max = {self.rho_max:g} veh/m.", name="rho_star", value=self.rho_star,
+                allowed=f"< rho_max = {self.rho_max:g}")
         v_eq = self.V(self.rho_star)
         if self.v_star is not None and not math.isclose(self.v_star, v_eq, rel_tol=1e-9):
             raise PlantParameterError(

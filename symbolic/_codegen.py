@@ -26,6 +26,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from hyperno._validation import HypernoError
+
 log = logging.getLogger(__name__)
 
 DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-march=native")
@@ -34,7 +36,7 @@ NUMPY_REMEDY = "or pass backend='numpy' to solve without compiling (same results
 """The end of every message about compiled kernels that cannot be had: the way around them."""
 
 
-class CompilerError(RuntimeError):
+class CompilerError(HypernoError, RuntimeError):
     """Compiled kernels cannot be built or loaded: the C compiler is missing or failed, or the
     cache cannot be used. The message is one self-contained sentence with the remedy (and, for a
     failed compilation, the compiler's output after it)."""

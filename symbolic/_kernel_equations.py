@@ -27,15 +27,16 @@ from typing import Any, Literal
 
 import casadi as ca
 
+from hyperno._validation import check_choice
+
 KernelForm = Literal["corrected", "as_printed"]
 KERNEL_FORMS: tuple[str, ...] = ("corrected", "as_printed")
 
 
 def check_kernel_form(form: str) -> KernelForm:
-    """Return ``form`` if it names a kernel form, else raise a ``ValueError`` naming the choices."""
-    if form not in KERNEL_FORMS:
-        raise ValueError(f"kernel_form must be one of {KERNEL_FORMS}; got {form!r}.")
-    return form  # type: ignore[return-value]
+    """Return ``form`` if it names a kernel form, else raise a
+    :class:`~hyperno._validation.ParameterError` naming the choices."""
+    return check_choice("kernel_form", form, KERNEL_FORMS)  # type: ignore[return-value]
 
 
 def kernel_rhs(Ku: Any, Km: Any, c_xi: tuple[Any, Any, Any, Any], c4_x: Any, *,

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from hyperno._validation import ParameterError, check_finite, check_positive
 
 Coefficient = float | Callable[[NDArray[np.float64]], ArrayLike] | ArrayLike
 """A spatial coefficient on [0, 1]: a constant, a vectorised callable ``f(x)``, or samples.
@@ -17,31 +18,8 @@ they are resampled with a cubic spline when a solver uses another grid.
 """
 
 
-class PlantParameterError(ValueError):
+class PlantParameterError(ParameterError):
     """A plant or rate parameter is out of its allowed range; the message names the field."""
-
-
-def _check_positive_finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise PlantParameterError(
-            f"{name} must be a real number in (0, inf); "
-            f"got {value!r} of type {type(value).__name__}."
-        )
-    v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise PlantParameterError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
-    return v
-
-
-def _check_finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise PlantParameterError(
-            f"{name} must be a finite real number; got {value!r} of type {type(value).__name__}."
-        )
-    v = float(value)
-    if not math.isfinite(v):
-        raise PlantParameterError(f"{name} = {v!r} is out of range; it must be finite.")
-    return v
 
 
 def _check_coefficient(name: str, value: object) -> Coefficient:
@@ -56,7 +34,7 @@ def _check_coefficient(name: str, value: object) -> Coefficient:
             f"got {value!r}."
         )
     if arr.ndim == 0:
-        return _check_finite(name, float(arr))
+        return check_finite(name, float(arr), error=PlantParameterError)
     if arr.ndim != 1 or arr.size < 2:
         raise PlantParameterError(
             f"{name} samples must be a 1-D array of length >= 2 on linspace(0, 1, M + 1); "
@@ -182,9 +160,11 @@ class Plant2x2:
     r: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "lam", _check_positive_finite("lam", self.lam))
-        object.__setattr__(self, "mu", _check_positive_finite("mu", self.mu))
-        object.__setattr__(self, "r", _check_finite("r", self.r))
+        object.__setattr__(self, "lam", check_positive("lam", self.lam,
+                                                         error=PlantParameterError))
+        object.__setattr__(self, "mu", check_positive("mu", self.mu,
+                                                        error=PlantParameterError))
+        object.__setattr__(self, "r", check_finite("r", self.r, error=PlantParameterError))
         for name in ("c1", "c2", "c3", "c4"):
             object.__setattr__(self, name, _check_coefficient(name, getattr(self, name)))
 
@@ -219,7 +199,8 @@ class ParameterRates:
     r_t: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "r_t", _check_finite("r_t", self.r_t))
+        object.__setattr__(self, "r_t", check_finite("r_t", self.r_t,
+                                                       error=PlantParameterError))
         for name in ("c1_t", "c2_t", "c3_t", "c4_t"):
             object.__setattr__(self, name, _check_coefficient(name, getattr(self, name)))
 

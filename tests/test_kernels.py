@@ -89,8 +89,9 @@ def test_backends_agree(lam: float, mu: float, form: str) -> None:
 
 @pytest.mark.parametrize("kwargs,fragment", [
     ({"N": 1}, "N = 1"), ({"N": 2.5}, "N must be an integer"), ({"N": "10"}, "N must be"),
-    ({"N": 10, "backend": "gpu"}, "backend must be one of"),
-    ({"N": 10, "kernel_form": "printed"}, "kernel_form must be one of"),
+    ({"N": 10, "backend": "gpu"}, "backend = 'gpu' is out of range; allowed: one of 'compiled'"),
+    ({"N": 10, "kernel_form": "printed"},
+     "kernel_form = 'printed' is out of range; allowed: one of 'corrected', 'as_printed'"),
 ])
 def test_bad_solver_arguments(kwargs: dict, fragment: str) -> None:
     """(d) Bad arguments raise before any work, naming the parameter."""
@@ -201,7 +202,7 @@ def test_output_buffers_are_reused_and_checked() -> None:
         solver.triangle(c, plant.r, out=[np.empty(5), np.empty(5)])
     with pytest.raises(ValueError, match=r"c must have shape \(4, 31\)"):
         solver.triangle(c[:, :-1], plant.r)
-    with pytest.raises(ValueError, match="r and r_t must be finite"):
+    with pytest.raises(ValueError, match="r = nan is out of range; allowed: finite"):
         solver.gain(c, float("nan"))
 
 

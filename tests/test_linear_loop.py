@@ -129,7 +129,7 @@ def test_sweep_open_loop_unstable_backstepping_stable(plant) -> None:
 
 
 def test_bad_input(plant) -> None:
-    with pytest.raises(ValueError, match="loop must be one of"):
+    with pytest.raises(ValueError, match="loop = .closed. is out of range; allowed: one of"):
         linear_loop(plant, 20, loop="closed")
     with pytest.raises(ValueError, match="scheme must be one of"):
         linear_loop(plant, 20, scheme="upwind3")
