@@ -138,17 +138,17 @@ def check_positive(name: str, value: object, *, allow_zero: bool = False,
 def check_int(name: str, value: object, *, low: int | None = None, high: int | None = None,
               error: type[ParameterError] = ParameterError) -> int:
     """An integer (``bool`` and floats refused, numpy integers accepted) in ``[low, high]``."""
+    if high is None:
+        allowed = "an integer" if low is None else f"an integer >= {low}"
+    elif low is None:
+        allowed = f"an integer <= {high}"
+    else:
+        allowed = f"an integer {low} <= {name} <= {high}"
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise _kind_error(error, name, "an integer", value)
+        raise _kind_error(error, name, allowed, value)
     v = int(value)
     if (low is not None and v < low) or (high is not None and v > high):
-        if high is None:
-            allowed = f">= {low}"
-        elif low is None:
-            allowed = f"<= {high}"
-        else:
-            allowed = f"{low} <= {name} <= {high}"
-        raise error(name=name, value=value, allowed=f"an integer {allowed}")
+        raise error(name=name, value=value, allowed=allowed)
     return v
 
 

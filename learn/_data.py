@@ -11,8 +11,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import HypernoError
 
-class DatasetError(ValueError):
+
+class DatasetError(HypernoError, ValueError):
     """A dataset is malformed: a missing field, an inconsistent shape, a non-finite value."""
 
 

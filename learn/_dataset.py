@@ -68,6 +68,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError, check_int
+
 from ._data import DatasetError, KernelData
 from ._sampling import GENERATORS, ArzSet, Generator, PaperSet, TheoremSet, make_generator
 
@@ -133,24 +135,17 @@ class DatasetSpec:
         object.__setattr__(self, "lam", lam)
         object.__setattr__(self, "mu", mu)
         for name, low in (("n", 1), ("seed", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
-                raise ValueError(f"{name} = {v!r} is out of range; it must be an integer "
-                                 f">= {low}.")
-            object.__setattr__(self, name, int(v))
+            object.__setattr__(self, name, check_int(name, getattr(self, name), low=low))
         object.__setattr__(self, "N", check_grid_size(self.N))
         Plant2x2(lam=self.lam, mu=self.mu)  # validates lam, mu
         object.__setattr__(self, "lam", float(self.lam))
         object.__setattr__(self, "mu", float(self.mu))
         check_kernel_form(self.kernel_form)
         if not isinstance(self.full, bool):
-            raise ValueError(f"full must be True or False; got {self.full!r}.")
+            raise ParameterError(name="full", value=self.full, allowed="True or False")
         size = self.shard_size if self.shard_size is not None else \
             DEFAULT_SHARD_SIZE[self.generator.name]
-        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
-            raise ValueError(f"shard_size = {size!r} is out of range; it must be an integer "
-                             ">= 1.")
-        object.__setattr__(self, "shard_size", int(size))
+        object.__setattr__(self, "shard_size", check_int("shard_size", size, low=1))
         if isinstance(self.generator, TRAJECTORY_SETS):
             self.generator.check_grid(self.lam, self.mu, self.N)
 
@@ -244,8 +239,8 @@ def make_shard(spec: DatasetSpec, index: int) -> tuple[int, dict[str, NDArray]]:
     process and reused for every later shard with the same ``(lam, mu, N, kernel_form)``.
     """
     if not 0 <= index < spec.n_shards:
-        raise ValueError(f"shard index = {index} is out of range; this spec has shards "
-                         f"0..{spec.n_shards - 1}.")
+        raise ParameterError(name="index", value=index,
+                             allowed=f"a shard of this spec, 0..{spec.n_shards - 1}")
     with _LOCK:
         return index, _make_shard(spec, index)
 
@@ -509,9 +504,8 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
     from tqdm.auto import tqdm
 
     out = Path(out)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ValueError(f"workers = {workers!r} is out of range; it must be an integer >= 1.")
+    if workers is not None:
+        check_int("workers", workers, low=1)
     spec_json = spec.to_json()
     version = package_version()
     if out.exists() and not out.is_dir():

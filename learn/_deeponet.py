@@ -44,6 +44,8 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from hyperno._validation import ParameterError, check_choice, check_int
+
 from ._data import KernelData
 
 ACTIVATIONS: tuple[str, ...] = ("relu", "tanh", "gelu", "silu")
@@ -51,18 +53,8 @@ TRUNKS: tuple[str, ...] = ("pod", "mlp")
 PRESETS: tuple[str, ...] = ("gain", "paper")
 
 
-class ModelConfigError(ValueError):
+class ModelConfigError(ParameterError):
     """A model configuration has a bad value; the message names the field and the allowed range."""
-
-
-def _check_int(name: str, v: object, lo: int) -> None:
-    if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
-        raise ModelConfigError(f"{name} = {v!r} is out of range; it must be an integer >= {lo}.")
-
-
-def _check_choice(name: str, v: object, choices: tuple[str, ...]) -> None:
-    if v not in choices:
-        raise ModelConfigError(f"{name} must be one of {choices}; got {v!r}.")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,25 +86,25 @@ class GainNetConfig:
     (``c1(1) = 1`` for the paper family) are not divided by a near-zero spread."""
 
     def __post_init__(self) -> None:
-        _check_int("N", self.N, 2)
+        check_int("N", self.N, low=2, error=ModelConfigError)
         if self.n_basis is None:
             object.__setattr__(self, "n_basis", min(32, self.N + 1))
-        _check_int("width", self.width, 1)
-        _check_int("depth", self.depth, 1)
-        _check_int("n_basis", self.n_basis, 1)
-        _check_int("trunk_width", self.trunk_width, 1)
+        check_int("width", self.width, low=1, error=ModelConfigError)
+        check_int("depth", self.depth, low=1, error=ModelConfigError)
+        check_int("n_basis", self.n_basis, low=1, error=ModelConfigError)
+        check_int("trunk_width", self.trunk_width, low=1, error=ModelConfigError)
         if self.input_modes is not None:
-            _check_int("input_modes", self.input_modes, 1)
+            check_int("input_modes", self.input_modes, low=1, error=ModelConfigError)
             if self.input_modes > 4 * (self.N + 1) + 1:
                 raise ModelConfigError(f"input_modes = {self.input_modes} is out of range; it "
                                        f"must be <= 4 (N + 1) + 1 = {4 * (self.N + 1) + 1}.")
-        _check_choice("activation", self.activation, ACTIVATIONS)
-        _check_choice("trunk", self.trunk, TRUNKS)
+        check_choice("activation", self.activation, ACTIVATIONS, error=ModelConfigError)
+        check_choice("trunk", self.trunk, TRUNKS, error=ModelConfigError)
         if self.trunk == "pod" and self.n_basis > self.N + 1:
             raise ModelConfigError(f"n_basis = {self.n_basis} is out of range for trunk='pod'; it "
                                    f"must be <= N + 1 = {self.N + 1}.")
         if not (math.isfinite(self.std_floor) and 0 < self.std_floor <= 1):
-            raise ModelConfigError(f"std_floor = {self.std_floor!r} must lie in (0, 1].")
+            raise ModelConfigError(name="std_floor", value=self.std_floor, allowed="in (0, 1]")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -132,12 +124,13 @@ class PaperNetConfig:
     """As in :class:`GainNetConfig`."""
 
     def __post_init__(self) -> None:
-        _check_int("N", self.N, 12)  # two stride-2 kernel-5 convs need N + 1 >= 13
+        # two stride-2 kernel-5 convs need N + 1 >= 13
+        check_int("N", self.N, low=12, error=ModelConfigError)
         for name in ("channels", "fc", "trunk_widths"):
             v = tuple(getattr(self, name))
             object.__setattr__(self, name, v)
             for i, w in enumerate(v):
-                _check_int(f"{name}[{i}]", w, 1)
+                check_int(f"{name}[{i}]", w, low=1, error=ModelConfigError)
         if len(self.channels) != 2 or len(self.fc) != 2 or not self.trunk_widths:
             raise ModelConfigError("channels and fc need 2 values and trunk_widths at least 1; got "
                                    f"{self.channels}, {self.fc}, {self.trunk_widths}.")
@@ -145,7 +138,7 @@ class PaperNetConfig:
             raise ModelConfigError(f"trunk_widths[-1] = {self.trunk_widths[-1]} must equal "
                                    f"fc[1] = {self.fc[1]} (the inner product's length).")
         if not (math.isfinite(self.std_floor) and 0 < self.std_floor <= 1):
-            raise ModelConfigError(f"std_floor = {self.std_floor!r} must lie in (0, 1].")
+            raise ModelConfigError(name="std_floor", value=self.std_floor, allowed="in (0, 1]")
 
 
 ModelConfig = GainNetConfig | PaperNetConfig
@@ -163,8 +156,7 @@ def config_from_dict(d: dict) -> ModelConfig:
     """Inverse of :func:`config_to_dict`; unknown presets or fields raise ``ModelConfigError``."""
     d = dict(d)
     preset = d.pop("preset", None)
-    if preset not in _CONFIGS:
-        raise ModelConfigError(f"preset must be one of {PRESETS}; got {preset!r}.")
+    check_choice("preset", preset, PRESETS, error=ModelConfigError)
     cls = _CONFIGS[preset]
     names = {f.name for f in fields(cls)}
     unknown = set(d) - names
@@ -175,7 +167,7 @@ def config_from_dict(d: dict) -> ModelConfig:
 
 def make_config(preset: str, *, N: int, **kwargs: object) -> ModelConfig:
     """The config of ``preset`` on ``N`` intervals, with ``kwargs`` overriding its defaults."""
-    _check_choice("preset", preset, PRESETS)
+    check_choice("preset", preset, PRESETS, error=ModelConfigError)
     return _CONFIGS[preset](N=N, **kwargs)
 
 

@@ -25,13 +25,14 @@ that grid point, widened by ``margin`` :math:`\delta` times the channel's whole 
 from __future__ import annotations
 
 import logging
-import math
 import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
+
+from hyperno._validation import HypernoError, ParameterError, check_choice, check_positive
 
 from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
 
@@ -41,7 +42,7 @@ ON_OOD: tuple[str, ...] = ("count", "warn", "raise")
 BACKENDS: tuple[str, ...] = ("torch", "numpy")
 
 
-class OutOfDistributionError(ValueError):
+class OutOfDistributionError(HypernoError, ValueError):
     """An input left the training statistics of the network (``on_ood="raise"``)."""
 
 
@@ -85,18 +86,17 @@ class NetworkKernels:
                  backend: str = "torch", name: str = "network") -> None:
         if not isinstance(model, KernelOperator):
             raise TypeError(f"model must be a KernelOperator; got {type(model).__name__}.")
-        if not (math.isfinite(margin) and margin >= 0):
-            raise ValueError(f"margin = {margin!r} is out of range; it must be finite and >= 0.")
-        if on_ood not in ON_OOD:
-            raise ValueError(f"on_ood must be one of {ON_OOD}; got {on_ood!r}.")
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}.")
+        check_positive("margin", margin, allow_zero=True)
+        check_choice("on_ood", on_ood, ON_OOD)
+        check_choice("backend", backend, BACKENDS)
         cfg = model.config
         if backend == "numpy" and not (isinstance(model, GainDeepONet)
                                        and _ACT_NP[cfg.activation] is not None):
             act = getattr(cfg, "activation", "relu")
-            raise ValueError("backend = 'numpy' supports the 'gain' preset with relu, tanh or "
-                             f"silu; this model is {cfg.preset!r} ({act}).")
+            raise ParameterError("backend = 'numpy' supports the 'gain' preset with relu, tanh "
+                                 f"or silu; this model is {cfg.preset!r} ({act}).",
+                                 name="backend", value=backend,
+                                 allowed="'torch' for this model")
         self.model = model.cpu().eval()
         self.N = cfg.N
         self.name = name
@@ -221,8 +221,10 @@ class NetworkKernels:
         """``(Ku(1, xi_j), Km(1, xi_j))``, each (N+1,), from ``c`` (4, N+1) and ``r``."""
         c = np.asarray(c, dtype=np.float64)
         if c.shape != (4, self.N + 1):
-            raise ValueError(f"c has shape {c.shape}; the network {self.name} was trained on a "
-                             f"grid of N = {self.N} intervals and takes shape (4, {self.N + 1}).")
+            raise ParameterError(f"c has shape {c.shape}; the network {self.name} was trained on "
+                                 f"a grid of N = {self.N} intervals and takes shape "
+                                 f"(4, {self.N + 1}).", name="c", value=c.shape,
+                                 allowed=f"shape (4, {self.N + 1})")
         r = float(r)
         self.calls += 1
         if self.is_out_of_distribution(c, r):

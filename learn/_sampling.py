@@ -24,36 +24,30 @@ import numpy as np
 from numpy.polynomial import chebyshev as cheb
 from numpy.typing import NDArray
 
+from hyperno._validation import (
+    ParameterError,
+    check_choice,
+    check_int,
+    check_interval,
+    check_positive,
+    check_sequence,
+)
+
 logger = logging.getLogger("hyperno.learn")
 
 GENERATORS: tuple[str, ...] = ("theorem", "paper", "arz")
+ON_BLOWUP: tuple[str, ...] = ("keep", "error")
+"""What a trajectory set does with a draw whose loop blows up (``on_blowup``)."""
 
 
-def _check_finite_positive(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number > 0; got {value!r}.")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} = {value!r} is out of range; it must be finite and > 0.")
-    return float(value)
-
-
-def _check_int(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}.")
-    if value < low:
-        raise ValueError(f"{name} = {value} is out of range; it must be >= {low}.")
-    return int(value)
-
-
-def _check_range(name: str, pair: object) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in pair)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair (low, high); got {pair!r}.") from None
-    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-        raise ValueError(f"{name} = ({lo}, {hi}) is not an interval: it needs finite "
-                         "low < high.")
-    return lo, hi
+def _check_horizon(gen: Any) -> None:
+    """Check and convert the ``T``, ``dt`` and ``record_every`` fields of a trajectory set."""
+    object.__setattr__(gen, "T", check_positive("T", gen.T))
+    object.__setattr__(gen, "dt", check_positive("dt", gen.dt))
+    if gen.dt > gen.T:
+        raise ParameterError(f"dt = {gen.dt} is larger than T = {gen.T}.", name="dt",
+                             value=gen.dt, allowed=f"<= T = {gen.T:g}")
+    object.__setattr__(gen, "record_every", check_int("record_every", gen.record_every, low=1))
 
 
 def _jsonable(value: Any) -> Any:
@@ -96,16 +90,11 @@ class TheoremSet:
     name = "theorem"
 
     def __post_init__(self) -> None:
-        if len(self.c_bounds) != 4:
-            raise ValueError(f"c_bounds needs 4 values (c1..c4); got {self.c_bounds!r}.")
-        object.__setattr__(self, "c_bounds", tuple(
-            _check_finite_positive(f"c_bounds[{i}]", b) for i, b in enumerate(self.c_bounds)))
-        object.__setattr__(self, "r_bound", _check_finite_positive("r_bound", self.r_bound))
-        object.__setattr__(self, "degree", _check_int("degree", self.degree, 0))
-        if not (np.isfinite(self.decay) and self.decay >= 0):
-            raise ValueError(f"decay = {self.decay!r} is out of range; it must be finite "
-                             "and >= 0.")
-        object.__setattr__(self, "decay", float(self.decay))
+        object.__setattr__(self, "c_bounds",
+                           check_sequence("c_bounds", self.c_bounds, 4, check_positive))
+        object.__setattr__(self, "r_bound", check_positive("r_bound", self.r_bound))
+        object.__setattr__(self, "degree", check_int("degree", self.degree, low=0))
+        object.__setattr__(self, "decay", check_positive("decay", self.decay, allow_zero=True))
 
     def params(self) -> dict:
         """The fields as a JSON-ready dict."""
@@ -194,23 +183,14 @@ class PaperSet:
     name = "paper"
 
     def __post_init__(self) -> None:
-        if len(self.sigma_ranges) != 4:
-            raise ValueError(f"sigma_ranges needs 4 intervals; got {self.sigma_ranges!r}.")
-        object.__setattr__(self, "sigma_ranges", tuple(
-            _check_range(f"sigma_ranges[{i}]", p) for i, p in enumerate(self.sigma_ranges)))
-        object.__setattr__(self, "r_range", _check_range("r_range", self.r_range))
-        object.__setattr__(self, "T", _check_finite_positive("T", self.T))
-        object.__setattr__(self, "dt", _check_finite_positive("dt", self.dt))
-        if self.dt > self.T:
-            raise ValueError(f"dt = {self.dt} is larger than T = {self.T}.")
-        object.__setattr__(self, "record_every",
-                           _check_int("record_every", self.record_every, 1))
+        object.__setattr__(self, "sigma_ranges",
+                           check_sequence("sigma_ranges", self.sigma_ranges, 4, check_interval))
+        object.__setattr__(self, "r_range", check_interval("r_range", self.r_range))
+        _check_horizon(self)
         from hyperno.discretize import SCHEMES
 
-        if self.scheme not in SCHEMES:
-            raise ValueError(f"scheme must be one of {tuple(SCHEMES)}; got {self.scheme!r}.")
-        if self.on_blowup not in ("keep", "error"):
-            raise ValueError(f"on_blowup must be 'keep' or 'error'; got {self.on_blowup!r}.")
+        check_choice("scheme", self.scheme, SCHEMES)
+        check_choice("on_blowup", self.on_blowup, ON_BLOWUP)
 
     def params(self) -> dict:
         """The fields as a JSON-ready dict, with the scenario's fixed choices spelled out."""
@@ -322,18 +302,11 @@ class ArzSet:
     name = "arz"
 
     def __post_init__(self) -> None:
-        lo, hi = _check_range("tau_range", self.tau_range)
-        if lo <= 0:
-            raise ValueError(f"tau_range = ({lo}, {hi}) must lie in (0, inf) s.")
+        lo, hi = check_interval("tau_range", self.tau_range)
+        check_positive("tau_range[0]", lo)
         object.__setattr__(self, "tau_range", (lo, hi))
-        object.__setattr__(self, "T", _check_finite_positive("T", self.T))
-        object.__setattr__(self, "dt", _check_finite_positive("dt", self.dt))
-        if self.dt > self.T:
-            raise ValueError(f"dt = {self.dt} is larger than T = {self.T}.")
-        object.__setattr__(self, "record_every",
-                           _check_int("record_every", self.record_every, 1))
-        if self.on_blowup not in ("keep", "error"):
-            raise ValueError(f"on_blowup must be 'keep' or 'error'; got {self.on_blowup!r}.")
+        _check_horizon(self)
+        check_choice("on_blowup", self.on_blowup, ON_BLOWUP)
 
     @staticmethod
     def _scenario() -> Any:
@@ -363,8 +336,9 @@ class ArzSet:
         plant = self._scenario().arz.to_plant2x2()
         for name, given, own in (("lam", lam, plant.lam), ("mu", mu, plant.mu)):
             if given is not None and not np.isclose(given, own, rtol=1e-12, atol=0.0):
-                raise ValueError(f"{name} = {given} does not apply to the ARZ set: the model "
-                                 f"fixes {name} = {own:.12g}; leave it out.")
+                raise ParameterError(f"{name} = {given} does not apply to the ARZ set: the "
+                                     f"model fixes {name} = {own:.12g}; leave it out.",
+                                     name=name, value=given, allowed=f"None or {own:.12g}")
         return float(plant.lam), float(plant.mu)
 
     def check_grid(self, lam: float, mu: float, N: int) -> None:
@@ -410,8 +384,6 @@ GENERATOR_CLASSES: dict[str, type] = {"theorem": TheoremSet, "paper": PaperSet, 
 def make_generator(name: str, **params: Any) -> Generator:
     """The generator called ``name`` (one of :data:`GENERATORS`) with ``params``; keys that are
     not fields (the descriptive extras of ``params()``) are ignored."""
-    cls = GENERATOR_CLASSES.get(name)
-    if cls is None:
-        raise ValueError(f"set must be one of {GENERATORS}; got {name!r}.")
+    cls = GENERATOR_CLASSES[check_choice("set", name, GENERATORS)]
     fields = {f.name for f in dataclasses.fields(cls)}
     return cls(**{k: v for k, v in params.items() if k in fields})

@@ -40,6 +40,15 @@ import torch
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from hyperno._validation import (
+    HypernoError,
+    ParameterError,
+    check_choice,
+    check_int,
+    check_positive,
+    check_real,
+)
+
 from ._data import KernelData
 from ._deeponet import (
     KernelOperator,
@@ -61,11 +70,11 @@ LOSSES: tuple[str, ...] = ("relative_l2", "relative_l2_squared")
 SCHEDULES: tuple[str, ...] = ("cosine", "exponential")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(HypernoError, ValueError):
     """A checkpoint cannot be used: missing, truncated, another format, version or grid."""
 
 
-class TrainingError(ValueError):
+class TrainingError(ParameterError):
     """Training cannot start or resume: bad options, or a dataset that does not match."""
 
 
@@ -77,8 +86,7 @@ def _package_version() -> str:
 
 def resolve_device(device: str) -> torch.device:
     """``torch.device`` of ``"cpu"`` or ``"cuda"``; raise if CUDA is asked for and absent."""
-    if device not in DEVICES:
-        raise TrainingError(f"device must be one of {DEVICES}; got {device!r}.")
+    check_choice("device", device, DEVICES, error=TrainingError)
     if device == "cuda" and not torch.cuda.is_available():
         raise TrainingError("device = 'cuda' but torch finds no CUDA GPU here; use "
                             "device = 'cpu'.")
@@ -115,25 +123,17 @@ class TrainOptions:
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "seed"):
-            v = getattr(self, name)
-            lo = 0 if name == "seed" else 1
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
-                raise TrainingError(f"{name} = {v!r} is out of range; it must be an integer "
-                                    f">= {lo}.")
+            check_int(name, getattr(self, name), low=0 if name == "seed" else 1,
+                      error=TrainingError)
         for name in ("lr", "lr_final"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise TrainingError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
-        if self.schedule not in SCHEDULES:
-            raise TrainingError(f"schedule must be one of {SCHEDULES}; got {self.schedule!r}.")
-        if self.loss not in LOSSES:
-            raise TrainingError(f"loss must be one of {LOSSES}; got {self.loss!r}.")
-        if not (math.isfinite(self.norm_floor) and 0 <= self.norm_floor < 1):
-            raise TrainingError(f"norm_floor = {self.norm_floor!r} must lie in [0, 1).")
-        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
-            raise TrainingError(f"weight_decay = {self.weight_decay!r} must be >= 0.")
-        if not 0.0 < self.test_fraction < 1.0:
-            raise TrainingError(f"test_fraction = {self.test_fraction!r} must lie in (0, 1).")
+            check_positive(name, getattr(self, name), error=TrainingError)
+        check_choice("schedule", self.schedule, SCHEDULES, error=TrainingError)
+        check_choice("loss", self.loss, LOSSES, error=TrainingError)
+        check_real("norm_floor", self.norm_floor, low=0, high=1, high_open=True,
+                   error=TrainingError)
+        check_positive("weight_decay", self.weight_decay, allow_zero=True, error=TrainingError)
+        check_real("test_fraction", self.test_fraction, low=0, high=1, low_open=True,
+                   high_open=True, error=TrainingError)
 
 
 def dataset_hash(data: KernelData) -> str:

@@ -380,7 +380,8 @@ def test_bad_spec_is_refused(kw: dict, match: str) -> None:
 def test_bad_generator_parameters_are_refused() -> None:
     with pytest.raises(ValueError, match=r"c_bounds\[2\] = -1"):
         TheoremSet(c_bounds=(1.0, 1.0, -1.0, 1.0))
-    with pytest.raises(ValueError, match="sigma_ranges.*not an interval"):
+    with pytest.raises(ValueError, match=r"sigma_ranges\[0\] = \(4\.5, 3\.5\) is out of range; "
+                                         "allowed: an interval with low < high"):
         PaperSet(sigma_ranges=((4.5, 3.5), (0.8, 1.0), (20.0, 21.0), (10.0, 11.0)))
     with pytest.raises(CFLError):  # before any loop runs
         DatasetSpec(generator=PaperSet(dt=0.05), n=1, N=100)

@@ -181,7 +181,7 @@ def test_bad_inputs(r_model, family_model) -> None:
         p.gains(np.zeros((4, 41)), 1.0)
     with pytest.raises(CheckpointError, match="N = 20; asked for N = 40"):
         NetworkKernels.from_checkpoint(path, N=40)
-    with pytest.raises(ValueError, match="on_ood must be one of"):
+    with pytest.raises(ValueError, match="on_ood = 'ignore' is out of range; allowed: one of"):
         NetworkKernels(t.model, on_ood="ignore")
     with pytest.raises(ValueError, match="margin = -1"):
         NetworkKernels(t.model, margin=-1)

@@ -209,9 +209,9 @@ def test_failed_save_leaves_the_old_checkpoint(ckpt, tmp_path, monkeypatch) -> N
 
 @pytest.mark.parametrize("kwargs,fragment", [
     ({"epochs": 0}, "epochs = 0"), ({"lr": -1.0}, "lr = -1.0"),
-    ({"test_fraction": 1.0}, "test_fraction = 1.0"), ({"batch_size": 2.5}, "batch_size = 2.5"),
-    ({"loss": "mse"}, "loss must be one of"), ({"norm_floor": 1.0}, "norm_floor = 1.0"),
-    ({"schedule": "step"}, "schedule must be one of"),
+    ({"test_fraction": 1.0}, "test_fraction = 1.0"), ({"batch_size": 2.5}, "batch_size must be an integer >= 1; got 2.5"),
+    ({"loss": "mse"}, "loss = 'mse' is out of range; allowed: one of"), ({"norm_floor": 1.0}, "norm_floor = 1.0"),
+    ({"schedule": "step"}, "schedule = 'step' is out of range; allowed: one of"),
 ])
 def test_bad_options(kwargs: dict, fragment: str) -> None:
     with pytest.raises(TrainingError, match=fragment):
@@ -219,7 +219,7 @@ def test_bad_options(kwargs: dict, fragment: str) -> None:
 
 
 def test_bad_device_and_grid(data) -> None:
-    with pytest.raises(TrainingError, match="device must be one of"):
+    with pytest.raises(TrainingError, match="device = 'tpu' is out of range; allowed: one of"):
         Trainer(config=CFG, data=data, device="tpu")
     if not torch.cuda.is_available():
         with pytest.raises(TrainingError, match="no CUDA GPU"):
