@@ -30,7 +30,7 @@ def sup_k(sol) -> float:
     ({"c_bounds": (1.0, -1.0, 1.0, 1.0)}, "c_bounds[1] = -1.0"),
     ({"c_bounds": (1.0, 1.0, math.inf, 1.0)}, "c_bounds[2] = inf"),
     ({"r_bound": -2.0}, "r_bound = -2.0"),
-    ({"slope_bounds": (1.0, 1.0, 1.0)}, "slope_bounds needs 4"),
+    ({"slope_bounds": (1.0, 1.0, 1.0)}, "slope_bounds must have 4 values; got 3"),
     ({"slope_bounds": (1.0, 1.0, 1.0, math.nan)}, "slope_bounds[3] = nan"),
     ({"degree": -1}, "degree"),
     ({"mu": 0.0}, "mu"),

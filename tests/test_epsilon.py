@@ -228,7 +228,7 @@ def test_nlp_failure_is_reported_not_silent(small: ProofBounds) -> None:
     ("M", (1.0,) * 9 + (-2.0,), r"M\[9\] = -2.0"),
     ("c_bar", (1.0, 1.0, math.inf, 1.0), r"c_bar\[2\] = inf"),
     ("Gamma_bar", 1.1, "Gamma_bar = 1.1 is out of range"),
-    ("r_bar", "x", "r_bar = 'x' is not a number"),
+    ("r_bar", "x", r"r_bar must be a real number \(finite and >= 0\); got 'x' of type str"),
 ])
 def test_bad_bounds_are_named(field: str, value: object, match: str) -> None:
     with pytest.raises(BoundsError, match=match):
@@ -236,7 +236,7 @@ def test_bad_bounds_are_named(field: str, value: object, match: str) -> None:
 
 
 def test_bad_options_are_named(small: ProofBounds) -> None:
-    with pytest.raises(BoundsError, match="form must be one of"):
+    with pytest.raises(BoundsError, match="form = 'printed' is out of range; allowed: one of"):
         maximize_epsilon0(small, form="printed")  # type: ignore[arg-type]
     with pytest.raises(BoundsError, match="decay_margin = -1"):
         maximize_epsilon0(small, decay_margin=-1)

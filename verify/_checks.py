@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import check_int
 from hyperno.discretize import SCHEMES, AdaptationOptions, KernelSolution, PassiveIdentifier
 from hyperno.symbolic import KernelForm, kernel_rhs
 
@@ -146,8 +147,7 @@ def target_system_residual(sol: KernelSolution, *, samples: int = 4, seed: int =
         :math:`\max_x |z_t - \mu z_x - c_4(x) z| \,/\, \max_x |z_t|`, worst over the samples,
         over the interior nodes ``x_1 .. x_{N-1}``.
     """
-    if not (isinstance(samples, int) and samples >= 1):
-        raise ValueError(f"samples must be an integer >= 1; got {samples!r}.")
+    check_int("samples", samples, low=1)
     plant, x, N = sol.plant, sol.x, sol.N
     h = 1.0 / N
     c1, c2, c3, c4 = plant.sample(x)

@@ -134,36 +134,24 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
+from hyperno._validation import ParameterError, check_choice, check_positive, check_sequence
+
 logger = logging.getLogger(__name__)
 
 EpsilonForm = Literal["corrected", "as_printed"]
 EPSILON_FORMS: tuple[str, ...] = ("corrected", "as_printed")
 
 
-class BoundsError(ValueError):
+class BoundsError(ParameterError):
     """A bound or gain is out of its allowed range; the message names it."""
 
 
-def _check_value(name: str, v: object, *, positive: bool = True) -> float:
-    try:
-        f = float(v)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise BoundsError(f"{name} = {v!r} is not a number.") from None
-    ok = math.isfinite(f) and (f > 0 if positive else f >= 0)
-    if not ok:
-        rng = "finite and > 0" if positive else "finite and >= 0"
-        raise BoundsError(f"{name} = {v!r} is out of range; it must be {rng}.")
-    return f
+def _nonneg(name: str, v: object) -> float:
+    return check_positive(name, v, allow_zero=True, error=BoundsError)
 
 
-def _check_tuple(name: str, v: object, n: int, *, positive: bool) -> tuple[float, ...]:
-    try:
-        items = tuple(v)  # type: ignore[arg-type]
-    except TypeError:
-        raise BoundsError(f"{name} must be a sequence of {n} numbers; got {v!r}.") from None
-    if len(items) != n:
-        raise BoundsError(f"{name} must have {n} values; got {len(items)}.")
-    return tuple(_check_value(f"{name}[{i}]", x, positive=positive) for i, x in enumerate(items))
+def _pos(name: str, v: object) -> float:
+    return check_positive(name, v, error=BoundsError)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -204,17 +192,18 @@ class ProofBounds:
 
     def __post_init__(self) -> None:
         for name in ("K_bar", "L_bar", "r_bar"):
-            object.__setattr__(self, name, _check_value(name, getattr(self, name),
-                                                        positive=False))
+            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
         for name in ("Gamma_bar", "lam", "mu"):
-            object.__setattr__(self, name, _check_value(name, getattr(self, name)))
-        object.__setattr__(self, "M", _check_tuple("M", self.M, 10, positive=False))
-        object.__setattr__(self, "c_bar", _check_tuple("c_bar", self.c_bar, 4, positive=False))
+            object.__setattr__(self, name, _pos(name, getattr(self, name)))
+        for name, n in (("M", 10), ("c_bar", 4)):
+            object.__setattr__(self, name, check_sequence(name, getattr(self, name), n, _nonneg,
+                                                          error=BoundsError))
         lo = 1.0 + self.L_bar / math.sqrt(2.0)
         if self.Gamma_bar < lo * (1 - 1e-12):
             raise BoundsError(
-                f"Gamma_bar = {self.Gamma_bar!r} is out of range; with L_bar = {self.L_bar:g} "
-                f"it must be >= 1 + L_bar/sqrt(2) = {lo:.6g} (the paper uses 1 + L_bar).")
+                f"Gamma_bar = {self.Gamma_bar!r} is out of range; allowed with L_bar = "
+                f"{self.L_bar:g}: >= 1 + L_bar/sqrt(2) = {lo:.6g} (the paper uses 1 + L_bar).",
+                name="Gamma_bar", value=self.Gamma_bar, allowed=f">= {lo:.6g}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -236,9 +225,10 @@ class DesignGains:
     rho: float = 1.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "weight", _check_value("weight", self.weight))
-        object.__setattr__(self, "rho", _check_value("rho", self.rho))
-        object.__setattr__(self, "gains", _check_tuple("gains", self.gains, 5, positive=True))
+        object.__setattr__(self, "weight", _pos("weight", self.weight))
+        object.__setattr__(self, "rho", _pos("rho", self.rho))
+        object.__setattr__(self, "gains",
+                           check_sequence("gains", self.gains, 5, _pos, error=BoundsError))
 
     @classmethod
     def from_options(cls, options: object) -> DesignGains:
@@ -269,8 +259,7 @@ class L1Hypotheses:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            object.__setattr__(self, f.name, _check_value(f.name, getattr(self, f.name),
-                                                          positive=False))
+            object.__setattr__(self, f.name, _nonneg(f.name, getattr(self, f.name)))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -348,8 +337,9 @@ def _ratio(C: float, alpha: float, name: str) -> float:
     if C == 0.0:
         return 0.0
     if alpha <= 0.0:
-        raise BoundsError(f"{name} = {alpha!r} is out of range; it must be > 0 when its "
-                          "coupling is nonzero.")
+        raise BoundsError(f"{name} = {alpha!r} is out of range; allowed: > 0 when its "
+                          "coupling is nonzero.", name=name, value=alpha,
+                          allowed="> 0 (the coupling is nonzero)")
     return C / alpha
 
 
@@ -364,9 +354,8 @@ def _prod(x: float, y: float) -> float:
 
 
 def _check_form(form: str, decay_margin: float) -> float:
-    if form not in EPSILON_FORMS:
-        raise BoundsError(f"form must be one of {EPSILON_FORMS}; got {form!r}.")
-    return _check_value("decay_margin", decay_margin)
+    check_choice("form", form, EPSILON_FORMS, error=BoundsError)
+    return _pos("decay_margin", decay_margin)
 
 
 def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
@@ -441,10 +430,10 @@ def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
     z(0)^2\|_1 / B_V\}`.
     """
     eta = _check_form(form, decay_margin)
-    delta = _check_value("delta", delta)
-    k = _check_value("k", k)
-    a = _check_value("a", a)
-    nu = _check_value("young_weight", young_weight)
+    delta = _pos("delta", delta)
+    k = _pos("k", k)
+    a = _pos("a", a)
+    nu = _pos("young_weight", young_weight)
     design = design if design is not None else DesignGains()
     b = bounds
     s = _structural(b, nu)
@@ -453,8 +442,8 @@ def proof_constants(bounds: ProofBounds, *, delta: float, k: float, a: float,
         alpha3 = b.c_bar[1] * math.sqrt(b.lam / (a * b.mu))
     if alpha5 is None:
         alpha5 = s["omega_bar"] * math.sqrt(b.lam / (2 * a * b.mu))
-    alpha3 = _check_value("alpha3", alpha3, positive=False)
-    alpha5 = _check_value("alpha5", alpha5, positive=False)
+    alpha3 = _nonneg("alpha3", alpha3)
+    alpha5 = _nonneg("alpha5", alpha5)
     h2 = s["h2_fixed"] + alpha3 + alpha5
     h3 = s["h3_fixed"] + _ratio(s["C3"], alpha3, "alpha3") + _ratio(s["C5"], alpha5, "alpha5")
     d_V4 = b.lam * delta - h2 - a * s["h5"]
@@ -622,7 +611,7 @@ def maximize_epsilon0(bounds: ProofBounds, *, young_weight: float = 1.0,
         constraint.
     """
     eta = _check_form(form, decay_margin)
-    nu = _check_value("young_weight", young_weight)
+    nu = _pos("young_weight", young_weight)
     if not isinstance(bounds, ProofBounds):
         raise TypeError("bounds must be a ProofBounds.")
     b, s = bounds, _structural(bounds, nu)

@@ -20,20 +20,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import ParameterError, check_int, check_positive, check_sequence
 from hyperno.symbolic import Plant2x2
 
 
-class ParameterSetError(ValueError):
+class ParameterSetError(ParameterError):
     """A parameter set is malformed or does not contain the plant it must contain."""
 
 
 def _nonneg(name: str, v: object) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-        raise ParameterSetError(f"{name} must be a real number in [0, inf); got {v!r}.")
-    f = float(v)
-    if not math.isfinite(f) or f < 0:
-        raise ParameterSetError(f"{name} = {f!r} is out of range; it must be finite and >= 0.")
-    return f
+    return check_positive(name, v, allow_zero=True, error=ParameterSetError)
 
 
 def chebyshev_matrices(degree: int, x: NDArray[np.float64]
@@ -100,18 +96,12 @@ class ParameterSet:
     def __post_init__(self) -> None:
         Plant2x2(lam=self.lam, mu=self.mu)  # lam, mu finite and > 0
         for field in ("c_bounds", "slope_bounds"):
-            v = getattr(self, field)
-            if not isinstance(v, (tuple, list)) or len(v) != 4:
-                raise ParameterSetError(f"{field} needs 4 values (c1..c4); got {v!r}.")
-            object.__setattr__(self, field,
-                               tuple(_nonneg(f"{field}[{i}]", b) for i, b in enumerate(v)))
+            object.__setattr__(self, field, check_sequence(field, getattr(self, field), 4,
+                                                           _nonneg, error=ParameterSetError))
         object.__setattr__(self, "r_bound", _nonneg("r_bound", self.r_bound))
         object.__setattr__(self, "lam", float(self.lam))
         object.__setattr__(self, "mu", float(self.mu))
-        if (isinstance(self.degree, bool) or not isinstance(self.degree, (int, np.integer))
-                or not 0 <= self.degree <= 40):
-            raise ParameterSetError(f"degree = {self.degree!r} is out of range; it must be an "
-                                    "integer in [0, 40].")
+        check_int("degree", self.degree, low=0, high=40, error=ParameterSetError)
 
     @property
     def active(self) -> tuple[int, ...]:
@@ -144,7 +134,9 @@ class ParameterSet:
         bad = self.violations(plant)
         if bad:
             raise ParameterSetError(f"the parameter set {self.name!r} does not contain the "
-                                    f"plant: {'; '.join(bad)}. Widen the bounds.")
+                                    f"plant: {'; '.join(bad)}. Widen the bounds.",
+                                    name="plant", value=plant,
+                                    allowed=f"a plant of the set {self.name!r}")
 
     # -- the Chebyshev subset -------------------------------------------------------------
     @property
@@ -290,6 +282,7 @@ PARAMETER_SETS = {"paper-2x2": paper_2x2_set, "paper-arz": paper_arz_set}
 def parameter_set(name: str, degree: int = 12) -> ParameterSet:
     """The preset ``name`` (one of :data:`PARAMETER_SETS`)."""
     if name not in PARAMETER_SETS:
-        raise ParameterSetError(f"unknown scenario {name!r}; choose one of "
-                                f"{tuple(PARAMETER_SETS)}.")
+        choices = ", ".join(repr(k) for k in PARAMETER_SETS)
+        raise ParameterSetError(f"unknown scenario {name!r}; choose one of {choices}.",
+                                name="name", value=name, allowed=f"one of {choices}")
     return PARAMETER_SETS[name](degree)
