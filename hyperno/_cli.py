@@ -18,8 +18,11 @@ import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
+
+from ._validation import HypernoError
 
 log = logging.getLogger("hyperno.cli")
 
@@ -97,8 +100,17 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-class CLIError(Exception):
+class CLIError(HypernoError):
     """An error of the command line itself (not of the library); its message is the report."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with hyperno's one error shape: a usage error is the single line
+    ``hyperno: error: <what>; see `hyperno <command> --help``` on stderr (no usage block) and
+    exit status 2. Subcommand parsers made by ``add_subparsers`` inherit the class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_ERROR, f"hyperno: error: {message}; see `{self.prog} --help`\n")
 
 
 # --------------------------------------------------------------------------------------------
@@ -398,10 +410,10 @@ def build_parser() -> argparse.ArgumentParser:
     from hyperno.discretize import BACKENDS, SCHEMES
     from hyperno.symbolic import KERNEL_FORMS
 
-    common = argparse.ArgumentParser(add_help=False)
+    common = ArgumentParser(add_help=False)
     common.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show debug messages, and the full traceback of an error")
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="hyperno", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Backstepping kernels, closed-loop simulations and standalone C for 2x2 "
                     "hyperbolic PDEs and ARZ traffic.",
@@ -543,9 +555,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hyperno`` command; returns the exit status."""
     from hyperno.symbolic import CompilerError
 
-    from ._names import UnknownNameError
-
-    args = build_parser().parse_args(argv)  # usage errors exit 2 here, with argparse's message
+    args = build_parser().parse_args(argv)  # usage errors exit 2 here, in one line
     debug = bool(getattr(args, "debug", False))
     with _logging_to_stderr(debug):
         try:
@@ -556,9 +566,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         except CompilerError as exc:
             _debug_traceback(debug)
             _report(_compiler_message(exc, args.command), debug=debug)
-        except (CLIError, ValueError, UnknownNameError, OSError) as exc:
-            # The expected failures: bad values the library refuses (CFLError, GridError,
-            # PlantParameterError are ValueErrors), unknown names, and paths or files that
+        except (HypernoError, ValueError, OSError) as exc:
+            # The expected failures, caught here and nowhere else: every error hyperno raises
+            # on purpose (HypernoError: ParameterError and its room subclasses, CFLError,
+            # UnknownNameError, DatasetError, CheckpointError, CLIError, ...), a ValueError of
+            # a module that does not use hyperno._validation yet, and paths or files that
             # cannot be written (PermissionError, NotADirectoryError, ...).
             _debug_traceback(debug)
             _report(str(exc), debug=debug)

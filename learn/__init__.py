@@ -4,6 +4,8 @@ Importing this room does not import torch; the modules that need it import it th
 the torch-backed names below are resolved on first access (module ``__getattr__``).
 """
 
+from hyperno._lazy import lazy_attributes
+
 from ._data import DatasetError as DatasetError
 from ._data import KernelData as KernelData
 from ._dataset import DatasetSpec as DatasetSpec
@@ -29,16 +31,4 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> object:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'hyperno.learn' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, {k: f".{v}" for k, v in _LAZY.items()})
