@@ -10,6 +10,7 @@ import json
 import time
 from pathlib import Path
 
+from hyperno._cli import _int_at_least
 from hyperno._outputs import check_output_file
 from hyperno.verify import (
     PARAMETER_SETS,
@@ -32,10 +33,13 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="the parameter set (hyperno.verify.PARAMETER_SETS)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="also write the report as JSON")
-    p.add_argument("--samples", type=int, default=64, help="random plants of the set")
-    p.add_argument("--starts", type=int, default=3, help="IPOPT multistart count")
-    p.add_argument("--degree", type=int, default=12, help="Chebyshev degree of the search")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random samples")
+    p.add_argument("--samples", type=_int_at_least(1), default=64,
+                   help="random plants of the set")
+    p.add_argument("--starts", type=_int_at_least(1), default=3, help="IPOPT multistart count")
+    p.add_argument("--degree", type=_int_at_least(0), default=12,
+                   help="Chebyshev degree of the search (<= 40)")
+    p.add_argument("--seed", type=_int_at_least(0), default=0,
+                   help="seed of the random samples")
     p.add_argument("--no-sensitivities", action="store_true",
                    help="skip M_1..M_10 (about 1.5 s per plant at N = 24)")
     p.set_defaults(func=run_bounds)
@@ -45,9 +49,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
 def run_bounds(args: argparse.Namespace) -> int:
     """Compute and print the report; return the exit status (0; a maximization that did not
     converge is said so in the report and in the JSON's ``converged``)."""
-    if args.samples < 1 or args.starts < 1:
-        raise ValueError(f"--samples and --starts must be >= 1; got {args.samples}, "
-                         f"{args.starts}.")
     if args.json is not None:
         check_output_file(args.json, what="--json")
     t0 = time.perf_counter()

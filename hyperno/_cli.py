@@ -210,8 +210,29 @@ def compile_seconds(N: int) -> float:
     return a + b * N + c * N**2
 
 
+CODEGEN_LOGGER = "hyperno.symbolic._codegen"
+
+
+class _SameCompileNotice(logging.Filter):
+    """Drops the library's own ``compiling hyperno_kernels_N<N> ...`` message once, after the
+    command line has announced that compilation (with its time estimate) itself."""
+
+    def __init__(self, N: int) -> None:
+        super().__init__()
+        self.library = f"hyperno_kernels_N{N}"
+        self.pending = True
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if (self.pending and str(record.msg).startswith("compiling ") and record.args
+                and str(record.args[0]) == self.library):  # type: ignore[index]
+            self.pending = False
+            return False
+        return True
+
+
 def _announce_compile(N: int) -> None:
-    """Say up front that a compiled solver will be built, if none for ``N`` is in the cache."""
+    """Say up front that a compiled solver will be built, if none for ``N`` is in the cache;
+    the library's own notice of that build is then left out (one notice, not two)."""
     from hyperno.symbolic import default_cache_dir
 
     cache = default_cache_dir()
@@ -224,6 +245,7 @@ def _announce_compile(N: int) -> None:
         log.info("compiling the kernel solver for N = %d (first time for this grid, ~%.0f s on "
                  "an idle 2-core machine; cached afterwards)%s", N, est,
                  "; --backend numpy needs no compile" if est > 60 else "")
+        logging.getLogger(CODEGEN_LOGGER).addFilter(_SameCompileNotice(N))
 
 
 # --------------------------------------------------------------------------------------------
@@ -540,6 +562,9 @@ def _logging_to_stderr(debug: bool) -> Iterator[None]:
     try:
         yield
     finally:
+        codegen = logging.getLogger(CODEGEN_LOGGER)
+        for f in [f for f in codegen.filters if isinstance(f, _SameCompileNotice)]:
+            codegen.removeFilter(f)
         logger.removeHandler(handler)
         logger.setLevel(saved[0])
         logger.propagate = saved[1]

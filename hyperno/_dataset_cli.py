@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from typing import Any
 
+from hyperno.learn._sampling import GENERATORS
 from hyperno.symbolic import KERNEL_FORMS
 
-from ._cli import _int_at_least, _positive_float
+from ._cli import CLIError, _int_at_least, _positive_float
 from ._outputs import check_output_dir
 
 
@@ -20,7 +20,7 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
         description="Generate a dataset of (c, r) -> (Ku(1, .), Km(1, .)[, Ku, Km]) samples "
                     "with the exact compiled solver. Running it again with the same arguments "
                     "resumes an interrupted run; the result is the same whatever the workers.")
-    d.add_argument("--set", choices=["paper", "theorem", "arz"], required=True,
+    d.add_argument("--set", choices=GENERATORS, required=True,
                    dest="set_name",
                    help="paper: adaptive-loop trajectories of random (sigma, r) (set (a)); "
                         "theorem: smooth random functions in the theorem's bounds (set (b)); "
@@ -79,28 +79,27 @@ def _generator(args: argparse.Namespace) -> Any:
         kw = {k: v for k, v in theorem.items() if v is not None}
         cls = TheoremSet
     if wrong:
-        raise ValueError(f"--{wrong[0].replace('_', '-').replace('c-bounds', 'c-bound')} does "
-                         f"not apply to --set {args.set_name}.")
+        raise CLIError(f"--{wrong[0].replace('_', '-').replace('c-bounds', 'c-bound')} does "
+                       f"not apply to --set {args.set_name}.")
     return cls(**kw)
 
 
 def run_dataset(args: argparse.Namespace) -> int:
-    """Run ``hyperno dataset``; print a summary, or an error message and return 2."""
+    """Run ``hyperno dataset``; print a summary. Errors (a bad option value, an unusable
+    --out, a malformed dataset) are reported by :func:`hyperno._cli.main` in one line."""
     from hyperno.learn import DatasetSpec, generate_dataset, read_manifest
-    from hyperno.learn._data import DatasetError
 
     t0 = time.perf_counter()
+    spec = DatasetSpec(generator=_generator(args), n=args.n, N=args.N, lam=args.lam,
+                       mu=args.mu, kernel_form=args.kernel_form, full=args.full,
+                       seed=args.seed, shard_size=args.shard_size)
+    check_output_dir(args.out, what="--out")
     try:
-        spec = DatasetSpec(generator=_generator(args), n=args.n, N=args.N, lam=args.lam,
-                           mu=args.mu, kernel_form=args.kernel_form, full=args.full,
-                           seed=args.seed, shard_size=args.shard_size)
-        check_output_dir(args.out, what="--out")
         out = generate_dataset(args.out, spec, workers=args.workers, scheduler=args.scheduler,
                                progress=not args.no_progress)
-        manifest = read_manifest(out)
-    except (DatasetError, ValueError, ImportError, OSError) as exc:
-        print(f"hyperno dataset: error: {exc}", file=sys.stderr)
-        return 2
+    except ImportError as exc:  # --scheduler without dask[distributed]
+        raise CLIError(str(exc)) from exc
+    manifest = read_manifest(out)
     print(f"{out}: {manifest['n_samples']} samples of set {args.set_name} in {spec.n_shards} "
           f"shards, N = {spec.N}, {'full triangles and ' if spec.full else ''}gains "
           f"({time.perf_counter() - t0:.1f} s)")

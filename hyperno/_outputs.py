@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ._validation import ParameterError
+
 
 def _nearest_existing(path: Path) -> Path:
     probe = path
@@ -96,7 +98,7 @@ def image_path(path: str | Path, *, what: str = "--plot", default_suffix: str = 
 
     Raises
     ------
-    ValueError
+    ParameterError
         The suffix names no image format matplotlib knows.
     OSError
         See :func:`check_output_file`.
@@ -110,6 +112,7 @@ def image_path(path: str | Path, *, what: str = "--plot", default_suffix: str = 
         path = path.with_name(path.name + default_suffix)
     formats = FigureCanvasBase.get_supported_filetypes()
     if path.suffix[1:].lower() not in formats:
-        raise ValueError(f"{what} {path}: unknown image format {path.suffix!r}; use one of "
-                         f"{', '.join('.' + f for f in sorted(formats))}.")
+        listed = ", ".join("." + f for f in sorted(formats))
+        raise ParameterError(f"{what} {path}: unknown image format {path.suffix!r}; use one of "
+                             f"{listed}.", name=what, value=str(path), allowed=f"one of {listed}")
     return check_output_file(path, what=what)

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from pathlib import Path
+
+from hyperno.learn._data import DEVICES, MODEL_PRESETS
 
 from ._cli import _int_at_least
 
@@ -25,7 +26,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                     "checkpoint (JSON config, dataset hash, version, normalization statistics) "
                     "and its loss curves.")
     t.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
-    t.add_argument("--preset", choices=["gain", "paper"], default="gain",
+    t.add_argument("--preset", choices=MODEL_PRESETS, default="gain",
                    help="gain: MLP branch on the samples, gains only; paper: the paper's conv "
                         "DeepONet on the full triangle")
     t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
@@ -35,7 +36,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--lr", type=float, default=1e-3, help="initial learning rate")
     t.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the split, the initial weights and the batches")
-    t.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="torch device")
+    t.add_argument("--device", choices=DEVICES, default="cpu", help="torch device")
     t.add_argument("--threads", type=_int_at_least(1), default=1,
                    help="torch CPU threads (shared cores spin with more)")
     t.add_argument("--resume", action="store_true",
@@ -50,13 +51,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
 
 
 def run_train(args: argparse.Namespace) -> int:
-    """Run ``hyperno train``; print a message and return 2 on bad input."""
+    """Run ``hyperno train``. Errors (a missing or malformed dataset, a bad option value, a
+    checkpoint that does not fit) are reported by :func:`hyperno._cli.main` in one line."""
     import torch
 
     import hyperno.learn as learn
     from hyperno.learn._data import DatasetError
-    from hyperno.learn._deeponet import ModelConfigError, make_config
-    from hyperno.learn._train import CheckpointError, Trainer, TrainingError, TrainOptions
+    from hyperno.learn._deeponet import make_config
+    from hyperno.learn._train import Trainer, TrainOptions
 
     from ._outputs import check_output_file, image_path
 
@@ -64,30 +66,26 @@ def run_train(args: argparse.Namespace) -> int:
     out = check_output_file(args.out, what="--out")
     plot = image_path(args.plot, what="--plot") if args.plot else out.with_suffix(".loss.png")
     check_output_file(plot, what="the loss figure")
-    try:
-        data_dir = Path(args.data)
-        if not data_dir.exists():
-            raise DatasetError(f"--data {data_dir} does not exist.")
-        load_dataset = getattr(learn, "load_dataset", None)
-        if load_dataset is None:
-            raise DatasetError("this hyperno has no dataset reader (hyperno.learn.load_dataset); "
-                               "install a version with 'hyperno dataset'.")
-        data = load_dataset(data_dir)
-        if args.resume:
-            trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
-                                     progress=not args.no_progress)
-        else:
-            config = make_config(args.preset, N=data.N)
-            options = TrainOptions(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                                   seed=args.seed)
-            trainer = Trainer(config=config, data=data, options=options, device=args.device,
-                              progress=not args.no_progress)
-        # a checkpoint after every epoch: a killed run resumes with --resume
-        trainer.fit(checkpoint=out, checkpoint_every=trainer.steps_per_epoch)
-        trainer.plot_losses(plot)
-    except (DatasetError, ModelConfigError, CheckpointError, TrainingError) as exc:
-        print(f"hyperno train: error: {exc}", file=sys.stderr)
-        return 2
+    data_dir = Path(args.data)
+    if not data_dir.exists():
+        raise DatasetError(f"--data {data_dir} does not exist.")
+    load_dataset = getattr(learn, "load_dataset", None)
+    if load_dataset is None:
+        raise DatasetError("this hyperno has no dataset reader (hyperno.learn.load_dataset); "
+                           "install a version with 'hyperno dataset'.")
+    data = load_dataset(data_dir)
+    if args.resume:
+        trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
+                                 progress=not args.no_progress)
+    else:
+        config = make_config(args.preset, N=data.N)
+        options = TrainOptions(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                               seed=args.seed)
+        trainer = Trainer(config=config, data=data, options=options, device=args.device,
+                          progress=not args.no_progress)
+    # a checkpoint after every epoch: a killed run resumes with --resume
+    trainer.fit(checkpoint=out, checkpoint_every=trainer.steps_per_epoch)
+    trainer.plot_losses(plot)
     h = trainer.history
     print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
           f"{h['seconds'][-1] if h['seconds'] else 0.0:.1f} s; test relative L2 "

@@ -13,6 +13,11 @@ from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError
 
+MODEL_PRESETS: tuple[str, ...] = ("gain", "paper")
+"""The DeepONet presets (:mod:`hyperno.learn._deeponet`); here, free of torch, for the CLI."""
+DEVICES: tuple[str, ...] = ("cpu", "cuda")
+"""The torch devices training runs on (:mod:`hyperno.learn._train`)."""
+
 
 class DatasetError(HypernoError, ValueError):
     """A dataset is malformed: a missing field, an inconsistent shape, a non-finite value."""

@@ -523,8 +523,8 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
                                f"{', '.join(diff)}); use another --out, or the same arguments "
                                "to resume it.")
         if manifest["complete"]:
-            logger.info("%s is complete (%s samples, content hash %s)", out,
-                        manifest.get("n_samples"), manifest.get("content_hash"))
+            # the summary (samples, content hash) is the caller's to print: the CLI does
+            logger.info("%s is already complete: nothing to generate", out)
             return out
     else:
         if out.is_dir() and any(out.glob("shard-*.npz")):
@@ -570,8 +570,8 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
                     content_hash=content_hash(spec.hash(), [hashes[i]
                                                             for i in range(spec.n_shards)]))
     _write_manifest(out, manifest)
-    logger.info("wrote %s: %d samples in %d shards, content hash %s", out,
-                manifest["n_samples"], spec.n_shards, manifest["content_hash"])
+    logger.debug("wrote %s: %d samples in %d shards, content hash %s", out,
+                 manifest["n_samples"], spec.n_shards, manifest["content_hash"])
     return out
 
 

@@ -46,11 +46,11 @@ from torch import nn
 
 from hyperno._validation import ParameterError, check_choice, check_int
 
-from ._data import KernelData
+from ._data import MODEL_PRESETS, KernelData
 
 ACTIVATIONS: tuple[str, ...] = ("relu", "tanh", "gelu", "silu")
 TRUNKS: tuple[str, ...] = ("pod", "mlp")
-PRESETS: tuple[str, ...] = ("gain", "paper")
+PRESETS: tuple[str, ...] = MODEL_PRESETS
 
 
 class ModelConfigError(ParameterError):

@@ -240,9 +240,9 @@ def test_bounds_cli_registers_and_rejects_bad_input() -> None:
     p = _bounds_parser()
     with pytest.raises(SystemExit):
         p.parse_args(["bounds", "--scenario", "paper-3x3"])
-    args = p.parse_args(["bounds", "--scenario", "paper-arz", "--samples", "0"])
-    with pytest.raises(ValueError, match="--samples"):
-        args.func(args)
+    for bad in (["--samples", "0"], ["--starts", "-1"], ["--degree", "1.5"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(["bounds", "--scenario", "paper-arz", *bad])
 
 
 @pytest.mark.slow

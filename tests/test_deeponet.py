@@ -31,8 +31,10 @@ def data():
 @pytest.mark.parametrize("kwargs,fragment", [
     ({"preset": "gain", "N": 1}, "N = 1 is out of range"),
     ({"preset": "gain", "N": 20, "width": 0}, "width = 0"),
-    ({"preset": "gain", "N": 20, "activation": "sine"}, "activation = 'sine' is out of range; allowed: one of 'relu'"),
-    ({"preset": "gain", "N": 20, "trunk": "fourier"}, "trunk = 'fourier' is out of range; allowed: one of 'pod', 'mlp'"),
+    ({"preset": "gain", "N": 20, "activation": "sine"},
+     "activation = 'sine' is out of range; allowed: one of 'relu'"),
+    ({"preset": "gain", "N": 20, "trunk": "fourier"},
+     "trunk = 'fourier' is out of range; allowed: one of 'pod', 'mlp'"),
     ({"preset": "gain", "N": 20, "n_basis": 22}, "n_basis = 22 is out of range"),
     ({"preset": "paper", "N": 10}, "N = 10 is out of range"),
     ({"preset": "paper", "N": 20, "trunk_widths": (64, 128)}, "must equal fc[1] = 256"),

@@ -209,8 +209,10 @@ def test_failed_save_leaves_the_old_checkpoint(ckpt, tmp_path, monkeypatch) -> N
 
 @pytest.mark.parametrize("kwargs,fragment", [
     ({"epochs": 0}, "epochs = 0"), ({"lr": -1.0}, "lr = -1.0"),
-    ({"test_fraction": 1.0}, "test_fraction = 1.0"), ({"batch_size": 2.5}, "batch_size must be an integer >= 1; got 2.5"),
-    ({"loss": "mse"}, "loss = 'mse' is out of range; allowed: one of"), ({"norm_floor": 1.0}, "norm_floor = 1.0"),
+    ({"test_fraction": 1.0}, "test_fraction = 1.0"),
+    ({"batch_size": 2.5}, "batch_size must be an integer >= 1; got 2.5"),
+    ({"loss": "mse"}, "loss = 'mse' is out of range; allowed: one of"),
+    ({"norm_floor": 1.0}, "norm_floor = 1.0"),
     ({"schedule": "step"}, "schedule = 'step' is out of range; allowed: one of"),
 ])
 def test_bad_options(kwargs: dict, fragment: str) -> None:
