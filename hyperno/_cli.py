@@ -45,6 +45,19 @@ twice as long each time (up to 12 times this); a step that took longer logs its 
 MEM_BASE_BYTES = 150e6
 MEM_BYTES_PER_POINT = {"solve": 16.0, "check": 56.0, "plot": 36.0}
 
+# Memory of the records of one closed-loop run of `hyperno simulate` (lists of per-step arrays
+# stacked at the end, so the peak holds both), measured with tracemalloc (peak over the run)
+# for the adaptive controller at N = 20 and 60 on the 2-core dev VM: 2x2 4.45 kB per recorded
+# sample at N = 20 and 10.9 kB at N = 60, i.e. about 1.07 kB + 161 bytes per node; ARZ 5.3 and
+# 13.0 kB, 1.29 kB + 192 bytes per node (its density and speed besides the loop's records).
+# The constants are ~15 % above those slopes (tests/test_cli.py checks the bound).
+SIM_RECORD_BYTES = {"2x2": (1300.0, 190.0), "arz": (1500.0, 225.0)}
+RECORD_INTERVAL_S = {"2x2": 0.02, "arz": 1.0}
+"""How often (s) ``simulate`` records the state; every step if ``dt`` is longer."""
+MAX_STEPS = 10_000_000
+"""The most time steps one ``hyperno simulate`` run may take: at the ~0.34 ms of an adaptive
+step at N = 20 (benchmarks/closed_loop.py), about an hour."""
+
 # CPU time of building a compiled kernel solver (CasADi graph, C generation and gcc -O3) on the
 # 2-core dev VM, which is its wall time on an idle machine: 5.0 s at N = 200, 16.6 s at 1000,
 # 28.9 s at 2000, 76.6 s at 4000, fitted as a + b N + c N^2 (s).
@@ -203,6 +216,42 @@ def check_kernel_memory(N: int, *, plot: bool, available: int | None) -> None:
             f"available; {hint}.")
 
 
+def record_every(dt: float, *, arz: bool) -> int:
+    """Steps between the samples ``hyperno simulate`` records (:data:`RECORD_INTERVAL_S`)."""
+    return max(1, int(round(RECORD_INTERVAL_S["arz" if arz else "2x2"] / dt)))
+
+
+def simulation_memory_bytes(T: float, dt: float, N: int, *, arz: bool, runs: int) -> float:
+    """Estimated peak memory (bytes) of ``runs`` closed-loop runs of ``hyperno simulate``
+    recorded every :func:`record_every` steps (the records; the kernels are checked apart)."""
+    base, per_node = SIM_RECORD_BYTES["arz" if arz else "2x2"]
+    samples = round(T / dt) // record_every(dt, arz=arz) + 1
+    return MEM_BASE_BYTES + runs * samples * (base + per_node * (N + 1))
+
+
+def check_simulation_size(T: float, dt: float, N: int, *, arz: bool, runs: int,
+                          available: int | None) -> None:
+    """Raise :class:`CLIError` before any run if ``simulate`` would take more than
+    :data:`MAX_STEPS` steps per run or its records more memory than ``available``."""
+    steps = round(T / dt)
+    if steps > MAX_STEPS:
+        raise CLIError(
+            f"--T {T:g} s at --dt {dt:g} s is {steps:.3g} time steps per run; the limit is "
+            f"{MAX_STEPS:.0e} (about an hour of adaptive steps at N = 20): use "
+            f"--T <= {MAX_STEPS * dt:.4g} or a larger --dt.")
+    need = simulation_memory_bytes(T, dt, N, arz=arz, runs=runs)
+    if available is not None and need > available:
+        per_sample = (need - MEM_BASE_BYTES) / (runs * (steps // record_every(dt, arz=arz) + 1))
+        fit = max(available - MEM_BASE_BYTES, 0.0) / (runs * per_sample)
+        t_max = (fit - 1) * record_every(dt, arz=arz) * dt
+        raise CLIError(
+            f"--T {T:g} s at --dt {dt:g} s records {steps // record_every(dt, arz=arz) + 1:.3g} "
+            f"samples per run ({runs} run{'s' if runs > 1 else ''}, about {_bytes(per_sample)} "
+            f"each at N = {N}): about "
+            f"{_bytes(need)} of memory, but only {_bytes(available)} is available; use "
+            f"--T <= {max(t_max, 0.0):.4g}.")
+
+
 def compile_seconds(N: int) -> float:
     """Rough wall time (s) of building a compiled kernel solver for grid ``N`` on an idle
     2-core machine."""
@@ -342,6 +391,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     scheme = args.scheme or "upwind2"
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
     plant = sc.arz.to_plant2x2() if arz else sc.plant
+    check_simulation_size(T, dt, N, arz=arz, runs=len(names), available=available_memory())
     provider = None
     if args.controller != "open-loop":
         # the controller's kernel solver needs at least the kernel triangles
@@ -358,11 +408,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             with progress(f"simulating {name} (T = {T:g} s, dt = {dt:g} s, N = {N})"):
                 if arz:
                     res = simulate_arz(sc.arz, ctrl, T=T, dt=dt, N=N, rho0=sc.rho0, v0=sc.v0,
-                                       record_every=max(1, int(round(1.0 / dt))))
+                                       record_every=record_every(dt, arz=True))
                 else:
                     res = simulate(sc.plant, ctrl, T=T, dt=dt, N=N, u0=sc.u0, m0=sc.m0,
                                    scheme=scheme,
-                                   record_every=max(1, int(round(0.02 / dt))))
+                                   record_every=record_every(dt, arz=False))
             status = ""
         except SimulationBlowUp as exc:
             res = exc.result

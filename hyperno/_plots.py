@@ -103,14 +103,28 @@ def plot_kernels(sol: KernelSolution, path: str | Path, *, title: str = "") -> P
 
 
 # 2x2 runs ----------------------------------------------------------------------------------
+LOG_GROWTH = 100.0
+"""A state map whose amplitude grows by more than this factor over the run (an unstable open
+loop) gets a symmetric log colour scale: on a linear one only its last moments would show."""
+
+
 def _heat(ax: Any, x: NDArray[np.float64], t: NDArray[np.float64], Z: NDArray[np.float64],
           title: str, xlabel: str = "x", cmap: str = "RdBu_r", label: str = "") -> Any:
     """A space-time map; a diverging ``cmap`` gets limits symmetric about zero, so that zero
-    is the colormap's neutral centre."""
+    is the colormap's neutral centre, and a symmetric log scale (linear up to the initial
+    amplitude) if the amplitude grows by more than :data:`LOG_GROWTH`."""
     kw: dict = {}
     if cmap in ("RdBu_r", "RdBu", "coolwarm", "seismic", "bwr"):
-        vmax = float(np.nanmax(np.abs(Z))) or 1.0
-        kw = {"vmin": -vmax, "vmax": vmax}
+        amp = np.nanmax(np.abs(Z), axis=1)  # the amplitude at each time
+        vmax = float(np.nanmax(amp)) or 1.0
+        start = amp[amp > 0]
+        if start.size and vmax > LOG_GROWTH * start[0]:
+            from matplotlib.colors import SymLogNorm
+
+            kw = {"norm": SymLogNorm(linthresh=float(start[0]), vmin=-vmax, vmax=vmax)}
+            title = f"{title} (symmetric log scale)"
+        else:
+            kw = {"vmin": -vmax, "vmax": vmax}
     im = ax.pcolormesh(x, t, Z, shading="auto", cmap=cmap, **kw)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("t (s)")
