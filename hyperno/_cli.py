@@ -322,16 +322,21 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
         t2 = time.perf_counter()
         sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
         t3 = time.perf_counter()
-    with progress("checking the residual of the kernel PDEs"):
-        res_u, res_m = kernel_pde_residual(sol)
+    from hyperno.verify._checks import RESIDUAL_MIN_N
+
+    res_u = res_m = float("nan")
+    if args.N >= RESIDUAL_MIN_N:
+        with progress("checking the residual of the kernel PDEs"):
+            res_u, res_m = kernel_pde_residual(sol)
     print(f"preset {args.preset}: lam = {plant.lam:g}, mu = {plant.mu:g}, r = {plant.r:g}; "
           f"N = {args.N}, {args.kernel_form} form, {args.backend} backend")
     print(f"first solve (incl. build/compile or cache load) {t1 - t0:.3f} s, "
           f"second solve {1e3 * (t3 - t2):.3f} ms")
     print(f"max |Ku| = {np.nanmax(np.abs(sol.Ku)):.6g}, max |Km| = {np.nanmax(np.abs(sol.Km)):.6g}")
     print(f"Ku(1, 0) = {sol.Ku[-1, 0]:.10g}, Km(1, 0) = {sol.Km[-1, 0]:.10g}")
-    print(f"residual of the corrected kernel PDEs (centred differences): "
-          f"{res_u:.3e} (Ku), {res_m:.3e} (Km)")
+    print("residual of the corrected kernel PDEs (centred differences): "
+          + (f"{res_u:.3e} (Ku), {res_m:.3e} (Km)" if args.N >= RESIDUAL_MIN_N
+             else f"not checked (no interior points below N = {RESIDUAL_MIN_N})"))
     if plot is not None:
         from ._plots import plot_kernels
 

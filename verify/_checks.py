@@ -5,9 +5,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno._validation import check_int
+from hyperno._validation import ParameterError, check_int
 from hyperno.discretize import SCHEMES, AdaptationOptions, KernelSolution, PassiveIdentifier
 from hyperno.symbolic import KernelForm, kernel_rhs
+
+RESIDUAL_MIN_N = 8
+"""The smallest grid with interior points for :func:`kernel_pde_residual`."""
 
 
 def kernel_pde_residual(sol: KernelSolution, *, kernel_form: KernelForm = "corrected"
@@ -25,8 +28,18 @@ def kernel_pde_residual(sol: KernelSolution, *, kernel_form: KernelForm = "corre
     (res_u, res_m) : float
         Max-norm residuals of :math:`\mu K^u_x - \lambda K^u_\xi - F_u` and
         :math:`\mu K^m_x + \mu K^m_\xi - F_m` over points at least two cells from the boundary.
+
+    Raises
+    ------
+    ParameterError
+        If the grid has no such points (``N < RESIDUAL_MIN_N``).
     """
     N, plant = sol.N, sol.plant
+    if N < RESIDUAL_MIN_N:
+        raise ParameterError(f"N = {N} is out of range for the residual check; allowed: "
+                             f">= {RESIDUAL_MIN_N} (points two cells from every boundary "
+                             "of the triangle).", name="N", value=N,
+                             allowed=f">= {RESIDUAL_MIN_N}")
     h = 1.0 / N
     x = sol.x
     c = plant.sample(x)
