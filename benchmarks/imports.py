@@ -2,9 +2,14 @@
 
 ``python benchmarks/imports.py`` runs each target in a fresh interpreter with
 ``python -X importtime`` (best of ``--repeat``, default 5) and prints, per target, the import
-time (the sum of the top-level ``cumulative`` entries minus those of an empty ``python -c pass``),
-the wall time of the whole process, and whether torch, scipy, matplotlib and control were
-imported. The CLI target runs ``hyperno._cli.main(['--help'])``, as the ``hyperno`` script does.
+time (the sum of the top-level ``cumulative`` entries minus those of an empty interpreter), the
+wall time of the whole process, and which of torch, scipy, matplotlib and control it imported.
+The CLI target runs ``hyperno._cli.main(['--help'])``, as the ``hyperno`` script does.
+
+``--rev REV`` (repeatable) measures git revisions instead of the installed tree: each is
+exported (``git archive``) into a temporary folder laid out as the installed package (the rooms
+as subfolders of ``hyperno/``) and imported from there, the repetitions interleaved so that
+revisions compared in one run share the machine's load.
 """
 
 from __future__ import annotations
@@ -13,8 +18,10 @@ import argparse
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from datetime import date
+from pathlib import Path
 
 TARGETS: dict[str, str] = {
     "import hyperno": "import hyperno",
@@ -26,6 +33,17 @@ TARGETS: dict[str, str] = {
                        "        pass"),
 }
 HEAVY = ("torch", "scipy", "matplotlib", "control")
+ROOMS = ("symbolic", "discretize", "learn", "verify")
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _prefix(tree: Path | None) -> str:
+    """Code that makes ``import hyperno`` load ``tree`` (not the editable install)."""
+    if tree is None:
+        return ""
+    return ("import sys\nsys.meta_path[:] = [f for f in sys.meta_path "
+            "if type(f).__name__ != '_EditableFinder']\n"
+            f"sys.path.insert(0, {str(tree)!r})\n")
 
 
 def _run(code: str) -> tuple[float, float, set[str]]:
@@ -46,31 +64,60 @@ def _run(code: str) -> tuple[float, float, set[str]]:
     return total / 1e6, wall, names
 
 
-def measure(repeat: int) -> list[dict]:
-    """Best of ``repeat`` runs of each target; import time net of an empty interpreter."""
-    base = min(_run("pass")[0] for _ in range(repeat))
+def export(rev: str, into: Path) -> Path:
+    """Revision ``rev`` laid out as the installed package under ``into``; returns the folder
+    to put on ``sys.path``."""
+    src, pkg = into / "src", into / "pkg"
+    src.mkdir(parents=True)
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", rev], check=True,
+                             capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+    (pkg / "hyperno").parent.mkdir(parents=True)
+    (src / "hyperno").rename(pkg / "hyperno")
+    for room in ROOMS:
+        (pkg / "hyperno" / room).symlink_to(src / room, target_is_directory=True)
+    return pkg
+
+
+def measure(trees: dict[str, Path | None], repeat: int) -> list[dict]:
+    """Best of ``repeat`` runs of each target in each tree; import time net of an empty
+    interpreter (with the same prefix)."""
+    runs: dict[tuple[str, str], list] = {}
+    for _ in range(repeat):
+        for label, tree in trees.items():
+            runs.setdefault((label, "pass"), []).append(_run(_prefix(tree) + "pass"))
+            for target, code in TARGETS.items():
+                runs.setdefault((label, target), []).append(_run(_prefix(tree) + code))
     rows = []
-    for label, code in TARGETS.items():
-        runs = [_run(code) for _ in range(repeat)]
-        rows.append({"target": label, "import_s": min(r[0] for r in runs) - base,
-                     "wall_s": min(r[1] for r in runs),
-                     "heavy": sorted(h for h in HEAVY if h in runs[0][2])})
+    for label in trees:
+        base = min(r[0] for r in runs[(label, "pass")])
+        for target in TARGETS:
+            rs = runs[(label, target)]
+            rows.append({"tree": label, "target": target,
+                         "import_s": min(r[0] for r in rs) - base,
+                         "wall_s": min(r[1] for r in rs),
+                         "heavy": sorted(h for h in HEAVY if h in rs[0][2])})
     return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5, help="runs per target (best is kept)")
+    ap.add_argument("--rev", action="append", default=[],
+                    help="a git revision to measure (repeatable); default: the installed tree")
     args = ap.parse_args()
-    rows = measure(args.repeat)
+    with tempfile.TemporaryDirectory() as tmp:
+        trees: dict[str, Path | None] = {"installed": None} if not args.rev else {
+            rev: export(rev, Path(tmp) / f"rev{i}") for i, rev in enumerate(args.rev)}
+        rows = measure(trees, args.repeat)
     print(f"{date.today()}, {platform.python_implementation()} {platform.python_version()}, "
           f"best of {args.repeat}")
-    print("| target | import time (-X importtime) | wall time | imports of torch/scipy/"
-          "matplotlib/control |")
-    print("|---|---|---|---|")
+    print("| tree | target | import time (-X importtime) | wall time | imports of "
+          "torch/scipy/matplotlib/control |")
+    print("|---|---|---|---|---|")
     for r in rows:
-        print(f"| `{r['target']}` | {1e3 * r['import_s']:.0f} ms | {1e3 * r['wall_s']:.0f} ms | "
-              f"{', '.join(r['heavy']) or 'none'} |")
+        print(f"| {r['tree']} | `{r['target']}` | {1e3 * r['import_s']:.0f} ms | "
+              f"{1e3 * r['wall_s']:.0f} ms | {', '.join(r['heavy']) or 'none'} |")
 
 
 if __name__ == "__main__":

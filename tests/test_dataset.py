@@ -435,19 +435,23 @@ def test_cli_writes_the_dataset_of_the_api(tmp_path: Path, theorem_dir: Path,
 
 
 def test_cli_reports_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    p = _parser()
-    args = p.parse_args(["dataset", "--set", "paper", "--n", "1", "--N", "200", "--dt", "0.05",
-                         "--out", str(tmp_path / "x"), "--no-progress"])
-    assert args.func(args) == 2
-    assert "CFL" in capsys.readouterr().err
-    args = p.parse_args(["dataset", "--set", "paper", "--n", "1", "--N", "20", "--degree", "3",
-                         "--out", str(tmp_path / "y"), "--no-progress"])
-    assert args.func(args) == 2
-    assert "--degree does not apply to --set paper" in capsys.readouterr().err
+    from hyperno._cli import main
+
+    def one_line(argv: list[str]) -> str:
+        assert main(argv) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("hyperno: error: "), lines
+        return lines[0]
+
+    assert "CFL" in one_line(["dataset", "--set", "paper", "--n", "1", "--N", "200", "--dt",
+                              "0.05", "--out", str(tmp_path / "x"), "--no-progress"])
+    assert "--degree does not apply to --set paper" in one_line(
+        ["dataset", "--set", "paper", "--n", "1", "--N", "20", "--degree", "3",
+         "--out", str(tmp_path / "y"), "--no-progress"])
     (tmp_path / "file").write_text("not a directory")
-    args = p.parse_args(["dataset", "--set", "theorem", "--n", "1", "--N", str(N),
-                         "--out", str(tmp_path / "file"), "--no-progress"])
-    assert args.func(args) == 2
-    assert "is a file, not a folder" in capsys.readouterr().err  # checked before any work
+    assert "is a file, not a folder" in one_line(  # checked before any work
+        ["dataset", "--set", "theorem", "--n", "1", "--N", str(N),
+         "--out", str(tmp_path / "file"), "--no-progress"])
+    p = _parser()
     with pytest.raises(SystemExit):
         p.parse_args(["dataset", "--set", "theorem", "--n", "0", "--N", "20", "--out", "z"])
