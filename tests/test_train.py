@@ -266,23 +266,25 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
     assert args.func(args) == 0
     again = load_checkpoint(ck)
     assert again.step == 2 * first.step and again.options.epochs == 4
-    # bad input: a message naming the problem, exit status 2, no traceback
-    args = _train_parser().parse_args(["train", "--data", str(tmp_path / "none"), "--out",
-                                       str(ck), "--no-progress"])
-    assert args.func(args) == 2
-    assert "none does not exist" in capsys.readouterr().err
-    args = _train_parser().parse_args(["train", "--data", str(tmp_path / "ds"), "--out",
-                                       str(tmp_path / "missing.pt"), "--resume",
-                                       "--no-progress"])
-    assert args.func(args) == 2
-    assert "missing.pt does not exist" in capsys.readouterr().err
+    # bad input: one line naming the problem from the CLI's entry point, exit status 2
+    from hyperno._cli import main
+
+    def one_line(argv: list[str]) -> str:
+        assert main(argv) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("hyperno: error: "), lines
+        return lines[0]
+
+    assert "none does not exist" in one_line(["train", "--data", str(tmp_path / "none"),
+                                              "--out", str(ck), "--no-progress"])
+    assert "missing.pt does not exist" in one_line(
+        ["train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "missing.pt"),
+         "--resume", "--no-progress"])
     with pytest.raises(SystemExit):
         _train_parser().parse_args(["train", "--data", "d", "--out", "o", "--epochs", "0"])
+    capsys.readouterr()  # argparse's own usage message of the bare parser above
     monkeypatch.delattr(hyperno.learn, "load_dataset")
-    args = _train_parser().parse_args(argv)
-    if not hasattr(hyperno.learn, "load_dataset"):  # no dataset reader in this build
-        assert args.func(args) == 2
-        assert "no dataset reader" in capsys.readouterr().err
+    assert "no dataset reader" in one_line(argv)
 
 
 @pytest.mark.parametrize("schedule", ["cosine", "exponential"])
