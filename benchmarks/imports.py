@@ -2,8 +2,9 @@
 
 ``python benchmarks/imports.py`` runs each target in a fresh interpreter with
 ``python -X importtime`` (best of ``--repeat``, default 5) and prints, per target, the import
-time (the sum of the top-level ``cumulative`` entries minus those of an empty interpreter), the
-wall time of the whole process, and which of torch, scipy, matplotlib and control it imported.
+time (the sum of the ``cumulative`` entries of the top-level imports that an empty interpreter
+does not make), the wall time of the whole process, and which of torch, scipy, matplotlib and
+control it imported.
 The CLI target runs ``hyperno._cli.main(['--help'])``, as the ``hyperno`` script does.
 
 ``--rev REV`` (repeatable) measures git revisions instead of the installed tree: each is
@@ -46,22 +47,26 @@ def _prefix(tree: Path | None) -> str:
             f"sys.path.insert(0, {str(tree)!r})\n")
 
 
-def _run(code: str) -> tuple[float, float, set[str]]:
-    """(import seconds, wall seconds, top-level packages imported) of one fresh interpreter."""
+def _run(code: str, startup: frozenset[str] = frozenset()
+         ) -> tuple[float, float, set[str], set[str]]:
+    """(import seconds, wall seconds, packages imported, top-level imports) of one fresh
+    interpreter; the import seconds leave out the top-level imports named in ``startup``."""
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-X", "importtime", "-c", code], check=True,
                           capture_output=True, text=True)
     wall = time.perf_counter() - t0
     total = 0
-    names = set()
+    names, top = set(), set()
     for line in proc.stderr.splitlines():
         if not line.startswith("import time:") or "cumulative" in line:
             continue
         _, cumulative, name = line.split("|")
         if not name.startswith("  "):  # one space after "|" marks a top-level import
-            total += int(cumulative)
+            top.add(name.strip())
+            if name.strip() not in startup:
+                total += int(cumulative)
         names.add(name.strip().split(".")[0])
-    return total / 1e6, wall, names
+    return total / 1e6, wall, names, top
 
 
 def export(rev: str, into: Path) -> Path:
@@ -80,21 +85,21 @@ def export(rev: str, into: Path) -> Path:
 
 
 def measure(trees: dict[str, Path | None], repeat: int) -> list[dict]:
-    """Best of ``repeat`` runs of each target in each tree; import time net of an empty
-    interpreter (with the same prefix)."""
+    """Best of ``repeat`` runs of each target in each tree; the import time counts the imports
+    an empty interpreter (with the same prefix) does not make."""
+    startup = {label: frozenset(_run(_prefix(tree) + "pass")[3]) for label, tree in trees.items()}
     runs: dict[tuple[str, str], list] = {}
     for _ in range(repeat):
         for label, tree in trees.items():
-            runs.setdefault((label, "pass"), []).append(_run(_prefix(tree) + "pass"))
             for target, code in TARGETS.items():
-                runs.setdefault((label, target), []).append(_run(_prefix(tree) + code))
+                runs.setdefault((label, target), []).append(
+                    _run(_prefix(tree) + code, startup[label]))
     rows = []
     for label in trees:
-        base = min(r[0] for r in runs[(label, "pass")])
         for target in TARGETS:
             rs = runs[(label, target)]
             rows.append({"tree": label, "target": target,
-                         "import_s": min(r[0] for r in rs) - base,
+                         "import_s": min(r[0] for r in rs),
                          "wall_s": min(r[1] for r in rs),
                          "heavy": sorted(h for h in HEAVY if h in rs[0][2])})
     return rows
