@@ -18,8 +18,11 @@ import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
+
+from ._validation import HypernoError
 
 log = logging.getLogger("hyperno.cli")
 
@@ -41,6 +44,19 @@ twice as long each time (up to 12 times this); a step that took longer logs its 
 # triangles fit in memory.
 MEM_BASE_BYTES = 150e6
 MEM_BYTES_PER_POINT = {"solve": 16.0, "check": 56.0, "plot": 36.0}
+
+# Memory of the records of one closed-loop run of `hyperno simulate` (lists of per-step arrays
+# stacked at the end, so the peak holds both), measured with tracemalloc (peak over the run)
+# for the adaptive controller at N = 20 and 60 on the 2-core dev VM: 2x2 4.45 kB per recorded
+# sample at N = 20 and 10.9 kB at N = 60, i.e. about 1.07 kB + 161 bytes per node; ARZ 5.3 and
+# 13.0 kB, 1.29 kB + 192 bytes per node (its density and speed besides the loop's records).
+# The constants are ~15 % above those slopes (tests/test_cli.py checks the bound).
+SIM_RECORD_BYTES = {"2x2": (1300.0, 190.0), "arz": (1500.0, 225.0)}
+RECORD_INTERVAL_S = {"2x2": 0.02, "arz": 1.0}
+"""How often (s) ``simulate`` records the state; every step if ``dt`` is longer."""
+MAX_STEPS = 10_000_000
+"""The most time steps one ``hyperno simulate`` run may take: at the ~0.34 ms of an adaptive
+step at N = 20 (benchmarks/closed_loop.py), about an hour."""
 
 # CPU time of building a compiled kernel solver (CasADi graph, C generation and gcc -O3) on the
 # 2-core dev VM, which is its wall time on an idle machine: 5.0 s at N = 200, 16.6 s at 1000,
@@ -97,8 +113,17 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-class CLIError(Exception):
+class CLIError(HypernoError):
     """An error of the command line itself (not of the library); its message is the report."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with hyperno's one error shape: a usage error is the single line
+    ``hyperno: error: <what>; see `hyperno <command> --help``` on stderr (no usage block) and
+    exit status 2. Subcommand parsers made by ``add_subparsers`` inherit the class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_ERROR, f"hyperno: error: {message}; see `{self.prog} --help`\n")
 
 
 # --------------------------------------------------------------------------------------------
@@ -191,6 +216,42 @@ def check_kernel_memory(N: int, *, plot: bool, available: int | None) -> None:
             f"available; {hint}.")
 
 
+def record_every(dt: float, *, arz: bool) -> int:
+    """Steps between the samples ``hyperno simulate`` records (:data:`RECORD_INTERVAL_S`)."""
+    return max(1, int(round(RECORD_INTERVAL_S["arz" if arz else "2x2"] / dt)))
+
+
+def simulation_memory_bytes(T: float, dt: float, N: int, *, arz: bool, runs: int) -> float:
+    """Estimated peak memory (bytes) of ``runs`` closed-loop runs of ``hyperno simulate``
+    recorded every :func:`record_every` steps (the records; the kernels are checked apart)."""
+    base, per_node = SIM_RECORD_BYTES["arz" if arz else "2x2"]
+    samples = round(T / dt) // record_every(dt, arz=arz) + 1
+    return MEM_BASE_BYTES + runs * samples * (base + per_node * (N + 1))
+
+
+def check_simulation_size(T: float, dt: float, N: int, *, arz: bool, runs: int,
+                          available: int | None) -> None:
+    """Raise :class:`CLIError` before any run if ``simulate`` would take more than
+    :data:`MAX_STEPS` steps per run or its records more memory than ``available``."""
+    steps = round(T / dt)
+    if steps > MAX_STEPS:
+        raise CLIError(
+            f"--T {T:g} s at --dt {dt:g} s is {steps:.3g} time steps per run; the limit is "
+            f"{MAX_STEPS:.0e} (about an hour of adaptive steps at N = 20): use "
+            f"--T <= {MAX_STEPS * dt:.4g} or a larger --dt.")
+    need = simulation_memory_bytes(T, dt, N, arz=arz, runs=runs)
+    if available is not None and need > available:
+        per_sample = (need - MEM_BASE_BYTES) / (runs * (steps // record_every(dt, arz=arz) + 1))
+        fit = max(available - MEM_BASE_BYTES, 0.0) / (runs * per_sample)
+        t_max = (fit - 1) * record_every(dt, arz=arz) * dt
+        raise CLIError(
+            f"--T {T:g} s at --dt {dt:g} s records {steps // record_every(dt, arz=arz) + 1:.3g} "
+            f"samples per run ({runs} run{'s' if runs > 1 else ''}, about {_bytes(per_sample)} "
+            f"each at N = {N}): about "
+            f"{_bytes(need)} of memory, but only {_bytes(available)} is available; use "
+            f"--T <= {max(t_max, 0.0):.4g}.")
+
+
 def compile_seconds(N: int) -> float:
     """Rough wall time (s) of building a compiled kernel solver for grid ``N`` on an idle
     2-core machine."""
@@ -198,8 +259,29 @@ def compile_seconds(N: int) -> float:
     return a + b * N + c * N**2
 
 
+CODEGEN_LOGGER = "hyperno.symbolic._codegen"
+
+
+class _SameCompileNotice(logging.Filter):
+    """Drops the library's own ``compiling hyperno_kernels_N<N> ...`` message once, after the
+    command line has announced that compilation (with its time estimate) itself."""
+
+    def __init__(self, N: int) -> None:
+        super().__init__()
+        self.library = f"hyperno_kernels_N{N}"
+        self.pending = True
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if (self.pending and str(record.msg).startswith("compiling ") and record.args
+                and str(record.args[0]) == self.library):  # type: ignore[index]
+            self.pending = False
+            return False
+        return True
+
+
 def _announce_compile(N: int) -> None:
-    """Say up front that a compiled solver will be built, if none for ``N`` is in the cache."""
+    """Say up front that a compiled solver will be built, if none for ``N`` is in the cache;
+    the library's own notice of that build is then left out (one notice, not two)."""
     from hyperno.symbolic import default_cache_dir
 
     cache = default_cache_dir()
@@ -212,6 +294,7 @@ def _announce_compile(N: int) -> None:
         log.info("compiling the kernel solver for N = %d (first time for this grid, ~%.0f s on "
                  "an idle 2-core machine; cached afterwards)%s", N, est,
                  "; --backend numpy needs no compile" if est > 60 else "")
+        logging.getLogger(CODEGEN_LOGGER).addFilter(_SameCompileNotice(N))
 
 
 # --------------------------------------------------------------------------------------------
@@ -239,16 +322,21 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
         t2 = time.perf_counter()
         sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
         t3 = time.perf_counter()
-    with progress("checking the residual of the kernel PDEs"):
-        res_u, res_m = kernel_pde_residual(sol)
+    from hyperno.verify._checks import RESIDUAL_MIN_N
+
+    res_u = res_m = float("nan")
+    if args.N >= RESIDUAL_MIN_N:
+        with progress("checking the residual of the kernel PDEs"):
+            res_u, res_m = kernel_pde_residual(sol)
     print(f"preset {args.preset}: lam = {plant.lam:g}, mu = {plant.mu:g}, r = {plant.r:g}; "
           f"N = {args.N}, {args.kernel_form} form, {args.backend} backend")
     print(f"first solve (incl. build/compile or cache load) {t1 - t0:.3f} s, "
           f"second solve {1e3 * (t3 - t2):.3f} ms")
     print(f"max |Ku| = {np.nanmax(np.abs(sol.Ku)):.6g}, max |Km| = {np.nanmax(np.abs(sol.Km)):.6g}")
     print(f"Ku(1, 0) = {sol.Ku[-1, 0]:.10g}, Km(1, 0) = {sol.Km[-1, 0]:.10g}")
-    print(f"residual of the corrected kernel PDEs (centred differences): "
-          f"{res_u:.3e} (Ku), {res_m:.3e} (Km)")
+    print("residual of the corrected kernel PDEs (centred differences): "
+          + (f"{res_u:.3e} (Ku), {res_m:.3e} (Km)" if args.N >= RESIDUAL_MIN_N
+             else f"not checked (no interior points below N = {RESIDUAL_MIN_N})"))
     if plot is not None:
         from ._plots import plot_kernels
 
@@ -308,6 +396,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     scheme = args.scheme or "upwind2"
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
     plant = sc.arz.to_plant2x2() if arz else sc.plant
+    check_simulation_size(T, dt, N, arz=arz, runs=len(names), available=available_memory())
     provider = None
     if args.controller != "open-loop":
         # the controller's kernel solver needs at least the kernel triangles
@@ -324,11 +413,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             with progress(f"simulating {name} (T = {T:g} s, dt = {dt:g} s, N = {N})"):
                 if arz:
                     res = simulate_arz(sc.arz, ctrl, T=T, dt=dt, N=N, rho0=sc.rho0, v0=sc.v0,
-                                       record_every=max(1, int(round(1.0 / dt))))
+                                       record_every=record_every(dt, arz=True))
                 else:
                     res = simulate(sc.plant, ctrl, T=T, dt=dt, N=N, u0=sc.u0, m0=sc.m0,
                                    scheme=scheme,
-                                   record_every=max(1, int(round(0.02 / dt))))
+                                   record_every=record_every(dt, arz=False))
             status = ""
         except SimulationBlowUp as exc:
             res = exc.result
@@ -398,10 +487,10 @@ def build_parser() -> argparse.ArgumentParser:
     from hyperno.discretize import BACKENDS, SCHEMES
     from hyperno.symbolic import KERNEL_FORMS
 
-    common = argparse.ArgumentParser(add_help=False)
+    common = ArgumentParser(add_help=False)
     common.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show debug messages, and the full traceback of an error")
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="hyperno", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Backstepping kernels, closed-loop simulations and standalone C for 2x2 "
                     "hyperbolic PDEs and ARZ traffic.",
@@ -528,6 +617,9 @@ def _logging_to_stderr(debug: bool) -> Iterator[None]:
     try:
         yield
     finally:
+        codegen = logging.getLogger(CODEGEN_LOGGER)
+        for f in [f for f in codegen.filters if isinstance(f, _SameCompileNotice)]:
+            codegen.removeFilter(f)
         logger.removeHandler(handler)
         logger.setLevel(saved[0])
         logger.propagate = saved[1]
@@ -543,9 +635,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hyperno`` command; returns the exit status."""
     from hyperno.symbolic import CompilerError
 
-    from ._names import UnknownNameError
-
-    args = build_parser().parse_args(argv)  # usage errors exit 2 here, with argparse's message
+    args = build_parser().parse_args(argv)  # usage errors exit 2 here, in one line
     debug = bool(getattr(args, "debug", False))
     with _logging_to_stderr(debug):
         try:
@@ -556,9 +646,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         except CompilerError as exc:
             _debug_traceback(debug)
             _report(_compiler_message(exc, args.command), debug=debug)
-        except (CLIError, ValueError, UnknownNameError, OSError) as exc:
-            # The expected failures: bad values the library refuses (CFLError, GridError,
-            # PlantParameterError are ValueErrors), unknown names, and paths or files that
+        except (HypernoError, ValueError, OSError) as exc:
+            # The expected failures, caught here and nowhere else: every error hyperno raises
+            # on purpose (HypernoError: ParameterError and its room subclasses, CFLError,
+            # UnknownNameError, DatasetError, CheckpointError, CLIError, ...), a ValueError of
+            # a module that does not use hyperno._validation yet, and paths or files that
             # cannot be written (PermissionError, NotADirectoryError, ...).
             _debug_traceback(debug)
             _report(str(exc), debug=debug)

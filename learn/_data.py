@@ -11,8 +11,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import HypernoError
 
-class DatasetError(ValueError):
+MODEL_PRESETS: tuple[str, ...] = ("gain", "paper")
+"""The DeepONet presets (:mod:`hyperno.learn._deeponet`); here, free of torch, for the CLI."""
+DEVICES: tuple[str, ...] = ("cpu", "cuda")
+"""The torch devices training runs on (:mod:`hyperno.learn._train`)."""
+
+
+class DatasetError(HypernoError, ValueError):
     """A dataset is malformed: a missing field, an inconsistent shape, a non-finite value."""
 
 

@@ -30,7 +30,7 @@ def sup_k(sol) -> float:
     ({"c_bounds": (1.0, -1.0, 1.0, 1.0)}, "c_bounds[1] = -1.0"),
     ({"c_bounds": (1.0, 1.0, math.inf, 1.0)}, "c_bounds[2] = inf"),
     ({"r_bound": -2.0}, "r_bound = -2.0"),
-    ({"slope_bounds": (1.0, 1.0, 1.0)}, "slope_bounds needs 4"),
+    ({"slope_bounds": (1.0, 1.0, 1.0)}, "slope_bounds must have 4 values; got 3"),
     ({"slope_bounds": (1.0, 1.0, 1.0, math.nan)}, "slope_bounds[3] = nan"),
     ({"degree": -1}, "degree"),
     ({"mu": 0.0}, "mu"),
@@ -240,9 +240,9 @@ def test_bounds_cli_registers_and_rejects_bad_input() -> None:
     p = _bounds_parser()
     with pytest.raises(SystemExit):
         p.parse_args(["bounds", "--scenario", "paper-3x3"])
-    args = p.parse_args(["bounds", "--scenario", "paper-arz", "--samples", "0"])
-    with pytest.raises(ValueError, match="--samples"):
-        args.func(args)
+    for bad in (["--samples", "0"], ["--starts", "-1"], ["--degree", "1.5"]):
+        with pytest.raises(SystemExit):
+            p.parse_args(["bounds", "--scenario", "paper-arz", *bad])
 
 
 @pytest.mark.slow
