@@ -8,6 +8,10 @@ from ._arz_fv import arz_adaptation as arz_adaptation
 from ._arz_fv import simulate_arz as simulate_arz
 from ._arz_plant import ARZPlant as ARZPlant
 from ._arz_plant import ARZState as ARZState
+from ._arz_schemes import ARZ_CFL_LIMITS as ARZ_CFL_LIMITS
+from ._arz_schemes import ARZ_SCHEMES as ARZ_SCHEMES
+from ._arz_schemes import DEFAULT_ARZ_SCHEME as DEFAULT_ARZ_SCHEME
+from ._arz_schemes import arz_fv_step as arz_fv_step
 from ._closed_loop import simulate as simulate
 from ._compiled import CompiledKernelFunctions as CompiledKernelFunctions
 from ._compiled import build_kernel_functions as build_kernel_functions

@@ -43,6 +43,8 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import check_int
+
 from ._controllers import KernelProvider, feedback, resolve_provider
 from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._loop_api import Controller, ControllerRecord, LoopContext, Measurement
@@ -90,8 +92,7 @@ class AdaptiveBackstepping(Controller):
     _ident: PassiveIdentifier | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.kernel_every, int) and self.kernel_every >= 1):
-            raise ValueError(f"kernel_every must be an integer >= 1; got {self.kernel_every!r}.")
+        check_int("kernel_every", self.kernel_every, low=1)
         if not isinstance(self.options, AdaptationOptions):
             raise TypeError("options must be an AdaptationOptions.")
 

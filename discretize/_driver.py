@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from hyperno._validation import ParameterError, ParameterTypeError, check_int, check_positive
+
 from ._failures import SimulationBlowUp, SimulationError
 from ._loop_api import Controller, LoopContext, Plant
 from ._results import Recorder
@@ -39,26 +41,27 @@ def check_timing(T: float, dt: float, record_every: int, delay: float) -> tuple[
     """Validate the run's times; return ``(n_steps, n_delay)``."""
     for name, v in (("T", T), ("dt", dt), ("delay", delay)):
         if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{name} = {v!r} must be a number (int or float), "
-                            f"not {type(v).__name__}.")
-    for name, v in (("T", T), ("dt", dt)):
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
+            raise ParameterTypeError(f"{name} = {v!r} must be a number (int or float), "
+                                     f"not {type(v).__name__}.", name=name, value=v,
+                                     allowed="a real number")
+    check_positive("T", T)
+    check_positive("dt", dt)
     if dt > T:
-        raise ValueError(f"dt = {dt} is larger than T = {T}.")
+        raise ParameterError(f"dt = {dt} is larger than T = {T}.", name="dt", value=dt,
+                             allowed=f"<= T = {T}")
     n_steps = int(round(T / dt))
     if abs(n_steps * dt - T) > 1e-9 * T:
         lo, hi = max(1, int(np.floor(T / dt))), int(np.ceil(T / dt))
-        raise ValueError(f"T = {T} is not a whole number of steps dt = {dt} (T/dt = "
+        raise ParameterError(f"T = {T} is not a whole number of steps dt = {dt} (T/dt = "
                          f"{T / dt:.6g}); use T = {lo * dt:.6g} or {hi * dt:.6g}, or a dt "
-                         "that divides T.")
-    if not (isinstance(record_every, int) and record_every >= 1):
-        raise ValueError(f"record_every must be an integer >= 1; got {record_every!r}.")
-    if not (np.isfinite(delay) and delay >= 0):
-        raise ValueError(f"delay = {delay!r} is out of range; it must be >= 0.")
+                             "that divides T.", name="T", value=T,
+                             allowed=f"a multiple of dt = {dt}")
+    check_int("record_every", record_every, low=1)
+    check_positive("delay", delay, allow_zero=True)
     n_delay = int(round(delay / dt))
     if abs(n_delay * dt - delay) > 1e-9 * max(1.0, delay):
-        raise ValueError(f"delay = {delay} must be a multiple of dt = {dt}.")
+        raise ParameterError(f"delay = {delay} must be a multiple of dt = {dt}.", name="delay",
+                             value=delay, allowed=f"a multiple of dt = {dt}")
     return n_steps, n_delay
 
 

@@ -51,9 +51,21 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import (
+    ParameterError,
+    check_choice,
+    check_positive,
+    check_real,
+    check_sequence,
+)
 from hyperno.symbolic import Coefficient, sample_coefficient
 
 from ._transport import TransportScheme, trapezoid
+
+IDENTIFIER_INITS: tuple[str, ...] = ("zero", "measured")
+"""Choices of :attr:`AdaptationOptions.identifier_init`."""
+IDENTIFIER_BCS: tuple[str, ...] = ("corrected", "as_printed")
+"""Choices of :attr:`AdaptationOptions.identifier_bc`."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -85,27 +97,16 @@ class AdaptationOptions:
     :math:`\hat u(0) = (\hat r u(0) + u(0) m(0)^2)/(1 + m(0)^2)`, kept only to show it is wrong."""
 
     def __post_init__(self) -> None:
-        if self.identifier_init not in ("zero", "measured"):
-            raise ValueError("identifier_init must be 'zero' or 'measured'; "
-                             f"got {self.identifier_init!r}.")
-        if self.identifier_bc not in ("corrected", "as_printed"):
-            raise ValueError("identifier_bc must be 'corrected' or 'as_printed'; "
-                             f"got {self.identifier_bc!r}.")
-        def positive(name: str, v: float) -> None:
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r} is out of range; it must be finite and > 0.")
-
-        positive("weight", self.weight)
-        positive("identifier_gain", self.identifier_gain)
-        positive("r_bound", self.r_bound)
-        if len(self.gains) != 5 or len(self.c_bounds) != 4 or len(self.adapt) != 5:
-            raise ValueError("gains needs 5 values, c_bounds 4 and adapt 5.")
-        for i, g in enumerate(self.gains):
-            positive(f"gains[{i}]", g)
-        for i, b in enumerate(self.c_bounds):
-            positive(f"c_bounds[{i}]", b)
-        if abs(self.r_hat0) > self.r_bound:
-            raise ValueError(f"r_hat0 = {self.r_hat0} exceeds r_bound = {self.r_bound}.")
+        check_choice("identifier_init", self.identifier_init, IDENTIFIER_INITS)
+        check_choice("identifier_bc", self.identifier_bc, IDENTIFIER_BCS)
+        check_positive("weight", self.weight)
+        check_positive("identifier_gain", self.identifier_gain)
+        r_bound = check_positive("r_bound", self.r_bound)
+        check_sequence("gains", self.gains, 5, check_positive)
+        check_sequence("c_bounds", self.c_bounds, 4, check_positive)
+        check_sequence("adapt", self.adapt, 5, lambda name, v: v)
+        check_sequence("c_hat0", self.c_hat0, 4, lambda name, v: v)
+        check_real("r_hat0", self.r_hat0, low=-r_bound, high=r_bound)
 
 
 def proj(tau: NDArray[np.float64], hat: NDArray[np.float64], bound: float | NDArray[np.float64]
@@ -264,12 +265,15 @@ class PassiveIdentifier:
         ch = np.stack([sample_coefficient(f"c_hat0[{i}]", v, self.x)
                        for i, v in enumerate(opt.c_hat0)])
         if np.any(np.abs(ch).max(axis=1) > np.array(opt.c_bounds)):
-            raise ValueError("c_hat0 violates c_bounds: the initial estimates must lie within "
-                             "the projection bounds.")
+            raise ParameterError("c_hat0 violates c_bounds: the initial estimates must lie "
+                                 "within the projection bounds.", name="c_hat0",
+                                 value=np.abs(ch).max(axis=1).tolist(),
+                                 allowed=f"sup |c_hat0[i]| <= c_bounds[i] = {opt.c_bounds}")
         n = self.x.size
         if opt.identifier_init == "measured":
             if u is None or m is None:
-                raise ValueError("identifier_init='measured' needs the measured u and m.")
+                raise ParameterError("identifier_init='measured' needs the measured u and m.",
+                                     name="u, m", value=None, allowed="the measured states")
             return {"uh": np.array(u, dtype=float), "mh": np.array(m, dtype=float), "ch": ch,
                     "rh": float(opt.r_hat0)}
         return {"uh": np.zeros(n), "mh": np.zeros(n), "ch": ch, "rh": float(opt.r_hat0)}
@@ -287,9 +291,10 @@ class PassiveIdentifier:
         limit = 2.0 if self.scheme.stages == 1 else 2.78
         g5 = self.options.gains[4]
         if self.options.adapt[4] and g5 * dt > limit:
-            raise ValueError(f"dt = {dt:g} s is too large for the r-hat update law with gain "
-                             f"gains[4] = {g5:g}: the {self.scheme.name} step needs "
-                             f"gains[4] * dt <= {limit:g}, i.e. dt <= {limit / g5:.3g} s.")
+            raise ParameterError(f"dt = {dt:g} s is too large for the r-hat update law with "
+                                 f"gain gains[4] = {g5:g}: the {self.scheme.name} step needs "
+                                 f"gains[4] * dt <= {limit:g}, i.e. dt <= {limit / g5:.3g} s.",
+                                 name="dt", value=dt, allowed=f"<= {limit / g5:.3g} s")
 
     def apply_bc(self, s: dict, u: NDArray[np.float64], m: NDArray[np.float64], U: float) -> None:
         """Boundary values in place: ``uh(0)`` (ERRATA item 2) and ``mh(1) = U``."""

@@ -116,9 +116,10 @@ SCHEMES: dict[str, TransportScheme] = {
 
 
 def get_scheme(name: str) -> TransportScheme:
-    """The scheme called ``name``; raises a ``ValueError`` listing the choices."""
+    """The scheme called ``name``; raises a :class:`ParameterError` listing the choices."""
     if name not in SCHEMES:
-        raise ValueError(f"scheme must be one of {tuple(SCHEMES)}; got {name!r}.")
+        raise ParameterError(f"scheme must be one of {tuple(SCHEMES)}; got {name!r}.",
+                             name="scheme", value=name, allowed=f"one of {tuple(SCHEMES)}")
     return SCHEMES[name]
 
 

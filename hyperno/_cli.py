@@ -413,7 +413,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             with progress(f"simulating {name} (T = {T:g} s, dt = {dt:g} s, N = {N})"):
                 if arz:
                     res = simulate_arz(sc.arz, ctrl, T=T, dt=dt, N=N, rho0=sc.rho0, v0=sc.v0,
-                                       record_every=record_every(dt, arz=True))
+                                       record_every=record_every(dt, arz=True),
+                                       fv_scheme=sc.fv_scheme)
                 else:
                     res = simulate(sc.plant, ctrl, T=T, dt=dt, N=N, u0=sc.u0, m0=sc.m0,
                                    scheme=scheme,

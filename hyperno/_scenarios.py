@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hyperno.discretize import AdaptationOptions, arz_adaptation
+from hyperno.discretize import DEFAULT_ARZ_SCHEME, AdaptationOptions, arz_adaptation
 from hyperno.symbolic import ARZ, Coefficient, Plant2x2, paper_arz
 
 PAPER_SIGMA = (4.0, 0.9, 20.1, 10.1)
@@ -57,8 +57,12 @@ class ScenarioARZ:
 
     arz: ARZ
     T: float = 300.0
-    dt: float = 0.2
+    dt: float = 0.1
+    """Time step (s): CFL 0.38 at 100 cells, inside the MUSCL scheme's limit 1/2."""
     N: int = 100
+    fv_scheme: str = DEFAULT_ARZ_SCHEME
+    """Finite-volume scheme of the plant (``hyperno.discretize.ARZ_SCHEMES``): second-order MUSCL
+    by default, 12x smaller error than Rusanov at 100 cells (``docs/arz_schemes.md``)."""
     rho0: Coefficient
     v0: Coefficient
     tau_guess: float = 50.0

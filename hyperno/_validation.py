@@ -25,6 +25,7 @@ from typing import TypeVar
 __all__ = [
     "HypernoError",
     "ParameterError",
+    "ParameterTypeError",
     "check_choice",
     "check_finite",
     "check_int",
@@ -62,6 +63,10 @@ class ParameterError(HypernoError, ValueError):
         self.name = name
         self.value = value
         self.allowed = allowed
+
+
+class ParameterTypeError(ParameterError, TypeError):
+    """An input of the wrong type (also a ``TypeError``); the message names the field."""
 
 
 E = TypeVar("E", bound=ParameterError)

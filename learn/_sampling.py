@@ -298,6 +298,9 @@ class ArzSet:
     """Record every this many steps."""
     on_blowup: str = "keep"
     """As in :class:`PaperSet`."""
+    fv_scheme: str = "muscl"
+    """Finite-volume scheme of the plant (``hyperno.discretize.ARZ_SCHEMES``; the scenario's
+    default)."""
 
     name = "arz"
 
@@ -307,6 +310,9 @@ class ArzSet:
         object.__setattr__(self, "tau_range", (lo, hi))
         _check_horizon(self)
         check_choice("on_blowup", self.on_blowup, ON_BLOWUP)
+        from hyperno.discretize import ARZ_SCHEMES
+
+        check_choice("fv_scheme", self.fv_scheme, ARZ_SCHEMES)
 
     @staticmethod
     def _scenario() -> Any:
@@ -359,7 +365,7 @@ class ArzSet:
         ctrl = AdaptiveBackstepping(provider=ExactKernels(solver), options=sc.adaptation)
         try:
             res = simulate_arz(arz, ctrl, T=self.T, dt=self.dt, N=N, rho0=sc.rho0, v0=sc.v0,
-                               record_every=self.record_every).loop
+                               record_every=self.record_every, fv_scheme=self.fv_scheme).loop
             t_stop = self.T
         except SimulationBlowUp as exc:
             what = f"the exact adaptive ARZ loop of tau = {tau} s (N = {N}) blew up: {exc}"

@@ -335,3 +335,18 @@ def test_paper_arz_open_loop_both_schemes() -> None:
         late = t >= 300
         rate = np.polyfit(t[late], np.log(np.array(dev)[late]), 1)[0]
         assert rate == pytest.approx(s_theory, rel=1e-3), scheme
+
+
+def test_paper_arz_runs_the_default_scheme_inside_its_cfl_limit() -> None:
+    """The scenario and the ARZ dataset use the default (MUSCL) scheme, at a dt whose CFL at the
+    equilibrium is inside that scheme's limit (paper-arz at dt = 0.2 s would be refused)."""
+    from hyperno import SCENARIOS
+    from hyperno.discretize import ARZ_CFL_LIMITS, DEFAULT_ARZ_SCHEME
+    from hyperno.learn import ArzSet
+
+    sc = SCENARIOS["paper-arz"]()
+    assert sc.fv_scheme == DEFAULT_ARZ_SCHEME == ArzSet().fv_scheme == "muscl"
+    a = sc.arz
+    speed = max(abs(a.v_star), abs(a.v_star - a.gamma * a.p(a.rho_star)))
+    cfl = speed * sc.dt / (a.length / sc.N)
+    assert cfl <= ARZ_CFL_LIMITS[sc.fv_scheme] < speed * 0.2 / (a.length / sc.N)
