@@ -259,12 +259,16 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from ._codegen_cli import export_c
+    from ._codegen_cli import export_c, run_codegen_model
     from ._outputs import check_output_dir
 
+    if args.model is not None:
+        return run_codegen_model(args)
     out = check_output_dir(args.out, what="--out")
-    with progress(f"generating C for N = {args.N}"):
-        files = export_c(out, args.N, lam=args.lam, mu=args.mu, kernel_form=args.kernel_form)
+    N, lam, mu = (200 if args.N is None else args.N, 1.0 if args.lam is None else args.lam,
+                  1.0 if args.mu is None else args.mu)
+    with progress(f"generating C for N = {N}"):
+        files = export_c(out, N, lam=lam, mu=mu, kernel_form=args.kernel_form)
     for f in files:
         print(f"wrote {f} ({f.stat().st_size} bytes)")
     print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example")
@@ -464,15 +468,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", metavar="DIR",
                    help="write the figures into the folder DIR (created if missing)")
 
-    c = command("codegen", "write standalone C for the kernel solver, an example and a Makefile",
-                _cmd_codegen)
-    c.add_argument("--N", type=_grid_size, default=200, help="grid intervals (>= 2)")
+    c = command("codegen", "write standalone C for the kernel solver (or, with --model, a "
+                "trained gain network), an example and a Makefile", _cmd_codegen)
+    c.add_argument("--N", type=_grid_size, default=None,
+                   help="grid intervals (>= 2); default 200 (with --model: the checkpoint's)")
     c.add_argument("--out", required=True, metavar="DIR",
                    help="folder to write the C files into (created if missing)")
-    c.add_argument("--lam", type=_positive_float, default=1.0,
-                   help="transport speed lambda of u (> 0), fixed in the generated code")
-    c.add_argument("--mu", type=_positive_float, default=1.0,
-                   help="transport speed mu of m (> 0), fixed in the generated code")
+    c.add_argument("--lam", type=_positive_float, default=None,
+                   help="transport speed lambda of u (> 0), fixed in the generated code; "
+                        "default 1")
+    c.add_argument("--mu", type=_positive_float, default=None,
+                   help="transport speed mu of m (> 0), fixed in the generated code; default 1")
+    c.add_argument("--model", metavar="CKPT", default=None,
+                   help="write the gain network of this checkpoint (from 'hyperno train', "
+                        "preset gain) instead of the kernel solver; its grid and speeds are "
+                        "the checkpoint's")
     c.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
                    help="the kernel equations: corrected (ERRATA item 1) or as printed")
 

@@ -1,4 +1,11 @@
-"""Standalone C export of the kernel solver: source, header, an example program and a Makefile."""
+"""Standalone C export of the kernel solver, or of a trained gain network: source, header, an
+example program and a Makefile.
+
+Both libraries export a gain function with the same signature (inputs ``c1, c2, c3, c4``,
+``N+1`` samples each, and ``r``; outputs ``Ku(1, xi_j)``, ``Km(1, xi_j)``), so one example
+program serves both: it prints the gains of the paper-2x2 plant, or with the argument ``time``
+the time of one call (microseconds, best of 7 blocks).
+"""
 
 from __future__ import annotations
 
@@ -10,18 +17,27 @@ from hyperno.symbolic import KernelForm, generate_c
 from ._outputs import check_output_dir
 from ._scenarios import PAPER_R, PAPER_SIGMA
 
-EXAMPLE_C = r"""/* Example: evaluate the hyperno kernel gains K(1, xi) for the paper-2x2 plant.
+EXAMPLE_C = r"""/* Example: evaluate the {what} K(1, xi) for the paper-2x2 plant.
  * Build:  {gcc}
  * Prints one line per grid point: xi_j  Ku(1, xi_j)  Km(1, xi_j)
+ * With the argument "time": the time of one call in microseconds (best of 7 blocks).
  */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
+#include <time.h>
 #include "{name}.h"
 
 #define N {N}
 
-int main(void) {{
+static double now(void) {{
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
+}}
+
+int main(int argc, char **argv) {{
   static casadi_real c1[N + 1], c2[N + 1], c3[N + 1], c4[N + 1], Ku[N + 1], Km[N + 1];
   casadi_real r = {r!r};
   for (int i = 0; i <= N; ++i) {{
@@ -41,16 +57,45 @@ int main(void) {{
   arg[0] = c1; arg[1] = c2; arg[2] = c3; arg[3] = c4; arg[4] = &r;
   res[0] = Ku; res[1] = Km;
   if ({fn}(arg, res, iw, w, 0)) return 3;
+  if (argc > 1 && strcmp(argv[1], "time") == 0) {{
+    double best = 1e30;
+    int reps = 2000;
+    for (int b = 0; b < 7; ++b) {{
+      double t0 = now();
+      for (int k = 0; k < reps; ++k) {fn}(arg, res, iw, w, 0);
+      double t = (now() - t0) / reps;
+      if (t < best) best = t;
+    }}
+    printf("%.3f us per call\n", 1e6 * best);
+    return 0;
+  }}
   for (int j = 0; j <= N; ++j) printf("%.17g %.17g %.17g\n", (double)j / N, Ku[j], Km[j]);
   free(arg); free(res); free(iw); free(w);
   return 0;
 }}
 """
 
-MAKEFILE = """# Build the example that prints K(1, xi) for the paper-2x2 plant.
+MAKEFILE = """# Build the example that prints the {what} K(1, xi) for the paper-2x2 plant.
 example: {name}.c example.c {name}.h
 \t{gcc_cmd}
 """
+
+
+def _write_library(out: Path, functions: list, name: str, fn: str, N: int, what: str
+                   ) -> list[Path]:
+    """Write ``name.c``/``name.h`` for ``functions``, ``example.c`` calling ``fn`` on the
+    paper-2x2 plant's coefficients sampled on ``N`` intervals, and a ``Makefile``."""
+    out.mkdir(parents=True, exist_ok=True)
+    src = generate_c(functions, name, out, with_header=True)
+    gcc = f"gcc -O2 {out}/*.c -lm -o {out}/example"
+    s1, s2, s3, s4 = PAPER_SIGMA
+    example = out / "example.c"
+    example.write_text(EXAMPLE_C.format(gcc=gcc, name=name, N=N, r=PAPER_R, s1=s1, s2=s2, s3=s3,
+                                        s4=s4, fn=fn, what=what))
+    makefile = out / "Makefile"
+    makefile.write_text(MAKEFILE.format(name=name, what=what,
+                                        gcc_cmd=f"gcc -O2 {name}.c example.c -lm -o example"))
+    return [src, out / f"{name}.h", example, makefile]
 
 
 def export_c(out: Path, N: int, *, lam: float = 1.0, mu: float = 1.0,
@@ -74,14 +119,63 @@ def export_c(out: Path, N: int, *, lam: float = 1.0, mu: float = 1.0,
     out = check_output_dir(out, what="output folder")
     scheme = GoursatScheme(lam, mu, N, kernel_form)
     tri, gain = build_kernel_functions(scheme, names=(name, f"{name}_gain"))
-    out.mkdir(parents=True, exist_ok=True)
-    src = generate_c([tri, gain], name, out, with_header=True)
-    gcc = f"gcc -O2 {out}/*.c -lm -o {out}/example"
-    s1, s2, s3, s4 = PAPER_SIGMA
-    example = out / "example.c"
-    example.write_text(EXAMPLE_C.format(gcc=gcc, name=name, N=N, r=PAPER_R, s1=s1, s2=s2, s3=s3,
-                                        s4=s4, fn=f"{name}_gain"))
-    makefile = out / "Makefile"
-    makefile.write_text(MAKEFILE.format(name=name, gcc_cmd=f"gcc -O2 {name}.c example.c -lm "
-                                                              "-o example"))
-    return [src, out / f"{name}.h", example, makefile]
+    return _write_library(out, [tri, gain], name, f"{name}_gain", N, "hyperno kernel gains")
+
+
+def export_network_c(out: Path, model_path: str | Path, *, name: str = "hyperno_net"
+                     ) -> tuple[list[Path], object]:
+    """Write the trained gain network of checkpoint ``model_path`` as C into ``out``.
+
+    The library has one function, ``name_gain``, with the signature of the kernel solver's gain
+    function (inputs ``c1..c4`` of length ``N+1`` and ``r``; outputs ``Ku``, ``Km``); see
+    :func:`hyperno.learn._export.network_gain_function`. ``gcc -O2 out/*.c -lm`` builds the
+    example.
+
+    Returns
+    -------
+    (list of Path, Checkpoint)
+        The files written and the loaded checkpoint.
+
+    Raises
+    ------
+    CheckpointError
+        The checkpoint is missing, truncated, of another format or hyperno version.
+    ExportError
+        The checkpoint's preset cannot be exported (only ``gain``).
+    """
+    from hyperno.learn._export import network_gain_function
+    from hyperno.learn._train import load_checkpoint
+
+    out = check_output_dir(out, what="--out")
+    ck = load_checkpoint(model_path)
+    f = network_gain_function(ck.model, name=f"{name}_gain")
+    files = _write_library(out, [f], name, f"{name}_gain", ck.config.N,
+                           f"gains of the trained network {Path(model_path).name}")
+    return files, ck
+
+
+def run_codegen_model(args: object) -> int:
+    """``hyperno codegen --model CKPT --out DIR``: write the network's C (see
+    :func:`export_network_c`); refuse the kernel solver's options, which the checkpoint fixes."""
+    from ._cli import CLIError
+
+    given = [f"--{k.replace('_', '-')}" for k in ("N", "lam", "mu")
+             if getattr(args, k) is not None]
+    if args.kernel_form != "corrected":  # type: ignore[attr-defined]
+        given.append("--kernel-form")
+    if given:
+        raise CLIError(f"{', '.join(given)} cannot be combined with --model: the network's grid "
+                       f"and transport speeds are those of its checkpoint "
+                       f"{args.model}.")  # type: ignore[attr-defined]
+    files, ck = export_network_c(args.out, args.model)  # type: ignore[attr-defined]
+    for f in files:
+        print(f"wrote {f} ({f.stat().st_size} bytes)")
+    from hyperno.learn._export import multiply_adds
+
+    cfg = ck.config
+    print(f"network: preset {cfg.preset!r}, N = {cfg.N}, width {cfg.width}, depth {cfg.depth}, "
+          f"{cfg.activation}; {multiply_adds(ck.model)} multiply-adds per call")
+    out = Path(args.out)  # type: ignore[attr-defined]
+    print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example  "
+          f"(then '{out}/example time' prints the time of one call)")
+    return 0
