@@ -295,11 +295,19 @@ def _controller(name: str, options: object, provider: object):
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from hyperno import SCENARIOS
-    from hyperno.discretize import ExactKernels, SimulationBlowUp, simulate, simulate_arz
+    from hyperno.discretize import (
+        AdaptiveBackstepping,
+        ExactKernels,
+        SimulationBlowUp,
+        simulate,
+        simulate_arz,
+    )
 
     from . import _plots
+    from . import _simulate_no as no
     from ._outputs import check_output_dir
 
+    no.check_model_options(args)
     out = check_output_dir(args.plot, what="--plot") if args.plot else None
     sc = SCENARIOS[args.scenario]()
     arz = args.scenario == "paper-arz"
@@ -312,7 +320,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     scheme = args.scheme or "upwind2"
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
     plant = sc.arz.to_plant2x2() if arz else sc.plant
-    provider = None
+    provider = net = None
+    if args.controller == no.NO:  # the network's loop beside the exact-kernel adaptive loop
+        net = no.network_provider(args.model, N=N, lam=plant.lam, mu=plant.mu,
+                                  scenario=args.scenario)
+        names = ["adaptive", no.NO]
     if args.controller != "open-loop":
         # the controller's kernel solver needs at least the kernel triangles
         check_kernel_memory(N, plot=False, available=available_memory())
@@ -323,7 +335,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     blew_up: list[str] = []
     for name in names:
         t0 = time.perf_counter()
-        ctrl = _controller(name, sc.adaptation, provider)
+        ctrl = (_controller(name, sc.adaptation, provider) if name != no.NO else
+                AdaptiveBackstepping(provider=net, options=sc.adaptation, name=no.NO))
         try:
             with progress(f"simulating {name} (T = {T:g} s, dt = {dt:g} s, N = {N})"):
                 if arz:
@@ -354,9 +367,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             print(f"{name:>12}: ||(u, m)|| {nrm[0]:.3e} at t = 0 -> {nrm[-1]:.3e} at "
                   f"t = {res.t[-1]:g} s ({elapsed:.2f} s){status}")
         runs[name] = res
+    errors = None
+    if net is not None:
+        res = runs[no.NO]
+        errors = no.gain_errors_along(res.loop if arz else res, net, provider)
+        print(f"network {args.model}: {net.ood_count} of {net.calls} gain evaluations out of "
+              f"distribution; gain error along its run: max relative "
+              f"{errors['rel'].max():.3e} (at t = {errors['t'][np.argmax(errors['rel'])]:g} s), "
+              f"max absolute {errors['abs'].max():.3e}")
     if out is not None:
         with progress("writing the figures"):
-            files = _write_figures(args, sc, runs, out, _plots)
+            files = (_write_figures(args, sc, runs, out, _plots) if net is None else
+                     no.write_figures(args.scenario, sc, runs, net, provider, errors, out))
         for f in files:
             print(f"wrote {f}")
     if blew_up:
@@ -450,9 +472,14 @@ def build_parser() -> argparse.ArgumentParser:
                 _cmd_simulate)
     s.add_argument("--scenario", choices=list(SCENARIOS), default="paper-2x2",
                    help="the set-up (hyperno.SCENARIOS)")
-    s.add_argument("--controller", choices=list(_controller_classes()), default="adaptive",
+    s.add_argument("--controller", choices=[*_controller_classes(), "adaptive-no"],
+                   default="adaptive",
                    help="the controller run after the open loop (open-loop: only the open "
-                        "loop)")
+                        "loop; adaptive-no: the adaptive loop with the gains of --model, beside "
+                        "the exact-kernel adaptive loop, instead of the open loop)")
+    s.add_argument("--model", metavar="CKPT", default=None,
+                   help="checkpoint of a trained kernel operator ('hyperno train'), for "
+                        "--controller adaptive-no; its grid N and speeds must be the run's")
     s.add_argument("--scheme", choices=list(SCHEMES), default=None,
                    help="plant scheme of the 2x2 scenario: upwind2 (second-order upwind with "
                         "RK4, the default) or upwind1 (first-order upwind with forward Euler); "

@@ -1,0 +1,154 @@
+"""``hyperno simulate --controller adaptive-no --model CKPT``: the network's adaptive loop beside
+the exact-kernel loop, its figures, the printed OOD count and gain error, and one-line errors for
+a bad checkpoint or a bad combination of options."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from hyperno import SCENARIOS, KernelSolver  # noqa: E402
+from hyperno._cli import main  # noqa: E402
+from hyperno.learn._deeponet import GainNetConfig  # noqa: E402
+from hyperno.learn._train import (  # noqa: E402
+    TrainOptions,
+    sample_paper_trajectories,
+    train,
+)
+
+N = 20
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory) -> Path:
+    """A gain model of the paper family's adaptive trajectories at N = 20 (as the dataset ->
+    train CLI test trains it)."""
+    torch.set_num_threads(1)
+    data = sample_paper_trajectories(4, N, rng=np.random.default_rng(3), T=4.0)
+    path = tmp_path_factory.mktemp("no") / "gain.pt"
+    train(config=GainNetConfig(N=N), data=data, options=TrainOptions(epochs=40, seed=0),
+          out=path, progress=False)
+    return path
+
+
+def _one_line_error(capsys, *needles: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for s in needles:
+        assert s in err, err
+    return err
+
+
+def test_simulate_adaptive_no_2x2(ckpt: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "figs"
+    assert main(["simulate", "--scenario", "paper-2x2", "--controller", "adaptive-no",
+                 "--model", str(ckpt), "--N", str(N), "--T", "3", "--plot", str(out)]) == 0
+    printed = capsys.readouterr().out
+    norms = dict(re.findall(r"(\S+): \|\|\(u, m\)\|\| \S+ at t = 0 -> (\S+) at t = 3 s", printed))
+    assert set(norms) == {"adaptive", "adaptive-no"}, printed
+    # the network's loop stays bounded and near the exact loop (zero gains blow up here)
+    assert float(norms["adaptive-no"]) < 3 * float(norms["adaptive"]) + 1e-3
+    m = re.search(r"(\d+) of (\d+) gain evaluations out of distribution; gain error along its "
+                  r"run: max relative (\S+)", printed)
+    assert m, printed
+    ood, calls, rel = int(m[1]), int(m[2]), float(m[3])
+    assert calls == 601 and 0 <= ood <= calls
+    assert 0 < rel < np.inf  # its value: test_gain_error_is_the_exact_gains_of_the_estimates
+    names = sorted(f.name for f in out.iterdir())
+    assert names == [f"paper-2x2_adaptive-no_{k}.png" for k in ("estimates", "kernels", "states")]
+    assert all(f.stat().st_size > 20_000 for f in out.iterdir())
+
+
+def test_gain_error_is_the_exact_gains_of_the_estimates(ckpt: Path) -> None:
+    """The printed gain error against an independent evaluation: the exact solver at the
+    recorded estimates of the network's run, and the network itself at those estimates."""
+    from hyperno import AdaptiveBackstepping, ExactKernels, simulate
+    from hyperno._simulate_no import gain_errors_along
+    from hyperno.learn import NetworkKernels
+
+    sc = SCENARIOS["paper-2x2"]()
+    net = NetworkKernels.from_checkpoint(ckpt, N=N, on_ood="count")
+    res = simulate(sc.plant, AdaptiveBackstepping(provider=net, options=sc.adaptation), T=1.0,
+                   dt=sc.dt, N=N, u0=sc.u0, m0=sc.m0, record_every=20)
+    e = gain_errors_along(res, net, ExactKernels.for_grid(1.0, 1.0, N))
+    solver = KernelSolver(1.0, 1.0, N)
+    k = len(res.t) - 1
+    eu, em = solver.gain(res.c_hat[k], res.r_hat[k])
+    nu, nm = net.gains(res.c_hat[k], res.r_hat[k])
+    np.testing.assert_allclose(res.Ku1[k], nu, rtol=1e-6, atol=1e-9)  # the gains it used
+    want = np.linalg.norm(np.concatenate([nu - eu, nm - em])) / np.linalg.norm(
+        np.concatenate([eu, em]))
+    assert e["rel"][k] == pytest.approx(want, rel=1e-6)
+    assert e["rel"].shape == res.t.shape and np.all(e["rel"] >= 0)
+
+
+@pytest.mark.slow
+def test_simulate_adaptive_no_arz(tmp_path: Path, capsys) -> None:
+    """An ARZ gain model (direct draws of c(x) = -exp(-x/(tau v*))/tau, tau in [40, 80] s, at
+    the ARZ speeds) in the ARZ loop: rho, v and c-hat figures, and a bounded loop."""
+    from hyperno.learn import KernelData
+
+    sc = SCENARIOS["paper-arz"]()
+    plant = sc.arz.to_plant2x2()
+    solver = KernelSolver(plant.lam, plant.mu, N)
+    x = solver.x
+    rng = np.random.default_rng(0)
+    taus = rng.uniform(40.0, 80.0, 300)
+    c = np.zeros((len(taus), 4, N + 1))
+    c[:, 2] = np.array([sc.arz.c(sc.arz.length * x, t) for t in taus])
+    gains = [solver.gain(ci, plant.r) for ci in c]
+    data = KernelData(x=x, lam=plant.lam, mu=plant.mu, c=c, r=np.full(len(taus), plant.r),
+                      Ku1=np.array([g[0] for g in gains]), Km1=np.array([g[1] for g in gains]),
+                      group=np.arange(len(taus)), meta={"generator": "test: ARZ tau draws"})
+    ck = tmp_path / "arz.pt"
+    train(config=GainNetConfig(N=N, width=32, depth=2, n_basis=8), data=data,
+          options=TrainOptions(epochs=30, batch_size=32, lr=1e-2, lr_final=1e-4), out=ck,
+          progress=False)
+    out = tmp_path / "figs"
+    assert main(["simulate", "--scenario", "paper-arz", "--controller", "adaptive-no",
+                 "--model", str(ck), "--N", str(N), "--T", "60", "--plot", str(out)]) == 0
+    printed = capsys.readouterr().out
+    dev = {a: float(d) for a, d in re.findall(
+        r"(\S+): deviation from \(rho\*, v\*\) \S+ at t = 0 -> (\S+)", printed)}
+    assert set(dev) == {"adaptive", "adaptive-no"}, printed
+    assert dev["adaptive-no"] < 1.5 * dev["adaptive"] + 1e-4
+    m = re.search(r"max relative (\S+)", printed)
+    assert m and float(m[1]) < 0.2, printed
+    assert sorted(f.name for f in out.iterdir()) == [
+        f"paper-arz_adaptive-no_{k}.png" for k in ("estimates", "kernels", "states")]
+
+
+def test_bad_model_input(ckpt: Path, tmp_path: Path, capsys) -> None:
+    base = ["simulate", "--scenario", "paper-2x2", "--T", "0.01"]
+    # adaptive-no without --model, --model with another controller
+    assert main([*base, "--controller", "adaptive-no"]) == 2
+    _one_line_error(capsys, "--controller adaptive-no needs --model")
+    assert main([*base, "--controller", "adaptive", "--model", str(ckpt)]) == 2
+    _one_line_error(capsys, str(ckpt), "--controller adaptive does not use it")
+    # a missing file
+    missing = tmp_path / "none.pt"
+    assert main([*base, "--controller", "adaptive-no", "--model", str(missing)]) == 2
+    _one_line_error(capsys, str(missing), "does not exist")
+    # a truncated (corrupt) checkpoint
+    bad = tmp_path / "truncated.pt"
+    bad.write_bytes(ckpt.read_bytes()[:2000])
+    assert main([*base, "--controller", "adaptive-no", "--model", str(bad)]) == 2
+    _one_line_error(capsys, str(bad), "truncated or not a checkpoint")
+    # another grid: the scenario's N = 80 against the model's 20
+    assert main([*base, "--controller", "adaptive-no", "--model", str(ckpt)]) == 2
+    _one_line_error(capsys, str(ckpt), "N = 20", "N = 80", "--N 20")
+    # another plant: the 2x2 model in the ARZ loop (other transport speeds)
+    assert main(["simulate", "--scenario", "paper-arz", "--T", "1", "--N", str(N),
+                 "--controller", "adaptive-no", "--model", str(ckpt)]) == 2
+    _one_line_error(capsys, str(ckpt), "lam = 1", "paper-arz")
+    # another hyperno version
+    ck = torch.load(ckpt, weights_only=True)
+    ck["package_version"] = "0.0.1"
+    old = tmp_path / "old.pt"
+    torch.save(ck, old)
+    assert main([*base, "--N", str(N), "--controller", "adaptive-no", "--model", str(old)]) == 2
+    _one_line_error(capsys, str(old), "hyperno 0.0.1")
