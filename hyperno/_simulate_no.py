@@ -42,7 +42,11 @@ def check_model_options(args: argparse.Namespace) -> None:
 
 def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str) -> Any:
     """The checkpoint's :class:`NetworkKernels` (counting out-of-distribution inputs), after
-    checking that it was trained on this run's grid and transport speeds."""
+    checking that it was trained on this run's grid and transport speeds. torch runs on one
+    thread: a batch-1 evaluation gains nothing from more, and on shared cores extra threads
+    spin (a 600-step loop at N = 20 took 20 s instead of 3 s with two threads)."""
+    import torch
+
     from hyperno.learn._provider import NetworkKernels
     from hyperno.learn._train import load_checkpoint
 
@@ -57,6 +61,7 @@ def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str)
         if not np.isclose(float(g[name]), want, rtol=1e-9, atol=0.0):
             raise CLIError(f"--model {path} was trained for {name} = {g[name]:g}; scenario "
                            f"{scenario} has {name} = {want:g} (a model of another plant).")
+    torch.set_num_threads(1)
     return NetworkKernels(ck.model, on_ood="count", name=str(path))
 
 
