@@ -376,6 +376,7 @@ def test_help_lists_every_command_and_default(capsys: pytest.CaptureFixture) -> 
 
 
 def test_choices_come_from_the_library() -> None:
+    from hyperno import _simulate_no
     from hyperno.discretize import (
         BACKENDS,
         SCHEMES,
@@ -393,8 +394,9 @@ def test_choices_come_from_the_library() -> None:
     assert choices[("kernel", "backend")] == choices[("simulate", "backend")] == list(BACKENDS)
     assert choices[("simulate", "scheme")] == list(SCHEMES)
     assert choices[("codegen", "kernel_form")] == list(KERNEL_FORMS)
+    # the library's controllers, and the adaptive loop with a trained network's gains
     assert choices[("simulate", "controller")] == [
-        OpenLoop().name, Backstepping().name, AdaptiveBackstepping().name]
+        OpenLoop().name, Backstepping().name, AdaptiveBackstepping().name, _simulate_no.NO]
 
 
 def test_unknown_preset_or_scenario_lists_the_names() -> None:
