@@ -28,6 +28,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import torch
+from deeponet import per_call_us  # the sibling benchmark script (benchmarks/ on sys.path)
 
 from hyperno.learn._deeponet import build_model, fit_statistics, make_config
 from hyperno.learn._export import (
@@ -129,17 +130,6 @@ def variant(model, form: str) -> ca.Function:
 
 FORMS = ("columns, constant weights", "columns, weights as inputs", "mtimes, constant weights",
          "mtimes, weights as inputs")
-
-
-def per_call_us(f, reps: int, blocks: int = 7) -> float:
-    f()
-    best = []
-    for _ in range(blocks):
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            f()
-        best.append((time.perf_counter() - t0) / reps * 1e6)
-    return float(np.median(best))
 
 
 def torch_us(model, c, r, reps: int) -> float:
