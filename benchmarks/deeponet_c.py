@@ -5,12 +5,14 @@ Part 1 (forms): one ``gain`` model shape at N = 100 written four ways as a CasAD
 column sums with the weights as constants (what ``hyperno.learn._export`` does), the same with
 the weights as dense inputs, and ``mtimes`` with constant or input weights (CasADi's
 ``casadi_mtimes_dense``) -- each generated, compiled with gcc -O3 -march=native and timed by a
-C harness (best of 7 blocks of calls). The time does not depend on the weights' values.
+C harness (the best of 201 short blocks of calls: on a shared machine the minimum
+is the block that no other process preempted). The time does not depend on the weights' values.
 
 Part 2 (width): ``gain`` models of several widths (and one with a compressed input, the
 ``input_modes`` projection) trained on independent draws of the paper family at N = 100, split
 by draw; held-out relative L2 gain error (median, max), multiply-adds, the C's time per call, and
-torch's (``NetworkKernels.gains``, batch 1, one thread, OOD check included) in the same run.
+torch's (``NetworkKernels.gains``, batch 1, one thread, OOD check included) in the same run,
+timed the same way (the best of 201 blocks of 20 calls).
 
     python benchmarks/deeponet_c.py            # about 10-20 min on the 2-core VM
     python benchmarks/deeponet_c.py --smoke    # a minute: tiny data, 2 epochs, few repetitions
@@ -28,7 +30,6 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import torch
-from deeponet import per_call_us  # the sibling benchmark script (benchmarks/ on sys.path)
 
 from hyperno.learn._deeponet import build_model, fit_statistics, make_config
 from hyperno.learn._export import (
@@ -71,7 +72,7 @@ int main(int argc, char **argv) {{
   }}
   int reps = atoi(argv[1]);
   double best = 1e30;
-  for (int b = 0; b < 7; ++b) {{
+  for (int b = 0; b < 201; ++b) {{  /* many short blocks: their minimum skips preemptions */
     double t0 = now();
     for (int r = 0; r < reps; ++r) {fn}(arg, res, iw, w, 0);
     double t = (now() - t0) / reps;
@@ -132,9 +133,23 @@ FORMS = ("columns, constant weights", "columns, weights as inputs", "mtimes, con
          "mtimes, weights as inputs")
 
 
+def best_call_us(f, reps: int, blocks: int = 201) -> float:
+    """Time of one call of ``f`` (us): the best of ``blocks`` blocks of ``reps`` calls, as the C
+    harness measures (on a shared machine the median of long blocks measures the neighbours)."""
+    f()
+    best = float("inf")
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            f()
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return 1e6 * best
+
+
 def torch_us(model, c, r, reps: int) -> float:
+    """``NetworkKernels.gains`` (torch, batch 1, OOD check included), see :func:`best_call_us`."""
     p = NetworkKernels(model, on_ood="count")
-    return per_call_us(lambda: p.gains(c, r), reps)
+    return best_call_us(lambda: p.gains(c, r), reps)
 
 
 def main() -> None:
@@ -152,7 +167,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.smoke:
         args.draws, args.epochs, args.widths = 120, 2, [16]
-    reps = 200 if args.smoke else 2000
+    reps = 5 if args.smoke else 20  # calls per block; the best of 201 blocks (C and torch)
     torch.set_num_threads(1)
     N = args.N
     print(f"torch {torch.__version__}, 1 thread; casadi {ca.__version__}; N = {N}")
