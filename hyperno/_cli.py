@@ -347,12 +347,16 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from ._codegen_cli import export_c
+    from ._codegen_cli import export_c, run_codegen_model
     from ._outputs import check_output_dir
 
+    if args.model is not None:
+        return run_codegen_model(args)
     out = check_output_dir(args.out, what="--out")
-    with progress(f"generating C for N = {args.N}"):
-        files = export_c(out, args.N, lam=args.lam, mu=args.mu, kernel_form=args.kernel_form)
+    N, lam, mu = (200 if args.N is None else args.N, 1.0 if args.lam is None else args.lam,
+                  1.0 if args.mu is None else args.mu)
+    with progress(f"generating C for N = {N}"):
+        files = export_c(out, N, lam=lam, mu=mu, kernel_form=args.kernel_form)
     for f in files:
         print(f"wrote {f} ({f.stat().st_size} bytes)")
     print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example")
@@ -379,11 +383,19 @@ def _controller(name: str, options: object, provider: object):
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from hyperno import SCENARIOS
-    from hyperno.discretize import ExactKernels, SimulationBlowUp, simulate, simulate_arz
+    from hyperno.discretize import (
+        AdaptiveBackstepping,
+        ExactKernels,
+        SimulationBlowUp,
+        simulate,
+        simulate_arz,
+    )
 
     from . import _plots
+    from . import _simulate_no as no
     from ._outputs import check_output_dir
 
+    no.check_model_options(args)
     out = check_output_dir(args.plot, what="--plot") if args.plot else None
     sc = SCENARIOS[args.scenario]()
     arz = args.scenario == "paper-arz"
@@ -397,7 +409,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
     plant = sc.arz.to_plant2x2() if arz else sc.plant
     check_simulation_size(T, dt, N, arz=arz, runs=len(names), available=available_memory())
-    provider = None
+    provider = net = None
+    if args.controller == no.NO:  # the network's loop beside the exact-kernel adaptive loop
+        net = no.network_provider(args.model, N=N, lam=plant.lam, mu=plant.mu,
+                                  scenario=args.scenario)
+        names = ["adaptive", no.NO]
     if args.controller != "open-loop":
         # the controller's kernel solver needs at least the kernel triangles
         check_kernel_memory(N, plot=False, available=available_memory())
@@ -408,7 +424,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     blew_up: list[str] = []
     for name in names:
         t0 = time.perf_counter()
-        ctrl = _controller(name, sc.adaptation, provider)
+        ctrl = (_controller(name, sc.adaptation, provider) if name != no.NO else
+                AdaptiveBackstepping(provider=net, options=sc.adaptation, name=no.NO))
         try:
             with progress(f"simulating {name} (T = {T:g} s, dt = {dt:g} s, N = {N})"):
                 if arz:
@@ -440,9 +457,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             print(f"{name:>12}: ||(u, m)|| {nrm[0]:.3e} at t = 0 -> {nrm[-1]:.3e} at "
                   f"t = {res.t[-1]:g} s ({elapsed:.2f} s){status}")
         runs[name] = res
+    errors = None
+    if net is not None:
+        res = runs[no.NO]
+        errors = no.gain_errors_along(res.loop if arz else res, net, provider)
+        print(f"network {args.model}: {net.ood_count} of {net.calls} gain evaluations out of "
+              f"distribution; gain error along its run: max relative "
+              f"{errors['rel'].max():.3e} (at t = {errors['t'][np.argmax(errors['rel'])]:g} s), "
+              f"max absolute {errors['abs'].max():.3e}")
     if out is not None:
         with progress("writing the figures"):
-            files = _write_figures(args, sc, runs, out, _plots)
+            files = (_write_figures(args, sc, runs, out, _plots) if net is None else
+                     no.write_figures(args.scenario, sc, runs, net, provider, errors, out))
         for f in files:
             print(f"wrote {f}")
     if blew_up:
@@ -536,9 +562,14 @@ def build_parser() -> argparse.ArgumentParser:
                 _cmd_simulate)
     s.add_argument("--scenario", choices=list(SCENARIOS), default="paper-2x2",
                    help="the set-up (hyperno.SCENARIOS)")
-    s.add_argument("--controller", choices=list(_controller_classes()), default="adaptive",
+    s.add_argument("--controller", choices=[*_controller_classes(), "adaptive-no"],
+                   default="adaptive",
                    help="the controller run after the open loop (open-loop: only the open "
-                        "loop)")
+                        "loop; adaptive-no: the adaptive loop with the gains of --model, beside "
+                        "the exact-kernel adaptive loop, instead of the open loop)")
+    s.add_argument("--model", metavar="CKPT", default=None,
+                   help="checkpoint of a trained kernel operator ('hyperno train'), for "
+                        "--controller adaptive-no; its grid N and speeds must be the run's")
     s.add_argument("--scheme", choices=list(SCHEMES), default=None,
                    help="plant scheme of the 2x2 scenario: upwind2 (second-order upwind with "
                         "RK4, the default) or upwind1 (first-order upwind with forward Euler); "
@@ -554,15 +585,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", metavar="DIR",
                    help="write the figures into the folder DIR (created if missing)")
 
-    c = command("codegen", "write standalone C for the kernel solver, an example and a Makefile",
-                _cmd_codegen)
-    c.add_argument("--N", type=_grid_size, default=200, help="grid intervals (>= 2)")
+    c = command("codegen", "write standalone C for the kernel solver (or, with --model, a "
+                "trained gain network), an example and a Makefile", _cmd_codegen)
+    c.add_argument("--N", type=_grid_size, default=None,
+                   help="grid intervals (>= 2); default 200 (with --model: the checkpoint's)")
     c.add_argument("--out", required=True, metavar="DIR",
                    help="folder to write the C files into (created if missing)")
-    c.add_argument("--lam", type=_positive_float, default=1.0,
-                   help="transport speed lambda of u (> 0), fixed in the generated code")
-    c.add_argument("--mu", type=_positive_float, default=1.0,
-                   help="transport speed mu of m (> 0), fixed in the generated code")
+    c.add_argument("--lam", type=_positive_float, default=None,
+                   help="transport speed lambda of u (> 0), fixed in the generated code; "
+                        "default 1")
+    c.add_argument("--mu", type=_positive_float, default=None,
+                   help="transport speed mu of m (> 0), fixed in the generated code; default 1")
+    c.add_argument("--model", metavar="CKPT", default=None,
+                   help="write the gain network of this checkpoint (from 'hyperno train', "
+                        "preset gain) instead of the kernel solver; its grid and speeds are "
+                        "the checkpoint's")
     c.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
                    help="the kernel equations: corrected (ERRATA item 1) or as printed")
 
