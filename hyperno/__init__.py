@@ -27,6 +27,11 @@ _NAMES: dict[str, str] = {
     "inverse_kernels": "hyperno.discretize", "simulate": "hyperno.discretize",
     "simulate_arz": "hyperno.discretize", "solve_kernel_rates": "hyperno.discretize",
     "solve_kernels": "hyperno.discretize",
+    # the steppable loop: plants, controllers, one driver, its failures
+    "Controller": "hyperno.discretize", "HeldPolicy": "hyperno.discretize",
+    "Measurement": "hyperno.discretize", "Linear2x2Plant": "hyperno.discretize",
+    "ARZPlant": "hyperno.discretize", "run_loop": "hyperno.discretize",
+    "SimulationError": "hyperno.discretize", "PositivityLoss": "hyperno.discretize",
     # problem definitions
     "ARZ": "hyperno.symbolic", "ParameterRates": "hyperno.symbolic",
     "Plant2x2": "hyperno.symbolic", "PlantParameterError": "hyperno.symbolic",
@@ -44,15 +49,23 @@ __getattr__, __dir__ = lazy_attributes(__name__, _NAMES)
 if TYPE_CHECKING:  # what the names are, for type checkers and IDEs
     from hyperno.discretize import AdaptationOptions as AdaptationOptions
     from hyperno.discretize import AdaptiveBackstepping as AdaptiveBackstepping
+    from hyperno.discretize import ARZPlant as ARZPlant
     from hyperno.discretize import Backstepping as Backstepping
+    from hyperno.discretize import Controller as Controller
     from hyperno.discretize import ExactKernels as ExactKernels
+    from hyperno.discretize import HeldPolicy as HeldPolicy
     from hyperno.discretize import KernelProvider as KernelProvider
     from hyperno.discretize import KernelRateSolution as KernelRateSolution
     from hyperno.discretize import KernelSolution as KernelSolution
     from hyperno.discretize import KernelSolver as KernelSolver
+    from hyperno.discretize import Linear2x2Plant as Linear2x2Plant
+    from hyperno.discretize import Measurement as Measurement
     from hyperno.discretize import OpenLoop as OpenLoop
+    from hyperno.discretize import PositivityLoss as PositivityLoss
     from hyperno.discretize import SimulationBlowUp as SimulationBlowUp
+    from hyperno.discretize import SimulationError as SimulationError
     from hyperno.discretize import inverse_kernels as inverse_kernels
+    from hyperno.discretize import run_loop as run_loop
     from hyperno.discretize import simulate as simulate
     from hyperno.discretize import simulate_arz as simulate_arz
     from hyperno.discretize import solve_kernel_rates as solve_kernel_rates
