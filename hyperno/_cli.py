@@ -478,9 +478,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     from ._bounds_cli import add_subcommand as add_bounds
     from ._dataset_cli import add_subcommand as add_dataset
+    from ._rl_cli import add_subcommand as add_rl
     from ._train_cli import add_subcommand as add_train
 
-    for add in (add_dataset, add_train, add_bounds):
+    for add in (add_dataset, add_train, add_bounds, add_rl):
         sp = add(sub)
         sp.formatter_class = _HelpFormatter
         sp.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,

@@ -1,0 +1,256 @@
+"""PPO (stable-baselines3) on ``Hyperbolic2x2-v0``, and its comparison with adaptive control.
+
+The paper's RL comparison (Section 5.1 E): PPO trained at :math:`\\omega_0 = 2`, tested with
+:math:`u_0 = \\sin(\\omega_0 \\pi x)` at :math:`\\omega_0 = 2` and 10, against the adaptive
+controller with exact kernels (:func:`hyperno.simulate` with
+:class:`hyperno.AdaptiveBackstepping`) on the same plant, grid, scheme, ``dt`` and ``T``.
+
+Layout of a training directory ``out``::
+
+    out/seed<k>/model.zip     the latest checkpoint (policy, optimizer, step count)
+    out/seed<k>/state.json    format version, config, timesteps done, training seconds
+    out/seed<k>/curve.csv     one row per finished training episode (the training curve)
+
+stable-baselines3 and torch are imported only by the functions that need them
+(``pip install -e '.[rl]'``).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from hyperno._validation import HypernoError, check_int, check_positive, check_real
+
+from ._common import EnvOptionError
+from ._hyperbolic import ENV_ID, Hyperbolic2x2Options
+
+log = logging.getLogger(__name__)
+
+STATE_VERSION = 1
+CURVE_FIELDS = ("timesteps", "episode", "return", "length", "final_norm", "blowup", "seconds")
+
+
+class RLTrainingError(HypernoError):
+    """A training directory cannot be used (exists without ``resume``, other config, ...)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PPOConfig:
+    """What a PPO run trains on and with (stable-baselines3 defaults unless stated)."""
+
+    timesteps: int = 200_000
+    """Environment steps per seed (>= 1)."""
+    omega0: float = 2.0
+    """Training frequency of :math:`u_0 = \\sin(\\omega_0 \\pi x)` (the paper's 2)."""
+    N: int = 20
+    """Grid intervals of the environment (its observation has 2(N+1) values)."""
+    T: float = 10.0
+    """Episode length (s)."""
+    scheme: str = "upwind2"
+    """Plant scheme of the environment."""
+    n_steps: int = 2048
+    """Environment steps per PPO rollout (>= 2)."""
+    batch_size: int = 64
+    """PPO minibatch size (>= 2)."""
+    learning_rate: float = 3e-4
+    """Adam learning rate (> 0)."""
+    gamma: float = 0.99
+    """Discount factor (0 < gamma <= 1)."""
+    blowup: float = 50.0
+    """Blow-up factor of the training environment (see :class:`Hyperbolic2x2Options`): an
+    episode ends once the norm passes ``blowup * (1 + norm0)`` (96 at omega0 = 2). Lower than
+    the environment's default 1e3, so a failing episode ends sooner (the open loop crosses it at
+    t = 2 s instead of 3.4 s) and its return is not dominated by one step; the exact-kernel
+    adaptive controller peaks at 30 on this plant, below it. Evaluation uses the default."""
+    checkpoint_every: int = 20_480
+    """Write a checkpoint after the rollout that passes every this many steps (>= 1)."""
+
+    def __post_init__(self) -> None:
+        err = EnvOptionError
+        check_int("timesteps", self.timesteps, low=1, error=err)
+        check_int("n_steps", self.n_steps, low=2, error=err)
+        check_int("batch_size", self.batch_size, low=2, error=err)
+        check_int("checkpoint_every", self.checkpoint_every, low=1, error=err)
+        check_positive("learning_rate", self.learning_rate, error=err)
+        check_real("gamma", self.gamma, low=0.0, low_open=True, high=1.0, error=err)
+        self.env_options()  # validates omega0, N, T, scheme
+
+    def env_options(self) -> Hyperbolic2x2Options:
+        """The environment's options."""
+        return Hyperbolic2x2Options(omega0=self.omega0, N=self.N, T=self.T, scheme=self.scheme,
+                                    blowup=self.blowup)
+
+    def training_fields(self) -> dict[str, Any]:
+        """The fields a resumed run must share (all but ``timesteps``)."""
+        d = dataclasses.asdict(self)
+        d.pop("timesteps")
+        return d
+
+
+def make_env(options: Hyperbolic2x2Options, **overrides: Any) -> gym.Env:
+    """``Hyperbolic2x2-v0`` with the action rescaled to [-1, 1] (what the policy outputs)."""
+    import hyperno.envs  # noqa: F401  (registers the id)
+
+    kw = dataclasses.asdict(options) | overrides
+    return gym.wrappers.RescaleAction(gym.make(ENV_ID, **kw), -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class TrainSummary:
+    """One seed's training: steps done, training seconds (all sessions) and where it is."""
+
+    seed: int
+    timesteps: int
+    seconds: float
+    directory: Path
+
+    def __str__(self) -> str:
+        return (f"seed {self.seed}: {self.timesteps} steps in {self.seconds:.0f} s "
+                f"({self.directory})")
+
+
+def _callback(curve: Path, t_prior: float, t_start: float, cfg: PPOConfig, save: Any,
+              max_seconds: float | None, episode0: int) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Curve(BaseCallback):
+        """Appends each finished episode to the curve, checkpoints, stops at the time cap."""
+
+        def _on_training_start(self) -> None:
+            self.ret = 0.0
+            self.episode = episode0
+            self.last_ckpt = self.model.num_timesteps
+            self.file = curve.open("a", newline="")
+            self.writer = csv.writer(self.file)
+
+        def _on_step(self) -> bool:
+            self.ret += float(self.locals["rewards"][0])
+            if self.locals["dones"][0]:
+                info = self.locals["infos"][0]
+                self.episode += 1
+                self.writer.writerow([self.model.num_timesteps, self.episode,
+                                      f"{self.ret:.6g}", info["step"], f"{info['norm']:.6g}",
+                                      int(info["blowup"]),
+                                      f"{t_prior + time.perf_counter() - t_start:.2f}"])
+                self.file.flush()
+                self.ret = 0.0
+            elapsed = t_prior + time.perf_counter() - t_start
+            return max_seconds is None or elapsed < max_seconds
+
+        def _on_rollout_end(self) -> None:
+            if self.model.num_timesteps - self.last_ckpt >= cfg.checkpoint_every:
+                save()
+                self.last_ckpt = self.model.num_timesteps
+
+        def _on_training_end(self) -> None:
+            self.file.close()
+
+    return Curve()
+
+
+def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = False,
+               max_seconds: float | None = None, threads: int = 1) -> TrainSummary:
+    """Train (or resume) PPO for one seed; checkpoints under ``out/seed<seed>``.
+
+    Parameters
+    ----------
+    out : path
+        Training directory (see the module doc).
+    seed : int
+        Seed of the policy's weights, its sampling and the environment.
+    config : PPOConfig
+    resume : bool
+        Continue from ``out/seed<seed>/model.zip`` up to ``config.timesteps`` (a larger
+        ``timesteps`` than before trains further). The config must otherwise be the same. The
+        continued run is not bit-identical to an uninterrupted one (the rollout in progress and
+        the environment's generator are not saved).
+    max_seconds : float, optional
+        Stop (with a checkpoint) once this seed has trained this long, over all sessions.
+    threads : int
+        torch CPU threads.
+
+    Returns
+    -------
+    TrainSummary
+    """
+    import torch
+    from stable_baselines3 import PPO
+
+    seed = check_int("seed", seed, low=0, error=EnvOptionError)
+    if max_seconds is not None:
+        check_positive("max_seconds", max_seconds, error=EnvOptionError)
+    torch.set_num_threads(check_int("threads", threads, low=1, error=EnvOptionError))
+    d = Path(out) / f"seed{seed}"
+    state_file, model_file, curve = d / "state.json", d / "model.zip", d / "curve.csv"
+    env = make_env(config.env_options())
+    if state_file.exists():
+        if not resume:
+            raise RLTrainingError(f"{d} already holds a run; pass resume=True (--resume) to "
+                                  "continue it, or choose another output directory.")
+        state = json.loads(state_file.read_text())
+        if state.get("version") != STATE_VERSION:
+            raise RLTrainingError(f"{state_file} has format version {state.get('version')!r}; "
+                                  f"this hyperno reads {STATE_VERSION}.")
+        if state["config"] != config.training_fields():
+            diff = {k: (v, config.training_fields()[k]) for k, v in state["config"].items()
+                    if config.training_fields().get(k) != v}
+            raise RLTrainingError(f"{d} was trained with other settings (saved, given): {diff}")
+        model = PPO.load(model_file, env=env, device="cpu")
+        t_prior, episode0 = float(state["seconds"]), int(state["episodes"])
+        log.info("seed %d: resuming at %d steps", seed, model.num_timesteps)
+    else:
+        d.mkdir(parents=True, exist_ok=True)
+        model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
+                    learning_rate=config.learning_rate, gamma=config.gamma, seed=seed,
+                    device="cpu", verbose=0)
+        with curve.open("w", newline="") as f:
+            csv.writer(f).writerow(CURVE_FIELDS)
+        t_prior, episode0 = 0.0, 0
+    t_start = time.perf_counter()
+    cb = None
+
+    def save() -> None:
+        tmp = d / "model.tmp.zip"
+        model.save(tmp)
+        tmp.replace(model_file)
+        state = {"version": STATE_VERSION, "config": config.training_fields(),
+                 "timesteps": int(model.num_timesteps),
+                 "seconds": t_prior + time.perf_counter() - t_start,
+                 "episodes": cb.episode if cb is not None and hasattr(cb, "episode")
+                 else episode0}
+        tmp_state = d / "state.tmp.json"
+        tmp_state.write_text(json.dumps(state, indent=1))
+        tmp_state.replace(state_file)
+        log.info("seed %d: checkpoint at %d steps", seed, model.num_timesteps)
+
+    remaining = config.timesteps - int(model.num_timesteps)
+    if remaining > 0 and (max_seconds is None or t_prior < max_seconds):
+        cb = _callback(curve, t_prior, t_start, config, save, max_seconds, episode0)
+        model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False)
+        save()
+    elif not state_file.exists():
+        save()
+    state = json.loads(state_file.read_text())
+    env.close()
+    return TrainSummary(seed, int(state["timesteps"]), float(state["seconds"]), d)
+
+
+def read_curve(out: str | Path, seed: int) -> dict[str, NDArray[np.float64]]:
+    """The training curve of one seed: columns of ``curve.csv`` as arrays."""
+    path = Path(out) / f"seed{seed}" / "curve.csv"
+    if not path.exists():
+        raise RLTrainingError(f"no training curve at {path}; train that seed first.")
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    return {k: np.array([float(r[k]) for r in rows]) for k in CURVE_FIELDS}

@@ -1,0 +1,71 @@
+"""``hyperno rl train`` and ``hyperno rl evaluate``: the paper's PPO comparison.
+
+Registered by :func:`add_subcommand` on the ``hyperno`` parser's subparsers. gymnasium,
+stable-baselines3 and torch are imported only when a command runs (``pip install -e '.[rl]'``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from ._cli import _int_at_least, _positive_float
+
+log = logging.getLogger(__name__)
+
+
+def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``rl`` (with ``train`` and ``evaluate``) on ``subparsers``; returns its parser."""
+    rl = subparsers.add_parser(
+        "rl", help="train PPO on Hyperbolic2x2-v0 and compare it with adaptive control",
+        description="The paper's RL comparison: PPO (stable-baselines3, pip install -e "
+                    "'.[rl]') trained at omega0 = 2 on Hyperbolic2x2-v0, evaluated with the "
+                    "exact-kernel adaptive controller at omega0 = 2 and 10.")
+    sub = rl.add_subparsers(dest="rl_command", required=True, metavar="RL_COMMAND",
+                            title="rl commands")
+    t = sub.add_parser("train", help="train PPO for one or more seeds (resumable)",
+                       description="Train PPO on Hyperbolic2x2-v0 for each seed; writes "
+                                   "OUT/seed<k>/model.zip (checkpoints), state.json and "
+                                   "curve.csv (the training curve).")
+    t.add_argument("--out", required=True, metavar="DIR", help="training directory")
+    t.add_argument("--seeds", type=_int_at_least(0), nargs="+", default=[0, 1, 2],
+                   help="seeds to train, one after the other")
+    t.add_argument("--timesteps", type=_int_at_least(1), default=200_000,
+                   help="environment steps per seed")
+    t.add_argument("--omega0", type=float, default=2.0,
+                   help="training frequency of u0 = sin(omega0 pi x)")
+    t.add_argument("--N", type=_int_at_least(2), default=20, help="grid intervals of the env")
+    t.add_argument("--T", type=_positive_float, default=10.0, help="episode length (s)")
+    t.add_argument("--n-steps", type=_int_at_least(2), default=2048,
+                   help="environment steps per PPO rollout")
+    t.add_argument("--batch-size", type=_int_at_least(2), default=64, help="PPO minibatch")
+    t.add_argument("--checkpoint-every", type=_int_at_least(1), default=20_480,
+                   help="checkpoint after the rollout passing every this many steps")
+    t.add_argument("--max-minutes", type=_positive_float, default=None,
+                   help="stop a seed (with a checkpoint) after this much training time")
+    t.add_argument("--threads", type=_int_at_least(1), default=1, help="torch CPU threads")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the seeds found in --out up to --timesteps (same settings)")
+    t.set_defaults(func=run_train)
+    return rl
+
+
+def _config(args: argparse.Namespace):  # noqa: ANN202  (PPOConfig; imported lazily)
+    from hyperno.envs._ppo import PPOConfig
+
+    return PPOConfig(timesteps=args.timesteps, omega0=args.omega0, N=args.N, T=args.T,
+                     n_steps=args.n_steps, batch_size=args.batch_size,
+                     checkpoint_every=args.checkpoint_every)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``hyperno rl train``."""
+    from hyperno.envs._ppo import train_seed
+
+    config = _config(args)
+    max_s = None if args.max_minutes is None else 60.0 * args.max_minutes
+    for seed in args.seeds:
+        summary = train_seed(args.out, seed, config, resume=args.resume, max_seconds=max_s,
+                             threads=args.threads)
+        print(f"trained {summary}")
+    return 0
