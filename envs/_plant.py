@@ -69,7 +69,9 @@ class Transport2x2:
 
         z = z.copy()
         bc(z)
-        return explicit_step(z, rhs, lambda s, a, d: s + a * d, dt, sch.stages, bc)
+        z = explicit_step(z, rhs, lambda s, a, d: s + a * d, dt, sch.stages, bc)
+        z[0, 0] = r * z[1, 0]  # the algebraic boundary value at the end of the step
+        return z
 
     def matrices(self, dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The step as a linear map: ``step(z, U, dt).ravel() == A @ z.ravel() + B * U``.
