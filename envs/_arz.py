@@ -123,6 +123,14 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.arz = _ARZ
         self.dx = _ARZ.length / o.N
         self.x = (np.arange(o.N) + 0.5) * self.dx  # cell centres (m)
+        # the CFL condition at equilibrium, before any work (each step checks it again)
+        a_star = max(float(_ARZ.v_star), abs(float(_ARZ.v_star) - _ARZ.gamma * _ARZ.p_star))
+        if a_star * o.dt / self.dx > 1.0:
+            raise EnvOptionError(
+                f"CFL = {a_star * o.dt / self.dx:.3g} > 1 at equilibrium for the ARZ finite "
+                f"volumes (dx = {self.dx:.3g} m, speed {a_star:g} m/s); use dt <= "
+                f"{self.dx / a_star:.3g} s or fewer cells.", name="dt", value=o.dt,
+                allowed=f"<= {self.dx / a_star:.3g} s")
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * o.N,),
                                                 dtype=np.float32)
         self.action_space = gym.spaces.Box(-o.u_max, o.u_max, shape=(1,), dtype=np.float32)

@@ -29,11 +29,11 @@ class EnvResetNeeded(HypernoError, gym.error.ResetNeeded):
     """``step`` was called before ``reset`` or after the episode ended."""
 
 
-O = TypeVar("O")
+Opt = TypeVar("Opt")
 
 
-def make_options(cls: type[O], given: Mapping[str, Any], *, env_id: str,
-                 per_episode: tuple[str, ...] = (), base: O | None = None) -> O:
+def make_options(cls: type[Opt], given: Mapping[str, Any], *, env_id: str,
+                 per_episode: tuple[str, ...] = (), base: Opt | None = None) -> Opt:
     """Build the frozen options ``cls`` from keyword arguments, refusing unknown names.
 
     Parameters

@@ -41,8 +41,9 @@ STATE_VERSION = 1
 CURVE_FIELDS = ("timesteps", "episode", "return", "length", "final_norm", "blowup", "seconds")
 
 
-class RLTrainingError(HypernoError):
-    """A training directory cannot be used (exists without ``resume``, other config, ...)."""
+class RLTrainingError(HypernoError, ValueError):
+    """A training directory cannot be used (exists without ``resume``, was trained with other
+    settings, has no checkpoint): a bad input, hence also a ``ValueError``."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -254,3 +255,241 @@ def read_curve(out: str | Path, seed: int) -> dict[str, NDArray[np.float64]]:
     with path.open() as f:
         rows = list(csv.DictReader(f))
     return {k: np.array([float(r[k]) for r in rows]) for k in CURVE_FIELDS}
+
+
+# evaluation --------------------------------------------------------------------------------
+TEST_OMEGAS = (2.0, 10.0)
+"""The paper's test frequencies."""
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One evaluated closed-loop run.
+
+    Attributes
+    ----------
+    controller : str
+        ``"ppo"``, ``"adaptive"`` (exact kernels) or ``"open-loop"``.
+    omega0 : float
+    seed : int or None
+        The PPO seed (None for the deterministic controllers).
+    result : SimulationResult
+        Recorded states (``u``, ``m`` shape (n_t, N+1)), ``t`` (s) and ``U``.
+    blowup_t : float or None
+        When the norm passed the environment's blow-up limit (s), else None.
+    options : Hyperbolic2x2Options
+        The environment (plant, grid, scheme, dt, T) it ran on.
+    """
+
+    controller: str
+    omega0: float
+    seed: int | None
+    result: Any
+    blowup_t: float | None
+    options: Hyperbolic2x2Options
+
+    def metrics(self) -> dict[str, float]:
+        """``final_norm`` (at T; NaN after a blow-up), ``peak_norm`` and ``blowup_t``."""
+        n = self.result.norm()
+        return {"final_norm": float("nan") if self.blowup_t is not None else float(n[-1]),
+                "peak_norm": float(n.max()),
+                "blowup_t": float("nan") if self.blowup_t is None else self.blowup_t}
+
+
+def _record(options: Hyperbolic2x2Options, env: Any, policy: Any, omega0: float,
+            record_every: int, name: str, seed: int | None) -> Run:
+    from hyperno.discretize import SimulationResult
+
+    base = env.unwrapped
+    obs, info = env.reset(seed=0, options={"omega0": omega0})
+    t, us, ms, Us = [0.0], [base.state[0]], [base.state[1]], [0.0]
+    blowup_t = None
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        if info["step"] % record_every == 0 or terminated or truncated:
+            t.append(info["t"])
+            us.append(base.state[0])
+            ms.append(base.state[1])
+            Us.append(info["U"])
+        if terminated:
+            blowup_t = float(info["t"])
+        if terminated or truncated:
+            break
+    res = SimulationResult(t=np.array(t), x=base.x.copy(), u=np.array(us), m=np.array(ms),
+                           U=np.array(Us), controller=name, scheme=options.scheme)
+    return Run(name, omega0, seed, res, blowup_t, options)
+
+
+def rollout_ppo(model_file: str | Path, options: Hyperbolic2x2Options, omega0: float, *,
+                seed: int | None = None, record_every: int = 10) -> Run:
+    """The deterministic PPO policy of ``model_file`` on one episode at ``omega0``.
+
+    The environment uses ``options`` (the default blow-up factor 1e3 unless given)."""
+    from stable_baselines3 import PPO
+
+    env = make_env(options)
+    model = PPO.load(model_file, device="cpu")
+    run = _record(options, env, lambda o: model.predict(o, deterministic=True)[0], omega0,
+                  record_every, "ppo", seed)
+    env.close()
+    return run
+
+
+def rollout_open_loop(options: Hyperbolic2x2Options, omega0: float, *,
+                      record_every: int = 10) -> Run:
+    """U = 0 on the environment (the reference the controllers improve on)."""
+    env = make_env(options)
+    zero = np.zeros(1, dtype=np.float32)
+    run = _record(options, env, lambda o: zero, omega0, record_every, "open-loop", None)
+    env.close()
+    return run
+
+
+def rollout_adaptive(options: Hyperbolic2x2Options, omega0: float, *,
+                     record_every: int = 10) -> Run:
+    """The exact-kernel adaptive controller (:func:`hyperno.simulate` with
+    :class:`hyperno.AdaptiveBackstepping` and the ``paper-2x2`` scenario's adaptation
+    options) on the environment's plant, grid, scheme, ``dt`` and ``T``.
+
+    ``simulate`` recomputes ``U`` at each Runge-Kutta stage rather than holding it over the
+    step as the environment does; both are the same plant discretization otherwise.
+    """
+    from hyperno import AdaptiveBackstepping, SimulationBlowUp, simulate
+    from hyperno._scenarios import paper_2x2_scenario
+
+    sc = paper_2x2_scenario()
+    try:
+        res = simulate(sc.plant, AdaptiveBackstepping(options=sc.adaptation), T=options.T,
+                       dt=options.dt, N=options.N, u0=lambda x: np.sin(omega0 * np.pi * x),
+                       m0=lambda x: x, scheme=options.scheme, record_every=record_every)
+        blowup_t = None
+    except SimulationBlowUp as exc:
+        res, blowup_t = exc.result, float(exc.result.t[-1])
+    return Run("adaptive", omega0, None, res, blowup_t, options)
+
+
+def _mean_std(values: list[float]) -> str:
+    v = np.array([x for x in values if np.isfinite(x)])
+    if v.size == 0:
+        return "-"
+    if len(values) == 1:
+        return f"{v[0]:.3g}"
+    return f"{v.mean():.3g} +- {v.std(ddof=1) if v.size > 1 else 0.0:.2g}"
+
+
+def comparison_table(runs: list[Run]) -> str:
+    """A markdown table: per controller and omega0, norm at T and peak norm as mean +- std
+    (sample std) over the seeds that did not blow up, and the blow-ups."""
+    lines = ["| controller | omega0 | runs | blow-ups (t) | norm at T | peak norm |",
+             "|---|---|---|---|---|---|"]
+    keys = []
+    for r in runs:
+        if (r.controller, r.omega0) not in keys:
+            keys.append((r.controller, r.omega0))
+    for name, w in keys:
+        group = [r for r in runs if r.controller == name and r.omega0 == w]
+        ms = [r.metrics() for r in group]
+        blown = [m["blowup_t"] for m in ms if np.isfinite(m["blowup_t"])]
+        bl = f"{len(blown)}" + (f" ({', '.join(f'{b:.2f} s' for b in blown)})" if blown else "")
+        lines.append(f"| {name} | {w:g} | {len(group)} | {bl} | "
+                     f"{_mean_std([m['final_norm'] for m in ms])} | "
+                     f"{_mean_std([m['peak_norm'] for m in ms])} |")
+    return "\n".join(lines)
+
+
+def write_runs_csv(runs: list[Run], path: str | Path) -> Path:
+    """One row per run: controller, omega0, seed and the :meth:`Run.metrics`."""
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["controller", "omega0", "seed", "final_norm", "peak_norm", "blowup_t"])
+        for r in runs:
+            m = r.metrics()
+            w.writerow([r.controller, r.omega0, "" if r.seed is None else r.seed,
+                        f"{m['final_norm']:.6g}", f"{m['peak_norm']:.6g}",
+                        f"{m['blowup_t']:.6g}"])
+    return path
+
+
+def evaluate(out: str | Path, seeds: list[int] | tuple[int, ...], *,
+             omegas: tuple[float, ...] = TEST_OMEGAS, record_every: int = 10,
+             options: Hyperbolic2x2Options | None = None) -> list[Run]:
+    """PPO (each seed's latest checkpoint), the adaptive controller and the open loop at each
+    ``omega0``; the environment is the training one (``state.json``) with the default blow-up
+    factor, unless ``options`` is given."""
+    runs: list[Run] = []
+    if options is None:
+        state_file = Path(out) / f"seed{seeds[0]}" / "state.json"
+        if not state_file.exists():
+            raise RLTrainingError(f"no trained run at {state_file.parent}; train it first.")
+        fields = json.loads(state_file.read_text())["config"]
+        options = Hyperbolic2x2Options(N=fields["N"], T=fields["T"], scheme=fields["scheme"])
+    for w in omegas:
+        runs.append(rollout_adaptive(options, w, record_every=record_every))
+        runs.append(rollout_open_loop(options, w, record_every=record_every))
+        for s in seeds:
+            model = Path(out) / f"seed{s}" / "model.zip"
+            if not model.exists():
+                raise RLTrainingError(f"no checkpoint at {model}; train seed {s} first.")
+            runs.append(rollout_ppo(model, options, w, seed=s, record_every=record_every))
+    return runs
+
+
+def plot_comparison(runs: list[Run], path: str | Path, *, seed: int | None = None) -> Path:
+    """The paper's comparison figure: u(x, t) under the adaptive controller and under PPO
+    (seed ``seed``, default the first) at each omega0, and the norms of all runs."""
+    from hyperno._plots import _heat, _plt, _save
+
+    plt = _plt()
+    omegas = sorted({r.omega0 for r in runs})
+    ppo_seeds = sorted({r.seed for r in runs if r.controller == "ppo"})
+    seed = ppo_seeds[0] if seed is None and ppo_seeds else seed
+    fig, axs = plt.subplots(len(omegas), 3, figsize=(13, 3.4 * len(omegas)), squeeze=False)
+    for i, w in enumerate(omegas):
+        for j, (name, s) in enumerate((("adaptive", None), ("ppo", seed))):
+            run = next((r for r in runs if r.controller == name and r.omega0 == w
+                        and r.seed == s), None)
+            if run is None:
+                axs[i, j].set_axis_off()
+                continue
+            res = run.result
+            label = "adaptive (exact kernels)" if name == "adaptive" else f"PPO (seed {s})"
+            extra = f", blew up at {run.blowup_t:.2f} s" if run.blowup_t is not None else ""
+            _heat(axs[i, j], res.x, res.t, res.u, rf"u(x, t): {label}, $\omega_0$ = {w:g}{extra}",
+                  label="u")
+        ax = axs[i, 2]
+        for r in runs:
+            if r.omega0 != w:
+                continue
+            style = {"adaptive": "k-", "open-loop": "r:"}.get(r.controller, "-")
+            lab = r.controller if r.seed is None else f"PPO seed {r.seed}"
+            ax.semilogy(r.result.t, r.result.norm(), style, label=lab, lw=1.2)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(r"$\|(u, m)\|_{L^2}$")
+        ax.set_title(rf"norms, $\omega_0$ = {w:g}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path, dpi=70)
+
+
+def plot_training(out: str | Path, seeds: list[int] | tuple[int, ...], path: str | Path
+                  ) -> Path:
+    """Training curves: episode return and norm at episode end against steps, per seed."""
+    from hyperno._plots import _plt, _save
+
+    plt = _plt()
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
+    for s in seeds:
+        c = read_curve(out, s)
+        axs[0].plot(c["timesteps"], c["return"], lw=0.8, label=f"seed {s}")
+        axs[1].semilogy(c["timesteps"], c["final_norm"], lw=0.8, label=f"seed {s}")
+    axs[0].set_ylabel("episode return")
+    axs[1].set_ylabel("norm at episode end")
+    for ax in axs:
+        ax.set_xlabel("environment steps")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(r"PPO on Hyperbolic2x2-v0 at $\omega_0$ = 2")
+    fig.tight_layout()
+    return _save(fig, path, dpi=70)

@@ -47,6 +47,25 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--resume", action="store_true",
                    help="continue the seeds found in --out up to --timesteps (same settings)")
     t.set_defaults(func=run_train)
+    e = sub.add_parser("evaluate", help="compare the trained PPO seeds with adaptive control",
+                       description="Run each seed's PPO policy (deterministic), the exact-kernel "
+                                   "adaptive controller and the open loop from u0 = sin(omega0 "
+                                   "pi x), m0 = x at each --omega0; write runs.csv, "
+                                   "comparison.md (mean +- std over seeds), comparison.png and "
+                                   "training_curve.png into --figures.")
+    e.add_argument("--out", required=True, metavar="DIR", help="training directory")
+    e.add_argument("--seeds", type=_int_at_least(0), nargs="+", default=[0, 1, 2],
+                   help="trained seeds to evaluate")
+    e.add_argument("--omega0", type=float, nargs="+", default=[2.0, 10.0],
+                   help="test frequencies of u0 = sin(omega0 pi x)")
+    e.add_argument("--figures", metavar="DIR", default=None,
+                   help="folder for the table, the CSV and the figures (default: --out)")
+    e.add_argument("--record-every", type=_int_at_least(1), default=10,
+                   help="record the states every this many steps")
+    for sp in (t, e):
+        sp.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show debug messages, and the full traceback of an error")
+    e.set_defaults(func=run_evaluate)
     return rl
 
 
@@ -68,4 +87,37 @@ def run_train(args: argparse.Namespace) -> int:
         summary = train_seed(args.out, seed, config, resume=args.resume, max_seconds=max_s,
                              threads=args.threads)
         print(f"trained {summary}")
+    return 0
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    """Run ``hyperno rl evaluate``."""
+    import json
+    from pathlib import Path
+
+    from hyperno.envs._ppo import (
+        comparison_table,
+        evaluate,
+        plot_comparison,
+        plot_training,
+        write_runs_csv,
+    )
+
+    from ._outputs import check_output_dir
+
+    figures = check_output_dir(args.figures or args.out, what="--figures")
+    runs = evaluate(args.out, args.seeds, omegas=tuple(args.omega0),
+                    record_every=args.record_every)
+    table = comparison_table(runs)
+    lines = []
+    for s in args.seeds:
+        st = json.loads((Path(args.out) / f"seed{s}" / "state.json").read_text())
+        lines.append(f"seed {s}: {st['timesteps']} steps, {st['seconds']:.0f} s of training")
+    text = table + "\n\nTraining: " + "; ".join(lines) + ".\n"
+    (figures / "comparison.md").write_text(text)
+    write_runs_csv(runs, figures / "runs.csv")
+    plot_comparison(runs, figures / "comparison.png")
+    plot_training(args.out, args.seeds, figures / "training_curve.png")
+    print(text.rstrip())
+    print(f"wrote comparison.md, runs.csv, comparison.png and training_curve.png into {figures}")
     return 0

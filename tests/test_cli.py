@@ -360,7 +360,7 @@ def test_help_lists_every_command_and_default(capsys: pytest.CaptureFixture) -> 
         p.parse_args(["--help"])
     top = capsys.readouterr().out
     subs = _subparsers(p)
-    assert set(subs) == {"kernel", "simulate", "codegen", "dataset", "train", "bounds"}
+    assert set(subs) == {"kernel", "simulate", "codegen", "dataset", "train", "bounds", "rl"}
     helps = {a.dest: a.help for a in p._actions[-1]._choices_actions}
     flat = " ".join(top.split())
     for name in subs:

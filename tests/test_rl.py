@@ -1,0 +1,104 @@
+"""PPO on Hyperbolic2x2-v0 (a tiny configuration): checkpoints, resume, the training curve,
+the evaluation against the adaptive controller, and the ``hyperno rl`` commands."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from hyperno._cli import main  # noqa: E402
+from hyperno.envs._ppo import (  # noqa: E402
+    PPOConfig,
+    RLTrainingError,
+    comparison_table,
+    evaluate,
+    read_curve,
+    rollout_ppo,
+    train_seed,
+)
+
+TINY = dict(T=0.5, n_steps=128, batch_size=32, checkpoint_every=128)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("ppo")
+    s = train_seed(out, 0, PPOConfig(timesteps=256, **TINY))
+    assert s.timesteps == 256
+    return out
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_training_writes_checkpoint_state_and_curve(trained: Path) -> None:
+    d = trained / "seed0"
+    assert (d / "model.zip").exists()
+    state = json.loads((d / "state.json").read_text())
+    assert state["timesteps"] == 256 and state["seconds"] > 0
+    c = read_curve(trained, 0)
+    # T = 0.5 s is 100 steps: 256 steps hold at least 2 whole episodes (fewer if one blew up)
+    assert len(c["episode"]) >= 2
+    assert np.all(c["length"] <= 100) and np.all(np.diff(c["timesteps"]) > 0)
+    assert np.all(c["timesteps"] <= 256)
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_resume_continues_and_refuses_other_settings(trained: Path, tmp_path: Path) -> None:
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(trained, out)
+    with pytest.raises(RLTrainingError, match="already holds a run; pass resume=True"):
+        train_seed(out, 0, PPOConfig(timesteps=384, **TINY))
+    with pytest.raises(RLTrainingError, match="other settings .*'gamma'"):
+        train_seed(out, 0, PPOConfig(timesteps=384, gamma=0.9, **TINY), resume=True)
+    before = read_curve(out, 0)
+    s = train_seed(out, 0, PPOConfig(timesteps=384, **TINY), resume=True)
+    assert s.timesteps == 384
+    after = read_curve(out, 0)
+    n = len(before["episode"])
+    assert len(after["episode"]) > n
+    np.testing.assert_array_equal(after["timesteps"][:n], before["timesteps"])
+    assert np.all(np.diff(after["timesteps"]) > 0)
+    assert np.all(np.diff(after["episode"]) == 1)  # numbering continues across sessions
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_evaluation_compares_ppo_adaptive_and_open_loop(trained: Path) -> None:
+    runs = evaluate(trained, [0], omegas=(2.0, 10.0))
+    assert [(r.controller, r.omega0) for r in runs] == [
+        ("adaptive", 2.0), ("open-loop", 2.0), ("ppo", 2.0),
+        ("adaptive", 10.0), ("open-loop", 10.0), ("ppo", 10.0)]
+    for r in runs:
+        assert r.result.t[-1] == pytest.approx(0.5)  # T = 0.5 s from the training state
+        assert r.result.u.shape == (len(r.result.t), 21)
+        assert r.result.norm()[0] == pytest.approx(np.sqrt(0.5 + 1 / 3), rel=2e-2)
+    # the deterministic policy gives the same run twice
+    again = rollout_ppo(trained / "seed0" / "model.zip", runs[2].options, 2.0, seed=0)
+    np.testing.assert_array_equal(again.result.u, runs[2].result.u)
+    table = comparison_table(runs)
+    assert table.count("\n") == 7 and "| adaptive | 10 | 1 |" in table
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_rl_commands_train_and_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "rl"
+    assert main(["rl", "train", "--out", str(out), "--seeds", "0", "1", "--timesteps", "128",
+                 "--n-steps", "128", "--batch-size", "32", "--T", "0.5"]) == 0
+    assert main(["rl", "evaluate", "--out", str(out), "--seeds", "0", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "| ppo | 10 | 2 |" in text and "seed 1: 128 steps" in text
+    for name in ("comparison.md", "runs.csv", "comparison.png", "training_curve.png"):
+        assert (out / name).stat().st_size > 0
+    with (out / "runs.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * (2 + 2)
+    # an existing run without --resume is an input error (exit 2), in one line
+    assert main(["rl", "train", "--out", str(out), "--seeds", "0", "--timesteps", "128",
+                 "--n-steps", "128", "--T", "0.5"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
