@@ -27,9 +27,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hyperno._scenarios import paper_arz_scenario
-from hyperno._validation import check_choice, check_int, check_positive, check_real
-from hyperno.discretize._arz_fv import relative_deviation
-from hyperno.discretize._arz_schemes import ARZ_SCHEMES, arz_fv_step
+from hyperno._validation import (
+    ParameterError,
+    check_choice,
+    check_int,
+    check_positive,
+    check_real,
+)
+from hyperno.discretize import ARZPlant, CFLError, PositivityLoss
+from hyperno.discretize._arz_schemes import ARZ_SCHEMES
 
 from ._common import (
     EnvOptionError,
@@ -121,23 +127,19 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         o = self.options
         self.n_steps = o.n_steps
         self.arz = _ARZ
-        self.dx = _ARZ.length / o.N
-        self.x = (np.arange(o.N) + 0.5) * self.dx  # cell centres (m)
-        # the CFL condition at equilibrium, before any work (each step checks it again)
-        a_star = max(float(_ARZ.v_star), abs(float(_ARZ.v_star) - _ARZ.gamma * _ARZ.p_star))
-        if a_star * o.dt / self.dx > 1.0:
-            raise EnvOptionError(
-                f"CFL = {a_star * o.dt / self.dx:.3g} > 1 at equilibrium for the ARZ finite "
-                f"volumes (dx = {self.dx:.3g} m, speed {a_star:g} m/s); use dt <= "
-                f"{self.dx / a_star:.3g} s or fewer cells.", name="dt", value=o.dt,
-                allowed=f"<= {self.dx / a_star:.3g} s")
+        self.plant = ARZPlant(arz=_ARZ, N=o.N, scheme=o.scheme)
+        self.dx = self.plant.dx
+        self.x = self.plant.xc  # cell centres (m)
+        try:  # the CFL condition at equilibrium, before any work (each step checks it again)
+            self.plant.check_step(o.dt)
+        except CFLError as exc:
+            raise EnvOptionError(str(exc), name="dt", value=o.dt,
+                                 allowed="CFL <= 1 at the equilibrium") from None
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * o.N,),
                                                 dtype=np.float32)
         self.action_space = gym.spaces.Box(-o.u_max, o.u_max, shape=(1,), dtype=np.float32)
         self._episode = o
-        self._rho = np.full(o.N, _ARZ.rho_star)
-        self._v = np.full(o.N, float(_ARZ.v_star))
-        self._y = self._rho * (self._v + _ARZ.p(self._rho))
+        self._s = self.plant.reset(_ARZ.rho_star, float(_ARZ.v_star))
         self._k = 0
         self._dev = 0.0
         self._limit = np.inf
@@ -145,8 +147,8 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _observe(self) -> NDArray[np.float32]:
         a = self.arz
-        return as_observation(np.concatenate([self._rho / a.rho_star - 1.0,
-                                              self._v / float(a.v_star) - 1.0]))
+        return as_observation(np.concatenate([self._s.rho / a.rho_star - 1.0,
+                                              self._s.v / float(a.v_star) - 1.0]))
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -156,22 +158,25 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                                      per_episode=("rho_amplitude", "v_amplitude", "noise"),
                                      base=self.options)
         o, a = self._episode, self.arz
-        s = np.sin(3 * np.pi * self.x / a.length)
-        rho = a.rho_star * (1 + o.rho_amplitude * s)
-        v = float(a.v_star) * (1 - o.v_amplitude * s)
-        if o.noise > 0:
-            rho = rho * (1 + o.noise * self.np_random.standard_normal(rho.shape))
-            v = v * (1 + o.noise * self.np_random.standard_normal(v.shape))
-        if np.any(rho <= 0) or np.any(rho >= a.rho_max) or np.any(v <= 0):
+        n_r, n_v = (o.noise * self.np_random.standard_normal((2, o.N)) if o.noise > 0
+                    else (0.0, 0.0))
+
+        def rho0(s: NDArray[np.float64]) -> NDArray[np.float64]:  # s = x / L at the cells
+            return a.rho_star * (1 + o.rho_amplitude * np.sin(3 * np.pi * s)) * (1 + n_r)
+
+        def v0(s: NDArray[np.float64]) -> NDArray[np.float64]:
+            return float(a.v_star) * (1 - o.v_amplitude * np.sin(3 * np.pi * s)) * (1 + n_v)
+
+        try:
+            self._s = self.plant.reset(rho0, v0)
+        except ParameterError as exc:
             raise EnvOptionError(
-                f"the initial state leaves 0 < rho < rho_max = {a.rho_max:g} veh/m, v > 0 "
-                f"(rho_amplitude = {o.rho_amplitude:g}, v_amplitude = {o.v_amplitude:g}, "
-                f"noise = {o.noise:g}); use smaller amplitudes or noise.",
-                name="rho_amplitude", value=o.rho_amplitude, allowed="a smaller amplitude")
-        self._rho, self._v = rho, v
-        self._y = rho * (v + a.p(rho))
+                f"the initial state is not admissible ({exc}) with rho_amplitude = "
+                f"{o.rho_amplitude:g}, v_amplitude = {o.v_amplitude:g}, noise = {o.noise:g}; "
+                "use smaller amplitudes or noise.", name="noise", value=o.noise,
+                allowed="a smaller amplitude or noise") from None
         self._k = 0
-        self._dev = float(relative_deviation(a, rho, v))
+        self._dev = self.plant.size(self._s)
         self._limit = o.blowup * (1.0 + self._dev)
         self._done = False
         return self._observe(), {"t": 0.0, "step": 0, "deviation": self._dev, "U": 0.0,
@@ -185,14 +190,13 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         o = self._episode
         failure = None
         try:
-            rho, y, v = arz_fv_step(self.arz, self._rho, self._y, self._v, U, o.dt, self.dx,
-                                    scheme=o.scheme, t=self._k * o.dt)
-        except (RuntimeError, ValueError) as exc:  # density positivity, CFL
+            s = self.plant.step(self._s, U, o.dt, t=self._k * o.dt)
+        except (PositivityLoss, CFLError) as exc:
             failure = str(exc)
         self._k += 1
         if failure is None:
-            self._rho, self._y, self._v = rho, y, v
-            dev = float(relative_deviation(self.arz, rho, v))
+            self._s = s
+            dev = self.plant.size(s)
         else:
             dev = np.inf
         blowup = not (dev <= self._limit)
@@ -210,4 +214,4 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     @property
     def state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The current cells ``(rho, v)`` (veh/m, m/s), each shape (N,) (copies)."""
-        return self._rho.copy(), self._v.copy()
+        return self._s.rho.copy(), self._s.v.copy()

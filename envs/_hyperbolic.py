@@ -25,7 +25,8 @@ from numpy.typing import NDArray
 
 from hyperno._scenarios import paper_2x2_scenario
 from hyperno._validation import check_choice, check_int, check_positive, check_real
-from hyperno.discretize._transport import SCHEMES, CFLError, get_scheme, trapezoid
+from hyperno.discretize import Linear2x2Plant, PlantState
+from hyperno.discretize._transport import SCHEMES, CFLError
 
 from ._common import (
     EnvOptionError,
@@ -35,7 +36,7 @@ from ._common import (
     require_running,
     whole_steps,
 )
-from ._plant import Transport2x2
+from ._plant import linear_map_2x2
 
 log = logging.getLogger(__name__)
 
@@ -110,18 +111,14 @@ class Hyperbolic2x2Env(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.options = make_options(Hyperbolic2x2Options, options, env_id=ENV_ID)
         o = self.options
         self.n_steps = o.n_steps
-        scheme = get_scheme(o.scheme)
+        self.plant = Linear2x2Plant(model=_SCENARIO.plant, N=o.N, scheme=o.scheme)
         try:
-            scheme.check_cfl(max(_SCENARIO.plant.lam, _SCENARIO.plant.mu), o.dt, 1.0 / o.N)
+            self.plant.check_step(o.dt)
         except CFLError as exc:
             raise EnvOptionError(str(exc), name="dt", value=o.dt,
-                                 allowed=f"CFL <= {scheme.cfl_limit:g}") from None
-        self.plant = Transport2x2(_SCENARIO.plant, scheme, o.N)
-        self._A, self._B = self.plant.matrices(o.dt)
-        self.x = np.arange(o.N + 1) / o.N
-        # trapezoidal weights of the squared norm over both fields (``trapezoid`` as a vector)
-        w = np.array([trapezoid(e, 1.0 / o.N) for e in np.eye(o.N + 1)])
-        self._weights = np.concatenate([w, w])
+                                 allowed=f"CFL <= {self.plant.transport.cfl_limit:g}") from None
+        self._A, self._B = linear_map_2x2(self.plant, o.dt)
+        self.x = self.plant.x
         n = 2 * (o.N + 1)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-o.u_max, o.u_max, shape=(1,), dtype=np.float32)
@@ -133,8 +130,10 @@ class Hyperbolic2x2Env(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._done: bool | None = None
 
     def norm(self, z: NDArray[np.float64]) -> float:
-        """Trapezoidal :math:`(\\int u^2 + m^2)^{1/2}` of a flat state ``z`` (shape (2(N+1),))."""
-        return float(np.sqrt(self._weights @ (z * z)))
+        """Trapezoidal :math:`(\\int u^2 + m^2)^{1/2}` of a flat state ``z`` (shape (2(N+1),)),
+        the plant's :meth:`~hyperno.discretize.Linear2x2Plant.size`."""
+        n = self.options.N + 1
+        return self.plant.size(PlantState(z[:n], z[n:]))
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[NDArray[np.float32], dict[str, Any]]:
@@ -143,7 +142,8 @@ class Hyperbolic2x2Env(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._episode = make_options(Hyperbolic2x2Options, options or {}, env_id=ENV_ID,
                                      per_episode=("omega0", "noise"), base=self.options)
         o = self._episode
-        z = np.stack([np.sin(o.omega0 * np.pi * self.x), self.x.copy()])
+        s0 = self.plant.reset(lambda x: np.sin(o.omega0 * np.pi * x), lambda x: x)
+        z = np.stack([s0.u, s0.m])
         if o.noise > 0:
             z = z + o.noise * self.np_random.standard_normal(z.shape)
         self._z = z.ravel()

@@ -15,10 +15,9 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import hyperno.envs  # noqa: E402  (registers the ids)
 from hyperno import SCENARIOS, simulate, simulate_arz  # noqa: E402
-from hyperno.discretize import OpenLoop  # noqa: E402
-from hyperno.discretize._transport import get_scheme  # noqa: E402
+from hyperno.discretize import ARZState, Linear2x2Plant, OpenLoop  # noqa: E402
 from hyperno.envs import EnvActionError, EnvOptionError, EnvResetNeeded  # noqa: E402
-from hyperno.envs._plant import Transport2x2  # noqa: E402
+from hyperno.envs._plant import linear_map_2x2, step_2x2  # noqa: E402
 
 IDS = hyperno.envs.ENV_IDS
 FAST = {"Hyperbolic2x2-v0": {"T": 0.5}, "ARZ-v0": {"T": 20.0, "N": 40}}
@@ -175,11 +174,11 @@ def test_bad_cfl_is_refused_before_work(env_id: str, N: int, dt: float) -> None:
 @pytest.mark.parametrize("scheme", ["upwind1", "upwind2"])
 def test_linear_map_equals_the_scheme_step(scheme: str) -> None:
     sc = SCENARIOS["paper-2x2"]()
-    plant = Transport2x2(sc.plant, get_scheme(scheme), 20)
-    A, B = plant.matrices(0.005)
+    plant = Linear2x2Plant(model=sc.plant, N=20, scheme=scheme)
+    A, B = linear_map_2x2(plant, 0.005)
     z = np.random.default_rng(0).standard_normal((2, 21))
     for U in (0.0, 1.7):
-        np.testing.assert_allclose(A @ z.ravel() + B * U, plant.step(z, U, 0.005).ravel(),
+        np.testing.assert_allclose(A @ z.ravel() + B * U, step_2x2(plant, z, U, 0.005).ravel(),
                                    rtol=0, atol=1e-12)
 
 
@@ -228,7 +227,8 @@ def test_return_is_the_norm_lost_minus_the_control_cost(env_id: str, key: str) -
 def test_arz_failure_terminates_with_a_reason() -> None:
     env = gym.make("ARZ-v0", T=20.0, N=40).unwrapped
     env.reset(seed=0)
-    env._v = 10 * env._v  # a state whose speeds break the CFL condition of the next step
+    rho, v = env.state  # a state whose speeds break the CFL condition of the next step
+    env._s = ARZState(rho, rho * (10 * v + env.arz.p(rho)), 10 * v)
     _, r, terminated, truncated, info = env.step(_zero())
     assert terminated and not truncated and info["blowup"]
     assert "CFL" in info["failure"]
