@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from ._cli import _int_at_least, _positive_float
+from ._cli import _HelpFormatter, _int_at_least, _positive_float
 
 log = logging.getLogger(__name__)
 
@@ -22,8 +22,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                     "'.[rl]') trained at omega0 = 2 on Hyperbolic2x2-v0, evaluated with the "
                     "exact-kernel adaptive controller at omega0 = 2 and 10.")
     sub = rl.add_subparsers(dest="rl_command", required=True, metavar="RL_COMMAND",
-                            title="rl commands")
+                            title="rl commands", help="train or evaluate")
     t = sub.add_parser("train", help="train PPO for one or more seeds (resumable)",
+                       formatter_class=_HelpFormatter,
                        description="Train PPO on Hyperbolic2x2-v0 for each seed; writes "
                                    "OUT/seed<k>/model.zip (checkpoints), state.json and "
                                    "curve.csv (the training curve).")
@@ -48,6 +49,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="continue the seeds found in --out up to --timesteps (same settings)")
     t.set_defaults(func=run_train)
     e = sub.add_parser("evaluate", help="compare the trained PPO seeds with adaptive control",
+                       formatter_class=_HelpFormatter,
                        description="Run each seed's PPO policy (deterministic), the exact-kernel "
                                    "adaptive controller and the open loop from u0 = sin(omega0 "
                                    "pi x), m0 = x at each --omega0; write runs.csv, "
