@@ -110,6 +110,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     figures = check_output_dir(args.figures or args.out, what="--figures")
     runs = evaluate(args.out, args.seeds, omegas=tuple(args.omega0),
                     record_every=args.record_every)
+    figures.mkdir(parents=True, exist_ok=True)
     table = comparison_table(runs)
     lines = []
     for s in args.seeds:

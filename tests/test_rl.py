@@ -82,7 +82,7 @@ def test_evaluation_compares_ppo_adaptive_and_open_loop(trained: Path) -> None:
     again = rollout_ppo(trained / "seed0" / "model.zip", runs[2].options, 2.0, seed=0)
     np.testing.assert_array_equal(again.result.u, runs[2].result.u)
     table = comparison_table(runs)
-    assert table.count("\n") == 7 and "| adaptive | 10 | 1 |" in table
+    assert table.count("\n") == 7 and "| adaptive | 10 | 1 | 0 | - |" in table
 
 
 @pytest.mark.usefixtures("one_torch_thread")
@@ -90,12 +90,14 @@ def test_rl_commands_train_and_evaluate(tmp_path: Path, capsys: pytest.CaptureFi
     out = tmp_path / "rl"
     assert main(["rl", "train", "--out", str(out), "--seeds", "0", "1", "--timesteps", "128",
                  "--n-steps", "128", "--batch-size", "32", "--T", "0.5"]) == 0
-    assert main(["rl", "evaluate", "--out", str(out), "--seeds", "0", "1"]) == 0
+    figures = tmp_path / "not" / "yet"  # created by the command
+    assert main(["rl", "evaluate", "--out", str(out), "--seeds", "0", "1", "--figures",
+                 str(figures)]) == 0
     text = capsys.readouterr().out
     assert "| ppo | 10 | 2 |" in text and "seed 1: 128 steps" in text
     for name in ("comparison.md", "runs.csv", "comparison.png", "training_curve.png"):
-        assert (out / name).stat().st_size > 0
-    with (out / "runs.csv").open() as f:
+        assert (figures / name).stat().st_size > 0
+    with (figures / "runs.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * (2 + 2)
     # an existing run without --resume is an input error (exit 2), in one line

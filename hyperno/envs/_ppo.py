@@ -378,10 +378,10 @@ def _mean_std(values: list[float]) -> str:
 
 
 def comparison_table(runs: list[Run]) -> str:
-    """A markdown table: per controller and omega0, norm at T and peak norm as mean +- std
-    (sample std) over the seeds that did not blow up, and the blow-ups."""
-    lines = ["| controller | omega0 | runs | blow-ups (t) | norm at T | peak norm |",
-             "|---|---|---|---|---|---|"]
+    """A markdown table: per controller and omega0, the blow-ups and their time, the norm at T
+    (over the runs that did not blow up) and the peak norm, each as mean +- sample std."""
+    lines = ["| controller | omega0 | runs | blow-ups (t) | blow-up t (s) | norm at T "
+             "| peak norm |", "|---|---|---|---|---|---|---|"]
     keys = []
     for r in runs:
         if (r.controller, r.omega0) not in keys:
@@ -392,6 +392,7 @@ def comparison_table(runs: list[Run]) -> str:
         blown = [m["blowup_t"] for m in ms if np.isfinite(m["blowup_t"])]
         bl = f"{len(blown)}" + (f" ({', '.join(f'{b:.2f} s' for b in blown)})" if blown else "")
         lines.append(f"| {name} | {w:g} | {len(group)} | {bl} | "
+                     f"{_mean_std([m['blowup_t'] for m in ms])} | "
                      f"{_mean_std([m['final_norm'] for m in ms])} | "
                      f"{_mean_std([m['peak_norm'] for m in ms])} |")
     return "\n".join(lines)
@@ -475,7 +476,8 @@ def plot_comparison(runs: list[Run], path: str | Path, *, seed: int | None = Non
 
 def plot_training(out: str | Path, seeds: list[int] | tuple[int, ...], path: str | Path
                   ) -> Path:
-    """Training curves: episode return and norm at episode end against steps, per seed."""
+    """Training curves: episode return and episode length (steps; shorter than ``T/dt`` when
+    the episode blew up) against environment steps, per seed."""
     from hyperno._plots import _plt, _save
 
     plt = _plt()
@@ -483,9 +485,9 @@ def plot_training(out: str | Path, seeds: list[int] | tuple[int, ...], path: str
     for s in seeds:
         c = read_curve(out, s)
         axs[0].plot(c["timesteps"], c["return"], lw=0.8, label=f"seed {s}")
-        axs[1].semilogy(c["timesteps"], c["final_norm"], lw=0.8, label=f"seed {s}")
+        axs[1].plot(c["timesteps"], c["length"], lw=0.8, label=f"seed {s}")
     axs[0].set_ylabel("episode return")
-    axs[1].set_ylabel("norm at episode end")
+    axs[1].set_ylabel("episode length (steps)")
     for ax in axs:
         ax.set_xlabel("environment steps")
         ax.grid(True, alpha=0.3)
