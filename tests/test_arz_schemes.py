@@ -8,6 +8,8 @@ of the linearisation's characteristic equation for the late open-loop decay (ERR
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.optimize import brentq
@@ -87,9 +89,10 @@ def test_scheme_tables_and_bad_input() -> None:
 
 
 def test_cfl_limits() -> None:
-    """The paper-arz grid (100 cells, dt = 0.2 s) is at CFL 0.77: allowed for Rusanov (<= 1),
-    refused for MUSCL (<= 1/2) with a time step that then works."""
-    sc = SCENARIOS["paper-arz"]()
+    """The paper-arz grid (100 cells) at dt = 0.2 s is at CFL 0.77: allowed for Rusanov
+    (<= 1), refused for MUSCL (<= 1/2) with a time step that then works (the scenario itself
+    runs MUSCL at dt = 0.1 s)."""
+    sc = dataclasses.replace(SCENARIOS["paper-arz"](), dt=0.2)
     a, N = sc.arz, sc.N
     rho, y, v = _initial(a, lambda x: sc.rho0(x / a.length), lambda x: sc.v0(x / a.length), N)
     dx = a.length / N

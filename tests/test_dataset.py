@@ -142,7 +142,9 @@ def test_arz_set_records_the_exact_adaptive_arz_loop(tmp_path: Path) -> None:
     assert 50.0 <= tau <= 70.0
     res = hyperno.simulate_arz(dataclasses.replace(sc.arz, tau=tau),
                                hyperno.AdaptiveBackstepping(options=sc.adaptation), T=5.0,
-                               dt=0.1, N=20, rho0=sc.rho0, v0=sc.v0, record_every=10).loop
+                               dt=0.1, N=20, rho0=sc.rho0, v0=sc.v0, record_every=10,
+                               fv_scheme=sc.fv_scheme).loop
+    assert data.meta["generator"]["fv_scheme"] == sc.fv_scheme == "muscl"
     assert len(data) == res.t.size == 6
     np.testing.assert_array_equal(data.c, res.c_hat)
     np.testing.assert_allclose(data.Ku1, res.Ku1, rtol=1e-12, atol=1e-14)
