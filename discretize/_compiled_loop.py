@@ -1,0 +1,450 @@
+r"""The 2x2 closed loop of :func:`simulate` as generated C: many time steps per call.
+
+The step Functions of :mod:`._casadi_step` are wrapped into one step over a packed state
+``X`` (for the adaptive loop ``u, m, uh, mh, ch, rh``, the gains in use and the clip counts),
+with the exact kernel scheme (:func:`build_kernel_functions`' gain Function) composed into the
+same graph, and ``mapaccum``-ed over :data:`CHUNKS` steps. The libraries are compiled once per
+``(lam, mu, N, scheme, kernel form)`` by :func:`hyperno.symbolic.compile_functions` (hash-keyed
+disk cache); the plant's coefficients, ``r``, the adaptation options and ``dt`` are inputs.
+
+:func:`simulate_compiled` has :func:`simulate`'s signature and returns the same
+:class:`SimulationResult` (same samples, same blow-up rule and exception, same
+:class:`ClipCount`), to round-off (``tests/test_compiled_loop.py`` compares them to 1e-10).
+A kernel provider other than :class:`ExactKernels` on the run's grid is called from Python once
+per kernel update, with the rest of the step still in C.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from hyperno.symbolic import Coefficient, Plant2x2, compile_functions, default_cache_dir
+from hyperno.symbolic import sample_coefficient
+
+from ._casadi_step import (
+    ADAPTIVE_OUTPUTS,
+    ADAPTIVE_STATE,
+    StepLayout,
+    adaptive_parameters,
+    adaptive_step_function,
+    plant_step_function,
+)
+from ._closed_loop import (
+    AdaptiveBackstepping,
+    Backstepping,
+    Controller,
+    ExactKernels,
+    OpenLoop,
+    Recorder,
+    SimulationBlowUp,
+    SimulationResult,
+    blowup_message,
+    check_controller,
+    check_run,
+    resolve_provider,
+)
+from ._compiled import build_kernel_functions
+from ._goursat import GoursatScheme
+from ._identifier import ClipCount, PassiveIdentifier
+from ._kernels import KernelOverflowError
+
+CHUNKS: tuple[int, ...] = (256, 16, 1)
+"""Steps per call of the compiled loop Functions (a run uses the largest that fit)."""
+
+KINDS: tuple[str, ...] = ("plant-input", "plant-gains", "adaptive-exact", "adaptive-gains")
+
+
+class CompiledLoopError(ValueError):
+    """A run that the compiled loop does not support (use ``simulate``'s numpy path)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# packed layouts
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Slices of the packed state ``X`` and of the per-step record ``Y``."""
+
+    names: tuple[str, ...]
+    sizes: tuple[int, ...]
+
+    def slices(self) -> dict[str, slice]:
+        out, o = {}, 0
+        for nm, sz in zip(self.names, self.sizes, strict=True):
+            out[nm] = slice(o, o + sz)
+            o += sz
+        return out
+
+    @property
+    def size(self) -> int:
+        return sum(self.sizes)
+
+    def split(self, v: ca.MX) -> dict[str, ca.MX]:
+        return {nm: v[s] for nm, s in self.slices().items()}
+
+
+def _layouts(kind: str, n: int) -> tuple[_Layout, _Layout, int, int]:
+    """``(X layout, Y layout, per-step input size, parameter size)`` of a loop kind."""
+    if kind.startswith("plant"):
+        X = _Layout(("u", "m"), (n, n))
+        Y = _Layout(("u_post", "m_post", "U", "norm", "fin"), (n, n, 1, 1, 1))
+        n_s = 1 if kind == "plant-input" else 0
+        n_p = 4 * n + 1 + (2 * n if kind == "plant-gains" else 0)
+        return X, Y, n_s, n_p
+    X = _Layout((*ADAPTIVE_STATE, "Ku", "Km", "crossings", "violations"),
+                (n, n, n, n, 4 * n, 1, n, n, 1, 1))
+    Y = _Layout(("u_post", "m_post", "uh_post", "mh_post", "ch", "rh", "U", "V1", "norm", "fin",
+                 "crossings", "violations", "Ku", "Km"),
+                (n, n, n, n, 4 * n, 1, 1, 1, 1, 1, 1, 1, n, n))
+    n_s = 2 if kind == "adaptive-exact" else 2 + 2 * n  # (kernel flag, h) [+ gains]
+    return X, Y, n_s, StepLayout(N=n - 1).n_params
+
+
+def _loop_step(lam: float, mu: float, N: int, scheme: str, kind: str, form: str
+               ) -> ca.Function:
+    """One step over the packed state: ``(X, S, P, dt) -> (X_next, Y)``."""
+    n = N + 1
+    LX, LY, n_s, n_p = _layouts(kind, n)
+    X, P, dt = ca.MX.sym("X", LX.size), ca.MX.sym("P", n_p), ca.MX.sym("dt")
+    S = ca.MX.sym("S", n_s)
+    x = LX.split(X)
+    if kind.startswith("plant"):
+        control = kind.split("-")[1]
+        f = plant_step_function(lam, mu, N, scheme=scheme, control=control)
+        c, r = P[:4 * n], P[4 * n]
+        mid = [S[0]] if control == "input" else [P[4 * n + 1:5 * n + 1], P[5 * n + 1:]]
+        u_post, m_post, U, u, m = f.call([x["u"], x["m"], *mid, c, r, dt])
+        sq = (ca.dot(u_post, u_post) + ca.dot(m_post, m_post)
+              - 0.5 * (u_post[0] ** 2 + u_post[n - 1] ** 2 + m_post[0] ** 2 + m_post[n - 1] ** 2))
+        Y = ca.vertcat(u_post, m_post, U, ca.sqrt((1.0 / N) * sq), ca.dot(u, u) + ca.dot(m, m))
+        return ca.Function("loop_" + kind.replace("-", "_"), [X, S, P, dt], [ca.vertcat(u, m), Y])
+    step = adaptive_step_function(lam, mu, N, scheme=scheme)
+    flag, h = S[0], S[1]
+    if kind == "adaptive-exact":
+        _, gain = build_kernel_functions(GoursatScheme(lam, mu, N, form))  # type: ignore[arg-type]
+        ch = [x["ch"][i * n:(i + 1) * n] for i in range(4)]
+        kernel = ca.Function("gain_of_state", [X], gain.call([*ch, x["rh"]]))
+        new = kernel.call([X])
+        both = ca.if_else(flag, ca.vertcat(*new), ca.vertcat(x["Ku"], x["Km"]), True)
+        Ku, Km = both[:n], both[n:]
+    else:
+        Ku, Km = S[2:2 + n], S[2 + n:]
+    out = dict(zip(ADAPTIVE_OUTPUTS, step.call([*(x[k] for k in ADAPTIVE_STATE), Ku, Km, h, dt,
+                                                 P]), strict=True))
+    X_next = ca.vertcat(*(out[k] for k in ADAPTIVE_STATE), Ku, Km,
+                        x["crossings"] + out["crossings"], x["violations"] + out["violations"])
+    Y = ca.vertcat(out["u_post"], out["m_post"], out["uh_post"], out["mh_post"], x["ch"],
+                   x["rh"], out["U"], out["V1"], out["norm"], out["fin"], x["crossings"],
+                   x["violations"], Ku, Km)
+    return ca.Function("loop_" + kind.replace("-", "_"), [X, S, P, dt], [X_next, Y])
+
+
+def _chunked(step: ca.Function, K: int, name: str) -> ca.Function:
+    """``K`` steps: ``(X0, S (n_s, K), P, dt) -> (X_K, Y (n_y, K))``."""
+    acc = step.mapaccum(f"{name}_acc{K}", K)
+    X0 = ca.MX.sym("X0", step.size1_in(0))
+    S = ca.MX.sym("S", step.size1_in(1), K)
+    P = ca.MX.sym("P", step.size1_in(2))
+    dt = ca.MX.sym("dt")
+    Xs, Y = acc.call([X0, S, ca.repmat(P, 1, K), ca.repmat(dt, 1, K)])
+    return ca.Function(f"{name}_{K}", [X0, S, P, dt], [Xs[:, K - 1], Y],
+                       ["X0", "S", "P", "dt"], ["X", "Y"])
+
+
+@functools.lru_cache(maxsize=16)
+def _loop_functions(lam: float, mu: float, N: int, scheme: str, kind: str, form: str,
+                    cache_dir: str) -> dict[int, ca.Function]:
+    step = _loop_step(lam, mu, N, scheme, kind, form)
+    name = f"hyperno_loop_{kind.replace('-', '_')}_N{N}"
+    funcs = [_chunked(step, K, name) for K in CHUNKS]
+    loaded, _ = compile_functions(funcs, name, cache_dir=cache_dir)
+    return {K: loaded[f.name()] for K, f in zip(CHUNKS, funcs, strict=True)}
+
+
+def loop_functions(lam: float, mu: float, N: int, *, scheme: str = "upwind2",
+                   kind: str = "adaptive-exact", kernel_form: str = "corrected"
+                   ) -> dict[int, ca.Function]:
+    """The compiled loop Functions of one kind, by steps per call (:data:`CHUNKS`).
+
+    Each is ``(X0, S, P, dt) -> (X, Y)``: packed state before the first step and after the
+    last, per-step inputs ``S`` (a column per step) and the per-step records ``Y``.
+    Built once per process and grid (compiled once per cache directory).
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}; got {kind!r}.")
+    return _loop_functions(float(lam), float(mu), int(N), scheme, kind, kernel_form,
+                           str(default_cache_dir()))
+
+
+# ---------------------------------------------------------------------------------------------
+# the run
+
+
+def _exact_form(provider: object, lam: float, mu: float, N: int) -> str | None:
+    """The kernel form if ``provider`` is the exact solver on this grid (composable into the
+    compiled step), else None."""
+    if isinstance(provider, ExactKernels):
+        s = provider.solver
+        if s.N == N and float(s.lam) == float(lam) and float(s.mu) == float(mu):
+            return s.kernel_form
+    return None
+
+
+def _run(funcs: dict[int, ca.Function], X0: NDArray[np.float64], n_total: int,
+         inputs: Callable[[int, int], NDArray[np.float64]], P: NDArray[np.float64], dt: float,
+         check: Callable[[NDArray[np.float64], int], bool], tm: dict
+         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Run ``n_total`` steps in chunks; stop after a chunk for which ``check(Y, start)`` is
+    False. Returns the final state and the records ``Y`` (n_y, steps run)."""
+    X = ca.DM(X0)
+    Pd, dtd = ca.DM(P), ca.DM(dt)
+    Ys = []
+    done = 0
+    while done < n_total:
+        K = next(k for k in CHUNKS if k <= n_total - done)
+        t0 = time.perf_counter()
+        X, Y = funcs[K](X, ca.DM(inputs(done, K)), Pd, dtd)
+        Yn = np.array(Y)
+        tm["compiled"] = tm.get("compiled", 0.0) + time.perf_counter() - t0
+        Ys.append(Yn)
+        ok = check(Yn, done)
+        done += K
+        if not ok:
+            break
+    return np.array(X).ravel(), np.hstack(Ys)
+
+
+def _first_failure(norm: NDArray[np.float64], fin: NDArray[np.float64], limit: float,
+                   n_steps: int, gains_ok: NDArray[np.bool_] | None = None, start: int = 0
+                   ) -> tuple[int, str] | None:
+    """The first step index ``j`` at which ``simulate`` would stop, and why: ``"fin"`` (the
+    explicit step into ``j`` gave a non-finite state), ``"kernel"`` (non-finite gains at ``j``)
+    or ``"norm"`` (the norm at ``j`` beyond the limit); None if the run is fine."""
+    idx = start + np.arange(norm.size)
+    events: list[tuple[int, int, str]] = []
+    bad_fin = np.flatnonzero(~np.isfinite(fin) & (idx < n_steps))
+    if bad_fin.size:
+        events.append((int(idx[bad_fin[0]]) + 1, 0, "fin"))
+    if gains_ok is not None:
+        bad_k = np.flatnonzero(~gains_ok & (idx > 0))
+        if bad_k.size:
+            events.append((int(idx[bad_k[0]]), 1, "kernel"))
+    bad_n = np.flatnonzero(~(norm <= limit) & (idx > 0))
+    if bad_n.size:
+        events.append((int(idx[bad_n[0]]), 2, "norm"))
+    if not events:
+        return None
+    j, _, why = min(events)
+    return j, why
+
+
+def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N: int,
+                      u0: Coefficient, m0: Coefficient, scheme: str = "upwind2",
+                      record_every: int = 1, delay: float = 0.0, blowup: float = 1e6,
+                      timings: dict | None = None) -> SimulationResult:
+    """:func:`simulate` with the whole step in generated C (same arguments, same result).
+
+    The open loop and backstepping run the plant step; the adaptive controller runs the full
+    adaptive step (identifier transport, exact local flow with projection, the
+    :math:`\\hat r` law and its clip) with, for the exact kernels on the run's grid, the kernel
+    scheme composed into the same C function, :data:`CHUNKS` steps per call. Any other
+    :class:`KernelProvider` is called from Python at each kernel update.
+
+    Parameters
+    ----------
+    As :func:`simulate`; ``delay`` must be 0 (the compiled loop holds no input history).
+    ``timings``, if given, accumulates "build" (graph, C generation and compilation or cache
+    load), "compiled" (time in the compiled calls), "kernel" (Python provider calls) and
+    "total" (s).
+
+    Returns
+    -------
+    SimulationResult
+        As :func:`simulate`'s, to round-off.
+
+    Raises
+    ------
+    SimulationBlowUp, KernelOverflowError
+        As :func:`simulate`.
+    CompiledLoopError
+        For ``delay > 0``.
+    """
+    t_start = time.perf_counter()
+    tm: dict = timings if timings is not None else {}
+    N, sch, n_steps, n_delay = check_run(N, scheme, T, dt, record_every, delay)
+    check_controller(controller)
+    if n_delay:
+        raise CompiledLoopError(
+            f"delay = {delay} s is not supported by the compiled loop (it holds no input "
+            "history); use simulate(..., backend='numpy') for a delayed actuation, or delay = 0.")
+    if not isinstance(plant, Plant2x2):
+        raise TypeError(f"plant must be a Plant2x2; got {type(plant).__name__}.")
+    dx = 1.0 / N
+    lam, mu, r = plant.lam, plant.mu, plant.r
+    sch.check_cfl(max(lam, mu), dt, dx)
+    x = np.arange(N + 1) / N
+    n = N + 1
+    c = plant.sample(x)
+    provider = resolve_provider(controller, lam, mu, N)
+    adaptive = isinstance(controller, AdaptiveBackstepping)
+    ident = PassiveIdentifier(lam, mu, x, sch, controller.options) if adaptive else None
+    if ident is not None:
+        ident.check_step(dt)
+    loop = "open" if isinstance(controller, OpenLoop) else "closed"
+    u_init = sample_coefficient("u0", u0, x).copy()
+    m_init = sample_coefficient("m0", m0, x).copy()
+    sq0 = u_init @ u_init + m_init @ m_init - 0.5 * (u_init[0] ** 2 + u_init[-1] ** 2
+                                                      + m_init[0] ** 2 + m_init[-1] ** 2)
+    norm0 = float(np.sqrt(dx * sq0)) if sq0 >= 0 else float("nan")
+    limit = blowup * (1.0 + norm0)
+    n_total = n_steps + 1  # the last step only records its boundary values
+    rec_idx = np.array([k for k in range(n_total) if k % record_every == 0 or k == n_steps])
+
+    if not adaptive:
+        kind = "plant-input" if isinstance(controller, OpenLoop) else "plant-gains"
+        P = [c.ravel(), [r]]
+        gain = None
+        if isinstance(controller, Backstepping):
+            t0 = time.perf_counter()
+            Ku, Km = provider.gains(c, r)  # type: ignore[union-attr]
+            tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
+            gain = (np.asarray(Ku, dtype=float), np.asarray(Km, dtype=float))
+            P += [gain[0], gain[1]]
+        t0 = time.perf_counter()
+        funcs = loop_functions(lam, mu, N, scheme=scheme, kind=kind)
+        tm["build"] = tm.get("build", 0.0) + time.perf_counter() - t0
+        _, LY, n_s, _ = _layouts(kind, n)
+        ys = LY.slices()
+
+        def check(Y: NDArray[np.float64], start: int) -> bool:
+            return _first_failure(Y[ys["norm"]][0], Y[ys["fin"]][0], limit, n_steps,
+                                  start=start) is None
+
+        X, Y = _run(funcs, np.concatenate([u_init, m_init]), n_total,
+                    lambda a, K: np.zeros((n_s, K)), np.concatenate(P), dt, check, tm)
+        fail = _first_failure(Y[ys["norm"]][0], Y[ys["fin"]][0], limit, n_steps)
+        stop = fail[0] if fail else n_total
+        rec = Recorder(False)
+        for k in rec_idx[rec_idx < stop]:
+            us, ms = (u_init, m_init) if k == 0 else (Y[ys["u_post"], k], Y[ys["m_post"], k])
+            rec.add(k * dt, us, ms, float(Y[ys["U"], k][0]), gain, None, None)
+        if fail:
+            j, why = fail
+            nrm = float("nan") if why == "fin" else float(Y[ys["norm"], j][0])
+            raise SimulationBlowUp(blowup_message(nrm, norm0, limit, j * dt, loop),
+                                   rec.result(x, controller.name, scheme, None))
+        tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
+        return rec.result(x, controller.name, scheme, None)
+
+    # adaptive
+    assert ident is not None
+    st = ident.initial_state(u_init, m_init)
+    id_initial = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in st.items()}
+    react0 = c[[0, 2]] * u_init + c[[1, 3]] * m_init
+    clips0 = ident.local_flow(st, u_init, m_init, 0.5 * dt, react0)
+    t0 = time.perf_counter()
+    Ku0, Km0 = provider.gains(id_initial["ch"], id_initial["rh"])  # type: ignore[union-attr]
+    tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
+    form = _exact_form(provider, lam, mu, N)
+    kind = "adaptive-exact" if form is not None else "adaptive-gains"
+    t0 = time.perf_counter()
+    funcs = loop_functions(lam, mu, N, scheme=scheme, kind=kind, kernel_form=form or "corrected")
+    tm["build"] = tm.get("build", 0.0) + time.perf_counter() - t0
+    LX, LY, n_s, _ = _layouts(kind, n)
+    xs, ys = LX.slices(), LY.slices()
+    X0 = np.concatenate([u_init, m_init, st["uh"], st["mh"], st["ch"].ravel(), [st["rh"]],
+                         np.asarray(Ku0, float), np.asarray(Km0, float),
+                         [clips0.crossings, clips0.violations]])
+    P = adaptive_parameters(c, r, ident)
+    every = controller.kernel_every
+
+    def step_inputs(a: int, K: int) -> NDArray[np.float64]:
+        k = np.arange(a, a + K)
+        S = np.empty((2, K))
+        S[0] = (k % every == 0) & (k > 0)
+        S[1] = np.where(k + 1 == n_steps, 0.5 * dt, dt)
+        return S
+
+    def gains_ok(Y: NDArray[np.float64]) -> NDArray[np.bool_]:
+        return np.isfinite(Y[ys["Ku"]]).all(axis=0) & np.isfinite(Y[ys["Km"]]).all(axis=0)
+
+    def check(Y: NDArray[np.float64], start: int) -> bool:
+        return _first_failure(Y[ys["norm"]][0], Y[ys["fin"]][0], limit, n_steps,
+                              gains_ok(Y), start=start) is None
+
+    if kind == "adaptive-exact":
+        X, Y = _run(funcs, X0, n_total, step_inputs, P, dt, check, tm)
+    else:
+        X, Y = _run_with_provider(funcs[1], X0, n_total, step_inputs, P, dt, check, tm,
+                                  provider, xs, n)  # type: ignore[arg-type]
+    fail = _first_failure(Y[ys["norm"]][0], Y[ys["fin"]][0], limit, n_steps, gains_ok(Y))
+    stop = fail[0] if fail else n_total
+    if fail and fail[1] == "kernel":
+        j = fail[0]
+        raise KernelOverflowError(
+            f"the kernels computed at t = {j * dt:.4g} s from the estimates are not finite "
+            f"(max |c_hat| = {np.abs(Y[ys['ch'], j]).max():.3g}, r_hat = "
+            f"{Y[ys['rh'], j][0]:.3g}); use smaller projection bounds or a finer grid.")
+    rec = Recorder(True)
+    for k in rec_idx[rec_idx < stop]:
+        U_k = float(Y[ys["U"], k][0])
+        gain = (Y[ys["Ku"], k], Y[ys["Km"], k])
+        if k == 0:
+            id_rec = id_initial
+            ident.apply_bc(id_rec, Y[ys["u_post"], 0], Y[ys["m_post"], 0], U_k)
+            V1 = ident.lyapunov(id_rec, u_init, m_init, c, r)
+            rec.add(0.0, u_init, m_init, U_k, gain, id_rec, V1)
+            continue
+        id_rec = {"uh": Y[ys["uh_post"], k], "mh": Y[ys["mh_post"], k],
+                  "ch": Y[ys["ch"], k].reshape(4, n), "rh": float(Y[ys["rh"], k][0])}
+        rec.add(k * dt, Y[ys["u_post"], k], Y[ys["m_post"], k], U_k, gain, id_rec,
+                float(Y[ys["V1"], k][0]))
+    last = min(stop, n_total - 1) if fail else n_total - 1
+    if fail and fail[1] == "fin":
+        last = fail[0] - 1
+    clips = ClipCount(crossings=int(Y[ys["crossings"], last][0]),
+                      violations=int(Y[ys["violations"], last][0]))
+    result = rec.result(x, controller.name, scheme, clips)
+    if fail:
+        j, why = fail
+        nrm = float("nan") if why == "fin" else float(Y[ys["norm"], j][0])
+        raise SimulationBlowUp(blowup_message(nrm, norm0, limit, j * dt, loop), result)
+    tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
+    return result
+
+
+def _run_with_provider(f1: ca.Function, X0: NDArray[np.float64], n_total: int,
+                       inputs: Callable[[int, int], NDArray[np.float64]],
+                       P: NDArray[np.float64], dt: float,
+                       check: Callable[[NDArray[np.float64], int], bool], tm: dict,
+                       provider: object, xs: dict[str, slice], n: int
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The adaptive loop one compiled step per call, the gains from ``provider`` in Python."""
+    X = np.asarray(X0, dtype=float)
+    gain = (X[xs["Ku"]], X[xs["Km"]])
+    Pd, dtd = ca.DM(P), ca.DM(dt)
+    Ys = []
+    for k in range(n_total):
+        S = inputs(k, 1)[:, 0]
+        if S[0]:
+            t0 = time.perf_counter()
+            Ku, Km = provider.gains(X[xs["ch"]].reshape(4, n), float(X[xs["rh"]][0]))  # type: ignore[attr-defined]
+            tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
+            gain = (np.asarray(Ku, dtype=float), np.asarray(Km, dtype=float))
+        t0 = time.perf_counter()
+        Xd, Y = f1(X, np.concatenate([S, gain[0], gain[1]]), Pd, dtd)
+        tm["compiled"] = tm.get("compiled", 0.0) + time.perf_counter() - t0
+        X = np.array(Xd).ravel()
+        Yn = np.array(Y)
+        Ys.append(Yn)
+        if not check(Yn, k):
+            break
+    return X, np.hstack(Ys)
