@@ -83,45 +83,15 @@ def _proj(tau: ca.SX, hat: ca.SX, bound: ca.SX) -> ca.SX:
     return ca.if_else(ca.logic_and(ca.fabs(hat) >= bound, hat * tau >= 0), 0.0, tau)
 
 
-# complex numbers as (re, im) pairs of SX
-_C = tuple[ca.SX, ca.SX]
-
-
-def _cmul(a: _C, b: _C) -> _C:
-    return a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]
-
-
-def _cdiv(a: _C, b: _C) -> _C:
-    """``a / b`` by Smith's algorithm, as numpy divides complex numbers."""
-    big_re = ca.fabs(b[0]) >= ca.fabs(b[1])
-    rat = ca.if_else(big_re, b[1] / b[0], b[0] / b[1])
-    scl = 1.0 / ca.if_else(big_re, b[0] + b[1] * rat, b[1] + b[0] * rat)
-    return (ca.if_else(big_re, (a[0] + a[1] * rat) * scl, (a[0] * rat + a[1]) * scl),
-            ca.if_else(big_re, (a[1] - a[0] * rat) * scl, (a[1] * rat - a[0]) * scl))
-
-
-def _cexp(z: _C) -> _C:
-    e = ca.exp(z[0])
-    return e * ca.cos(z[1]), e * ca.sin(z[1])
-
-
-def _cabs(z: _C) -> ca.SX:
-    return ca.sqrt(z[0] ** 2 + z[1] ** 2)
-
-
-def _phi_series(z: _C, ez: _C) -> _C:
-    """``(e^z - 1)/z``, by its series ``1 + z/2 + z^2/6`` for ``|z| < 1e-4``."""
-    small = _cabs(z) < 1e-4
-    z2 = _cmul(z, z)
-    zs = (ca.if_else(small, 1.0, z[0]), ca.if_else(small, 0.0, z[1]))
-    q = _cdiv((ez[0] - 1, ez[1]), zs)
-    return (ca.if_else(small, 1 + z[0] / 2 + z2[0] / 6, q[0]),
-            ca.if_else(small, z[1] / 2 + z2[1] / 6, q[1]))
+def _phi(z: ca.SX, ez: ca.SX) -> ca.SX:
+    """``(e^z - 1)/z`` (real), by its series ``1 + z/2 + z^2/6`` for ``|z| < 1e-4``."""
+    small = ca.fabs(z) < 1e-4
+    return ca.if_else(small, 1 + z / 2 + z**2 / 6, (ez - 1) / ca.if_else(small, 1.0, z))
 
 
 def damped_flow_sx(e0: ca.SX, q0: ca.SX, k: ca.SX, om2: ca.SX, h: ca.SX) -> tuple[ca.SX, ca.SX]:
     r""":func:`._identifier.damped_flow` in SX: the exact flow of
-    :math:`e' = -q - k e,\ q' = \Omega^2 e` over ``h``.
+    :math:`e' = -q - k e,\ q' = \Omega^2 e` over ``h``, in real arithmetic.
 
     Parameters
     ----------
@@ -135,38 +105,59 @@ def damped_flow_sx(e0: ca.SX, q0: ca.SX, k: ca.SX, om2: ca.SX, h: ca.SX) -> tupl
     Returns
     -------
     (e_h, E) : SX, shape (n, 1) each
-        :math:`e(h)` and :math:`\int_0^h e\,ds`, by the same branches as the numpy function
-        (over-/under-damped roots as complex pairs, the double-root form for
-        :math:`|D| h < 10^{-5}`, series for small exponents).
+        :math:`e(h)` and :math:`\int_0^h e\,ds`.
+
+    Notes
+    -----
+    The branches of the numpy function, with :math:`\delta = k/2`,
+    :math:`D^2 = \delta^2 - \Omega^2`: over-damped (:math:`D^2 \ge 0`) the real roots
+    :math:`s_1 = -\Omega^2/(\delta + D)`, :math:`s_2 = -(\delta + D)` as there; under-damped
+    (:math:`D = i\omega`) the same solution written as
+    :math:`e = \mathrm{Re}\,[(e_0 - i b/\omega) e^{(-\delta + i\omega) t}]`,
+    :math:`b = -q_0 - \delta e_0`, so that no complex division by :math:`2D` is needed
+    (the numpy function's complex pair; equal in exact arithmetic); the double-root form for
+    :math:`|D| h < 10^{-5}` and the series for small exponents as there.
     """
     delta = 0.5 * k
     x = delta**2 - om2
-    D = (ca.sqrt(ca.fmax(x, 0.0)), ca.sqrt(ca.fmax(-x, 0.0)))
-    den = (delta + D[0], D[1])
-    zero = ca.logic_and(den[0] == 0, den[1] == 0)
-    den = (ca.if_else(zero, 1.0, den[0]), den[1])
-    s1 = _cdiv((-om2, 0 * om2), den)
-    confluent = _cabs(D) * h < 1e-5
-    D2 = (ca.if_else(confluent, 1.0, 2 * D[0]), ca.if_else(confluent, 0.0, 2 * D[1]))
-    A1 = _cdiv((s1[0] * e0 - q0, s1[1] * e0), D2)
-    A2 = (e0 - A1[0], -A1[1])
-    z0 = (s1[0] * h, s1[1] * h)
-    z1 = (-(delta + D[0]) * h, -D[1] * h)
-    ez0, ez1 = _cexp(z0), _cexp(z1)
-    e_h = _cmul(A1, ez0)[0] + _cmul(A2, ez1)[0]
-    p0, p1 = _phi_series(z0, ez0), _phi_series(z1, ez1)
-    E = h * (_cmul(A1, p0)[0] + _cmul(A2, p1)[0])
-    # double root s = -delta
+    over = x >= 0
+    Dr = ca.sqrt(ca.fmax(x, 0.0))
+    w = ca.sqrt(ca.fmax(-x, 0.0))
+    confluent = (Dr + w) * h < 1e-5  # |D| h (one of Dr, w is zero)
+    # over-damped: e = A1 e^{s1 t} + A2 e^{s2 t}
+    den = delta + Dr
+    s1 = -om2 / ca.if_else(den == 0, 1.0, den)
+    s2 = -(delta + Dr)
+    A1 = (s1 * e0 - q0) / ca.if_else(ca.logic_or(confluent, ca.logic_not(over)), 1.0, 2 * Dr)
+    A2 = e0 - A1
+    z0, z1 = s1 * h, s2 * h
+    ez0, ez1 = ca.exp(z0), ca.exp(z1)
+    e_over = A1 * ez0 + A2 * ez1
+    E_over = h * (A1 * _phi(z0, ez0) + A2 * _phi(z1, ez1))
+    # under-damped: e = Re[(e0 - i beta) e^{z t}], z = -delta + i w, beta = b / w
     b = -q0 - delta * e0
-    zc = -delta * h
-    ezc = ca.exp(zc)
-    phi1 = ca.if_else(ca.fabs(zc) < 1e-4, 1 + zc / 2 + zc**2 / 6,
-                      (ezc - 1) / ca.if_else(ca.fabs(zc) < 1e-4, 1.0, zc))
+    beta = b / ca.if_else(ca.logic_or(confluent, over), 1.0, w)
+    zr, zi = -delta * h, w * h
+    ezr = ca.exp(zr)
+    cs, sn = ca.cos(zi), ca.sin(zi)
+    e_under = ezr * (e0 * cs + beta * sn)
+    # (e^{zh} - 1)/(zh), series for |zh| < 1e-4
+    small = zr**2 + zi**2 < 1e-8
+    ar, ai = ezr * cs - 1, ezr * sn
+    d = ca.if_else(small, 1.0, zr**2 + zi**2)
+    p_r = ca.if_else(small, 1 + zr / 2 + (zr**2 - zi**2) / 6, (ar * zr + ai * zi) / d)
+    p_i = ca.if_else(small, zi / 2 + zr * zi / 3, (ai * zr - ar * zi) / d)
+    E_under = h * (e0 * p_r + beta * p_i)
+    # double root s = -delta: e = (e0 + b t) e^{-delta t}
+    zc = zr
+    phi1 = _phi(zc, ezr)
     psi = ca.if_else(ca.fabs(zc) < 1e-3, 0.5 + zc / 3 + zc**2 / 8 + zc**3 / 30,
-                     (ezc * (zc - 1) + 1) / ca.if_else(ca.fabs(zc) < 1e-3, 1.0, zc**2))
-    e_c = (e0 + b * h) * ezc
+                     (ezr * (zc - 1) + 1) / ca.if_else(ca.fabs(zc) < 1e-3, 1.0, zc**2))
+    e_c = (e0 + b * h) * ezr
     E_c = h * e0 * phi1 + b * h**2 * psi
-    return ca.if_else(confluent, e_c, e_h), ca.if_else(confluent, E_c, E)
+    e_h = ca.if_else(confluent, e_c, ca.if_else(over, e_over, e_under))
+    E = ca.if_else(confluent, E_c, ca.if_else(over, E_over, E_under))
+    return e_h, E
 
 
 # ---------------------------------------------------------------------------------------------

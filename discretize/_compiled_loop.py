@@ -50,7 +50,7 @@ from ._closed_loop import (
     check_run,
     resolve_provider,
 )
-from ._compiled import build_kernel_functions
+from ._compiled import _Buffered, build_kernel_functions
 from ._goursat import GoursatScheme
 from ._identifier import ClipCount, PassiveIdentifier
 from ._kernels import KernelOverflowError
@@ -161,20 +161,20 @@ def _chunked(step: ca.Function, K: int, name: str) -> ca.Function:
 
 @functools.lru_cache(maxsize=16)
 def _loop_functions(lam: float, mu: float, N: int, scheme: str, kind: str, form: str,
-                    cache_dir: str) -> dict[int, ca.Function]:
+                    cache_dir: str) -> dict[int, _Chunk]:
     step = _loop_step(lam, mu, N, scheme, kind, form)
     name = f"hyperno_loop_{kind.replace('-', '_')}_N{N}"
     funcs = [_chunked(step, K, name) for K in CHUNKS]
     loaded, _ = compile_functions(funcs, name, cache_dir=cache_dir)
-    return {K: loaded[f.name()] for K, f in zip(CHUNKS, funcs, strict=True)}
+    return {K: _Chunk(loaded[f.name()]) for K, f in zip(CHUNKS, funcs, strict=True)}
 
 
 def loop_functions(lam: float, mu: float, N: int, *, scheme: str = "upwind2",
                    kind: str = "adaptive-exact", kernel_form: str = "corrected"
-                   ) -> dict[int, ca.Function]:
+                   ) -> dict[int, _Chunk]:
     """The compiled loop Functions of one kind, by steps per call (:data:`CHUNKS`).
 
-    Each is ``(X0, S, P, dt) -> (X, Y)``: packed state before the first step and after the
+    Each is called as ``(X0, S, P, dt) -> (X, Y)``: packed state before the first step and after the
     last, per-step inputs ``S`` (a column per step) and the per-step records ``Y``.
     Built once per process and grid (compiled once per cache directory).
     """
@@ -198,28 +198,45 @@ def _exact_form(provider: object, lam: float, mu: float, N: int) -> str | None:
     return None
 
 
-def _run(funcs: dict[int, ca.Function], X0: NDArray[np.float64], n_total: int,
+class _Chunk:
+    """A compiled loop Function evaluated through its FunctionBuffer on numpy arrays."""
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = _Buffered(f)
+        self.K = f.size2_in(1)
+        self.X = np.empty(f.size1_out(0))
+        self.Y = np.empty((self.K, f.size1_out(1)))  # column-major (n_y, K)
+        self.f.bind([self.X, self.Y])
+
+    def __call__(self, X0: NDArray[np.float64], S: NDArray[np.float64],
+                 P: NDArray[np.float64], dt: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        self.f([X0, np.ascontiguousarray(S.T), P, dt])
+        return self.X.copy(), self.Y.T.copy()
+
+
+def _run(funcs: dict[int, _Chunk], X0: NDArray[np.float64], n_total: int,
          inputs: Callable[[int, int], NDArray[np.float64]], P: NDArray[np.float64], dt: float,
          check: Callable[[NDArray[np.float64], int], bool], tm: dict
          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Run ``n_total`` steps in chunks; stop after a chunk for which ``check(Y, start)`` is
     False. Returns the final state and the records ``Y`` (n_y, steps run)."""
-    X = ca.DM(X0)
-    Pd, dtd = ca.DM(P), ca.DM(dt)
+    X = np.array(X0, dtype=float)
+    P = np.ascontiguousarray(P, dtype=float)
+    dta = np.array([dt], dtype=float)
     Ys = []
     done = 0
+    t0 = time.perf_counter()
     while done < n_total:
         K = next(k for k in CHUNKS if k <= n_total - done)
-        t0 = time.perf_counter()
-        X, Y = funcs[K](X, ca.DM(inputs(done, K)), Pd, dtd)
-        Yn = np.array(Y)
-        tm["compiled"] = tm.get("compiled", 0.0) + time.perf_counter() - t0
-        Ys.append(Yn)
-        ok = check(Yn, done)
+        X, Y = funcs[K](X, inputs(done, K), P, dta)
+        Ys.append(Y)
+        ok = check(Y, done)
         done += K
         if not ok:
             break
-    return np.array(X).ravel(), np.hstack(Ys)
+    tm["compiled"] = tm.get("compiled", 0.0) + time.perf_counter() - t0
+    return X, np.hstack(Ys)
 
 
 def _first_failure(norm: NDArray[np.float64], fin: NDArray[np.float64], limit: float,
@@ -421,30 +438,30 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     return result
 
 
-def _run_with_provider(f1: ca.Function, X0: NDArray[np.float64], n_total: int,
+def _run_with_provider(f1: _Chunk, X0: NDArray[np.float64], n_total: int,
                        inputs: Callable[[int, int], NDArray[np.float64]],
                        P: NDArray[np.float64], dt: float,
                        check: Callable[[NDArray[np.float64], int], bool], tm: dict,
                        provider: object, xs: dict[str, slice], n: int
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The adaptive loop one compiled step per call, the gains from ``provider`` in Python."""
-    X = np.asarray(X0, dtype=float)
+    X = np.array(X0, dtype=float)
     gain = (X[xs["Ku"]], X[xs["Km"]])
-    Pd, dtd = ca.DM(P), ca.DM(dt)
+    P = np.ascontiguousarray(P, dtype=float)
+    dta = np.array([dt], dtype=float)
     Ys = []
     for k in range(n_total):
         S = inputs(k, 1)[:, 0]
         if S[0]:
             t0 = time.perf_counter()
-            Ku, Km = provider.gains(X[xs["ch"]].reshape(4, n), float(X[xs["rh"]][0]))  # type: ignore[attr-defined]
+            Ku, Km = provider.gains(X[xs["ch"]].reshape(4, n),  # type: ignore[attr-defined]
+                                    float(X[xs["rh"]][0]))
             tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
             gain = (np.asarray(Ku, dtype=float), np.asarray(Km, dtype=float))
         t0 = time.perf_counter()
-        Xd, Y = f1(X, np.concatenate([S, gain[0], gain[1]]), Pd, dtd)
+        X, Y = f1(X, np.concatenate([S, gain[0], gain[1]])[:, None], P, dta)
         tm["compiled"] = tm.get("compiled", 0.0) + time.perf_counter() - t0
-        X = np.array(Xd).ravel()
-        Yn = np.array(Y)
-        Ys.append(Yn)
-        if not check(Yn, k):
+        Ys.append(Y)
+        if not check(Y, k):
             break
     return X, np.hstack(Ys)
