@@ -4,6 +4,9 @@ compiled evaluation, and the public kernel solvers."""
 from ._arz_fv import ARZResult as ARZResult
 from ._arz_fv import arz_adaptation as arz_adaptation
 from ._arz_fv import simulate_arz as simulate_arz
+from ._casadi_step import adaptive_parameters as adaptive_parameters
+from ._casadi_step import adaptive_step_function as adaptive_step_function
+from ._casadi_step import plant_step_function as plant_step_function
 from ._closed_loop import AdaptiveBackstepping as AdaptiveBackstepping
 from ._closed_loop import Backstepping as Backstepping
 from ._closed_loop import ExactKernels as ExactKernels
@@ -14,6 +17,10 @@ from ._closed_loop import SimulationResult as SimulationResult
 from ._closed_loop import simulate as simulate
 from ._compiled import CompiledKernelFunctions as CompiledKernelFunctions
 from ._compiled import build_kernel_functions as build_kernel_functions
+from ._compiled_loop import CompiledLoopError as CompiledLoopError
+from ._compiled_loop import simulate_compiled as simulate_compiled
+from ._discrete_loop import DiscreteLoop as DiscreteLoop
+from ._discrete_loop import discrete_loop as discrete_loop
 from ._goursat import GoursatScheme as GoursatScheme
 from ._goursat import GridError as GridError
 from ._goursat import check_grid_size as check_grid_size

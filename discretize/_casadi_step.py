@@ -264,9 +264,9 @@ def plant_step_expressions(lam: float, mu: float, N: int, scheme: str, control: 
     """The plant step as SX expressions (see :func:`plant_step_function`).
 
     With ``solve_boundary`` the law ``U = trapz(Ku u + Km m)`` is solved for ``U`` with
-    :math:`m_N = U + v` inside the trapezoid (``U`` is then ``v``, the additive input), the
-    algebraic constraint of :func:`linear_loop`; without, ``simulate``'s lagged form is used
-    (the trapezoid reads the step's incoming :math:`m_N`).
+    :math:`u_0 = r m_0` and :math:`m_N = U + v` inside the trapezoid (``U`` is then ``v``, the
+    additive input), the algebraic constraint of :func:`linear_loop`; without, ``simulate``'s
+    lagged form is used (the trapezoid reads the incoming boundary values :math:`u_0, m_N`).
     """
     sch = get_scheme(scheme)
     n = N + 1
@@ -277,9 +277,10 @@ def plant_step_expressions(lam: float, mu: float, N: int, scheme: str, control: 
         if control == "input":
             return U
         Ku, Km = gains
-        if solve_boundary:  # U = rest + w_N Km_N (U + v)
+        if solve_boundary:  # U = rest + w_N Km_N (U + v), with u_0 = r m_0 of this state
+            uu = ca.vertcat(r * s["m"][0], s["u"][1:])
             mm = ca.vertcat(s["m"][:n - 1], 0.0)
-            rest = _trapz(Ku * s["u"] + Km * mm, dx)
+            rest = _trapz(Ku * uu + Km * mm, dx)
             wN = 0.5 * dx
             return (rest + wN * Km[n - 1] * U) / (1.0 - wN * Km[n - 1]) + U
         return _trapz(Ku * s["u"] + Km * s["m"], dx)
@@ -348,7 +349,8 @@ def plant_step_function(lam: float, mu: float, N: int, *, scheme: str = "upwind2
                                     gains=(Ku, Km))
     outs = ["u_post", "m_post", "U", "u", "m"]
     return ca.Function(f"plant_step_{control}", [*ins, c, r, dt], [ex[k] for k in outs],
-                       [*names, "c", "r", "dt"], ["u_post", "m_post", "U_applied", "u_next", "m_next"])
+                       [*names, "c", "r", "dt"],
+                       ["u_post", "m_post", "U_applied", "u_next", "m_next"])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -25,8 +25,13 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno.symbolic import Coefficient, Plant2x2, compile_functions, default_cache_dir
-from hyperno.symbolic import sample_coefficient
+from hyperno.symbolic import (
+    Coefficient,
+    Plant2x2,
+    compile_functions,
+    default_cache_dir,
+    sample_coefficient,
+)
 
 from ._casadi_step import (
     ADAPTIVE_OUTPUTS,
@@ -52,8 +57,8 @@ from ._closed_loop import (
 )
 from ._compiled import _Buffered, build_kernel_functions
 from ._goursat import GoursatScheme
-from ._identifier import ClipCount, PassiveIdentifier
-from ._kernels import KernelOverflowError
+from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
+from ._kernels import DET_LIMIT, KernelOverflowError
 
 CHUNKS: tuple[int, ...] = (256, 16, 1)
 """Steps per call of the compiled loop Functions (a run uses the largest that fit)."""
@@ -188,13 +193,20 @@ def loop_functions(lam: float, mu: float, N: int, *, scheme: str = "upwind2",
 # the run
 
 
-def _exact_form(provider: object, lam: float, mu: float, N: int) -> str | None:
+def _exact_form(provider: object, lam: float, mu: float, N: int,
+                options: AdaptationOptions) -> str | None:
     """The kernel form if ``provider`` is the exact solver on this grid (composable into the
-    compiled step), else None."""
+    compiled step), else None.
+
+    Also None if the projection bounds admit estimates for which the solver's up-front overflow
+    check (:meth:`KernelSolver.gain`) could fire: that check then stays in Python, per call."""
     if isinstance(provider, ExactKernels):
         s = provider.solver
         if s.N == N and float(s.lam) == float(lam) and float(s.mu) == float(mu):
-            return s.kernel_form
+            bound = s._det_bound(tuple(float(b) for b in options.c_bounds),  # type: ignore[arg-type]
+                                 float(options.r_bound))
+            if bound <= DET_LIMIT:
+                return s.kernel_form
     return None
 
 
@@ -370,7 +382,7 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     t0 = time.perf_counter()
     Ku0, Km0 = provider.gains(id_initial["ch"], id_initial["rh"])  # type: ignore[union-attr]
     tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
-    form = _exact_form(provider, lam, mu, N)
+    form = _exact_form(provider, lam, mu, N, controller.options)
     kind = "adaptive-exact" if form is not None else "adaptive-gains"
     t0 = time.perf_counter()
     funcs = loop_functions(lam, mu, N, scheme=scheme, kind=kind, kernel_form=form or "corrected")

@@ -1,0 +1,148 @@
+r"""The linearized discretized 2x2 loop: CasADi's Jacobian of one time step.
+
+One step of the plant of :func:`simulate` (upwind differences and forward Euler or RK4, see
+:func:`hyperno.discretize._casadi_step.plant_step_expressions`) maps the state
+:math:`q_n = (u_1..u_N, m_0..m_{N-1})` (the boundary nodes are algebraic) and an additive
+actuator input :math:`v` to :math:`q_{n+1}`; for the open loop :math:`m_N = v`, for exact
+backstepping :math:`m_N = U + v` with :math:`U = \mathrm{trapz}(K^u(1,\cdot) u + K^m(1,\cdot) m)`
+solved for :math:`U` at every stage (the algebraic constraint of :func:`linear_loop`). The
+matrices are ``casadi.jacobian`` of that step,
+
+.. math::
+
+    q_{n+1} = A_d q_n + B_d v_n ,
+
+not assembled by hand; for this linear plant the RK4 step's :math:`A_d` is the RK4 polynomial
+:math:`\sum_{j \le 4} (\Delta t A)^j / j!` of :func:`linear_loop`'s :math:`A` and Euler's
+:math:`I + \Delta t A` (``tests/test_discrete_loop.py`` checks both to 1e-12).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from hyperno.symbolic import Plant2x2
+
+from ._casadi_step import plant_step_expressions
+from ._closed_loop import KernelProvider
+from ._goursat import check_grid_size
+from ._linear_loop import LOOPS, linear_loop
+from ._transport import get_scheme
+
+if TYPE_CHECKING:
+    import control
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class DiscreteLoop:
+    r"""The one-step map of the discretized loop, :math:`q_{n+1} = A_d q_n + B_d v_n`.
+
+    Attributes
+    ----------
+    Ad : ndarray, shape (2N, 2N)
+        Dimensionless.
+    Bd : ndarray, shape (2N, 1)
+        Response to the actuator input :math:`v` (added to :math:`m(1)`).
+    dt : float
+        Time step (s).
+    N : int
+    scheme : str
+    loop : str
+        "open-loop" or "backstepping".
+    plant : Plant2x2
+    gains : (Ku1, Km1) or None
+        :math:`K(1, x_j)`, shape (N+1,) each (backstepping).
+    step_function : casadi.Function
+        ``(q, v) -> q_next``, the step the matrices are the Jacobians of.
+    """
+
+    Ad: NDArray[np.float64]
+    Bd: NDArray[np.float64]
+    dt: float
+    N: int
+    scheme: str
+    loop: str
+    plant: Plant2x2
+    gains: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+    step_function: ca.Function
+
+    def eigenvalues(self) -> NDArray[np.complex128]:
+        """Eigenvalues of ``Ad``, sorted by decreasing modulus."""
+        ev = np.linalg.eigvals(self.Ad)
+        return ev[np.argsort(-np.abs(ev), kind="stable")]
+
+    def spectral_radius(self) -> float:
+        r""":math:`\max |\sigma(A_d)|`: the asymptotic growth factor per step."""
+        return float(np.max(np.abs(np.linalg.eigvals(self.Ad))))
+
+    def spectral_abscissa(self) -> float:
+        r""":math:`\ln(\max |\sigma(A_d)|) / \Delta t` (1/s): the asymptotic growth (> 0) or
+        decay rate of the discrete loop, comparable with
+        :meth:`LinearLoop.spectral_abscissa`."""
+        return float(np.log(self.spectral_radius()) / self.dt)
+
+    def state_space(self) -> control.StateSpace:
+        """A discrete-time python-control ``StateSpace`` (sampling time ``dt``): input
+        :math:`v`, output the state ``q`` (C = I)."""
+        import control
+
+        n = self.Ad.shape[0]
+        return control.StateSpace(self.Ad, self.Bd, np.eye(n), np.zeros((n, 1)), self.dt)
+
+
+def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2",
+                  loop: str = "open-loop", provider: KernelProvider | None = None
+                  ) -> DiscreteLoop:
+    """The linearized one-step map of the discretized loop, from CasADi's Jacobian.
+
+    Parameters
+    ----------
+    plant : Plant2x2
+    N : int
+        Grid intervals (>= 2).
+    dt : float
+        Time step (s), within the scheme's CFL limit.
+    scheme : {"upwind2", "upwind1"}
+        Upwind differences with RK4, or first-order upwind with forward Euler.
+    loop : {"open-loop", "backstepping"}
+    provider : KernelProvider, optional
+        Source of the backstepping gains (default: the exact compiled solver on the grid).
+
+    Returns
+    -------
+    DiscreteLoop
+    """
+    if not isinstance(plant, Plant2x2):
+        raise TypeError(f"plant must be a Plant2x2; got {type(plant).__name__}.")
+    N = check_grid_size(N)
+    sch = get_scheme(scheme)
+    if loop not in LOOPS:
+        raise ValueError(f"loop must be one of {LOOPS}; got {loop!r}.")
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)) or not (
+            np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt = {dt!r} is out of range; it must be finite and > 0.")
+    sch.check_cfl(max(plant.lam, plant.mu), float(dt), 1.0 / N)
+    gains = linear_loop(plant, N, scheme=scheme, loop=loop, provider=provider).gains
+    n = N + 1
+    q, v = ca.SX.sym("q", 2 * N), ca.SX.sym("v")
+    u = ca.vertcat(0.0, q[:N])  # u_0 and m_N are set by the step's boundary values
+    m = ca.vertcat(q[N:], 0.0)
+    c = [ca.SX(ci) for ci in plant.sample(np.arange(n) / N)]
+    kw: dict = {"u": u, "m": m, "c": c, "r": ca.SX(plant.r), "dt": float(dt), "U": v}
+    if gains is None:
+        ex = plant_step_expressions(plant.lam, plant.mu, N, scheme, "input", **kw)
+    else:
+        ex = plant_step_expressions(plant.lam, plant.mu, N, scheme, "gains",
+                                    gains=(ca.SX(gains[0]), ca.SX(gains[1])),
+                                    solve_boundary=True, **kw)
+    q_next = ca.vertcat(ex["u"][1:], ex["m"][:N])
+    f = ca.Function("discrete_step", [q, v], [q_next], ["q", "v"], ["q_next"])
+    jac = ca.Function("step_jacobians", [q, v], [ca.jacobian(q_next, q), ca.jacobian(q_next, v)])
+    Ad, Bd = (np.asarray(a, dtype=float) for a in jac(np.zeros(2 * N), 0.0))
+    return DiscreteLoop(Ad=Ad, Bd=Bd.reshape(2 * N, 1), dt=float(dt), N=N, scheme=scheme,
+                        loop=loop, plant=plant, gains=gains, step_function=f)

@@ -1,0 +1,81 @@
+"""The linearized discretized loop (CasADi's Jacobian of one step) against the continuous
+method-of-lines system of linear_loop and against the numpy simulate."""
+
+
+import numpy as np
+import pytest
+
+from hyperno import OpenLoop, paper_2x2_plant, simulate
+from hyperno.discretize import SCHEMES, CFLError, DiscreteLoop, discrete_loop, linear_loop
+
+
+def polynomial_step(A: np.ndarray, B: np.ndarray, dt: float, stages: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Euler (stages = 1) or RK4 (stages = 4) one-step matrices of q' = A q + B v."""
+    n = A.shape[0]
+    Ad, Bd, term = np.eye(n), np.zeros_like(B), np.eye(n)
+    for j in range(1, stages + 1):
+        Bd = Bd + dt * term @ B / j  # dt^j A^(j-1) / j!
+        term = term @ (dt * A) / j
+        Ad = Ad + term
+    return Ad, Bd
+
+
+@pytest.mark.parametrize("scheme", ["upwind2", "upwind1"])
+@pytest.mark.parametrize("loop", ["open-loop", "backstepping"])
+def test_step_jacobian_is_the_time_stepper_polynomial(scheme: str, loop: str) -> None:
+    """For this linear plant the RK4 step's Jacobian is the RK4 polynomial of A dt and
+    Euler's is I + A dt, with linear_loop's A, B (independently built): 1e-12."""
+    plant = paper_2x2_plant()
+    N = 20
+    stages = SCHEMES[scheme].stages
+    dt = 0.5 * SCHEMES[scheme].cfl_limit / N
+    d = discrete_loop(plant, N, dt, scheme=scheme, loop=loop)
+    L = linear_loop(plant, N, scheme=scheme, loop=loop)
+    Ad, Bd = polynomial_step(L.A, L.B, dt, stages)
+    assert d.Ad.shape == (2 * N, 2 * N) and d.Bd.shape == (2 * N, 1)
+    assert np.abs(d.Ad - Ad).max() <= 1e-12
+    assert np.abs(d.Bd - Bd).max() <= 1e-12
+    assert np.abs(d.Bd).max() > 0
+    assert np.abs(d.Ad - L.discrete_step_matrix(dt)).max() <= 1e-12
+    ss = d.state_space()
+    assert ss.dt == dt and ss.nstates == 2 * N and ss.ninputs == 1
+
+
+def test_spectrum_open_loop_unstable_backstepping_stable() -> None:
+    """paper-2x2: the open loop grows (spectral radius > 1), exact backstepping decays; the
+    discrete abscissa ln(rho)/dt of the RK4 step equals the continuous one to O(dt^4)."""
+    plant = paper_2x2_plant()
+    N, dt = 20, 0.005
+    for loop, sign in (("open-loop", 1), ("backstepping", -1)):
+        d = discrete_loop(plant, N, dt, loop=loop)
+        assert sign * (d.spectral_radius() - 1) > 0
+        assert abs(d.spectral_abscissa() - linear_loop(plant, N, loop=loop).spectral_abscissa()
+                   ) < 1e-6
+        assert abs(d.eigenvalues()[0]) == pytest.approx(d.spectral_radius(), rel=1e-14)
+
+
+@pytest.mark.parametrize("scheme", ["upwind2", "upwind1"])
+def test_open_loop_step_map_reproduces_simulate(scheme: str) -> None:
+    """The numpy simulate's open loop advances the reduced state by exactly Ad (1e-12)."""
+    plant = paper_2x2_plant()
+    N, dt = 20, 0.005
+    res = simulate(plant, OpenLoop(), T=0.1, dt=dt, N=N, u0=lambda x: np.sin(2 * np.pi * x),
+                   m0=lambda x: x, scheme=scheme)
+    d = discrete_loop(plant, N, dt, scheme=scheme)
+    q = np.concatenate([res.u[:, 1:], res.m[:, :-1]], axis=1)
+    pred = q[1:-1] @ d.Ad.T  # from t = dt on (the sample at t = 0 is before the first bc)
+    assert np.abs(pred - q[2:]).max() <= 1e-12 * (1 + np.abs(q).max())
+
+
+def test_discrete_loop_bad_input() -> None:
+    plant = paper_2x2_plant()
+    with pytest.raises(CFLError, match="CFL"):
+        discrete_loop(plant, 20, 0.05)
+    with pytest.raises(ValueError, match="dt = -0.1"):
+        discrete_loop(plant, 20, -0.1)
+    with pytest.raises(ValueError, match="loop must be one of"):
+        discrete_loop(plant, 20, 0.005, loop="adaptive")
+    with pytest.raises(TypeError, match="Plant2x2"):
+        discrete_loop("paper-2x2", 20, 0.005)
+    assert isinstance(discrete_loop(plant, 4, 0.01), DiscreteLoop)
