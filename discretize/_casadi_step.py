@@ -422,16 +422,9 @@ def adaptive_step_expressions(lam: float, mu: float, N: int, scheme: str, *,
     def rhs(s: dict) -> dict:
         react = reaction(s["u"], s["m"])
         du, dm = rates(s["u"], s["m"], react)
-        duh, dmh = rates_id(s["uh"], s["mh"], react)
+        duh, dmh = rates(s["uh"], s["mh"], react)  # transport plus the plant's reaction terms
         return {"u": du, "m": dm, "uh": duh, "mh": dmh,
                 "rh": p.adapt5 * _proj(r_tau(s), s["rh"], p.rbar)}
-
-    def rates_id(uh: ca.SX, mh: ca.SX, react: tuple[ca.SX, ca.SX]) -> tuple[ca.SX, ca.SX]:
-        duh = -lam * _d_right(sch, uh, dx) + react[0]
-        dmh = mu * _d_left(sch, mh, dx) + react[1]
-        duh[0] = 0.0
-        dmh[n - 1] = 0.0
-        return duh, dmh
 
     def axpy(s: dict, a: float, d: dict) -> dict:
         return {k: s[k] + a * d[k] for k in ("u", "m", "uh", "mh", "rh")}

@@ -26,12 +26,13 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import check_choice, check_positive
 from hyperno.symbolic import Plant2x2
 
 from ._casadi_step import plant_step_expressions
 from ._closed_loop import KernelProvider
 from ._goursat import check_grid_size
-from ._linear_loop import LOOPS, linear_loop
+from ._linear_loop import LOOPS, LinearLoop, linear_loop
 from ._transport import get_scheme
 
 if TYPE_CHECKING:
@@ -50,13 +51,9 @@ class DiscreteLoop:
         Response to the actuator input :math:`v` (added to :math:`m(1)`).
     dt : float
         Time step (s).
-    N : int
-    scheme : str
-    loop : str
-        "open-loop" or "backstepping".
-    plant : Plant2x2
-    gains : (Ku1, Km1) or None
-        :math:`K(1, x_j)`, shape (N+1,) each (backstepping).
+    continuous : LinearLoop
+        The method-of-lines system :math:`\dot q = A q + B v` of the same grid, scheme, loop
+        and gains (:func:`linear_loop`), for comparison.
     step_function : casadi.Function
         ``(q, v) -> q_next``, the step the matrices are the Jacobians of.
     """
@@ -64,12 +61,26 @@ class DiscreteLoop:
     Ad: NDArray[np.float64]
     Bd: NDArray[np.float64]
     dt: float
-    N: int
-    scheme: str
-    loop: str
-    plant: Plant2x2
-    gains: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+    continuous: LinearLoop
     step_function: ca.Function
+
+    @property
+    def N(self) -> int:
+        return self.continuous.N
+
+    @property
+    def scheme(self) -> str:
+        return self.continuous.scheme
+
+    @property
+    def loop(self) -> str:
+        """"open-loop" or "backstepping"."""
+        return self.continuous.loop
+
+    @property
+    def gains(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """:math:`K(1, x_j)`, shape (N+1,) each (backstepping), else None."""
+        return self.continuous.gains
 
     def eigenvalues(self) -> NDArray[np.complex128]:
         """Eigenvalues of ``Ad``, sorted by decreasing modulus."""
@@ -106,7 +117,7 @@ def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2"
     N : int
         Grid intervals (>= 2).
     dt : float
-        Time step (s), within the scheme's CFL limit.
+        Time step (s), > 0 and within the scheme's CFL limit.
     scheme : {"upwind2", "upwind1"}
         Upwind differences with RK4, or first-order upwind with forward Euler.
     loop : {"open-loop", "backstepping"}
@@ -117,17 +128,14 @@ def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2"
     -------
     DiscreteLoop
     """
-    if not isinstance(plant, Plant2x2):
-        raise TypeError(f"plant must be a Plant2x2; got {type(plant).__name__}.")
+    dt = check_positive("dt", dt)
+    check_choice("loop", loop, LOOPS)
     N = check_grid_size(N)
-    sch = get_scheme(scheme)
-    if loop not in LOOPS:
-        raise ValueError(f"loop must be one of {LOOPS}; got {loop!r}.")
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)) or not (
-            np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt = {dt!r} is out of range; it must be finite and > 0.")
-    sch.check_cfl(max(plant.lam, plant.mu), float(dt), 1.0 / N)
-    gains = linear_loop(plant, N, scheme=scheme, loop=loop, provider=provider).gains
+    if isinstance(plant, Plant2x2):  # else linear_loop says what is wrong
+        get_scheme(scheme).check_cfl(max(plant.lam, plant.mu), dt, 1.0 / N)
+    # validates the plant, the scheme and the provider's gains
+    lin = linear_loop(plant, N, scheme=scheme, loop=loop, provider=provider)
+    gains = lin.gains
     n = N + 1
     q, v = ca.SX.sym("q", 2 * N), ca.SX.sym("v")
     u = ca.vertcat(0.0, q[:N])  # u_0 and m_N are set by the step's boundary values
@@ -144,5 +152,4 @@ def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2"
     f = ca.Function("discrete_step", [q, v], [q_next], ["q", "v"], ["q_next"])
     jac = ca.Function("step_jacobians", [q, v], [ca.jacobian(q_next, q), ca.jacobian(q_next, v)])
     Ad, Bd = (np.asarray(a, dtype=float) for a in jac(np.zeros(2 * N), 0.0))
-    return DiscreteLoop(Ad=Ad, Bd=Bd.reshape(2 * N, 1), dt=float(dt), N=N, scheme=scheme,
-                        loop=loop, plant=plant, gains=gains, step_function=f)
+    return DiscreteLoop(Ad=Ad, Bd=Bd.reshape(2 * N, 1), dt=dt, continuous=lin, step_function=f)

@@ -37,7 +37,9 @@ def test_step_jacobian_is_the_time_stepper_polynomial(scheme: str, loop: str) ->
     assert np.abs(d.Ad - Ad).max() <= 1e-12
     assert np.abs(d.Bd - Bd).max() <= 1e-12
     assert np.abs(d.Bd).max() > 0
-    assert np.abs(d.Ad - L.discrete_step_matrix(dt)).max() <= 1e-12
+    assert np.abs(d.Ad - d.continuous.discrete_step_matrix(dt)).max() <= 1e-12
+    assert (d.N, d.scheme, d.loop) == (N, scheme, loop) and (d.gains is None) == (
+        loop == "open-loop")
     ss = d.state_space()
     assert ss.dt == dt and ss.nstates == 2 * N and ss.ninputs == 1
 
@@ -74,7 +76,7 @@ def test_discrete_loop_bad_input() -> None:
         discrete_loop(plant, 20, 0.05)
     with pytest.raises(ValueError, match="dt = -0.1"):
         discrete_loop(plant, 20, -0.1)
-    with pytest.raises(ValueError, match="loop must be one of"):
+    with pytest.raises(ValueError, match="loop = 'adaptive' is out of range"):
         discrete_loop(plant, 20, 0.005, loop="adaptive")
     with pytest.raises(TypeError, match="Plant2x2"):
         discrete_loop("paper-2x2", 20, 0.005)
