@@ -266,7 +266,8 @@ def plant_step_expressions(lam: float, mu: float, N: int, scheme: str, control: 
     With ``solve_boundary`` the law ``U = trapz(Ku u + Km m)`` is solved for ``U`` with
     :math:`u_0 = r m_0` and :math:`m_N = U + v` inside the trapezoid (``U`` is then ``v``, the
     additive input), the algebraic constraint of :func:`linear_loop`; without, ``simulate``'s
-    lagged form is used (the trapezoid reads the incoming boundary values :math:`u_0, m_N`).
+    lagged form is used (the trapezoid reads the incoming boundary values :math:`u_0, m_N`),
+    plus ``U`` if given.
     """
     sch = get_scheme(scheme)
     n = N + 1
@@ -283,7 +284,8 @@ def plant_step_expressions(lam: float, mu: float, N: int, scheme: str, control: 
             rest = _trapz(Ku * uu + Km * mm, dx)
             wN = 0.5 * dx
             return (rest + wN * Km[n - 1] * U) / (1.0 - wN * Km[n - 1]) + U
-        return _trapz(Ku * s["u"] + Km * s["m"], dx)
+        law_U = _trapz(Ku * s["u"] + Km * s["m"], dx)
+        return law_U if U is None else law_U + U
 
     def bc(s: dict, Uin: ca.SX) -> None:
         s["m"][n - 1] = Uin

@@ -10,6 +10,10 @@ disk cache); the plant's coefficients, ``r``, the adaptation options and ``dt`` 
 :func:`simulate_compiled` has :func:`simulate`'s signature and returns the same
 :class:`SimulationResult` (same samples, same blow-up rule and exception, same
 :class:`ClipCount`), to round-off (``tests/test_compiled_loop.py`` compares them to 1e-10).
+The clip counts are counts of threshold events and so can differ on long runs: an estimate that
+one path puts exactly on its bound and the other 1e-14 inside it is held by the projection in
+one and counted as a crossing in the other (paper-2x2, N = 20: equal counts up to t = 2 s,
+74 against 84 crossings at t = 10 s, with every sample still equal to 6e-13).
 A kernel provider other than :class:`ExactKernels` on the run's grid is called from Python once
 per kernel update, with the rest of the step still in C.
 """
@@ -60,7 +64,7 @@ from ._goursat import GoursatScheme
 from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._kernels import DET_LIMIT, KernelOverflowError
 
-CHUNKS: tuple[int, ...] = (256, 16, 1)
+CHUNKS: tuple[int, ...] = (256, 64, 16, 4, 1)
 """Steps per call of the compiled loop Functions (a run uses the largest that fit)."""
 
 KINDS: tuple[str, ...] = ("plant-input", "plant-gains", "adaptive-exact", "adaptive-gains")

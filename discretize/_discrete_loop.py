@@ -45,9 +45,9 @@ class DiscreteLoop:
 
     Attributes
     ----------
-    Ad : ndarray, shape (2N, 2N)
+    Ad : ndarray, shape (2N, 2N), or (2N + 2, 2N + 2) for ``boundary="as_simulated"``
         Dimensionless.
-    Bd : ndarray, shape (2N, 1)
+    Bd : ndarray, shape (2N, 1) or (2N + 2, 1)
         Response to the actuator input :math:`v` (added to :math:`m(1)`).
     dt : float
         Time step (s).
@@ -56,6 +56,8 @@ class DiscreteLoop:
         and gains (:func:`linear_loop`), for comparison.
     step_function : casadi.Function
         ``(q, v) -> q_next``, the step the matrices are the Jacobians of.
+    boundary : str
+        "solved" or "as_simulated" (see :func:`discrete_loop`).
     """
 
     Ad: NDArray[np.float64]
@@ -63,6 +65,7 @@ class DiscreteLoop:
     dt: float
     continuous: LinearLoop
     step_function: ca.Function
+    boundary: str = "solved"
 
     @property
     def N(self) -> int:
@@ -106,10 +109,15 @@ class DiscreteLoop:
         return control.StateSpace(self.Ad, self.Bd, np.eye(n), np.zeros((n, 1)), self.dt)
 
 
+BOUNDARY_FORMS: tuple[str, ...] = ("solved", "as_simulated")
+"""How the step treats the boundary values: the algebraic constraint solved at every stage
+(the state :math:`q` of :func:`linear_loop`), or as :func:`simulate` runs it."""
+
+
 def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2",
-                  loop: str = "open-loop", provider: KernelProvider | None = None
-                  ) -> DiscreteLoop:
-    """The linearized one-step map of the discretized loop, from CasADi's Jacobian.
+                  loop: str = "open-loop", provider: KernelProvider | None = None,
+                  boundary: str = "solved") -> DiscreteLoop:
+    r"""The linearized one-step map of the discretized loop, from CasADi's Jacobian.
 
     Parameters
     ----------
@@ -123,6 +131,13 @@ def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2"
     loop : {"open-loop", "backstepping"}
     provider : KernelProvider, optional
         Source of the backstepping gains (default: the exact compiled solver on the grid).
+    boundary : {"solved", "as_simulated"}
+        ``"solved"``: the state is :math:`q = (u_1..u_N, m_0..m_{N-1})` (2N) and the control
+        law is solved with :math:`u_0 = r m_0`, :math:`m_N = U + v` at every stage, the system
+        whose :math:`\Delta t \to 0` limit is :func:`linear_loop`'s. ``"as_simulated"``: the
+        state is the node arrays ``(u, m)`` (2N + 2) as :func:`simulate` carries them from one
+        step to the next, and ``U`` is its trapezoid of the incoming boundary values (a lag of
+        one step in :math:`u_0, m_N`); this is the map ``simulate`` iterates, exactly.
 
     Returns
     -------
@@ -130,6 +145,7 @@ def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2"
     """
     dt = check_positive("dt", dt)
     check_choice("loop", loop, LOOPS)
+    check_choice("boundary", boundary, BOUNDARY_FORMS)
     N = check_grid_size(N)
     if isinstance(plant, Plant2x2):  # else linear_loop says what is wrong
         get_scheme(scheme).check_cfl(max(plant.lam, plant.mu), dt, 1.0 / N)
@@ -137,9 +153,13 @@ def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2"
     lin = linear_loop(plant, N, scheme=scheme, loop=loop, provider=provider)
     gains = lin.gains
     n = N + 1
-    q, v = ca.SX.sym("q", 2 * N), ca.SX.sym("v")
-    u = ca.vertcat(0.0, q[:N])  # u_0 and m_N are set by the step's boundary values
-    m = ca.vertcat(q[N:], 0.0)
+    solved = boundary == "solved"
+    q, v = ca.SX.sym("q", 2 * N if solved else 2 * n), ca.SX.sym("v")
+    if solved:
+        u = ca.vertcat(0.0, q[:N])  # u_0 and m_N are set by the step's boundary values
+        m = ca.vertcat(q[N:], 0.0)
+    else:
+        u, m = q[:n], q[n:]
     c = [ca.SX(ci) for ci in plant.sample(np.arange(n) / N)]
     kw: dict = {"u": u, "m": m, "c": c, "r": ca.SX(plant.r), "dt": float(dt), "U": v}
     if gains is None:
@@ -147,9 +167,10 @@ def discrete_loop(plant: Plant2x2, N: int, dt: float, *, scheme: str = "upwind2"
     else:
         ex = plant_step_expressions(plant.lam, plant.mu, N, scheme, "gains",
                                     gains=(ca.SX(gains[0]), ca.SX(gains[1])),
-                                    solve_boundary=True, **kw)
-    q_next = ca.vertcat(ex["u"][1:], ex["m"][:N])
+                                    solve_boundary=solved, **kw)
+    q_next = ca.vertcat(ex["u"][1:], ex["m"][:N]) if solved else ca.vertcat(ex["u"], ex["m"])
     f = ca.Function("discrete_step", [q, v], [q_next], ["q", "v"], ["q_next"])
     jac = ca.Function("step_jacobians", [q, v], [ca.jacobian(q_next, q), ca.jacobian(q_next, v)])
-    Ad, Bd = (np.asarray(a, dtype=float) for a in jac(np.zeros(2 * N), 0.0))
-    return DiscreteLoop(Ad=Ad, Bd=Bd.reshape(2 * N, 1), dt=dt, continuous=lin, step_function=f)
+    Ad, Bd = (np.asarray(a, dtype=float) for a in jac(np.zeros(q.numel()), 0.0))
+    return DiscreteLoop(Ad=Ad, Bd=Bd.reshape(q.numel(), 1), dt=dt, continuous=lin,
+                        step_function=f, boundary=boundary)

@@ -5,7 +5,7 @@ method-of-lines system of linear_loop and against the numpy simulate."""
 import numpy as np
 import pytest
 
-from hyperno import OpenLoop, paper_2x2_plant, simulate
+from hyperno import Backstepping, OpenLoop, paper_2x2_plant, simulate
 from hyperno.discretize import SCHEMES, CFLError, DiscreteLoop, discrete_loop, linear_loop
 
 
@@ -81,3 +81,28 @@ def test_discrete_loop_bad_input() -> None:
     with pytest.raises(TypeError, match="Plant2x2"):
         discrete_loop("paper-2x2", 20, 0.005)
     assert isinstance(discrete_loop(plant, 4, 0.01), DiscreteLoop)
+
+
+@pytest.mark.parametrize("scheme", ["upwind2", "upwind1"])
+def test_as_simulated_map_reproduces_simulate_backstepping(scheme: str) -> None:
+    """boundary="as_simulated": the (2N+2)-state Jacobian is the map the numpy simulate
+    iterates under backstepping (its lagged control law), to 1e-12; its spectral radius differs
+    from the solved form's by O(dt) only."""
+    plant = paper_2x2_plant()
+    N, dt = 20, 0.005
+    res = simulate(plant, Backstepping(), T=0.1, dt=dt, N=N,
+                   u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x, scheme=scheme)
+    d = discrete_loop(plant, N, dt, scheme=scheme, loop="backstepping",
+                      boundary="as_simulated")
+    assert d.Ad.shape == (2 * N + 2, 2 * N + 2)
+    # the state a step starts from: its interior nodes as recorded, its boundary values those
+    # of the step before (the explicit step leaves them); from t = 2 dt on (the sample at
+    # t = 0 is the initial data before the first boundary update)
+    y = np.concatenate([res.u, res.m], axis=1)
+    x = y.copy()
+    x[1:, [0, 2 * N + 1]] = y[:-1, [0, 2 * N + 1]]
+    pred = x[2:-1] @ d.Ad.T
+    assert np.abs(pred - x[3:]).max() <= 1e-12 * (1 + np.abs(x).max())
+    solved = discrete_loop(plant, N, dt, scheme=scheme, loop="backstepping")
+    assert abs(d.spectral_radius() - solved.spectral_radius()) < 10 * dt
+    assert d.spectral_radius() < 1
