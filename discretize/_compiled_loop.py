@@ -215,7 +215,10 @@ def _exact_form(provider: object, lam: float, mu: float, N: int,
 
 
 class _Chunk:
-    """A compiled loop Function evaluated through its FunctionBuffer on numpy arrays."""
+    """A compiled loop Function evaluated through its FunctionBuffer on numpy arrays.
+
+    Its output buffers are bound once and reused, so one instance (they are cached per process
+    by :func:`loop_functions`) must not be called from two threads at once."""
 
     def __init__(self, f: ca.Function) -> None:
         self.f = _Buffered(f)

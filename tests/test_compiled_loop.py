@@ -151,3 +151,17 @@ def test_compiled_adaptive_matches_numpy_n20(scheme: str) -> None:
     ctrl = AdaptiveBackstepping(options=sc.adaptation)
     args = dict(T=2.0, dt=sc.dt, N=20, u0=sc.u0, m0=sc.m0, scheme=scheme, record_every=10)
     compare(simulate(sc.plant, ctrl, **args), simulate_compiled(sc.plant, ctrl, **args))
+
+
+@pytest.mark.slow
+def test_compiled_loop_unequal_speeds() -> None:
+    """lam != mu (the kernel stencil and the CFL change with lam/mu): backstepping and
+    adaptive backstepping equal to the numpy loop to 1e-10."""
+    from hyperno import Plant2x2
+
+    plant = Plant2x2(lam=1.5, mu=0.75, c1=0.5, c3=lambda x: np.sin(1 - 5 * x) + 1, r=1.5)
+    opt = AdaptationOptions(c_bounds=(1.0, 0.5, 3.0, 0.5), r_bound=3.0)
+    for ctrl in (Backstepping(), AdaptiveBackstepping(options=opt)):
+        args = dict(T=0.4, dt=0.01, N=N, u0=lambda x: np.sin(2 * np.pi * x),
+                    m0=lambda x: x, record_every=4)
+        compare(simulate(plant, ctrl, **args), simulate_compiled(plant, ctrl, **args))
