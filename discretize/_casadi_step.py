@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ._identifier import AdaptationOptions, PassiveIdentifier
+from ._identifier import PassiveIdentifier
 from ._transport import TransportScheme, explicit_step, get_scheme
 
 CONTROLS: tuple[str, ...] = ("input", "gains")
@@ -515,5 +515,5 @@ def adaptive_step_function(lam: float, mu: float, N: int, *, scheme: str = "upwi
                        [k + "_next" if k in ADAPTIVE_STATE else k for k in ADAPTIVE_OUTPUTS])
 
 
-__all__ = ["AdaptationOptions", "CONTROLS", "StepLayout", "adaptive_parameters",
+__all__ = ["CONTROLS", "StepLayout", "adaptive_parameters",
            "adaptive_step_function", "damped_flow_sx", "plant_step_function"]
