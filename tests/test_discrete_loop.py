@@ -106,3 +106,30 @@ def test_as_simulated_map_reproduces_simulate_backstepping(scheme: str) -> None:
     solved = discrete_loop(plant, N, dt, scheme=scheme, loop="backstepping")
     assert abs(d.spectral_radius() - solved.spectral_radius()) < 10 * dt
     assert d.spectral_radius() < 1
+
+
+@pytest.mark.parametrize("scheme", ["upwind2", "upwind1"])
+def test_plant_step_with_input_reproduces_delayed_simulate(scheme: str) -> None:
+    """plant_step_function(control="input") (U held over the step, as an RL action) is the
+    step numpy simulate takes with an actuation delay, where U(t - delay) is held: fed the
+    recorded inputs it reproduces every recorded state to 1e-12."""
+    from hyperno.discretize import plant_step_function
+
+    plant = paper_2x2_plant()
+    N, dt = 20, 0.005
+    res = simulate(plant, Backstepping(), T=0.1, dt=dt, N=N, delay=0.01,
+                   u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x, scheme=scheme)
+    f = plant_step_function(plant.lam, plant.mu, N, scheme=scheme, control="input")
+    c = plant.sample(res.x).ravel()
+    worst = 0.0
+    for k in range(2, res.t.size - 1):
+        u, m = res.u[k].copy(), res.m[k].copy()
+        u[0], m[-1] = res.u[k - 1][0], res.m[k - 1][-1]  # left by the explicit step
+        u_post, m_post, U, u_next, m_next = (np.array(v).ravel() for v in f(
+            u, m, res.U[k], c, plant.r, dt))
+        assert U[0] == res.U[k]
+        worst = max(worst, np.abs(u_post - res.u[k]).max(), np.abs(m_post - res.m[k]).max(),
+                    np.abs(u_next[1:] - res.u[k + 1][1:]).max(),
+                    np.abs(m_next[:-1] - res.m[k + 1][:-1]).max())
+    assert worst <= 1e-12
+    assert np.abs(res.U[2:]).max() > 0.1  # the input matters
