@@ -25,9 +25,11 @@ recomputed from the current estimates by a :class:`KernelProvider`.
 
 from __future__ import annotations
 
+from hyperno._validation import check_choice
 from hyperno.symbolic import Coefficient, Plant2x2
 
 from ._adaptive import AdaptiveBackstepping as AdaptiveBackstepping
+from ._compiled_loop import simulate_compiled
 from ._controllers import Backstepping as Backstepping
 from ._controllers import ExactKernels as ExactKernels
 from ._controllers import KernelProvider as KernelProvider
@@ -38,13 +40,16 @@ from ._loop_api import Controller
 from ._plant_2x2 import Linear2x2Plant
 from ._results import SimulationResult as SimulationResult
 
+LOOP_BACKENDS: tuple[str, ...] = ("numpy", "compiled")
+"""The backends of :func:`simulate`: the Python driver, or the whole step in generated C."""
+
 
 def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N: int,
              u0: Coefficient, m0: Coefficient, scheme: str = "upwind2",
              record_every: int = 1, delay: float = 0.0, blowup: float = 1e6,
-             timings: dict | None = None) -> SimulationResult:
+             timings: dict | None = None, backend: str = "numpy") -> SimulationResult:
     """Simulate the 2x2 plant in closed loop (:class:`~._plant_2x2.Linear2x2Plant` under
-    :func:`~._driver.run_loop`).
+    :func:`~._driver.run_loop`, or the same loop as generated C).
 
     Parameters
     ----------
@@ -72,7 +77,21 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     timings : dict, optional
         If given, seconds spent are accumulated under "plant", "identifier" (transport of the
         identifier), "update" (the exact local flow of identifier errors and estimates, see
-        :mod:`._identifier`), "kernel", "control" and "total".
+        :mod:`._identifier`), "kernel", "control" and "total" (numpy backend), or "build",
+        "compiled", "kernel" and "total" (compiled backend).
+    backend : {"numpy", "compiled"}
+        One of :data:`LOOP_BACKENDS`. ``"numpy"``: the Python driver
+        :func:`~._driver.run_loop`, for every controller and any ``delay``. ``"compiled"``:
+        :func:`~._compiled_loop.simulate_compiled`, the whole step (plant, identifier, update
+        laws with projection and, for :class:`ExactKernels` on the run's grid, the kernel
+        scheme) as generated C, many steps per call (compiled once per ``lam, mu, N, scheme``
+        and cached on disk; a few seconds the first time). It runs exactly
+        :class:`OpenLoop`, :class:`Backstepping` and :class:`AdaptiveBackstepping` (another
+        kernel provider is called from Python at each kernel update) with ``delay = 0``; any
+        other controller (e.g. :class:`~._controllers.HeldPolicy`, a subclass) or a delay
+        raises :class:`~._compiled_loop.CompiledLoopError` before any work. Both backends
+        return the same samples, clip counts and blow-ups, agreeing to 1e-10
+        (``tests/test_compiled_loop.py``; measured <= 6e-13).
 
     Returns
     -------
@@ -90,6 +109,11 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
     damping and update laws set none. Measured self-convergence:
     ``benchmarks/adaptive_convergence.py``.
     """
+    check_choice("backend", backend, LOOP_BACKENDS)
+    if backend == "compiled":
+        return simulate_compiled(plant, controller, T=T, dt=dt, N=N, u0=u0, m0=m0,
+                                 scheme=scheme, record_every=record_every, delay=delay,
+                                 blowup=blowup, timings=timings)
     p = Linear2x2Plant(model=plant, N=N, scheme=scheme)
     return run_loop(p, controller, p.reset(u0, m0), T=T, dt=dt, record_every=record_every,
                     delay=delay, blowup=blowup, timings=timings)
