@@ -369,6 +369,17 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     n_total = n_steps + 1  # the last step only records its boundary values
     rec_idx = np.array([k for k in range(n_total) if k % record_every == 0 or k == n_steps])
 
+    def finish(result: SimulationResult, fail: tuple[int, str] | None,
+               norm: NDArray[np.float64]) -> SimulationResult:
+        """Raise the blow-up ``fail`` (first failing step, why) with ``result``, or return it;
+        ``norm`` the recorded norms by step."""
+        if fail:
+            j, why = fail
+            size = float("nan") if why == "fin" else float(norm[j])
+            raise SimulationBlowUp(blowup_message(size, norm0, limit, j * dt, loop), result)
+        tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
+        return result
+
     if not adaptive:
         kind = "plant-input" if isinstance(controller, OpenLoop) else "plant-gains"
         P = [c.ravel(), [r]]
@@ -399,12 +410,7 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
             rec.add(k * dt, Measurement(us, ms), float(Y[ys["U"], k][0]),
                     ControllerRecord(gain=gain), {})
         result = rec.result(x, controller.name, p.label(sch.name), None, dt)
-        if fail:
-            j, why = fail
-            nrm = float("nan") if why == "fin" else float(Y[ys["norm"], j][0])
-            raise SimulationBlowUp(blowup_message(nrm, norm0, limit, j * dt, loop), result)
-        tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
-        return result
+        return finish(result, fail, Y[ys["norm"]][0])
 
     # adaptive
     assert ident is not None
@@ -478,12 +484,7 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
                       violations=int(Y[ys["violations"], last][0]))
     controller.clips = clips  # as after a numpy run
     result = rec.result(x, controller.name, p.label(sch.name), clips, dt)
-    if fail:
-        j, why = fail
-        nrm = float("nan") if why == "fin" else float(Y[ys["norm"], j][0])
-        raise SimulationBlowUp(blowup_message(nrm, norm0, limit, j * dt, loop), result)
-    tm["total"] = tm.get("total", 0.0) + time.perf_counter() - t_start
-    return result
+    return finish(result, fail, Y[ys["norm"]][0])
 
 
 def _run_with_provider(f1: _Chunk, X0: NDArray[np.float64], n_total: int,
