@@ -57,8 +57,9 @@ def main() -> None:
             env.reset(seed=0)
             print(f"| Hyperbolic2x2-v0 | {N} | {scheme} | {best_step_us(env, 300, reps):.1f} | "
                   f"{plant_step_us(env, 300, reps):.1f} |")
-    env = gym.make("ARZ-v0").unwrapped
-    print(f"| ARZ-v0 | 100 cells | rusanov | {best_step_us(env, 300, reps):.1f} | - |")
+    for scheme in ("rusanov", "muscl"):
+        env = gym.make("ARZ-v0", scheme=scheme).unwrapped
+        print(f"| ARZ-v0 | 100 cells | {scheme} | {best_step_us(env, 300, reps):.1f} | - |")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ from hyperno._validation import ParameterError, check_choice
 from hyperno.symbolic import ARZ, Coefficient, Plant2x2, sample_coefficient
 
 from ._arz_schemes import ARZ_SCHEMES, arz_fv_step
-from ._failures import PositivityLoss
 from ._goursat import check_grid_size
 from ._loop_api import Measurement
 from ._results import SimulationResult
@@ -179,11 +178,8 @@ class ARZPlant:
         PositivityLoss
             If the density loses positivity.
         """
-        try:
-            rho, y, v = arz_fv_step(self.arz, state.rho, state.y, state.v, U, dt, self.dx,
-                                    scheme=self.scheme, t=t)
-        except RuntimeError as exc:  # arz_fv_step's positivity loss
-            raise PositivityLoss(str(exc)) from exc
+        rho, y, v = arz_fv_step(self.arz, state.rho, state.y, state.v, U, dt, self.dx,
+                                scheme=self.scheme, t=t)
         return ARZState(rho, y, v)
 
     def measure(self, state: ARZState, *, rates: bool = False) -> Measurement:

@@ -68,6 +68,7 @@ from numpy.typing import NDArray
 from hyperno._validation import ParameterError, check_choice, check_positive
 from hyperno.symbolic import ARZ
 
+from ._failures import PositivityLoss
 from ._transport import CFLError
 
 ARZ_SCHEMES: tuple[str, ...] = ("rusanov", "muscl")
@@ -200,7 +201,7 @@ def muscl_faces(arz: ARZ, q: Arr, U: float) -> Arr:
 
 def _cfl_check(scheme: str, speed: float, dt: float, dx: float, t: float) -> None:
     if not np.isfinite(speed):  # e.g. an outlet speed that needs a ghost density <= 0
-        raise RuntimeError(f"density lost positivity at t = {t:.4g} s: a cell or ghost-cell "
+        raise PositivityLoss(f"density lost positivity at t = {t:.4g} s: a cell or ghost-cell "
                            f"state is not physical (characteristic speed {speed}).")
     limit = ARZ_CFL_LIMITS[scheme]
     cfl = speed * dt / dx
@@ -227,7 +228,7 @@ def _muscl_transport(arz: ARZ, q: Arr, U: float, dt: float, dx: float, t: float)
 
     q1 = euler(q)
     if np.any(q1[0] <= 0) or not np.all(np.isfinite(q1[0])):
-        raise RuntimeError(f"density lost positivity at t = {t + dt:.4g} s (first stage).")
+        raise PositivityLoss(f"density lost positivity at t = {t + dt:.4g} s (first stage).")
     return 0.5 * (q + euler(q1))
 
 
@@ -262,8 +263,8 @@ def arz_fv_step(arz: ARZ, rho: Arr, y: Arr, v: Arr, U: float, dt: float, dx: flo
         or ``"muscl"`` gets fewer than 3 cells.
     CFLError
         If the step violates the scheme's CFL condition.
-    RuntimeError
-        If the density loses positivity.
+    PositivityLoss
+        If the density loses positivity (a :class:`~._failures.SimulationError`).
     """
     check_choice("scheme", scheme, ARZ_SCHEMES, error=ARZSchemeError)
     if not (dt > 0 and dx > 0 and np.isfinite(dt) and np.isfinite(dx)):  # cheap: every step
@@ -276,7 +277,7 @@ def arz_fv_step(arz: ARZ, rho: Arr, y: Arr, v: Arr, U: float, dt: float, dx: flo
         y = _relax(arz, rho, y, 0.5 * dt)
         rho, y = _muscl_transport(arz, np.stack([rho, y]), U, dt, dx, t)
         if np.any(rho <= 0) or not np.all(np.isfinite(rho)):
-            raise RuntimeError(f"density lost positivity at t = {t + dt:.4g} s.")
+            raise PositivityLoss(f"density lost positivity at t = {t + dt:.4g} s.")
         y = _relax(arz, rho, y, 0.5 * dt)
         return rho, y, y / rho - arz.p(rho)
     R, Y = ghost_cells(arz, rho, y, v, U)
@@ -287,6 +288,6 @@ def arz_fv_step(arz: ARZ, rho: Arr, y: Arr, v: Arr, U: float, dt: float, dx: flo
     rho = rho - dt / dx * (F1[1:] - F1[:-1])
     y = y - dt / dx * (F2[1:] - F2[:-1])
     if np.any(rho <= 0) or not np.all(np.isfinite(rho)):
-        raise RuntimeError(f"density lost positivity at t = {t + dt:.4g} s.")
+        raise PositivityLoss(f"density lost positivity at t = {t + dt:.4g} s.")
     w = arz.v_max + (y / rho - arz.v_max) * np.exp(-dt / arz.tau)
     return rho, rho * w, w - arz.p(rho)

@@ -64,8 +64,8 @@ def test_same_seed_same_episode_and_reset_resets(env_id: str) -> None:
 
 @pytest.mark.parametrize(("env_id", "T", "dt", "n"), [("Hyperbolic2x2-v0", 0.05, 0.005, 10),
                                                       ("Hyperbolic2x2-v0", 0.0125, 0.0025, 5),
-                                                      ("ARZ-v0", 2.0, 0.2, 10),
-                                                      ("ARZ-v0", 0.6, 0.2, 3)])
+                                                      ("ARZ-v0", 2.0, 0.1, 20),
+                                                      ("ARZ-v0", 0.3, 0.1, 3)])
 def test_steps_are_counted_exactly(env_id: str, T: float, dt: float, n: int) -> None:
     env = gym.make(env_id, T=T, dt=dt).unwrapped
     env.reset(seed=0)
@@ -82,7 +82,7 @@ def test_steps_are_counted_exactly(env_id: str, T: float, dt: float, n: int) -> 
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_episode_length_must_be_whole_steps(env_id: str) -> None:
-    T, dt = (0.0125, 0.005) if env_id.startswith("Hyp") else (1.1, 0.2)
+    T, dt = (0.0125, 0.005) if env_id.startswith("Hyp") else (0.25, 0.1)
     with pytest.raises(EnvOptionError, match=r"T = .* is not a whole number of steps") as e:
         gym.make(env_id, T=T, dt=dt)
     assert e.value.name == "T"
@@ -198,7 +198,8 @@ def test_hyperbolic_env_is_simulates_open_loop(scheme: str) -> None:
 
 def test_arz_env_is_simulate_arz_open_loop() -> None:
     sc = SCENARIOS["paper-arz"]()
-    res = simulate_arz(sc.arz, OpenLoop(), T=20.0, dt=0.2, N=40, rho0=sc.rho0, v0=sc.v0)
+    res = simulate_arz(sc.arz, OpenLoop(), T=20.0, dt=sc.dt, N=40, rho0=sc.rho0, v0=sc.v0,
+                       fv_scheme=sc.fv_scheme)
     env = gym.make("ARZ-v0", T=20.0, N=40).unwrapped
     env.reset(seed=0)
     devs = [env.step(_zero())[4]["deviation"] for _ in range(env.n_steps)]
@@ -219,7 +220,7 @@ def test_return_is_the_norm_lost_minus_the_control_cost(env_id: str, key: str) -
         total += r
     scale = 1.0 if env_id.startswith("Hyp") else float(env.arz.v_star)
     o = env.options
-    cost = 0.5 * (np.float32(U) / scale) ** 2 * o.dt * env.n_steps
+    cost = 0.5 * (float(np.float32(U)) / scale) ** 2 * o.dt * env.n_steps  # in float64
     assert total == pytest.approx(info0[key] - info[key] - cost, rel=1e-9, abs=1e-12)
     assert cost > 1e-3 * abs(total)  # the cost term is not negligible in this check
 

@@ -69,11 +69,12 @@ class ARZOptions:
     N: int = _SCENARIO.N
     """Number of cells (2..2000); the ``paper-arz`` scenario's 100."""
     dt: float = _SCENARIO.dt
-    """Time step (s), the ``paper-arz`` scenario's 0.2 s (CFL checked at every step)."""
+    """Time step (s), the ``paper-arz`` scenario's 0.1 s (CFL checked at every step)."""
     T: float = _SCENARIO.T
     """Episode length (s), a whole number of steps; the ``paper-arz`` scenario's 300 s."""
-    scheme: str = "rusanov"
-    """Finite-volume scheme (``hyperno.discretize._arz_schemes.ARZ_SCHEMES``)."""
+    scheme: str = _SCENARIO.fv_scheme
+    """Finite-volume scheme (``hyperno.discretize.ARZ_SCHEMES``; the ``paper-arz`` scenario's,
+    MUSCL, by default)."""
     u_max: float = 5.0
     """Bound of the action box, :math:`|U| \\le u_{max}` (m/s), below :math:`v^*` = 10 m/s
     so that the outlet speed stays positive."""
