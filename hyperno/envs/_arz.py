@@ -138,7 +138,8 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                                  allowed="CFL <= 1 at the equilibrium") from None
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * o.N,),
                                                 dtype=np.float32)
-        self.action_space = gym.spaces.Box(-o.u_max, o.u_max, shape=(1,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-np.float32(o.u_max), np.float32(o.u_max), shape=(1,),
+                                           dtype=np.float32)
         self._episode = o
         self._s = self.plant.reset(_ARZ.rho_star, float(_ARZ.v_star))
         self._k = 0

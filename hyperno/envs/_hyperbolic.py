@@ -121,7 +121,8 @@ class Hyperbolic2x2Env(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.x = self.plant.x
         n = 2 * (o.N + 1)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
-        self.action_space = gym.spaces.Box(-o.u_max, o.u_max, shape=(1,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-np.float32(o.u_max), np.float32(o.u_max), shape=(1,),
+                                           dtype=np.float32)
         self._episode = o
         self._z = np.zeros(n)
         self._k = 0

@@ -104,7 +104,8 @@ def make_env(options: Hyperbolic2x2Options, **overrides: Any) -> gym.Env:
     import hyperno.envs  # noqa: F401  (registers the id)
 
     kw = dataclasses.asdict(options) | overrides
-    return gym.wrappers.RescaleAction(gym.make(ENV_ID, **kw), -1.0, 1.0)
+    one = np.ones(1, dtype=np.float32)  # float32 bounds, as the action space's own
+    return gym.wrappers.RescaleAction(gym.make(ENV_ID, **kw), -one, one)
 
 
 @dataclass(frozen=True)
