@@ -29,7 +29,6 @@ from ._controllers import OpenLoop as OpenLoop
 from ._discrete_loop import DiscreteLoop as DiscreteLoop
 from ._discrete_loop import discrete_loop as discrete_loop
 from ._driver import run_loop as run_loop
-from ._executor import run_tasks as run_tasks
 from ._failures import PositivityLoss as PositivityLoss
 from ._failures import SimulationBlowUp as SimulationBlowUp
 from ._failures import SimulationError as SimulationError

@@ -65,8 +65,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._executor import run_tasks
 from hyperno._validation import ParameterError, check_int
-from hyperno.discretize import run_tasks
 
 from ._data import DatasetError, KernelData
 from ._sampling import GENERATORS, ArzSet, Generator, PaperSet, TheoremSet, make_generator

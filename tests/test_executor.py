@@ -1,11 +1,11 @@
-"""hyperno.discretize.run_tasks, the executor of dataset generation and of the bounds."""
+"""hyperno._executor.run_tasks, the executor of dataset generation and of the bounds."""
 
 import operator
 
 import pytest
 
+from hyperno._executor import run_tasks
 from hyperno._validation import ParameterError
-from hyperno.discretize import run_tasks
 
 
 def test_in_process_results_carry_their_task_index() -> None:

@@ -111,6 +111,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
+from hyperno._executor import run_tasks
 from hyperno._validation import check_int
 from hyperno.discretize import (
     GoursatScheme,
@@ -118,7 +119,6 @@ from hyperno.discretize import (
     KernelSolver,
     build_kernel_functions,
     inverse_kernels,
-    run_tasks,
     solve_kernels,
 )
 from hyperno.symbolic import Plant2x2
@@ -288,7 +288,7 @@ class LowerSearchOptions:
 @dataclass(frozen=True, kw_only=True)
 class RunOptions:
     """Where the sampling and multistart runs of the bounds execute
-    (:func:`hyperno.discretize.run_tasks`, the executor of dataset generation too). The results
+    (:func:`hyperno._executor.run_tasks`, the executor of dataset generation too). The results
     do not depend on it."""
 
     workers: int = 1
@@ -340,7 +340,7 @@ def _sup_point(Ku: NDArray[np.float64], Km: NDArray[np.float64]
 def _sample_search(pset: ParameterSet, opts: LowerSearchOptions, run: RunOptions | None = None
                    ) -> list[Maximizer]:
     """The samples of the set, ranked by their largest kernel value; chunks of them go through
-    :func:`hyperno.discretize.run_tasks` (same result whatever the executor)."""
+    :func:`hyperno._executor.run_tasks` (same result whatever the executor)."""
     run = run or RunOptions()
     rng = np.random.default_rng(opts.seed)
     Z = pset.sample(rng, opts.samples)
