@@ -29,6 +29,7 @@ from ._controllers import OpenLoop as OpenLoop
 from ._discrete_loop import DiscreteLoop as DiscreteLoop
 from ._discrete_loop import discrete_loop as discrete_loop
 from ._driver import run_loop as run_loop
+from ._failures import ControllerOutputError as ControllerOutputError
 from ._failures import PositivityLoss as PositivityLoss
 from ._failures import SimulationBlowUp as SimulationBlowUp
 from ._failures import SimulationError as SimulationError

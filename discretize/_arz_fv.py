@@ -66,7 +66,10 @@ def simulate_arz(arz: ARZ, controller: Controller, *, T: float, dt: float, N: in
         (its transport), "update" (the exact local flow of identifier errors and estimates),
         "kernel", "control" and "total".
     fv_scheme : str
-        The finite-volume scheme, one of ``ARZ_SCHEMES``.
+        The finite-volume scheme, one of ``ARZ_SCHEMES``. The default stays ``"rusanov"``
+        (this function's scheme before MUSCL existed, with CFL limit 1); the ``paper-arz``
+        scenario, the ARZ dataset and ``ARZ-v0`` run ``DEFAULT_ARZ_SCHEME = "muscl"`` (second
+        order, CFL limit 1/2, so half the time step: ``docs/arz_schemes.md``).
 
     Returns
     -------

@@ -16,12 +16,12 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno._validation import ParameterError, check_choice
+from hyperno._validation import ParameterError, check_choice, check_positive
 from hyperno.symbolic import ARZ, Coefficient, Plant2x2, sample_coefficient
 
-from ._arz_schemes import ARZ_SCHEMES, arz_fv_step
+from ._arz_schemes import ARZ_CFL_LIMITS, ARZ_SCHEMES, arz_fv_step
 from ._goursat import check_grid_size
-from ._loop_api import Measurement
+from ._loop_api import Measurement, check_step_input
 from ._results import SimulationResult
 from ._transport import CFLError
 
@@ -131,13 +131,17 @@ class ARZPlant:
 
         The condition of a step depends on the state and is checked again at every step.
         """
+        check_positive("dt", dt)
         a = self.arz
         speed = max(abs(a.v_star), abs(a.v_star - a.gamma * a.p_star))
         cfl = speed * dt / self.dx
-        if cfl > 1.0:
-            raise CFLError(f"CFL = {cfl:.3g} > 1 for the ARZ finite-volume scheme at the "
-                           f"equilibrium (speed {speed:g} m/s, dx = {self.dx:.3g} m); use dt <= "
-                           f"{self.dx / speed:.3g} s or fewer cells.")
+        limit = ARZ_CFL_LIMITS[self.scheme]
+        if cfl > limit:
+            raise CFLError(f"CFL = {cfl:.3g} > {limit:g} for the ARZ finite-volume scheme "
+                           f"{self.scheme!r} at the equilibrium (speed {speed:g} m/s, dx = "
+                           f"{self.dx:.3g} m); use dt <= {limit * self.dx / speed:.3g} s or fewer "
+                           "cells.", name="dt", value=dt,
+                           allowed=f"<= {limit * self.dx / speed:.3g} s")
 
     def reset(self, rho0: Coefficient, v0: Coefficient) -> ARZState:
         """The initial cells from density (veh/m) and speed (m/s) as functions of ``x / L``.
@@ -178,6 +182,7 @@ class ARZPlant:
         PositivityLoss
             If the density loses positivity.
         """
+        check_step_input(U, dt)
         rho, y, v = arz_fv_step(self.arz, state.rho, state.y, state.v, U, dt, self.dx,
                                 scheme=self.scheme, t=t)
         return ARZState(rho, y, v)

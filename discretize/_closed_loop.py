@@ -90,8 +90,11 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
         kernel provider is called from Python at each kernel update) with ``delay = 0``; any
         other controller (e.g. :class:`~._controllers.HeldPolicy`, a subclass) or a delay
         raises :class:`~._compiled_loop.CompiledLoopError` before any work. Both backends
-        return the same samples, clip counts and blow-ups, agreeing to 1e-10
-        (``tests/test_compiled_loop.py``; measured <= 6e-13).
+        return the same samples and blow-ups, agreeing to 1e-10
+        (``tests/test_compiled_loop.py``; measured <= 6e-13). The projection's clip counts
+        (``result.clips``) are event counts decided by round-off where an estimate sits on its
+        bound, so on long runs they can differ by a few events (e.g. 23 against 26 crossings
+        at N = 20, T = 5 s); the samples still agree.
 
     Returns
     -------

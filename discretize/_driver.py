@@ -23,6 +23,8 @@ A sample at :math:`t_n = n\,dt`, :math:`n = 0..T/dt`:
 
 from __future__ import annotations
 
+import math
+import numbers
 import time
 from collections import deque
 from typing import Any
@@ -31,7 +33,7 @@ import numpy as np
 
 from hyperno._validation import ParameterError, ParameterTypeError, check_int, check_positive
 
-from ._failures import SimulationBlowUp, SimulationError
+from ._failures import ControllerOutputError, SimulationBlowUp, SimulationError
 from ._loop_api import Controller, LoopContext, Plant
 from ._results import Recorder
 from ._transport import TransportScheme
@@ -66,11 +68,14 @@ def check_timing(T: float, dt: float, record_every: int, delay: float) -> tuple[
 
 
 def check_controller(controller: object) -> None:
-    """Raise ``TypeError`` unless ``controller`` is a :class:`Controller`."""
+    """Raise :class:`ParameterTypeError` (a ``TypeError``) unless ``controller`` is a
+    :class:`Controller`."""
     if not isinstance(controller, Controller):
-        raise TypeError("controller must be a Controller (OpenLoop, Backstepping, "
-                        "AdaptiveBackstepping, HeldPolicy or a subclass of Controller); got "
-                        f"{type(controller).__name__}.")
+        raise ParameterTypeError("controller must be a Controller (OpenLoop, Backstepping, "
+                                 "AdaptiveBackstepping, HeldPolicy or a subclass of "
+                                 f"Controller); got {controller!r} of type "
+                                 f"{type(controller).__name__}.", name="controller",
+                                 value=controller, allowed="a Controller instance")
 
 
 def blowup_message(size: float, size0: float, limit: float, t: float, loop: str,
@@ -79,6 +84,18 @@ def blowup_message(size: float, size0: float, limit: float, t: float, loop: str,
     return (f"the {quantity} reached {size:.3g} at t = {t:.4g} s (initial {size0:.3g}, "
             f"limit {limit:.3g}): the {loop} loop is unstable, or the scheme is "
             "(try another scheme or a smaller dt).")
+
+
+def _checked_output(controller: Controller, U: object, t: float) -> float:
+    """``U`` as a float if it is a finite real number (numpy scalars and 0-d arrays included),
+    else a :class:`ControllerOutputError` naming the controller."""
+    if isinstance(U, np.ndarray) and U.shape in ((), (1,)):
+        U = U.reshape(())[()]
+    if isinstance(U, numbers.Real) and not isinstance(U, bool) and math.isfinite(float(U)):
+        return float(U)
+    raise ControllerOutputError(
+        f"controller {controller.name!r} ({type(controller).__name__}) returned U = {U!r} at "
+        f"t = {t:.6g} s; control() must return a finite real number.")
 
 
 def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: float,
@@ -123,6 +140,7 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
     t_start = clock()
     tm: dict = timings if timings is not None else {}
     n_steps, n_delay = check_timing(T, dt, record_every, delay)
+    check_positive("blowup", blowup)
     check_controller(controller)
     plant.check_step(dt)
     sch = scheme if scheme is not None else getattr(plant, "transport", None)
@@ -163,7 +181,10 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
             y = y0 if n == 0 else (y_next if y_next_of is state else plant.measure(state))
             t0 = clock()
             kernel0 = tm.get("kernel", 0.0)
-            U_hist.append(controller.control(y))
+            U = controller.control(y)
+            if not (type(U) is float and math.isfinite(U)):
+                U = _checked_output(controller, U, t)
+            U_hist.append(U)
             tm["control"] = (tm.get("control", 0.0) + clock() - t0
                              - (tm.get("kernel", 0.0) - kernel0))
             U_app = U_hist[0]  # U(t - delay)

@@ -26,3 +26,8 @@ class SimulationBlowUp(SimulationError):
 
 class PositivityLoss(SimulationError):
     """The plant's state left its physical domain (for ARZ: a density <= 0 or not finite)."""
+
+
+class ControllerOutputError(SimulationError):
+    """A controller returned a ``U`` that is not a finite real number (a bug in the
+    controller, not an unstable loop)."""

@@ -19,6 +19,7 @@ and a controller then integrates its part with that measurement held.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
@@ -26,9 +27,19 @@ from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from hyperno._validation import check_positive, check_real
 from hyperno.symbolic import Plant2x2
 
 from ._transport import TransportScheme
+
+
+def check_step_input(U: object, dt: object) -> None:
+    """Refuse a step's input ``U`` that is not a finite real number, and a ``dt`` that is not a
+    finite number > 0 (cheap: plants call it on every step)."""
+    if not (type(U) is float and math.isfinite(U)):
+        check_real("U", U)
+    if not (type(dt) is float and dt > 0 and math.isfinite(dt)):
+        check_positive("dt", dt)
 
 
 class Measurement(NamedTuple):

@@ -24,7 +24,7 @@ from hyperno._validation import ParameterError
 from hyperno.symbolic import Coefficient, Plant2x2, sample_coefficient
 
 from ._goursat import check_grid_size
-from ._loop_api import Measurement, StageCoupling
+from ._loop_api import Measurement, StageCoupling, check_step_input
 from ._results import SimulationResult
 from ._transport import SCHEMES, TransportScheme, explicit_step
 
@@ -138,6 +138,7 @@ class Linear2x2Plant:
         for :math:`u(0) = r m(0)` at the new time, :meth:`actuate` for the next input. ``t``
         is unused (for the plant protocol).
         """
+        check_step_input(U, dt)
         state = self.actuate(state, U)
         r = self.model.r
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno._validation import ParameterError
+from hyperno._validation import ParameterError, check_positive
 
 
 class CFLError(ParameterError):
@@ -79,7 +79,9 @@ class TransportScheme:
         return out
 
     def check_cfl(self, speed: float, dt: float, dx: float) -> float:
-        """Return the CFL number, or raise :class:`CFLError` with the largest stable ``dt``."""
+        """Return the CFL number, or raise :class:`CFLError` with the largest stable ``dt``
+        (a :class:`ParameterError` if ``dt`` is not a finite number > 0)."""
+        check_positive("dt", dt)
         cfl = speed * dt / dx
         if cfl > self.cfl_limit:
             raise CFLError(

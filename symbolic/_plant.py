@@ -22,28 +22,36 @@ class PlantParameterError(ParameterError):
     """A plant or rate parameter is out of its allowed range; the message names the field."""
 
 
+COEFFICIENT_KINDS = ("a finite real number, a callable on [0, 1] or a 1-D array of at least 2 "
+                     "finite samples")
+"""What a :data:`Coefficient` may be, in words (for error messages)."""
+
+
 def _check_coefficient(name: str, value: object) -> Coefficient:
     if callable(value):
         return value
     if isinstance(value, bool):
-        raise PlantParameterError(f"{name} must be a number, a callable or an array; got a bool.")
+        raise PlantParameterError(f"{name} must be a number, a callable or an array; got a bool.",
+                                  name=name, value=value, allowed=COEFFICIENT_KINDS)
     arr = np.asarray(value)
     if arr.dtype.kind not in "fiu":
         raise PlantParameterError(
             f"{name} must be a real number, a callable on [0, 1] or a 1-D array of samples; "
-            f"got {value!r}."
+            f"got {value!r}.", name=name, value=value, allowed=COEFFICIENT_KINDS
         )
     if arr.ndim == 0:
         return check_finite(name, float(arr), error=PlantParameterError)
     if arr.ndim != 1 or arr.size < 2:
         raise PlantParameterError(
             f"{name} samples must be a 1-D array of length >= 2 on linspace(0, 1, M + 1); "
-            f"got shape {arr.shape}."
+            f"got shape {arr.shape}.", name=name, value=value, allowed=COEFFICIENT_KINDS
         )
     arr = arr.astype(np.float64)
     if not np.all(np.isfinite(arr)):
         bad = int(np.flatnonzero(~np.isfinite(arr))[0])
-        raise PlantParameterError(f"{name} samples must be finite; entry {bad} is {arr[bad]!r}.")
+        raise PlantParameterError(f"{name} samples must be finite; entry {bad} is {arr[bad]!r}.",
+                                  name=f"{name}[{bad}]", value=float(arr[bad]),
+                                  allowed="finite")
     arr.setflags(write=False)
     return arr
 
@@ -107,27 +115,43 @@ def sample_coefficient(name: str, value: Coefficient,
         try:
             returned = value(x)
         except Exception as exc:  # the user's callable failed: say which field
-            raise PlantParameterError(f"{name}(x) raised {type(exc).__name__}: {exc}") from exc
+            raise PlantParameterError(f"{name}(x) raised {type(exc).__name__}: {exc}",
+                                      name=name, value=value,
+                                      allowed="a callable on [0, 1] that returns finite "
+                                              "numbers") from exc
         out = _returned_samples(name, returned, x)
-    elif np.ndim(value) == 0:
-        out = np.full_like(x, float(value))
     else:
-        samples = np.asarray(value, dtype=np.float64)
-        grid = np.linspace(0.0, 1.0, samples.size)
-        if samples.size == x.size and np.allclose(grid, x, rtol=0, atol=1e-14):
-            out = samples.copy()
-        elif samples.size >= 4:
-            from scipy.interpolate import CubicSpline
-
-            out = CubicSpline(grid, samples)(x)
+        try:
+            samples = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            samples = None
+        if samples is None or isinstance(value, (bool, str, bytes)):
+            raise PlantParameterError(
+                f"{name} must be a real number, a callable on [0, 1] or a 1-D array of "
+                f"samples; got {value!r} of type {type(value).__name__}.", name=name,
+                value=value, allowed=COEFFICIENT_KINDS)
+        if samples.ndim == 0:
+            out = np.full_like(x, float(samples))
+        elif samples.ndim != 1 or samples.size < 2:
+            raise PlantParameterError(
+                f"{name} samples must be a 1-D array of at least 2 values; got shape "
+                f"{samples.shape}.", name=name, value=value, allowed=COEFFICIENT_KINDS)
         else:
-            out = np.interp(x, grid, samples)
+            grid = np.linspace(0.0, 1.0, samples.size)
+            if samples.size == x.size and np.allclose(grid, x, rtol=0, atol=1e-14):
+                out = samples.copy()
+            elif samples.size >= 4:
+                from scipy.interpolate import CubicSpline
+
+                out = CubicSpline(grid, samples)(x)
+            else:
+                out = np.interp(x, grid, samples)
     if not np.all(np.isfinite(out)):
         bad = int(np.flatnonzero(~np.isfinite(out))[0])
         raise PlantParameterError(
             f"{name}(x) must be finite on [0, 1]; it is {float(out[bad])!r} at "
-            f"x = {x[bad]:.6g}."
-        )
+            f"x = {x[bad]:.6g}.", name=name, value=float(out[bad]),
+            allowed="finite values on [0, 1]")
     return out
 
 
