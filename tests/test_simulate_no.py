@@ -10,7 +10,12 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hyperno import SCENARIOS, KernelSolver  # noqa: E402
+from hyperno import (  # noqa: E402
+    SCENARIOS,
+    AdaptiveBackstepping,
+    KernelSolver,
+    simulate_arz,
+)
 from hyperno._cli import main  # noqa: E402
 from hyperno.learn._deeponet import GainNetConfig  # noqa: E402
 from hyperno.learn._train import (  # noqa: E402
@@ -88,8 +93,9 @@ def test_gain_error_is_the_exact_gains_of_the_estimates(ckpt: Path) -> None:
 
 @pytest.mark.slow
 def test_simulate_adaptive_no_arz(tmp_path: Path, capsys) -> None:
-    """An ARZ gain model (direct draws of c(x) = -exp(-x/(tau v*))/tau, tau in [40, 80] s, at
-    the ARZ speeds) in the ARZ loop: rho, v and c-hat figures, and a bounded loop."""
+    """An ARZ gain model (direct draws of c(x) = -exp(-x/(tau v*))/tau, tau in [40, 80] s, and
+    the estimates along one exact adaptive run, at the ARZ speeds) in the ARZ loop: rho, v and
+    c-hat figures, a bounded loop and a small gain error along it."""
     from hyperno.learn import KernelData
 
     sc = SCENARIOS["paper-arz"]()
@@ -100,10 +106,18 @@ def test_simulate_adaptive_no_arz(tmp_path: Path, capsys) -> None:
     taus = rng.uniform(40.0, 80.0, 300)
     c = np.zeros((len(taus), 4, N + 1))
     c[:, 2] = np.array([sc.arz.c(sc.arz.length * x, t) for t in taus])
-    gains = [solver.gain(ci, plant.r) for ci in c]
-    data = KernelData(x=x, lam=plant.lam, mu=plant.mu, c=c, r=np.full(len(taus), plant.r),
+    # and the estimates along the exact adaptive loop itself (the paper's way: what the
+    # network will be fed), from the scenario's own scheme
+    run = simulate_arz(sc.arz, AdaptiveBackstepping(options=sc.adaptation), T=60.0, dt=sc.dt,
+                       N=N, rho0=sc.rho0, v0=sc.v0, fv_scheme=sc.fv_scheme).loop
+    c = np.concatenate([c, run.c_hat])
+    r = np.concatenate([np.full(len(taus), plant.r), run.r_hat])
+    gains = [solver.gain(ci, ri) for ci, ri in zip(c, r, strict=True)]
+    data = KernelData(x=x, lam=plant.lam, mu=plant.mu, c=c, r=r,
                       Ku1=np.array([g[0] for g in gains]), Km1=np.array([g[1] for g in gains]),
-                      group=np.arange(len(taus)), meta={"generator": "test: ARZ tau draws"})
+                      group=np.concatenate([np.arange(len(taus)),
+                                            np.full(run.t.size, len(taus))]),
+                      meta={"generator": "test: ARZ tau draws and one exact adaptive run"})
     ck = tmp_path / "arz.pt"
     train(config=GainNetConfig(N=N, width=32, depth=2, n_basis=8), data=data,
           options=TrainOptions(epochs=30, batch_size=32, lr=1e-2, lr_final=1e-4), out=ck,
