@@ -1,14 +1,18 @@
 """Checks of output paths, run before any heavy work so a bad path fails in one sentence.
 
-Writability is judged with :func:`os.access` on the folder itself or, if it does not exist yet,
-on its nearest existing ancestor (where it would be created). The caller creates the folder when
-it writes. Note that ``os.access`` reports what the real user may do; for root, the permission
-bits do not restrict writing, and only a read-only file system does.
+Writability is judged in two steps: :func:`os.access` on the folder itself or, if it does not
+exist yet, on its nearest existing ancestor (where it would be created); then a real try: the
+missing folders are created, a temporary file is created in the folder and removed, and the
+folders created for the try are removed again (the caller creates them when it writes). The try
+is needed because ``os.access`` reports only the permission bits of the real user: for root they
+do not restrict writing, and a folder such as ``/proc`` passes the check although nothing can be
+created in it.
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from ._validation import ParameterError
@@ -21,8 +25,9 @@ def _nearest_existing(path: Path) -> Path:
     return probe
 
 
-def _dir_problem(full: Path) -> OSError | None:
-    """Why files cannot be written into the folder ``full`` (absolute), or None."""
+def _dir_problem(full: Path, file: Path | None = None) -> OSError | None:
+    """Why files (or the file ``file``, inside it) cannot be written into the folder ``full``
+    (absolute), or None."""
     if full.exists() and not full.is_dir():
         return NotADirectoryError(f"{full} is a file, not a folder")
     base = _nearest_existing(full)
@@ -32,6 +37,39 @@ def _dir_problem(full: Path) -> OSError | None:
         where = f"the folder {base}" if base == full else f"{base}, where it would be created,"
         return PermissionError(f"{where} does not allow writing (permission denied or a "
                                "read-only file system)")
+    return _try_writing(full, file)
+
+
+def _try_writing(full: Path, file: Path | None = None) -> OSError | None:
+    """Create the missing folders of ``full`` and a file in it (``file``, which must not exist,
+    or a temporary one), and remove them again; return the error of the step that failed, or
+    None."""
+    created: list[Path] = []
+    probe = full
+    while not probe.exists() and probe != probe.parent:
+        created.append(probe)
+        probe = probe.parent
+    step = ""
+    try:
+        for folder in reversed(created):
+            step = f"creating the folder {folder}"
+            folder.mkdir()
+        if file is None:
+            step = f"creating a file in {full}"
+            fd, name = tempfile.mkstemp(prefix=".hyperno-probe-", dir=full)
+        else:
+            step = f"creating {file}"
+            fd, name = os.open(file, os.O_WRONLY | os.O_CREAT | os.O_EXCL), str(file)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        return type(exc)(f"{step} failed ({exc.strerror or exc})")
+    finally:
+        for folder in created:
+            try:
+                folder.rmdir()
+            except OSError:
+                pass
     return None
 
 
@@ -82,7 +120,14 @@ def check_output_file(path: str | Path, *, what: str = "output file") -> Path:
     if full.exists() and not os.access(full, os.W_OK):
         raise PermissionError(f"{what} {path} cannot be written: the file exists and does not "
                               "allow writing (permission denied); choose another file name.")
-    problem = _dir_problem(full.parent)
+    if full.exists():
+        try:  # opened for appending, nothing written: the file is left as it is
+            os.close(os.open(full, os.O_WRONLY | os.O_APPEND))
+        except OSError as exc:
+            raise type(exc)(f"{what} {path} cannot be written: the file exists and cannot be "
+                            f"opened for writing ({exc.strerror or exc}); choose another file "
+                            "name.") from None
+    problem = _dir_problem(full.parent, None if full.exists() else full)
     if problem is not None:
         raise type(problem)(f"{what} {path} cannot be written: {problem}; choose another "
                             "path.")

@@ -275,6 +275,58 @@ def test_kernel_plot_checked_before_the_solve(monkeypatch: pytest.MonkeyPatch, t
     assert "is a folder" in _one_error_line(capsys.readouterr().err)
 
 
+@pytest.fixture
+def uncreatable() -> Path:
+    """A folder that passes ``os.access`` on its parent but cannot be created: ``/proc/...``
+    (root may write by the permission bits, yet procfs refuses new entries)."""
+    path = Path("/proc/hyperno-nope")
+    if not Path("/proc").is_dir() or not os.access("/proc", os.W_OK | os.X_OK):
+        pytest.skip("needs a writable-looking /proc (Linux, as root)")
+    try:
+        path.mkdir()
+    except OSError:
+        return path
+    path.rmdir()
+    pytest.skip("/proc accepts new folders here")
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["simulate", "--T", "0.5", "--plot", "{p}"], "--plot"),
+    (["simulate", "--T", "0.5", "--plot", "{p}/figs"], "--plot"),
+    (["bounds", "--samples", "2", "--starts", "1", "--no-sensitivities", "--json",
+      "{p}/x.json"], "--json"),
+    (["codegen", "--N", "10", "--out", "{p}"], "--out"),
+    (["dataset", "--set", "theorem", "--n", "2", "--N", "10", "--out", "{p}/ds"], "--out"),
+    (["kernel", "--N", "20", "--backend", "numpy", "--plot", "{p}/k.png"], "--plot"),
+])
+def test_an_uncreatable_output_is_refused_before_any_work(
+        uncreatable: Path, argv: list, option: str, capsys: pytest.CaptureFixture) -> None:
+    """The new-user trial's /proc paths: before the fix they passed the os.access check of the
+    parent and failed after the whole computation with a bare '[Errno 2] ...'."""
+    argv = [a.format(p=uncreatable) for a in argv]
+    path = argv[argv.index(option) + 1]
+    t0 = time.perf_counter()
+    assert main(argv) == 2
+    cap = capsys.readouterr()
+    line = _one_error_line(cap.err)
+    assert f"{option} {path}" in line and "Errno" not in line
+    assert cap.out == "" and time.perf_counter() - t0 < 10  # nothing ran
+
+
+def test_the_output_checks_leave_no_trace(tmp_path: Path) -> None:
+    """The real try creates the missing folders and a temporary file and removes them again;
+    an existing file is opened for writing, not changed."""
+    from hyperno._outputs import check_output_dir, check_output_file
+
+    assert check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert check_output_file(tmp_path / "a" / "b.json") == tmp_path / "a" / "b.json"
+    old = tmp_path / "old.json"
+    old.write_text("keep")
+    assert check_output_file(old) == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.json"]
+    assert old.read_text() == "keep"
+
+
 # ---- blow-ups ----------------------------------------------------------------------------------
 
 def test_open_loop_blow_up_is_an_expected_result(capsys: pytest.CaptureFixture) -> None:
