@@ -385,6 +385,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from hyperno import SCENARIOS
     from hyperno.discretize import (
         AdaptiveBackstepping,
+        CompiledLoopError,
         ExactKernels,
         SimulationBlowUp,
         simulate,
@@ -403,8 +404,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     N = args.N if args.N is not None else sc.N
     dt = args.dt if args.dt is not None else sc.dt
     if arz and args.scheme is not None:
-        raise CLIError("--scheme applies to the 2x2 scenario only; paper-arz runs its own "
-                       "finite-volume scheme.")
+        raise CLIError(f"--scheme applies to the 2x2 scenario only; paper-arz runs its own "
+                       f"finite-volume scheme, {sc.fv_scheme!r} (SCENARIOS['paper-arz']"
+                       f"().fv_scheme).")
+    if arz and args.loop != "numpy":
+        raise CLIError(f"--loop {args.loop} applies to the 2x2 scenario only; paper-arz runs "
+                       "the Python loop (--loop numpy).")
     scheme = args.scheme or "upwind2"
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
     plant = sc.arz.to_plant2x2() if arz else sc.plant
@@ -420,6 +425,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if args.backend == "compiled":
             _announce_compile(N)
         provider = ExactKernels.for_grid(plant.lam, plant.mu, N, backend=args.backend)
+    print(f"scenario {args.scenario}: "
+          + (f"ARZ finite-volume scheme {sc.fv_scheme}" if arz else
+             f"2x2 plant scheme {scheme}, {args.loop} loop")
+          + f", dt = {dt:g} s, N = {N}, T = {T:g} s"
+          + ("" if args.controller == "open-loop" else f", {args.backend} kernel solver"))
     runs = {}
     blew_up: list[str] = []
     for name in names:
@@ -434,9 +444,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                                        fv_scheme=sc.fv_scheme)
                 else:
                     res = simulate(sc.plant, ctrl, T=T, dt=dt, N=N, u0=sc.u0, m0=sc.m0,
-                                   scheme=scheme,
+                                   scheme=scheme, backend=args.loop,
                                    record_every=record_every(dt, arz=False))
             status = ""
+        except CompiledLoopError as exc:
+            raise CLIError(str(exc).replace("simulate(..., backend='numpy')", "--loop numpy")
+                           ) from exc
         except SimulationBlowUp as exc:
             res = exc.result
             if res is None:
@@ -511,7 +524,7 @@ def _write_figures(args: argparse.Namespace, sc, runs: dict, out: Path, _plots) 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``hyperno`` command."""
     from hyperno import PRESETS, SCENARIOS
-    from hyperno.discretize import BACKENDS, SCHEMES
+    from hyperno.discretize import BACKENDS, LOOP_BACKENDS, SCHEMES
     from hyperno.symbolic import KERNEL_FORMS
 
     common = ArgumentParser(add_help=False)
@@ -575,7 +588,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "RK4, the default) or upwind1 (first-order upwind with forward Euler); "
                         "not for paper-arz, which has its own")
     s.add_argument("--backend", choices=list(BACKENDS), default="compiled",
-                   help="kernel solver of the controller: generated C or plain numpy")
+                   help="the controller's kernel solver, called from Python: generated C or "
+                        "plain numpy (not the loop: see --loop; with --loop compiled the "
+                        "adaptive controller's exact kernel updates run in the loop's C)")
+    s.add_argument("--loop", choices=list(LOOP_BACKENDS), default="numpy",
+                   help="the closed loop of the 2x2 scenario (the library's simulate(..., "
+                        "backend=)): the Python driver, or every step as generated C (needs a "
+                        "C compiler; compiled once per grid, cached); not for paper-arz")
     s.add_argument("--T", type=_positive_float,
                    help=f"horizon (s); default: {per_scenario('T', ' s')}")
     s.add_argument("--dt", type=_positive_float,
@@ -632,12 +651,14 @@ def _report(message: str, *, debug: bool = False) -> None:
                   file=sys.stderr)
 
 
-def _compiler_message(exc: Exception, command: str) -> str:
-    """The library's missing-compiler message, pointing at the command-line flag."""
-    msg = str(exc).replace("backend='numpy'", "--backend numpy")
-    if command in ("kernel", "simulate") and "--backend numpy" not in msg:
+def _compiler_message(exc: Exception, command: str, *, loop: str = "numpy") -> str:
+    """The library's missing-compiler message, pointing at the command-line flag(s): with
+    ``simulate --loop compiled`` the loop needs a compiler too, so both flags are named."""
+    flags = "--loop numpy --backend numpy" if loop == "compiled" else "--backend numpy"
+    msg = str(exc).replace("backend='numpy'", flags)
+    if command in ("kernel", "simulate") and flags not in msg:
         first, _, rest = msg.partition("\n")
-        msg = (f"{first.rstrip(' .:')}; or rerun with --backend numpy (needs no C compiler)"
+        msg = (f"{first.rstrip(' .:')}; or rerun with {flags} (needs no C compiler)"
                + (f"\n{rest}" if rest else ""))
     return msg
 
@@ -684,7 +705,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 130
         except CompilerError as exc:
             _debug_traceback(debug)
-            _report(_compiler_message(exc, args.command), debug=debug)
+            _report(_compiler_message(exc, args.command,
+                                      loop=getattr(args, "loop", "numpy")), debug=debug)
         except (HypernoError, ValueError, OSError) as exc:
             # The expected failures, caught here and nowhere else: every error hyperno raises
             # on purpose (HypernoError: ParameterError and its room subclasses, CFLError,

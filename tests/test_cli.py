@@ -327,6 +327,64 @@ def test_the_output_checks_leave_no_trace(tmp_path: Path) -> None:
     assert old.read_text() == "keep"
 
 
+def _final_norms(out: str) -> dict[str, str]:
+    """The printed ``||(u, m)|| a at t = 0 -> b at t = T`` of each run, by run name."""
+    norms = {}
+    for line in out.splitlines():
+        if "||(u, m)||" in line:
+            name, _, rest = line.partition(":")
+            norms[name.strip()] = rest.split("->")[1].split("(")[0].strip()
+    return norms
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("controller", ["adaptive", "backstepping"])
+def test_simulate_loop_compiled_prints_the_numpy_loops_norms(
+        controller: str, capsys: pytest.CaptureFixture) -> None:
+    """--loop compiled is the library's simulate(..., backend="compiled"): the same printed
+    final norms as the Python loop (and the configuration line says which loop ran)."""
+    norms = {}
+    for loop in ("numpy", "compiled"):
+        argv = ["simulate", "--T", "1.5", "--N", "20", "--controller", controller,
+                "--backend", "numpy", "--loop", loop]
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert f"{loop} loop" in out.splitlines()[0]
+        norms[loop] = _final_norms(out)
+    assert set(norms["numpy"]) == {"open-loop", controller}
+    assert norms["compiled"] == norms["numpy"]
+
+
+def test_simulate_loop_compiled_is_refused_for_arz_and_delegates_controller_errors(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    assert main(["simulate", "--scenario", "paper-arz", "--loop", "compiled"]) == 2
+    cap = capsys.readouterr()
+    assert "--loop compiled applies to the 2x2 scenario only" in _one_error_line(cap.err)
+    assert cap.out == ""
+    # a controller the compiled loop does not run (a subclass): the library's refusal, in the
+    # command line's words
+    from hyperno.discretize import OpenLoop
+
+    class Custom(OpenLoop):
+        name = "open-loop"
+
+    monkeypatch.setattr(_cli, "_controller_classes", lambda: {"open-loop": Custom})
+    monkeypatch.setattr(_cli, "_controller", lambda name, options, provider: Custom())
+    assert main(["simulate", "--controller", "open-loop", "--T", "0.1", "--N", "10",
+                 "--loop", "compiled"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "not supported by the compiled loop" in line and "--loop numpy" in line
+    assert "simulate(..., backend" not in line
+
+
+def test_simulate_help_tells_loop_from_backend(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--loop {numpy,compiled}" in text and "not the loop: see --loop" in text
+    assert "the library's simulate(..., backend=)" in text
+
+
 # ---- blow-ups ----------------------------------------------------------------------------------
 
 def test_open_loop_blow_up_is_an_expected_result(capsys: pytest.CaptureFixture) -> None:
@@ -476,7 +534,31 @@ def test_simulate_refuses_a_huge_grid_before_any_run(capsys: pytest.CaptureFixtu
 
 def test_scheme_is_refused_for_the_arz_scenario(capsys: pytest.CaptureFixture) -> None:
     assert main(["simulate", "--scenario", "paper-arz", "--scheme", "upwind1"]) == 2
-    assert "--scheme applies to the 2x2 scenario only" in _one_error_line(capsys.readouterr().err)
+    line = _one_error_line(capsys.readouterr().err)
+    assert "--scheme applies to the 2x2 scenario only" in line
+    assert f"its own finite-volume scheme, {SCENARIOS['paper-arz']().fv_scheme!r}" in line
+
+
+@pytest.mark.parametrize("argv, scheme", [
+    (["--controller", "open-loop", "--T", "0.5"], "2x2 plant scheme upwind2, numpy loop"),
+    (["--controller", "open-loop", "--T", "0.5", "--scheme", "upwind1", "--N", "30"],
+     "2x2 plant scheme upwind1, numpy loop"),
+    (["--scenario", "paper-arz", "--controller", "open-loop", "--T", "3"],
+     "ARZ finite-volume scheme {fv}"),
+])
+def test_simulate_prints_its_configuration_first(argv: list, scheme: str,
+                                                 capsys: pytest.CaptureFixture) -> None:
+    """One line before the runs: the plant scheme, dt, N and T actually run (the scenario's
+    defaults where no option is given, taken here from SCENARIOS)."""
+    name = argv[argv.index("--scenario") + 1] if "--scenario" in argv else "paper-2x2"
+    sc = SCENARIOS[name]()
+    fv = getattr(sc, "fv_scheme", "")
+    N = int(argv[argv.index("--N") + 1]) if "--N" in argv else sc.N
+    T = float(argv[argv.index("--T") + 1])
+    assert main(["simulate", *argv]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == (f"scenario {name}: {scheme.format(fv=fv)}, dt = {sc.dt:g} s, N = {N}, "
+                     f"T = {T:g} s")
 
 
 @pytest.mark.parametrize("argv", [
