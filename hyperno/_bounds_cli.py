@@ -10,8 +10,9 @@ import json
 import time
 from pathlib import Path
 
-from hyperno._cli import _int_at_least
+from hyperno._cli import CLIError, _int_at_least
 from hyperno._outputs import check_output_file
+from hyperno._validation import ParameterError
 from hyperno.verify import (
     PARAMETER_SETS,
     LowerSearchOptions,
@@ -42,9 +43,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     p.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the random samples")
     p.add_argument("--workers", type=_int_at_least(1), default=1,
-                   help="local processes for the sampling and multistart runs (default 1: in "
-                        "this process; on the shared 2-core dev VM 2 processes were slower, "
-                        "67 s against 45 s for paper-arz); the numbers do not depend on it")
+                   help="local processes for the sampling and multistart runs (1: in this "
+                        "process); the numbers do not depend on it")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run them on this Dask distributed scheduler instead (needs "
                         "hyperno[cluster])")
@@ -60,7 +60,13 @@ def run_bounds(args: argparse.Namespace) -> int:
     if args.json is not None:
         check_output_file(args.json, what="--json")
     t0 = time.perf_counter()
-    pset = parameter_set(args.scenario, args.degree)
+    try:
+        pset = parameter_set(args.scenario, args.degree)
+    except ParameterError as exc:
+        if exc.name != "degree":
+            raise
+        raise CLIError(f"--degree {args.degree} is out of range; allowed: {exc.allowed}."
+                       ) from exc
     opts = LowerSearchOptions(samples=args.samples, starts=args.starts, seed=args.seed)
     run = RunOptions(workers=args.workers, scheduler=args.scheduler, progress=True)
     rep = kernel_bounds(pset, opts, run=run)

@@ -108,7 +108,8 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows ``(default: ...)`` after each option's help, except where there is no default."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        if action.default in (None, False, argparse.SUPPRESS) or action.required:
+        if any(action.default is d for d in (None, False, argparse.SUPPRESS)) or \
+                action.required:  # "is": a default of 0 is shown
             return action.help
         return super()._get_help_string(action)
 
@@ -199,8 +200,14 @@ def _bytes(b: float) -> str:
     return f"{b / 1e3:.3g} kB"
 
 
-def check_kernel_memory(N: int, *, plot: bool, available: int | None) -> None:
-    """Raise :class:`CLIError` if ``kernel --N N`` would need more memory than ``available``."""
+def check_kernel_memory(N: int, *, plot: bool, available: int | None,
+                        command: str = "kernel") -> None:
+    """Raise :class:`CLIError` if ``kernel --N N`` would need more memory than ``available``.
+
+    ``command`` names the command that asks: ``"simulate"`` (whose controller solves the kernels
+    but runs no residual check) gets a message about its kernel solver, bounded by the same
+    estimate.
+    """
     need = kernel_memory_bytes(N, plot=plot)
     if available is None:
         log.debug("cannot read the available memory; N = %d needs about %s", N, _bytes(need))
@@ -209,6 +216,12 @@ def check_kernel_memory(N: int, *, plot: bool, available: int | None) -> None:
         per_point = (need - MEM_BASE_BYTES) / (N + 1) ** 2
         n_max = int(np.sqrt(max(available - MEM_BASE_BYTES, 0.0) / per_point)) - 1
         hint = f"use N <= {n_max}" if n_max >= 2 else "free some memory"
+        if command == "simulate":
+            raise CLIError(
+                f"--N {N} needs about {_bytes(need)} of memory for the controller's kernel "
+                f"solver (the two (N+1)^2 kernel triangles and its work arrays, bounded as for "
+                f"`hyperno kernel`: about {per_point:.0f} bytes per grid point), but only "
+                f"{_bytes(available)} is available; {hint}.")
         raise CLIError(
             f"--N {N} needs about {_bytes(need)} of memory (the two (N+1)^2 kernel triangles"
             f"{', ' if plot else ' and '}the residual check{' and the figure' if plot else ''}: "
@@ -421,7 +434,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         names = ["adaptive", no.NO]
     if args.controller != "open-loop":
         # the controller's kernel solver needs at least the kernel triangles
-        check_kernel_memory(N, plot=False, available=available_memory())
+        check_kernel_memory(N, plot=False, available=available_memory(), command="simulate")
         if args.backend == "compiled":
             _announce_compile(N)
         provider = ExactKernels.for_grid(plant.lam, plant.mu, N, backend=args.backend)

@@ -11,6 +11,10 @@ import importlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
+_PLUMBING = frozenset({"TYPE_CHECKING", "annotations", "lazy_attributes"})
+"""Names an ``__init__`` imports to build itself (``typing.TYPE_CHECKING``, the ``__future__``
+feature, this helper), left out of its ``dir()`` like its private ``_names``."""
+
 
 def lazy_attributes(package: str, names: Mapping[str, str]
                     ) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
@@ -28,7 +32,10 @@ def lazy_attributes(package: str, names: Mapping[str, str]
     Returns
     -------
     (__getattr__, __dir__)
-        ``__getattr__`` raises ``AttributeError`` for a name that is not listed.
+        ``__getattr__`` raises ``AttributeError`` for a name that is not listed. ``__dir__``
+        lists the names, the public and dunder names of the namespace (``__version__``), and
+        neither private ``_names`` (submodules such as ``_cli`` once imported) nor
+        :data:`_PLUMBING`.
     """
     namespace = importlib.import_module(package).__dict__
 
@@ -44,6 +51,8 @@ def lazy_attributes(package: str, names: Mapping[str, str]
         return value
 
     def __dir__() -> list[str]:
-        return sorted(set(namespace) | set(names))
+        shown = {n for n in namespace if n not in _PLUMBING
+                 and (not n.startswith("_") or (n.startswith("__") and n.endswith("__")))}
+        return sorted(shown | set(names))
 
     return __getattr__, __dir__

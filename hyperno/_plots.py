@@ -337,17 +337,53 @@ def arz_estimate_figure(res: Any, arz: Any, *, times: int = 6) -> Any:
     tw.semilogy(t, h["excitation"] + 1e-300, "C0", label=r"excitation $\int_0^1 u_1^2 dx$")
     tw.set_ylabel(r"$\int_0^1 u_1^2\,dx$ (m$^2$/s$^2$)", color="C0")
     ax.set_title("the estimate moves only while $u_1$ excites it")
-    moved = np.abs(ch - ch[-1]).max(axis=1)
-    frozen = t[np.argmax(moved <= 0.01 * max(moved[0], 1e-300))]
     note = (f"No persistent excitation: the regressor u1 of the update law (eq. lawc) decays "
-            f"with the state, so c-hat stops moving (99 % of its change is done by "
-            f"t = {frozen:.3g} s), with ||c - c-hat|| at {rel[-1]:.2f} x its initial value.\n"
+            f"with the state, so {settling_clause(t, ch)}, with ||c - c-hat|| at "
+            f"{rel[-1]:.2f} x its initial value.\n"
             "The update law keeps c-hat bounded and the loop stable; it does not promise "
             "c-hat -> c (parameter drift, not a defect: see README).\n" + _arz_note(arz))
     fig.text(0.5, 0.015, note, ha="center", va="bottom", fontsize=9, style="italic",
              linespacing=1.5)
     fig.tight_layout(rect=(0, 0.14, 1, 1))
     return fig
+
+
+SETTLED_BY = 0.9
+"""The ARZ estimate figure says when c-hat settled (99 % of its change done) only if that is
+before this fraction of the run; later, the run ends before the estimate has settled."""
+
+
+def settling_clause(t: NDArray[np.float64], history: NDArray[np.float64]) -> str:
+    """Words on when an estimate stopped moving, for a caption.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Sample times (s), increasing.
+    history : ndarray, shape (n, m)
+        The estimate at each sample.
+
+    Returns
+    -------
+    str
+        ``"c-hat stops moving (99 % of its change is done by t = ... s of the ... s run)"``
+        when that time ``t_99`` (the first sample from which the estimate stays within 1 % of
+        its largest distance from the final value) is before :data:`SETTLED_BY` of the run;
+        otherwise that it is still moving when the run ends (the 99 % time would be trivially
+        close to the end).
+    """
+    moved = np.abs(history - history[-1]).max(axis=1)
+    within = moved <= 0.01 * max(moved.max(), 1e-300)
+    # the first sample after which the estimate stays within 1 %
+    outside = np.flatnonzero(~within)
+    k = 0 if outside.size == 0 else min(outside[-1] + 1, len(t) - 1)
+    span = t[-1] - t[0]
+    if span > 0 and t[k] - t[0] < SETTLED_BY * span:
+        return (f"c-hat stops moving (99 % of its change is done by t = {t[k]:.3g} s of the "
+                f"{t[-1]:g} s run)")
+    return (f"c-hat slows down but is still moving when the run ends at t = {t[-1]:g} s "
+            f"(more than 1 % of its change away from its final value at t = "
+            f"{t[outside[-1]]:.3g} s; a longer --T shows where it settles)")
 
 
 def plot_arz_estimate(res: Any, arz: Any, path: str | Path, *, times: int = 6) -> Path:

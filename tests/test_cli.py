@@ -385,6 +385,41 @@ def test_simulate_help_tells_loop_from_backend(capsys: pytest.CaptureFixture) ->
     assert "the library's simulate(..., backend=)" in text
 
 
+def test_the_arz_caption_says_when_the_estimate_settled_only_if_informative() -> None:
+    """c-hat = e^{-t} on a 20 s run settles (99 % of its change) at t = ln 100 = 4.605 s, which
+    the caption says; c-hat = t never settles, and the caption says it is still moving rather
+    than the trivial '99 % ... done by t = 20 s' of the new-user trial."""
+    from hyperno._plots import settling_clause
+
+    t = np.linspace(0.0, 20.0, 2001)
+    decaying = settling_clause(t, np.exp(-t)[:, None] * np.ones((1, 3)))
+    assert f"99 % of its change is done by t = {t[t >= np.log(100)][0]:.3g} s of the 20 s" \
+        in decaying
+    linear = settling_clause(t, t[:, None])
+    assert "99 %" not in linear and "still moving when the run ends at t = 20 s" in linear
+    assert "at t = 19.8 s" in linear  # the last sample more than 1 % (0.2) from the end value
+    assert "stops moving" in settling_clause(t, np.zeros((t.size, 2)))  # never moved
+
+
+def test_bounds_help_and_degree_error_speak_the_options(capsys: pytest.CaptureFixture) -> None:
+    """--workers states its default once and no anecdote; --seed shows its default of 0 (a
+    falsy default the help formatter used to drop); --degree 41 is refused as '--degree',
+    with the library's allowed range, before any sampling."""
+    with pytest.raises(SystemExit):
+        main(["bounds", "--help"])
+    text = " ".join(capsys.readouterr().out.split()).split("options:")[1]
+    workers = text.split("--workers WORKERS")[1].split("--scheduler")[0]
+    assert workers.count("default") == 1 and "(default: 1)" in workers
+    assert "VM" not in workers and " s " not in workers
+    seed = text.split("--seed SEED")[1].split("--workers")[0]
+    assert "(default: 0)" in seed
+    t0 = time.perf_counter()
+    assert main(["bounds", "--degree", "41"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("hyperno: error: --degree 41 is out of range; allowed:")
+    assert "<= 40" in line and "degree =" not in line and time.perf_counter() - t0 < 5
+
+
 # ---- blow-ups ----------------------------------------------------------------------------------
 
 def test_open_loop_blow_up_is_an_expected_result(capsys: pytest.CaptureFixture) -> None:
@@ -529,6 +564,8 @@ def test_simulate_refuses_a_huge_grid_before_any_run(capsys: pytest.CaptureFixtu
     captured = capsys.readouterr()
     line = _one_error_line(captured.err)
     assert "--N 100000 needs about" in line and "use N <=" in line
+    # simulate runs no residual check of the kernel PDEs (that is `hyperno kernel`)
+    assert "residual check" not in line and "the controller's kernel solver" in line
     assert captured.out == "" and time.perf_counter() - t0 < 30  # no open-loop run first
 
 

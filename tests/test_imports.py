@@ -69,3 +69,20 @@ def test_unknown_name_is_an_attribute_error() -> None:
         hyperno.simulat  # noqa: B018
     with pytest.raises(ImportError):
         exec("from hyperno import simulat", {})
+
+
+def test_dir_shows_the_public_names_only() -> None:
+    """dir(hyperno) (and dir of the lazy learn room) lists __all__ and the dunders, not the
+    plumbing of its __init__ (TYPE_CHECKING, lazy_attributes) nor private modules."""
+    import hyperno.learn
+    from hyperno import _cli  # noqa: F401  (a private submodule, now in the namespace)
+
+    for module in (hyperno, hyperno.learn):
+        shown = dir(module)
+        assert shown == sorted(shown)
+        assert set(getattr(module, "__all__", ())) <= set(shown)
+        assert not {"TYPE_CHECKING", "lazy_attributes", "annotations"} & set(shown)
+        private = [n for n in shown if n.startswith("_") and not n.endswith("__")]
+        assert private == [], private
+    assert "__version__" in dir(hyperno) and "_cli" not in dir(hyperno)
+    assert {"Trainer", "load_dataset"} <= set(dir(hyperno.learn))
