@@ -60,7 +60,7 @@ def test_usage_errors_are_one_line_with_a_hint(argv: list[str], fragment: str, h
 
 @pytest.mark.parametrize("argv,fragment", [
     (["bounds", "--scenario", "paper-arz", "--degree", "41"],
-     "degree = 41 is out of range; allowed: an integer 0 <= degree <= 40."),
+     "--degree 41 is out of range; allowed: an integer 0 <= degree <= 40."),
     (["dataset", "--set", "theorem", "--n", "2", "--N", "10", "--out", "{tmp}/d", "--T", "3"],
      "--T does not apply to --set theorem."),
     (["dataset", "--set", "arz", "--n", "1", "--N", "10", "--out", "{tmp}/d", "--lam", "2"],
