@@ -275,6 +275,151 @@ def test_kernel_plot_checked_before_the_solve(monkeypatch: pytest.MonkeyPatch, t
     assert "is a folder" in _one_error_line(capsys.readouterr().err)
 
 
+@pytest.fixture
+def uncreatable() -> Path:
+    """A folder that passes ``os.access`` on its parent but cannot be created: ``/proc/...``
+    (root may write by the permission bits, yet procfs refuses new entries)."""
+    path = Path("/proc/hyperno-nope")
+    if not Path("/proc").is_dir() or not os.access("/proc", os.W_OK | os.X_OK):
+        pytest.skip("needs a writable-looking /proc (Linux, as root)")
+    try:
+        path.mkdir()
+    except OSError:
+        return path
+    path.rmdir()
+    pytest.skip("/proc accepts new folders here")
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["simulate", "--T", "0.5", "--plot", "{p}"], "--plot"),
+    (["simulate", "--T", "0.5", "--plot", "{p}/figs"], "--plot"),
+    (["bounds", "--samples", "2", "--starts", "1", "--no-sensitivities", "--json",
+      "{p}/x.json"], "--json"),
+    (["codegen", "--N", "10", "--out", "{p}"], "--out"),
+    (["dataset", "--set", "theorem", "--n", "2", "--N", "10", "--out", "{p}/ds"], "--out"),
+    (["kernel", "--N", "20", "--backend", "numpy", "--plot", "{p}/k.png"], "--plot"),
+])
+def test_an_uncreatable_output_is_refused_before_any_work(
+        uncreatable: Path, argv: list, option: str, capsys: pytest.CaptureFixture) -> None:
+    """The new-user trial's /proc paths: before the fix they passed the os.access check of the
+    parent and failed after the whole computation with a bare '[Errno 2] ...'."""
+    argv = [a.format(p=uncreatable) for a in argv]
+    path = argv[argv.index(option) + 1]
+    t0 = time.perf_counter()
+    assert main(argv) == 2
+    cap = capsys.readouterr()
+    line = _one_error_line(cap.err)
+    assert f"{option} {path}" in line and "Errno" not in line
+    assert cap.out == "" and time.perf_counter() - t0 < 10  # nothing ran
+
+
+def test_the_output_checks_leave_no_trace(tmp_path: Path) -> None:
+    """The real try creates the missing folders and a temporary file and removes them again;
+    an existing file is opened for writing, not changed."""
+    from hyperno._outputs import check_output_dir, check_output_file
+
+    assert check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert check_output_file(tmp_path / "a" / "b.json") == tmp_path / "a" / "b.json"
+    old = tmp_path / "old.json"
+    old.write_text("keep")
+    assert check_output_file(old) == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.json"]
+    assert old.read_text() == "keep"
+
+
+def _final_norms(out: str) -> dict[str, str]:
+    """The printed ``||(u, m)|| a at t = 0 -> b at t = T`` of each run, by run name."""
+    norms = {}
+    for line in out.splitlines():
+        if "||(u, m)||" in line:
+            name, _, rest = line.partition(":")
+            norms[name.strip()] = rest.split("->")[1].split("(")[0].strip()
+    return norms
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("controller", ["adaptive", "backstepping"])
+def test_simulate_loop_compiled_prints_the_numpy_loops_norms(
+        controller: str, capsys: pytest.CaptureFixture) -> None:
+    """--loop compiled is the library's simulate(..., backend="compiled"): the same printed
+    final norms as the Python loop (and the configuration line says which loop ran)."""
+    norms = {}
+    for loop in ("numpy", "compiled"):
+        argv = ["simulate", "--T", "1.5", "--N", "20", "--controller", controller,
+                "--backend", "numpy", "--loop", loop]
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert f"{loop} loop" in out.splitlines()[0]
+        norms[loop] = _final_norms(out)
+    assert set(norms["numpy"]) == {"open-loop", controller}
+    assert norms["compiled"] == norms["numpy"]
+
+
+def test_simulate_loop_compiled_is_refused_for_arz_and_delegates_controller_errors(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    assert main(["simulate", "--scenario", "paper-arz", "--loop", "compiled"]) == 2
+    cap = capsys.readouterr()
+    assert "--loop compiled applies to the 2x2 scenario only" in _one_error_line(cap.err)
+    assert cap.out == ""
+    # a controller the compiled loop does not run (a subclass): the library's refusal, in the
+    # command line's words
+    from hyperno.discretize import OpenLoop
+
+    class Custom(OpenLoop):
+        name = "open-loop"
+
+    monkeypatch.setattr(_cli, "_controller_classes", lambda: {"open-loop": Custom})
+    monkeypatch.setattr(_cli, "_controller", lambda name, options, provider: Custom())
+    assert main(["simulate", "--controller", "open-loop", "--T", "0.1", "--N", "10",
+                 "--loop", "compiled"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "not supported by the compiled loop" in line and "--loop numpy" in line
+    assert "simulate(..., backend" not in line
+
+
+def test_simulate_help_tells_loop_from_backend(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--loop {numpy,compiled}" in text and "not the loop: see --loop" in text
+    assert "the library's simulate(..., backend=)" in text
+
+
+def test_the_arz_caption_says_when_the_estimate_settled_only_if_informative() -> None:
+    """c-hat = e^{-t} on a 20 s run settles (99 % of its change) at t = ln 100 = 4.605 s, which
+    the caption says; c-hat = t never settles, and the caption says it is still moving rather
+    than the trivial '99 % ... done by t = 20 s' of the new-user trial."""
+    from hyperno._plots import settling_clause
+
+    t = np.linspace(0.0, 20.0, 2001)
+    decaying = settling_clause(t, np.exp(-t)[:, None] * np.ones((1, 3)))
+    assert f"99 % of its change is done by t = {t[t >= np.log(100)][0]:.3g} s of the 20 s" \
+        in decaying
+    linear = settling_clause(t, t[:, None])
+    assert "99 %" not in linear and "still moving when the run ends at t = 20 s" in linear
+    assert "at t = 19.8 s" in linear  # the last sample more than 1 % (0.2) from the end value
+    assert "stops moving" in settling_clause(t, np.zeros((t.size, 2)))  # never moved
+
+
+def test_bounds_help_and_degree_error_speak_the_options(capsys: pytest.CaptureFixture) -> None:
+    """--workers states its default once and no anecdote; --seed shows its default of 0 (a
+    falsy default the help formatter used to drop); --degree 41 is refused as '--degree',
+    with the library's allowed range, before any sampling."""
+    with pytest.raises(SystemExit):
+        main(["bounds", "--help"])
+    text = " ".join(capsys.readouterr().out.split()).split("options:")[1]
+    workers = text.split("--workers WORKERS")[1].split("--scheduler")[0]
+    assert workers.count("default") == 1 and "(default: 1)" in workers
+    assert "VM" not in workers and " s " not in workers
+    seed = text.split("--seed SEED")[1].split("--workers")[0]
+    assert "(default: 0)" in seed
+    t0 = time.perf_counter()
+    assert main(["bounds", "--degree", "41"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("hyperno: error: --degree 41 is out of range; allowed:")
+    assert "<= 40" in line and "degree =" not in line and time.perf_counter() - t0 < 5
+
+
 # ---- blow-ups ----------------------------------------------------------------------------------
 
 def test_open_loop_blow_up_is_an_expected_result(capsys: pytest.CaptureFixture) -> None:
@@ -419,12 +564,38 @@ def test_simulate_refuses_a_huge_grid_before_any_run(capsys: pytest.CaptureFixtu
     captured = capsys.readouterr()
     line = _one_error_line(captured.err)
     assert "--N 100000 needs about" in line and "use N <=" in line
+    # simulate runs no residual check of the kernel PDEs (that is `hyperno kernel`)
+    assert "residual check" not in line and "the controller's kernel solver" in line
     assert captured.out == "" and time.perf_counter() - t0 < 30  # no open-loop run first
 
 
 def test_scheme_is_refused_for_the_arz_scenario(capsys: pytest.CaptureFixture) -> None:
     assert main(["simulate", "--scenario", "paper-arz", "--scheme", "upwind1"]) == 2
-    assert "--scheme applies to the 2x2 scenario only" in _one_error_line(capsys.readouterr().err)
+    line = _one_error_line(capsys.readouterr().err)
+    assert "--scheme applies to the 2x2 scenario only" in line
+    assert f"its own finite-volume scheme, {SCENARIOS['paper-arz']().fv_scheme!r}" in line
+
+
+@pytest.mark.parametrize("argv, scheme", [
+    (["--controller", "open-loop", "--T", "0.5"], "2x2 plant scheme upwind2, numpy loop"),
+    (["--controller", "open-loop", "--T", "0.5", "--scheme", "upwind1", "--N", "30"],
+     "2x2 plant scheme upwind1, numpy loop"),
+    (["--scenario", "paper-arz", "--controller", "open-loop", "--T", "3"],
+     "ARZ finite-volume scheme {fv}"),
+])
+def test_simulate_prints_its_configuration_first(argv: list, scheme: str,
+                                                 capsys: pytest.CaptureFixture) -> None:
+    """One line before the runs: the plant scheme, dt, N and T actually run (the scenario's
+    defaults where no option is given, taken here from SCENARIOS)."""
+    name = argv[argv.index("--scenario") + 1] if "--scenario" in argv else "paper-2x2"
+    sc = SCENARIOS[name]()
+    fv = getattr(sc, "fv_scheme", "")
+    N = int(argv[argv.index("--N") + 1]) if "--N" in argv else sc.N
+    T = float(argv[argv.index("--T") + 1])
+    assert main(["simulate", *argv]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == (f"scenario {name}: {scheme.format(fv=fv)}, dt = {sc.dt:g} s, N = {N}, "
+                     f"T = {T:g} s")
 
 
 @pytest.mark.parametrize("argv", [
