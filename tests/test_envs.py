@@ -234,3 +234,36 @@ def test_arz_failure_terminates_with_a_reason() -> None:
     assert terminated and not truncated and info["blowup"]
     assert "CFL" in info["failure"]
     assert np.isfinite(r)
+
+
+def _allowed_dt(message: str) -> float:
+    import re
+
+    return float(re.search(r"use dt <= ([0-9.e-]+) s", message).group(1))
+
+
+def test_arz_dt_is_checked_against_the_schemes_own_cfl_limit() -> None:
+    from hyperno.discretize import ARZ_CFL_LIMITS
+
+    # dt = 0.2 s passes Rusanov's limit 1 but not MUSCL's 1/2 (the default scheme): refused at
+    # creation, naming dt, the scheme and the allowed dt, instead of failing at every first step
+    with pytest.raises(EnvOptionError, match=r"dt = 0.2 s .* > 0.5, the limit of the 'muscl' "
+                                             r"scheme.* use dt <= ") as muscl:
+        gym.make("ARZ-v0", dt=0.2)
+    assert muscl.value.name == "dt"
+    with pytest.raises(EnvOptionError, match="'rusanov' scheme") as rusanov:
+        gym.make("ARZ-v0", dt=0.5, T=300.0, scheme="rusanov")
+    dt_muscl, dt_rusanov = _allowed_dt(str(muscl.value)), _allowed_dt(str(rusanov.value))
+    # the allowed dt scales with the scheme's limit (rounded down to 3 digits)
+    ratio = ARZ_CFL_LIMITS["rusanov"] / ARZ_CFL_LIMITS["muscl"]
+    assert dt_rusanov / dt_muscl == pytest.approx(ratio, rel=1e-2)
+    # the allowed dt is allowed: the steps run without a CFL failure, and 1.2 dt is refused
+    for scheme, dt in (("muscl", dt_muscl), ("rusanov", dt_rusanov)):
+        env = gym.make("ARZ-v0", dt=dt, T=50 * dt, scheme=scheme)
+        env.reset(seed=0)
+        for _ in range(50):
+            _, _, terminated, _, info = env.step(_zero())
+            assert not terminated and info["failure"] is None
+        with pytest.raises(EnvOptionError, match="use dt <="):
+            gym.make("ARZ-v0", dt=1.2 * dt, T=60 * dt, scheme=scheme)
+    gym.make("ARZ-v0", dt=0.2, scheme="rusanov")  # within Rusanov's limit

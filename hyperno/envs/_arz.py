@@ -19,6 +19,7 @@ decays, slowly (about -0.011 1/s); control buys speed of convergence, not stabil
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +36,7 @@ from hyperno._validation import (
     check_real,
 )
 from hyperno.discretize import ARZPlant, CFLError, PositivityLoss
-from hyperno.discretize._arz_schemes import ARZ_SCHEMES
+from hyperno.discretize._arz_schemes import ARZ_CFL_LIMITS, ARZ_SCHEMES, arz_flux
 
 from ._common import (
     EnvOptionError,
@@ -69,7 +70,9 @@ class ARZOptions:
     N: int = _SCENARIO.N
     """Number of cells (2..2000); the ``paper-arz`` scenario's 100."""
     dt: float = _SCENARIO.dt
-    """Time step (s), the ``paper-arz`` scenario's 0.1 s (CFL checked at every step)."""
+    """Time step (s), the ``paper-arz`` scenario's 0.1 s. The CFL number at the equilibrium
+    must not pass the scheme's limit (``hyperno.discretize.ARZ_CFL_LIMITS``: 1/2 for MUSCL, 1
+    for Rusanov), checked here; each step checks it again on its state."""
     T: float = _SCENARIO.T
     """Episode length (s), a whole number of steps; the ``paper-arz`` scenario's 300 s."""
     scheme: str = _SCENARIO.fv_scheme
@@ -95,6 +98,7 @@ class ARZOptions:
         object.__setattr__(self, "dt", check_positive("dt", self.dt, error=err))
         object.__setattr__(self, "T", check_positive("T", self.T, error=err))
         check_choice("scheme", self.scheme, ARZ_SCHEMES, error=err)
+        self._check_cfl()
         v_star = float(_ARZ.v_star)
         object.__setattr__(self, "u_max", check_real("u_max", self.u_max, low=0.0, low_open=True,
                                                      high=v_star, high_open=True, error=err))
@@ -103,10 +107,50 @@ class ARZOptions:
         object.__setattr__(self, "blowup", check_real("blowup", self.blowup, low=1.0,
                                                       low_open=True, error=err))
 
+    def _check_cfl(self) -> None:
+        """Refuse a ``dt`` past the scheme's CFL limit on the initial state (without noise)
+        and at the equilibrium, before any work."""
+        limit = ARZ_CFL_LIMITS[self.scheme]
+        s = (np.arange(self.N) + 0.5) / self.N
+        rho, v = _rho0(self, s, 0.0), _v0(self, s, 0.0)
+        speed = max(abs(_ARZ.lam), abs(_ARZ.mu),  # the characteristic speeds at (rho*, v*)
+                    float(arz_flux(_ARZ, rho, rho * (v + _ARZ.p(rho)))[2].max()))
+        dx = _ARZ.length / self.N
+        cfl = speed * self.dt / dx
+        if cfl > limit:
+            dt_max = _floor_3(limit * dx / speed)
+            other = [f"scheme={s!r} (limit {ARZ_CFL_LIMITS[s]:g})" for s in ARZ_SCHEMES
+                     if ARZ_CFL_LIMITS[s] > limit]
+            raise EnvOptionError(
+                f"dt = {self.dt:g} s gives CFL = {cfl:.3g} > {limit:g}, the limit of the "
+                f"{self.scheme!r} scheme, on the initial state (rho_amplitude = "
+                f"{self.rho_amplitude:g}, v_amplitude = {self.v_amplitude:g}: largest "
+                f"characteristic speed {speed:.3g} m/s, dx = {dx:.3g} m with N = {self.N}); "
+                f"use dt <= {dt_max:g} s"
+                + "".join(f", {o}" for o in other) + ", or fewer cells.",
+                name="dt", value=self.dt,
+                allowed=f"dt <= {dt_max:g} s for scheme {self.scheme!r} at N = {self.N}")
+
     @property
     def n_steps(self) -> int:
         """Steps per episode, ``T / dt`` exactly (checked)."""
         return whole_steps(self.T, self.dt)
+
+
+def _rho0(o: ARZOptions, s: NDArray[np.float64], noise: Any) -> NDArray[np.float64]:
+    """The initial density (veh/m) at ``s = x / L``; ``noise`` relative, scalar or per cell."""
+    return _ARZ.rho_star * (1 + o.rho_amplitude * np.sin(3 * np.pi * s)) * (1 + noise)
+
+
+def _v0(o: ARZOptions, s: NDArray[np.float64], noise: Any) -> NDArray[np.float64]:
+    """The initial speed (m/s) at ``s = x / L``; ``noise`` relative, scalar or per cell."""
+    return float(_ARZ.v_star) * (1 - o.v_amplitude * np.sin(3 * np.pi * s)) * (1 + noise)
+
+
+def _floor_3(x: float) -> float:
+    """``x > 0`` rounded down to 3 significant digits (an allowed bound stays allowed)."""
+    unit = 10.0 ** (math.floor(math.log10(x)) - 2)
+    return math.floor(x / unit) * unit
 
 
 class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -131,11 +175,6 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.plant = ARZPlant(arz=_ARZ, N=o.N, scheme=o.scheme)
         self.dx = self.plant.dx
         self.x = self.plant.xc  # cell centres (m)
-        try:  # the CFL condition at equilibrium, before any work (each step checks it again)
-            self.plant.check_step(o.dt)
-        except CFLError as exc:
-            raise EnvOptionError(str(exc), name="dt", value=o.dt,
-                                 allowed="CFL <= 1 at the equilibrium") from None
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2 * o.N,),
                                                 dtype=np.float32)
         self.action_space = gym.spaces.Box(-np.float32(o.u_max), np.float32(o.u_max), shape=(1,),
@@ -159,18 +198,12 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._episode = make_options(ARZOptions, options or {}, env_id=ENV_ID,
                                      per_episode=("rho_amplitude", "v_amplitude", "noise"),
                                      base=self.options)
-        o, a = self._episode, self.arz
+        o = self._episode
         n_r, n_v = (o.noise * self.np_random.standard_normal((2, o.N)) if o.noise > 0
                     else (0.0, 0.0))
 
-        def rho0(s: NDArray[np.float64]) -> NDArray[np.float64]:  # s = x / L at the cells
-            return a.rho_star * (1 + o.rho_amplitude * np.sin(3 * np.pi * s)) * (1 + n_r)
-
-        def v0(s: NDArray[np.float64]) -> NDArray[np.float64]:
-            return float(a.v_star) * (1 - o.v_amplitude * np.sin(3 * np.pi * s)) * (1 + n_v)
-
         try:
-            self._s = self.plant.reset(rho0, v0)
+            self._s = self.plant.reset(lambda s: _rho0(o, s, n_r), lambda s: _v0(o, s, n_v))
         except ParameterError as exc:
             raise EnvOptionError(
                 f"the initial state is not admissible ({exc}) with rho_amplitude = "
