@@ -14,6 +14,7 @@ pytest.importorskip("stable_baselines3")
 
 from hyperno._cli import main  # noqa: E402
 from hyperno.envs._ppo import (  # noqa: E402
+    CURVE_FIELDS,
     PPOConfig,
     RLTrainingError,
     comparison_table,
@@ -66,6 +67,43 @@ def test_resume_continues_and_refuses_other_settings(trained: Path, tmp_path: Pa
     np.testing.assert_array_equal(after["timesteps"][:n], before["timesteps"])
     assert np.all(np.diff(after["timesteps"]) > 0)
     assert np.all(np.diff(after["episode"]) == 1)  # numbering continues across sessions
+
+
+def _curve_rows(out: Path) -> list[dict[str, str]]:
+    with (out / "seed0" / "curve.csv").open() as f:
+        return [{k: v for k, v in r.items() if k != "seconds"} for r in csv.DictReader(f)]
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_resume_after_an_interruption_between_checkpoints_drops_the_stale_rows(
+        tmp_path: Path) -> None:
+    import shutil
+
+    clean, stopped = tmp_path / "clean", tmp_path / "stopped"
+    train_seed(clean, 0, PPOConfig(timesteps=128, **TINY))  # a checkpoint at 128 steps
+    shutil.copytree(clean, stopped)
+    saved = tmp_path / "ckpt128"
+    shutil.copytree(stopped / "seed0", saved)
+    # a run killed between checkpoints: its curve has rows past the last checkpoint (128)
+    train_seed(stopped, 0, PPOConfig(timesteps=256, **TINY), resume=True)
+    for name in ("model.zip", "state.json"):
+        shutil.copy(saved / name, stopped / "seed0" / name)
+    stale = _curve_rows(stopped)
+    assert int(stale[-1]["timesteps"]) > 128
+    # resuming it equals resuming the same checkpoint without the stale rows
+    for out in (stopped, clean):
+        assert train_seed(out, 0, PPOConfig(timesteps=384, **TINY), resume=True
+                          ).timesteps == 384
+    rows = _curve_rows(stopped)
+    assert rows == _curve_rows(clean)
+    assert [int(r["episode"]) for r in rows] == list(range(1, len(rows) + 1))
+    assert np.all(np.diff([int(r["timesteps"]) for r in rows]) > 0)
+    assert rows[:len([r for r in stale if int(r["timesteps"]) <= 128])] == [
+        r for r in stale if int(r["timesteps"]) <= 128]
+    # a curve that does not match its checkpoint is refused, naming the file
+    (stopped / "seed0" / "curve.csv").write_text(",".join(CURVE_FIELDS) + "\n")
+    with pytest.raises(RLTrainingError, match=r"curve.csv holds 0 episodes .* counts"):
+        train_seed(stopped, 0, PPOConfig(timesteps=512, **TINY), resume=True)
 
 
 @pytest.mark.usefixtures("one_torch_thread")

@@ -175,8 +175,11 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
     resume : bool
         Continue from ``out/seed<seed>/model.zip`` up to ``config.timesteps`` (a larger
         ``timesteps`` than before trains further). The config must otherwise be the same. The
-        continued run is not bit-identical to an uninterrupted one (the rollout in progress and
-        the environment's generator are not saved).
+        curve's rows written after the checkpoint (by a run stopped between checkpoints) are
+        dropped first, since those steps are trained again. The continued run is seeded from
+        ``seed`` and the checkpoint's step count, so resuming one checkpoint twice gives the
+        same curve; it is not bit-identical to an uninterrupted run (the rollout in progress
+        and the environment's generator are not saved).
     max_seconds : float, optional
         Stop (with a checkpoint) once this seed has trained this long, over all sessions.
     threads : int
@@ -210,7 +213,12 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
             raise RLTrainingError(f"{d} was trained with other settings (saved, given): {diff}")
         model = PPO.load(model_file, env=env, device="cpu")
         t_prior, episode0 = float(state["seconds"]), int(state["episodes"])
-        log.info("seed %d: resuming at %d steps", seed, model.num_timesteps)
+        done = int(model.num_timesteps)
+        _truncate_curve(curve, done, episode0)
+        # the continuation depends only on the checkpoint (not on what ran before in this
+        # process): resuming the same checkpoint twice trains the same steps
+        model.set_random_seed(int(np.random.SeedSequence([seed, done]).generate_state(1)[0]))
+        log.info("seed %d: resuming at %d steps", seed, done)
     else:
         d.mkdir(parents=True, exist_ok=True)
         model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
@@ -246,6 +254,43 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
     state = json.loads(state_file.read_text())
     env.close()
     return TrainSummary(seed, int(state["timesteps"]), float(state["seconds"]), d)
+
+
+def _truncate_curve(curve: Path, timesteps: int, episodes: int) -> None:
+    """Drop the rows of ``curve`` written after the checkpoint at ``timesteps`` (a run stopped
+    between checkpoints wrote them; the resumed run trains those steps again), atomically.
+
+    Raises
+    ------
+    RLTrainingError
+        If the curve is missing or does not hold the checkpoint's ``episodes`` episodes.
+    """
+    if not curve.exists():
+        raise RLTrainingError(f"{curve} is missing; the run cannot be resumed with its training "
+                              "curve (train into a new directory).")
+    with curve.open(newline="") as f:
+        rows = list(csv.reader(f))
+    try:
+        if tuple(rows[0]) != CURVE_FIELDS:
+            raise ValueError("header")
+        col = CURVE_FIELDS.index("timesteps")
+        kept = [r for r in rows[1:] if int(r[col]) <= timesteps]
+        last = int(kept[-1][CURVE_FIELDS.index("episode")]) if kept else 0
+    except (IndexError, ValueError):
+        raise RLTrainingError(f"{curve} is not a training curve of this hyperno (header "
+                              f"{', '.join(CURVE_FIELDS)}); cannot resume it.") from None
+    if last != episodes or len(kept) != episodes:
+        raise RLTrainingError(f"{curve} holds {len(kept)} episodes up to the checkpoint at "
+                              f"{timesteps} steps, but the checkpoint's state.json counts "
+                              f"{episodes}; the directory is inconsistent, cannot resume it.")
+    if len(kept) == len(rows) - 1:
+        return
+    log.info("%s: dropping %d episodes written after the checkpoint at %d steps", curve,
+             len(rows) - 1 - len(kept), timesteps)
+    tmp = curve.with_name(curve.stem + ".tmp.csv")
+    with tmp.open("w", newline="") as f:
+        csv.writer(f).writerows([rows[0], *kept])
+    tmp.replace(curve)
 
 
 def read_curve(out: str | Path, seed: int) -> dict[str, NDArray[np.float64]]:
