@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 
 from ._cli import _HelpFormatter, _int_at_least, _positive_float
 
@@ -33,7 +34,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="seeds to train, one after the other")
     t.add_argument("--timesteps", type=_int_at_least(1), default=200_000,
                    help="environment steps per seed")
-    t.add_argument("--omega0", type=float, default=2.0,
+    t.add_argument("--omega0", type=_finite_float, default=2.0,
                    help="training frequency of u0 = sin(omega0 pi x)")
     t.add_argument("--N", type=_int_at_least(2), default=20, help="grid intervals of the env")
     t.add_argument("--T", type=_positive_float, default=10.0, help="episode length (s)")
@@ -58,7 +59,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     e.add_argument("--out", required=True, metavar="DIR", help="training directory")
     e.add_argument("--seeds", type=_int_at_least(0), nargs="+", default=[0, 1, 2],
                    help="trained seeds to evaluate")
-    e.add_argument("--omega0", type=float, nargs="+", default=[2.0, 10.0],
+    e.add_argument("--omega0", type=_finite_float, nargs="+", default=[2.0, 10.0],
                    help="test frequencies of u0 = sin(omega0 pi x)")
     e.add_argument("--figures", metavar="DIR", default=None,
                    help="folder for the table, the CSV and the figures (default: --out)")
@@ -71,12 +72,32 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     return rl
 
 
+def _finite_float(text: str) -> float:
+    """An argparse type: a finite real number (NaN and infinities refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
 def _config(args: argparse.Namespace):  # noqa: ANN202  (PPOConfig; imported lazily)
+    """The :class:`PPOConfig` of ``rl train``; a bad field is reported as its option."""
+    from hyperno._validation import ParameterError
     from hyperno.envs._ppo import PPOConfig
 
-    return PPOConfig(timesteps=args.timesteps, omega0=args.omega0, N=args.N, T=args.T,
-                     n_steps=args.n_steps, batch_size=args.batch_size,
-                     checkpoint_every=args.checkpoint_every)
+    try:
+        return PPOConfig(timesteps=args.timesteps, omega0=args.omega0, N=args.N, T=args.T,
+                         n_steps=args.n_steps, batch_size=args.batch_size,
+                         checkpoint_every=args.checkpoint_every)
+    except ParameterError as exc:
+        if exc.name is None:
+            raise
+        flag = "--" + exc.name.replace("_", "-")
+        raise type(exc)(f"{flag}: {exc}", name=flag, value=exc.value,
+                        allowed=exc.allowed) from None
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -94,7 +115,6 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Run ``hyperno rl evaluate``."""
-    import json
     from pathlib import Path
 
     from hyperno.envs._ppo import (
@@ -102,6 +122,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         evaluate,
         plot_comparison,
         plot_training,
+        read_state,
         write_runs_csv,
     )
 
@@ -114,7 +135,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     table = comparison_table(runs)
     lines = []
     for s in args.seeds:
-        st = json.loads((Path(args.out) / f"seed{s}" / "state.json").read_text())
+        st = read_state(Path(args.out) / f"seed{s}" / "state.json")
         lines.append(f"seed {s}: {st['timesteps']} steps, {st['seconds']:.0f} s of training")
     text = table + "\n\nTraining: " + "; ".join(lines) + ".\n"
     (figures / "comparison.md").write_text(text)

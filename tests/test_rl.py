@@ -13,6 +13,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from hyperno._cli import main  # noqa: E402
+from hyperno.envs import EnvOptionError  # noqa: E402
 from hyperno.envs._ppo import (  # noqa: E402
     CURVE_FIELDS,
     PPOConfig,
@@ -142,3 +143,90 @@ def test_rl_commands_train_and_evaluate(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["rl", "train", "--out", str(out), "--seeds", "0", "--timesteps", "128",
                  "--n-steps", "128", "--T", "0.5"]) == 2
     assert "already holds a run" in capsys.readouterr().err
+
+
+def _one_line(text: str) -> str:
+    lines = text.strip().splitlines()
+    assert len(lines) == 1, text
+    return lines[0]
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_corrupt_files_are_one_line_errors_naming_the_file(
+        trained: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import shutil
+
+    from hyperno._validation import HypernoError
+    from hyperno.envs._ppo import load_model, read_state
+
+    out = tmp_path / "run"
+    shutil.copytree(trained, out)
+    state, model = out / "seed0" / "state.json", out / "seed0" / "model.zip"
+    good_state, good_model = state.read_bytes(), model.read_bytes()
+    evaluate_cmd = ["rl", "evaluate", "--out", str(out), "--seeds", "0", "--figures",
+                    str(tmp_path / "fig")]
+    resume_cmd = ["rl", "train", "--out", str(out), "--seeds", "0", "--timesteps", "384",
+                  "--n-steps", "128", "--batch-size", "32", "--T", "0.5",
+                  "--checkpoint-every", "128", "--resume"]
+    state.write_bytes(good_state[: len(good_state) // 2])  # a truncated state.json
+    with pytest.raises(HypernoError, match=r"state.json is corrupt or truncated"):
+        read_state(state)
+    for cmd in (evaluate_cmd, resume_cmd):
+        assert main(cmd) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert str(state) in line and "corrupt or truncated" in line
+    state.write_bytes(good_state)
+    model.write_bytes(good_model[: len(good_model) // 2])  # a truncated checkpoint
+    with pytest.raises(HypernoError, match=r"model.zip is corrupt or truncated"):
+        load_model(model)
+    for cmd in (evaluate_cmd, resume_cmd):
+        assert main(cmd) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert str(model) in line and "corrupt or truncated" in line
+    assert not (tmp_path / "fig").exists()  # refused before any work
+    model.unlink()  # a checkpoint missing beside its state
+    assert main(evaluate_cmd) == 2
+    assert "no checkpoint at" in _one_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize(("args", "fragment"), [
+    (["--batch-size", "1000", "--n-steps", "64"], "--batch-size: batch_size = 1000 must divide "
+                                                  "n_steps = 64"),
+    (["--batch-size", "48", "--n-steps", "64"], "--batch-size: batch_size = 48 must divide"),
+    (["--timesteps", "100"], "--timesteps: timesteps = 100 is below n_steps = 2048: PPO trains "
+                             "whole rollouts, so it would train 2048 steps"),
+])
+def test_rl_train_refuses_settings_ppo_would_change(
+        tmp_path: Path, capsys: pytest.CaptureFixture, recwarn: pytest.WarningsRecorder,
+        args: list[str], fragment: str) -> None:
+    cmd = ["rl", "train", "--out", str(tmp_path / "rl"), "--seeds", "0", "--T", "0.5"]
+    assert main(cmd + (args if "--timesteps" in args else args + ["--timesteps", "64"])) == 2
+    assert fragment in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "rl").exists()
+    assert not [w for w in recwarn if "batch" in str(w.message)]  # no SB3 warning leaks
+    with pytest.raises(EnvOptionError, match=fragment.split(": ", 1)[1]):
+        PPOConfig(**{a.lstrip("-").replace("-", "_"): int(v)
+                     for a, v in zip(args[::2], args[1::2], strict=True)})
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate"])
+def test_rl_omega0_must_be_finite(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                  command: str) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["rl", command, "--out", str(tmp_path), "--omega0", "nan"])
+    assert info.value.code == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "--omega0" in line and "finite" in line and "'nan'" in line
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_resume_without_a_run_says_so_and_trains_from_scratch(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="hyperno"):
+        s = train_seed(tmp_path, 0, PPOConfig(timesteps=200, **TINY), resume=True)
+    assert s.timesteps == 256  # two whole rollouts of 128, as the notice says
+    text = caplog.text
+    assert "nothing to resume" in text and "training from scratch" in text
+    assert "256 steps in all, not 200" in text

@@ -51,7 +51,8 @@ class PPOConfig:
     """What a PPO run trains on and with (stable-baselines3 defaults unless stated)."""
 
     timesteps: int = 200_000
-    """Environment steps per seed (>= 1)."""
+    """Environment steps per seed (>= ``n_steps``; PPO trains whole rollouts, so a value that
+    is not a multiple of ``n_steps`` trains up to the next multiple, with a notice)."""
     omega0: float = 2.0
     """Training frequency of :math:`u_0 = \\sin(\\omega_0 \\pi x)` (the paper's 2)."""
     N: int = 20
@@ -63,7 +64,7 @@ class PPOConfig:
     n_steps: int = 2048
     """Environment steps per PPO rollout (>= 2)."""
     batch_size: int = 64
-    """PPO minibatch size (>= 2)."""
+    """PPO minibatch size (>= 2, a divisor of ``n_steps``)."""
     learning_rate: float = 3e-4
     """Adam learning rate (> 0)."""
     gamma: float = 0.99
@@ -83,6 +84,17 @@ class PPOConfig:
         check_int("n_steps", self.n_steps, low=2, error=err)
         check_int("batch_size", self.batch_size, low=2, error=err)
         check_int("checkpoint_every", self.checkpoint_every, low=1, error=err)
+        if self.batch_size > self.n_steps or self.n_steps % self.batch_size:
+            raise err(f"batch_size = {self.batch_size} must divide n_steps = {self.n_steps} "
+                      "(PPO splits each rollout of n_steps into minibatches of batch_size; a "
+                      "larger or non-dividing one is cut short); use a divisor of n_steps.",
+                      name="batch_size", value=self.batch_size,
+                      allowed=f"a divisor of n_steps = {self.n_steps}")
+        if self.timesteps < self.n_steps:
+            raise err(f"timesteps = {self.timesteps} is below n_steps = {self.n_steps}: PPO "
+                      f"trains whole rollouts, so it would train {self.n_steps} steps; use "
+                      "timesteps >= n_steps or a smaller n_steps.", name="timesteps",
+                      value=self.timesteps, allowed=f">= n_steps = {self.n_steps}")
         check_positive("learning_rate", self.learning_rate, error=err)
         check_real("gamma", self.gamma, low=0.0, low_open=True, high=1.0, error=err)
         self.env_options()  # validates omega0, N, T, scheme
@@ -203,15 +215,12 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         if not resume:
             raise RLTrainingError(f"{d} already holds a run; pass resume=True (--resume) to "
                                   "continue it, or choose another output directory.")
-        state = json.loads(state_file.read_text())
-        if state.get("version") != STATE_VERSION:
-            raise RLTrainingError(f"{state_file} has format version {state.get('version')!r}; "
-                                  f"this hyperno reads {STATE_VERSION}.")
+        state = read_state(state_file)
         if state["config"] != config.training_fields():
             diff = {k: (v, config.training_fields()[k]) for k, v in state["config"].items()
                     if config.training_fields().get(k) != v}
             raise RLTrainingError(f"{d} was trained with other settings (saved, given): {diff}")
-        model = PPO.load(model_file, env=env, device="cpu")
+        model = load_model(model_file, env)
         t_prior, episode0 = float(state["seconds"]), int(state["episodes"])
         done = int(model.num_timesteps)
         _truncate_curve(curve, done, episode0)
@@ -220,6 +229,13 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         model.set_random_seed(int(np.random.SeedSequence([seed, done]).generate_state(1)[0]))
         log.info("seed %d: resuming at %d steps", seed, done)
     else:
+        if model_file.exists():
+            raise RLTrainingError(f"{d} holds {model_file.name} but no {state_file.name}; it is "
+                                  "incomplete and cannot be resumed or overwritten; restore "
+                                  f"{state_file.name} or choose another output directory.")
+        if resume:
+            log.warning("seed %d: nothing to resume in %s (no checkpoint); training from "
+                        "scratch", seed, d)
         d.mkdir(parents=True, exist_ok=True)
         model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
                     learning_rate=config.learning_rate, gamma=config.gamma, seed=seed,
@@ -246,14 +262,71 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
 
     remaining = config.timesteps - int(model.num_timesteps)
     if remaining > 0 and (max_seconds is None or t_prior < max_seconds):
+        if remaining % config.n_steps:
+            log.info("seed %d: PPO trains whole rollouts of n_steps = %d: %d steps in all, "
+                     "not %d", seed, config.n_steps, int(model.num_timesteps) + config.n_steps
+                     * -(-remaining // config.n_steps), config.timesteps)
         cb = _callback(curve, t_prior, t_start, config, save, max_seconds, episode0)
         model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False)
         save()
     elif not state_file.exists():
         save()
-    state = json.loads(state_file.read_text())
+    state = read_state(state_file)
     env.close()
     return TrainSummary(seed, int(state["timesteps"]), float(state["seconds"]), d)
+
+
+def read_state(state_file: str | Path) -> dict[str, Any]:
+    """The ``state.json`` of a seed (format version, config, timesteps, seconds, episodes).
+
+    Raises
+    ------
+    RLTrainingError
+        If the file is missing, not valid JSON (corrupt or truncated), or of another format.
+    """
+    state_file = Path(state_file)
+    if not state_file.exists():
+        raise RLTrainingError(f"no trained run at {state_file.parent} ({state_file.name} is "
+                              "missing); train it first.")
+    try:
+        state = json.loads(state_file.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RLTrainingError(f"{state_file} is corrupt or truncated (not valid JSON: {exc}); "
+                              "restore it or train that seed again in a new directory."
+                              ) from None
+    keys = ("version", "config", "timesteps", "seconds", "episodes")
+    if not isinstance(state, dict) or any(k not in state for k in keys):
+        raise RLTrainingError(f"{state_file} is not a training state of hyperno (it must hold "
+                              f"{', '.join(keys)}).")
+    if state["version"] != STATE_VERSION:
+        raise RLTrainingError(f"{state_file} has format version {state['version']!r}; "
+                              f"this hyperno reads {STATE_VERSION}.")
+    return state
+
+
+def load_model(model_file: str | Path, env: gym.Env | None = None) -> Any:
+    """The PPO checkpoint ``model_file`` (on the CPU), bound to ``env`` when given.
+
+    Raises
+    ------
+    RLTrainingError
+        If the file is missing, or corrupt or truncated (not a readable checkpoint).
+    """
+    import pickle
+    import zipfile
+
+    from stable_baselines3 import PPO
+
+    model_file = Path(model_file)
+    if not model_file.exists():
+        raise RLTrainingError(f"no checkpoint at {model_file}; train that seed first.")
+    try:
+        return PPO.load(model_file, env=env, device="cpu")
+    except (ValueError, KeyError, EOFError, RuntimeError, AssertionError, zipfile.BadZipFile,
+            pickle.UnpicklingError) as exc:  # AssertionError: SB3's "No data found" check
+        raise RLTrainingError(f"{model_file} is corrupt or truncated, not a readable PPO "
+                              f"checkpoint ({type(exc).__name__}: {exc}); restore it or train "
+                              "that seed again in a new directory.") from None
 
 
 def _truncate_curve(curve: Path, timesteps: int, episodes: int) -> None:
@@ -371,10 +444,8 @@ def rollout_ppo(model_file: str | Path, options: Hyperbolic2x2Options, omega0: f
     """The deterministic PPO policy of ``model_file`` on one episode at ``omega0``.
 
     The environment uses ``options`` (the default blow-up factor 1e3 unless given)."""
-    from stable_baselines3 import PPO
-
     env = make_env(options)
-    model = PPO.load(model_file, device="cpu")
+    model = load_model(model_file)
     run = _record(options, env, lambda o: model.predict(o, deterministic=True)[0], omega0,
                   record_every, "ppo", seed)
     env.close()
@@ -465,20 +536,18 @@ def evaluate(out: str | Path, seeds: list[int] | tuple[int, ...], *,
     ``omega0``; the environment is the training one (``state.json``) with the default blow-up
     factor, unless ``options`` is given."""
     runs: list[Run] = []
+    states = [read_state(Path(out) / f"seed{s}" / "state.json") for s in seeds]
+    for s in seeds:  # every checkpoint readable before any run
+        load_model(Path(out) / f"seed{s}" / "model.zip")
     if options is None:
-        state_file = Path(out) / f"seed{seeds[0]}" / "state.json"
-        if not state_file.exists():
-            raise RLTrainingError(f"no trained run at {state_file.parent}; train it first.")
-        fields = json.loads(state_file.read_text())["config"]
+        fields = states[0]["config"]
         options = Hyperbolic2x2Options(N=fields["N"], T=fields["T"], scheme=fields["scheme"])
     for w in omegas:
         runs.append(rollout_adaptive(options, w, record_every=record_every))
         runs.append(rollout_open_loop(options, w, record_every=record_every))
         for s in seeds:
-            model = Path(out) / f"seed{s}" / "model.zip"
-            if not model.exists():
-                raise RLTrainingError(f"no checkpoint at {model}; train seed {s} first.")
-            runs.append(rollout_ppo(model, options, w, seed=s, record_every=record_every))
+            runs.append(rollout_ppo(Path(out) / f"seed{s}" / "model.zip", options, w, seed=s,
+                                    record_every=record_every))
     return runs
 
 
