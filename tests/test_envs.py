@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -75,6 +76,8 @@ def test_steps_are_counted_exactly(env_id: str, T: float, dt: float, n: int) -> 
         k += 1
         assert not terminated
         assert k <= n
+        # the time is the decimal k dt (6 * 0.1 is 0.6, not the product 0.6000000000000001)
+        assert info["t"] == float(Fraction(k) * Fraction(str(dt)))
     assert k == n == env.n_steps
     assert info["step"] == n
     assert info["t"] == pytest.approx(T, rel=1e-12)

@@ -230,3 +230,5 @@ def test_resume_without_a_run_says_so_and_trains_from_scratch(
     text = caplog.text
     assert "nothing to resume" in text and "training from scratch" in text
     assert "256 steps in all, not 200" in text
+    # the last rollout's checkpoint is the final one: written and reported once
+    assert text.count("checkpoint at 256 steps") == 1 and text.count("checkpoint at 128") == 1

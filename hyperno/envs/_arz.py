@@ -44,6 +44,7 @@ from ._common import (
     check_action,
     make_options,
     require_running,
+    step_time,
     whole_steps,
 )
 
@@ -242,7 +243,7 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._dev = dev
         truncated = self._k >= self.n_steps and not blowup
         self._done = blowup or truncated
-        info = {"t": self._k * o.dt, "step": self._k, "deviation": dev, "U": U,
+        info = {"t": step_time(self._k, o.dt), "step": self._k, "deviation": dev, "U": U,
                 "blowup": blowup, "failure": failure}
         return self._observe(), float(reward), blowup, truncated, info
 

@@ -116,6 +116,12 @@ def whole_steps(T: float, dt: float) -> int:
     return int(n)
 
 
+def step_time(k: int, dt: float) -> float:
+    """The time ``k * dt`` (s) after ``k`` steps, rounded to 12 significant digits so that the
+    float product shows as the time it is (6 * 0.1 is 0.6, not 0.6000000000000001)."""
+    return float(f"{k * dt:.12g}")
+
+
 def as_observation(values: NDArray[np.float64]) -> NDArray[np.float32]:
     """The observation array: float32, flattened (the blow-up limit keeps it finite)."""
     return values.astype(np.float32).reshape(-1)

@@ -34,6 +34,7 @@ from ._common import (
     check_action,
     make_options,
     require_running,
+    step_time,
     whole_steps,
 )
 from ._plant import linear_map_2x2
@@ -170,7 +171,7 @@ class Hyperbolic2x2Env(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._z, self._norm = z, norm
         truncated = self._k >= self.n_steps and not blowup
         self._done = blowup or truncated
-        info = {"t": self._k * self._episode.dt, "step": self._k, "norm": norm, "U": U,
+        info = {"t": step_time(self._k, self._episode.dt), "step": self._k, "norm": norm, "U": U,
                 "blowup": blowup}
         return as_observation(z), float(reward), blowup, truncated, info
 

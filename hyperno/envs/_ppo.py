@@ -245,6 +245,7 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         t_prior, episode0 = 0.0, 0
     t_start = time.perf_counter()
     cb = None
+    saved_at = [-1]  # the step count of the last checkpoint written by this call
 
     def save() -> None:
         tmp = d / "model.tmp.zip"
@@ -258,6 +259,7 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         tmp_state = d / "state.tmp.json"
         tmp_state.write_text(json.dumps(state, indent=1))
         tmp_state.replace(state_file)
+        saved_at[0] = int(model.num_timesteps)
         log.info("seed %d: checkpoint at %d steps", seed, model.num_timesteps)
 
     remaining = config.timesteps - int(model.num_timesteps)
@@ -268,7 +270,8 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
                      * -(-remaining // config.n_steps), config.timesteps)
         cb = _callback(curve, t_prior, t_start, config, save, max_seconds, episode0)
         model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False)
-        save()
+        if int(model.num_timesteps) != saved_at[0]:  # not just written by the last rollout
+            save()
     elif not state_file.exists():
         save()
     state = read_state(state_file)
