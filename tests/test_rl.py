@@ -125,13 +125,16 @@ def test_evaluation_compares_ppo_adaptive_and_open_loop(trained: Path) -> None:
 
 
 @pytest.mark.usefixtures("one_torch_thread")
-def test_rl_commands_train_and_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_rl_commands_train_and_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                        recwarn: pytest.WarningsRecorder) -> None:
     out = tmp_path / "rl"
     assert main(["rl", "train", "--out", str(out), "--seeds", "0", "1", "--timesteps", "128",
                  "--n-steps", "128", "--batch-size", "32", "--T", "0.5"]) == 0
     figures = tmp_path / "not" / "yet"  # created by the command
     assert main(["rl", "evaluate", "--out", str(out), "--seeds", "0", "1", "--figures",
                  str(figures)]) == 0
+    # no gymnasium or stable-baselines3 warning reaches the user
+    assert [str(w.message) for w in recwarn] == []
     text = capsys.readouterr().out
     assert "| ppo | 10 | 2 |" in text and "seed 1: 128 steps" in text
     for name in ("comparison.md", "runs.csv", "comparison.png", "training_curve.png"):
