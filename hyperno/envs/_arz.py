@@ -44,7 +44,7 @@ from ._common import (
     check_action,
     make_options,
     require_running,
-    step_time,
+    step_times,
     whole_steps,
 )
 
@@ -172,6 +172,7 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.options = make_options(ARZOptions, options, env_id=ENV_ID)
         o = self.options
         self.n_steps = o.n_steps
+        self._times = step_times(self.n_steps, o.dt)  # info["t"] after each step (s)
         self.arz = _ARZ
         self.plant = ARZPlant(arz=_ARZ, N=o.N, scheme=o.scheme)
         self.dx = self.plant.dx
@@ -243,7 +244,7 @@ class ARZEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._dev = dev
         truncated = self._k >= self.n_steps and not blowup
         self._done = blowup or truncated
-        info = {"t": step_time(self._k, o.dt), "step": self._k, "deviation": dev, "U": U,
+        info = {"t": self._times[self._k], "step": self._k, "deviation": dev, "U": U,
                 "blowup": blowup, "failure": failure}
         return self._observe(), float(reward), blowup, truncated, info
 

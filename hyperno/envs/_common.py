@@ -116,10 +116,11 @@ def whole_steps(T: float, dt: float) -> int:
     return int(n)
 
 
-def step_time(k: int, dt: float) -> float:
-    """The time ``k * dt`` (s) after ``k`` steps, rounded to 12 significant digits so that the
-    float product shows as the time it is (6 * 0.1 is 0.6, not 0.6000000000000001)."""
-    return float(f"{k * dt:.12g}")
+def step_times(n: int, dt: float) -> tuple[float, ...]:
+    """The times ``k * dt`` (s) after ``k = 0..n`` steps, rounded to 12 significant digits so
+    that the float product shows as the time it is (6 * 0.1 is 0.6, not 0.6000000000000001);
+    computed once per environment, since rounding costs more than a table look-up per step."""
+    return tuple(float(f"{k * dt:.12g}") for k in range(n + 1))
 
 
 def as_observation(values: NDArray[np.float64]) -> NDArray[np.float32]:

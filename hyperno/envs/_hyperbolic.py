@@ -34,7 +34,7 @@ from ._common import (
     check_action,
     make_options,
     require_running,
-    step_time,
+    step_times,
     whole_steps,
 )
 from ._plant import linear_map_2x2
@@ -112,6 +112,7 @@ class Hyperbolic2x2Env(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.options = make_options(Hyperbolic2x2Options, options, env_id=ENV_ID)
         o = self.options
         self.n_steps = o.n_steps
+        self._times = step_times(self.n_steps, o.dt)  # info["t"] after each step (s)
         self.plant = Linear2x2Plant(model=_SCENARIO.plant, N=o.N, scheme=o.scheme)
         try:
             self.plant.check_step(o.dt)
@@ -171,7 +172,7 @@ class Hyperbolic2x2Env(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._z, self._norm = z, norm
         truncated = self._k >= self.n_steps and not blowup
         self._done = blowup or truncated
-        info = {"t": step_time(self._k, self._episode.dt), "step": self._k, "norm": norm, "U": U,
+        info = {"t": self._times[self._k], "step": self._k, "norm": norm, "U": U,
                 "blowup": blowup}
         return as_observation(z), float(reward), blowup, truncated, info
 
