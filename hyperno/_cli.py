@@ -94,14 +94,27 @@ def _int_at_least(low: int) -> Callable[[str], int]:
     return parse
 
 
-def _positive_float(text: str) -> float:
+def _float_arg(text: str, *, positive: bool) -> float:
+    """An argparse value: a finite real number, and > 0 if ``positive``."""
+    kind = "a positive number" if positive else "a number"
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not np.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
+    if not np.isfinite(value) or (positive and value <= 0):
+        bound = "a finite number > 0" if positive else "a finite number"
+        raise argparse.ArgumentTypeError(f"expected {bound}, got {text!r}")
     return value
+
+
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite real number > 0."""
+    return _float_arg(text, positive=True)
+
+
+def _finite_float(text: str) -> float:
+    """An argparse type: a finite real number (NaN and infinities refused)."""
+    return _float_arg(text, positive=False)
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):

@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 
-from ._cli import _HelpFormatter, _int_at_least, _positive_float
+from ._cli import _finite_float, _HelpFormatter, _int_at_least, _positive_float
 
 log = logging.getLogger(__name__)
 
@@ -70,17 +69,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                         help="show debug messages, and the full traceback of an error")
     e.set_defaults(func=run_evaluate)
     return rl
-
-
-def _finite_float(text: str) -> float:
-    """An argparse type: a finite real number (NaN and infinities refused)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return value
 
 
 def _config(args: argparse.Namespace):  # noqa: ANN202  (PPOConfig; imported lazily)
