@@ -78,6 +78,8 @@ def _generator(args: argparse.Namespace) -> Any:
         wrong = [k for k, v in paper.items() if v is not None]
         kw = {k: v for k, v in theorem.items() if v is not None}
         cls = TheoremSet
+    if args.set_name == "arz":  # the ARZ model fixes its own speeds
+        wrong += [k for k in ("lam", "mu") if getattr(args, k) is not None]
     if wrong:
         raise CLIError(f"--{wrong[0].replace('_', '-').replace('c-bounds', 'c-bound')} does "
                        f"not apply to --set {args.set_name}.")

@@ -64,7 +64,7 @@ def test_usage_errors_are_one_line_with_a_hint(argv: list[str], fragment: str, h
     (["dataset", "--set", "theorem", "--n", "2", "--N", "10", "--out", "{tmp}/d", "--T", "3"],
      "--T does not apply to --set theorem."),
     (["dataset", "--set", "arz", "--n", "1", "--N", "10", "--out", "{tmp}/d", "--lam", "2"],
-     "lam = 2.0 does not apply to the ARZ set"),
+     "--lam does not apply to --set arz."),
 ])
 def test_library_errors_are_one_line_from_main(argv: list[str], fragment: str, tmp_path: Path,
                                                capsys: pytest.CaptureFixture) -> None:
