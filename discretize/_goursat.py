@@ -13,8 +13,10 @@ to ``N + 1`` entries. In these coordinates every stencil has the same offsets in
   :math:`\lambda = \mu` where the feet fall exactly on nodes.
 * Rows are stored in this ``k`` order, NaN past their end; a strided view with a negative
   stride in ``j`` turns the stacked rows into ``K[i, j]`` without a copy.
-* The first ``nk = floor(theta) + 3`` positions next to the diagonal are integrated directly from
-  the diagonal, where :math:`K^u` is given and :math:`K^m` follows from a quadrature along it.
+* The first ``nk = floor(theta) + 3`` positions next to the diagonal (``theta + 1`` when
+  ``theta`` is an integer: the foot is then a node and needs no stencil) are integrated directly
+  from the diagonal, where :math:`K^u` is given and :math:`K^m` follows from a quadrature along
+  it.
 * :math:`K^m(x, 0)` is imposed at position ``k = i``.
 
 Both kernels use the trapezoidal rule along their characteristics, implicit in the new point (a
@@ -55,6 +57,22 @@ def check_grid_size(N: object) -> int:
     return check_int("N", N, low=2, error=GridError)
 
 
+def characteristic_classes(lam: float, mu: float) -> int:
+    r"""Number of classes ``k mod M`` of grid points whose :math:`K^u` characteristics the scheme
+    keeps apart: ``M = lam/mu + 1`` when ``lam/mu`` is an integer, else 1.
+
+    With an integer ratio :math:`\theta = \lambda/\mu` the :math:`K^u` foot of position ``k``
+    is the node ``k - theta - 1`` of the previous row, so a characteristic visits one class
+    ``k mod (theta + 1)`` only and starts from the diagonal with the same partial step
+    ``(k mod (theta + 1)) / (theta + 1)`` of a full one. The scheme's error is then, in each
+    class, :math:`a h^2 + e_c h^3 + O(h^4)` with smooth ``a``, ``e_c`` and ``e_0 = 0``, which
+    :mod:`._richardson` uses. With a fractional ratio the foot is interpolated and there are no
+    classes (the interpolation itself adds a smooth :math:`h^3` term).
+    """
+    theta = lam / mu
+    return int(theta) + 1 if theta == math.floor(theta) else 1
+
+
 def lagrange_weights(nodes: NDArray[np.float64], t: float) -> NDArray[np.float64]:
     """Weights of the Lagrange interpolant on ``nodes`` evaluated at ``t``; shape (len(nodes),)."""
     w = np.ones(len(nodes))
@@ -93,7 +111,10 @@ class GoursatScheme:
         theta = self.lam / self.mu
         m = int(math.floor(theta))
         c = theta - m
-        nk = min(m + 3, n)
+        # Integer ratio: the K^u foot is the node k - m - 1 (weights 1, 0, 0), so only positions
+        # k <= m start from the diagonal, and every start of a characteristic in a class
+        # k mod (m + 1) is the same partial step (see characteristic_classes).
+        nk = min(m + 1 if c == 0 else m + 3, n)
         Q = np.full(n, h / (2 * self.mu))
         ks = np.arange(nk)
         Q[:nk] = ks * h / (2 * (self.lam + self.mu))

@@ -40,22 +40,27 @@ reported too, so that a user sees whether the grid is in the asymptotic range.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
-from hyperno._validation import ParameterError
+from hyperno._validation import ParameterError, check_int
 from hyperno.symbolic import Plant2x2
 
 from ._compiled import OutputPool
-from ._goursat import GridError
-from ._kernels import Backend, KernelSolution, solve_kernels
+from ._goursat import GridError, characteristic_classes
+from ._kernels import Backend, KernelSolution, solve_kernels, triangle_view
 
-EXTRAPOLATED_ORDER = 3
-"""Order assumed for the extrapolated kernels in their error estimate (measured 2.9-3.1)."""
+
+def extrapolated_order(M: int) -> int:
+    """Order assumed for the extrapolated kernels in their error estimate: 4 with characteristic
+    classes (integer ``lam/mu``, ``M > 1``), 3 without (see the module docstring)."""
+    return 4 if M > 1 else 3
 
 KERNELS = ("Ku", "Km")
 
@@ -105,17 +110,156 @@ def interpolate_correction(C: NDArray[np.float64], N: int,
     return F
 
 
+def rows_by_k(K: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The triangle ``K[i, j]`` by distance from the diagonal: ``out[i, k] = K[i, i - k]``.
+
+    Parameters
+    ----------
+    K : ndarray, shape (n, n)
+        NaN above the diagonal.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        NaN for ``k > i``. For a solver result (:func:`._kernels.triangle_view`, strides
+        ``(n + 1, -1)`` elements) a read-only zero-copy view of its storage, else a copy.
+    """
+    n = K.shape[0]
+    s = K.itemsize
+    if K.strides == ((n + 1) * s, -s):
+        return as_strided(K, shape=(n, n), strides=(n * s, s), writeable=False)
+    i = np.arange(n)[:, None]
+    k = np.arange(n)[None, :]
+    return np.where(k <= i, K[i, np.clip(i - k, 0, None)], np.nan)
+
+
+@functools.lru_cache(maxsize=64)
+def _class_stencil(m: int, M: int, c: int) -> tuple[NDArray[np.int64], ...]:
+    """Columns ``L, R = L + M, L - M`` (clipped) and masks for :func:`_class_fields`."""
+    t = np.arange(m)
+    L = c + M * np.clip((t - c) // M, 0, None)
+    w = (t - L) / M
+    R = L + M
+    return (L, np.minimum(R, m - 1), np.maximum(L - M, 0), w[None, :], (R > m - 1)[None, :],
+            (L - M < 0)[None, :])
+
+
+def _class_fields(D: NDArray[np.float64], M: int) -> list[NDArray[np.float64]]:
+    """``D`` (by ``k``) of each class ``c``, linear in ``k`` between the columns ``k = c mod M``
+    of each row, extrapolated from the last two at the row's end."""
+    out = []
+    for c in range(M):
+        L, R, Lm, w, no_r, no_l = _class_stencil(D.shape[1], M, c)
+        DL = D[:, L]
+        inner = DL + w * (D[:, R] - DL)
+        outer = DL + w * (DL - D[:, Lm])
+        inner = np.where(no_r | np.isnan(inner), np.where(no_l, np.nan, outer), inner)
+        out.append(inner)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _class_system(M: int) -> tuple[NDArray[np.float64], tuple[int, ...]]:
+    """Inverse of ``8 E_c - E_{2c mod M} = D_c - D_0`` (``c = 1 .. M-1``, ``E_0 = 0``) and the
+    map ``c -> 2c mod M``."""
+    sig = tuple((2 * c) % M for c in range(M))
+    A = 8.0 * np.eye(M - 1)
+    for c in range(1, M):
+        if sig[c]:
+            A[c - 1, sig[c] - 1] -= 1.0
+    return np.linalg.inv(A), sig
+
+
+def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
+                       M: int = 1) -> NDArray[np.float64]:
+    r"""Richardson extrapolation of one kernel from grids ``N`` and ``N/2`` on the whole ``N``
+    grid, with ``M`` characteristic classes (see the module docstring).
+
+    Parameters
+    ----------
+    K_fine : ndarray, shape (N + 1, N + 1)
+        ``K[i, j] = K(x_i, xi_j)`` on grid ``N`` (even), NaN above the diagonal.
+    K_half : ndarray, shape (N/2 + 1, N/2 + 1)
+        The same on grid ``N/2``.
+    M : int
+        :func:`._goursat.characteristic_classes` of the plant (1: error
+        :math:`a h^2 + b h^3`, no classes).
+
+    Returns
+    -------
+    ndarray, shape (N + 1, N + 1)
+        Read-only, NaN above the diagonal.
+    """
+    N = K_fine.shape[0] - 1
+    m = N // 2 + 1
+    if N % 2 or K_fine.shape != (N + 1, N + 1) or K_half.shape != (m, m):
+        raise ParameterError(f"K_fine must be (N+1, N+1) with N even and K_half (N/2+1, N/2+1); "
+                             f"got {K_fine.shape} and {K_half.shape}.", name="K_half",
+                             value=K_half.shape, allowed=f"shape ({m}, {m})")
+    check_int("M", M, low=1)
+    if m < 3 * M:  # too few classes' lines in the rows (see below): no classes
+        M = 1
+    F = rows_by_k(K_fine)
+    D = rows_by_k(K_half) - F[::2, ::2]  # 3 a h^2 + 8 e_c' h^3 - e_c h^3 at coarse class c'
+    if M == 1:
+        corr = [D * (-1.0 / 3.0)]
+    else:
+        Dc = _class_fields(D, M)
+        inv, sig = _class_system(M)
+        rhs = [Dc[c] - Dc[0] for c in range(1, M)]
+        E = [np.zeros_like(D)] + [sum(inv[c - 1, b] * rhs[b] for b in range(M - 1))
+                                  for c in range(1, M)]
+        r0 = 2 * M - 1  # first row with two lines of every class; copy E to the rows before it
+        for Ec in E[1:]:
+            for r in range(r0):
+                Ec[r, :r + 1] = Ec[r0, :r + 1]
+        A = D.copy()
+        for c in range(1, M):
+            A[:, c::M] -= 8.0 * E[c][:, c::M] - E[sig[c]][:, c::M]
+        A *= 1.0 / 3.0
+        corr = [-(A + Ec) for Ec in E]
+    # correction of each fine column k: class k mod M, from coarse columns k/2 (even k) or
+    # (k-1)/2, (k+1)/2 (odd k); rows along i (same k), odd-odd along (1, 1) in (i, k)
+    ke, ko = np.arange(m), np.arange(m - 1)
+    Ge, GoL, GoR = corr[0][:, ke], corr[0][:, ko], corr[0][:, ko + 1]
+    if M > 1:
+        Ge, GoL, GoR = Ge.copy(), GoL.copy(), GoR.copy()
+        for c in range(1, M):
+            se, so = (2 * ke) % M == c, (2 * ko + 1) % M == c
+            Ge[:, se] = corr[c][:, ke[se]]
+            GoL[:, so] = corr[c][:, ko[so]]
+            GoR[:, so] = corr[c][:, ko[so] + 1]
+    raw = _pooled_flat(N)
+    out = raw[N:].reshape(N + 1, N + 1)
+    np.add(F[::2, ::2], Ge, out=out[::2, ::2])
+    Go = np.add(GoL, GoR)
+    Go *= 0.5
+    np.add(F[::2, 1::2], Go, out=out[::2, 1::2])
+    np.add(Ge[:-1], Ge[1:], out=out[1::2, ::2])
+    out[1::2, ::2] *= 0.5
+    out[1::2, ::2] += F[1::2, ::2]
+    np.add(GoL[:-1], GoR[1:], out=out[1::2, 1::2])
+    out[1::2, 1::2] *= 0.5
+    out[1::2, 1::2] += F[1::2, 1::2]
+    return triangle_view(raw, N)
+
+
 _POOLS: dict[int, OutputPool] = {}
 
 
-def _pooled(N: int) -> NDArray[np.float64]:
-    """An ``(N+1, N+1)`` array from a per-``N`` :class:`OutputPool` (recycled once dropped, so a
-    loop of solves does not touch new pages)."""
+def _pooled_flat(N: int) -> NDArray[np.float64]:
+    """A flat ``(N + (N+1)^2,)`` buffer (solver layout, ``N`` NaN first) from a per-``N``
+    :class:`OutputPool` (recycled once dropped, so a loop of solves does not touch new
+    pages)."""
     pool = _POOLS.get(N)
     if pool is None:
         pool = _POOLS.setdefault(N, OutputPool(N))
-    raw = pool.take(1)[0]
-    return raw[N:].reshape(N + 1, N + 1)
+    return pool.take(1)[0]
+
+
+def _pooled(N: int) -> NDArray[np.float64]:
+    """An ``(N+1, N+1)`` array from :func:`_pooled_flat`."""
+    return _pooled_flat(N)[N:].reshape(N + 1, N + 1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,22 +354,23 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     sols = [solve_kernels(plant, n, kernel_form=kernel_form, backend=backend,  # type: ignore[arg-type]
                           cache_dir=cache_dir) for n in grids]
     fine = sols[0]
+    M = characteristic_classes(plant.lam, plant.mu)
+    order = extrapolated_order(M)
     out: dict[str, NDArray[np.float64]] = {}
     est: dict[str, float] = {}
     fields: dict[str, NDArray[np.float64] | None] = {}
     observed: list[float] = []
     for name in KERNELS:
         K = [getattr(s, name) for s in sols]
-        corr = (K[0][::2, ::2] - K[1]) / 3.0  # estimate of K - K_N at the N/2 points
         if extrapolate:
-            full = interpolate_correction(corr, N, base=K[0])
-            full.setflags(write=False)
+            full = extrapolate_kernel(K[0], K[1], M)
             out[name] = full
             if error_estimate:
-                E_half = (4.0 * K[1][::2, ::2] - K[2]) / 3.0
-                est[name] = _sup(full[::4, ::4] - E_half) / (2**EXTRAPOLATED_ORDER - 1)
+                E_half = extrapolate_kernel(K[1], K[2], M)
+                est[name] = _sup(full[::4, ::4] - E_half[::2, ::2]) / (2**order - 1)
             fields[name] = None
         else:
+            corr = (K[0][::2, ::2] - K[1]) / 3.0  # estimate of K - K_N at the N/2 points
             out[name] = K[0]
             if error_estimate:
                 est[name] = _sup(corr)
@@ -244,7 +389,7 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
             Ku=est["Ku"], Km=est["Km"],
             Ku_rel=est["Ku"] / scale["Ku"] if scale["Ku"] > 0 else math.inf,
             Km_rel=est["Km"] / scale["Km"] if scale["Km"] > 0 else math.inf,
-            order=EXTRAPOLATED_ORDER if extrapolate else 2,
+            order=order if extrapolate else 2,
             observed_order=min(observed) if observed else None,
             grids=tuple(grids), field_Ku=fields["Ku"], field_Km=fields["Km"],
             norm=f"sup over the grid points with xi <= x, from differences at the N = {pts} "
