@@ -170,6 +170,57 @@ def _class_system(M: int) -> tuple[NDArray[np.float64], tuple[int, ...]]:
     return np.linalg.inv(A), sig
 
 
+def class_errors(D: NDArray[np.float64], M: int,
+                 general: bool = False) -> list[NDArray[np.float64]]:
+    r"""The class terms :math:`e_c h^3` (``c = 0 .. M-1``, ``e_0 = 0``) from the grid difference.
+
+    Parameters
+    ----------
+    D : ndarray, shape (m, m)
+        ``K_{N/2} - K_N`` at the points of ``N/2``, by distance from the diagonal
+        (:func:`rows_by_k`), NaN past each row. At coarse class ``c'`` it is
+        :math:`3 a h^2 + 8 e_{c'} h^3 - e_{2c' \bmod M} h^3`.
+    M : int
+        Number of classes (>= 2, ``m >= 3 M``).
+    general : bool
+        Use the general path for ``M = 2`` too (the test compares the two).
+
+    Returns
+    -------
+    list of ndarray, shape (m, m)
+        ``E[0]`` zero; ``E[c]`` from :math:`D_c - D_0 = 8 E_c - E_{2c \bmod M}`, where
+        :math:`D_c` is ``D`` of class ``c`` interpolated linearly in ``k`` to every point. Rows
+        before ``2M - 1`` (too short for two lines of each class) take the values of that row.
+    """
+    m = D.shape[0]
+    if M == 2 and not general:
+        # D_1 - D_0 = (-1)^(k+1) (D - (D[k-1] + D[k+1]) / 2), the neighbours' mean replaced by
+        # the extrapolation 1.5 D[k-1] - 0.5 D[k-3] at the row's end and 1.5 D[1] - 0.5 D[3]
+        # at the diagonal.
+        E1 = np.empty_like(D)
+        np.add(D[:, :-2], D[:, 2:], out=E1[:, 1:-1])
+        E1[:, 1:-1] *= -0.5
+        E1[:, 1:-1] += D[:, 1:-1]
+        E1[:, 0] = D[:, 0] - 1.5 * D[:, 1] + 0.5 * D[:, 3]
+        E1[:, -1] = np.nan
+        r = np.arange(3, m)
+        E1[r, r] = D[r, r] - 1.5 * D[r, r - 1] + 0.5 * D[r, r - 3]
+        E1[:, 0::2] *= -1.0 / 8.0
+        E1[:, 1::2] *= 1.0 / 8.0
+        E = [np.zeros_like(D), E1]
+    else:
+        Dc = _class_fields(D, M)
+        inv = _class_system(M)[0]
+        rhs = [Dc[c] - Dc[0] for c in range(1, M)]
+        E = [np.zeros_like(D)] + [sum(inv[c - 1, b] * rhs[b] for b in range(M - 1))
+                                  for c in range(1, M)]
+    r0 = 2 * M - 1
+    for Ec in E[1:]:
+        for r in range(r0):
+            Ec[r, :r + 1] = Ec[r0, :r + 1]
+    return E
+
+
 def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
                        M: int = 1) -> NDArray[np.float64]:
     r"""Richardson extrapolation of one kernel from grids ``N`` and ``N/2`` on the whole ``N``
@@ -202,45 +253,44 @@ def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
     F = rows_by_k(K_fine)
     D = rows_by_k(K_half) - F[::2, ::2]  # 3 a h^2 + 8 e_c' h^3 - e_c h^3 at coarse class c'
     if M == 1:
-        corr = [D * (-1.0 / 3.0)]
+        D *= -1.0 / 3.0
+        corr = [D]
     else:
-        Dc = _class_fields(D, M)
-        inv, sig = _class_system(M)
-        rhs = [Dc[c] - Dc[0] for c in range(1, M)]
-        E = [np.zeros_like(D)] + [sum(inv[c - 1, b] * rhs[b] for b in range(M - 1))
-                                  for c in range(1, M)]
-        r0 = 2 * M - 1  # first row with two lines of every class; copy E to the rows before it
-        for Ec in E[1:]:
-            for r in range(r0):
-                Ec[r, :r + 1] = Ec[r0, :r + 1]
-        A = D.copy()
+        E = class_errors(D, M)
+        sig = _class_system(M)[1]
+        A = D  # 3 a h^2 = D - 8 E_c' + E_{2c' mod M} at coarse class c'
         for c in range(1, M):
-            A[:, c::M] -= 8.0 * E[c][:, c::M] - E[sig[c]][:, c::M]
-        A *= 1.0 / 3.0
-        corr = [-(A + Ec) for Ec in E]
-    # correction of each fine column k: class k mod M, from coarse columns k/2 (even k) or
-    # (k-1)/2, (k+1)/2 (odd k); rows along i (same k), odd-odd along (1, 1) in (i, k)
-    ke, ko = np.arange(m), np.arange(m - 1)
-    Ge, GoL, GoR = corr[0][:, ke], corr[0][:, ko], corr[0][:, ko + 1]
-    if M > 1:
-        Ge, GoL, GoR = Ge.copy(), GoL.copy(), GoR.copy()
+            A[:, c::M] -= (8.0 * E[c][:, c::M] - E[sig[c]][:, c::M]) if sig[c] else (
+                8.0 * E[c][:, c::M])
+        A *= -1.0 / 3.0
+        corr = [A] + [np.subtract(A, Ec, out=Ec) for Ec in E[1:]]  # -(a h^2 + e_c h^3)
+    # Correction of fine column k (class k mod M) in even rows: coarse column k/2 (even k), the
+    # mean of (k-1)/2 and (k+1)/2 (odd k); odd rows: the mean of the rows above and below,
+    # except at xi = 0 of odd rows (k = i), where it is taken along (1, 1) in (i, k).
+    Ge, Co = corr[0], corr[-1]  # M <= 2: even k class 0, odd k class M - 1
+    GoL, GoR = Co[:, :-1], Co[:, 1:]
+    if M > 2:
+        ke, ko = np.arange(m), np.arange(m - 1)
+        Ge, GoL, GoR = Ge.copy(), corr[0][:, :-1].copy(), corr[0][:, 1:].copy()
         for c in range(1, M):
             se, so = (2 * ke) % M == c, (2 * ko + 1) % M == c
             Ge[:, se] = corr[c][:, ke[se]]
             GoL[:, so] = corr[c][:, ko[so]]
             GoR[:, so] = corr[c][:, ko[so] + 1]
+    R = np.empty((m, N + 1))
+    R[:, 0::2] = Ge
+    Ro = R[:, 1::2]
+    np.add(GoL, GoR, out=Ro)
+    Ro *= 0.5
     raw = _pooled_flat(N)
     out = raw[N:].reshape(N + 1, N + 1)
-    np.add(F[::2, ::2], Ge, out=out[::2, ::2])
-    Go = np.add(GoL, GoR)
-    Go *= 0.5
-    np.add(F[::2, 1::2], Go, out=out[::2, 1::2])
-    np.add(Ge[:-1], Ge[1:], out=out[1::2, ::2])
-    out[1::2, ::2] *= 0.5
-    out[1::2, ::2] += F[1::2, ::2]
-    np.add(GoL[:-1], GoR[1:], out=out[1::2, 1::2])
-    out[1::2, 1::2] *= 0.5
-    out[1::2, 1::2] += F[1::2, 1::2]
+    np.add(F[0::2], R, out=out[0::2])
+    odd = out[1::2]
+    np.add(R[:-1], R[1:], out=odd)
+    odd *= 0.5
+    odd += F[1::2]
+    r = np.arange(m - 1)
+    out[2 * r + 1, 2 * r + 1] = F[2 * r + 1, 2 * r + 1] + 0.5 * (GoL[r, r] + GoR[r + 1, r])
     return triangle_view(raw, N)
 
 
