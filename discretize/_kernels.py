@@ -370,9 +370,10 @@ def solve_kernels(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "correct
     cache_dir : path, optional
         Directory of compiled libraries (default ``$HYPERNO_CACHE_DIR`` or ``~/.cache/hyperno``).
     extrapolate : bool
-        Return the Richardson-extrapolated kernels ``(4 K_N - K_{N/2}) / 3`` on the full ``N``
-        grid (``N`` even): the solver work of 1.25 solves plus a few array passes; measured
-        third order, not fourth (see ``hyperno.discretize._richardson``).
+        Return the Richardson-extrapolated kernels (from grids ``N`` and ``N/2``) on the full
+        ``N`` grid (``N`` even): the solver work of 1.25 solves plus a few array passes;
+        measured fourth order for integer ``lam/mu``, third otherwise (see
+        ``hyperno.discretize._richardson``).
     error_estimate : bool
         Attach an a posteriori estimate of the solver's own error (sup norm over the grid) from
         the ``N/2`` grid (and ``N/4`` if ``N`` is divisible by 4) as ``.error_estimate``.

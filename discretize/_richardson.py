@@ -1,7 +1,8 @@
 r"""Richardson error estimates and extrapolation of the kernel solver (issue 11, section 3).
 
 The kernel scheme (:mod:`._goursat`) is second order: on the grid ``h = 1/N`` its kernels are
-:math:`K_N = K + a\,h^2 + O(h^3)`. Solving again on ``N/2`` (a quarter of the cost, the scheme
+:math:`K_N = K + a\,h^2 + O(h^3)` (the :math:`h^3` term is the subject of the section on
+classes below). Solving again on ``N/2`` (a quarter of the cost, the scheme
 being :math:`O(N^2)`) gives, at the points the two grids share,
 
 .. math::
@@ -11,29 +12,55 @@ being :math:`O(N^2)`) gives, at the points the two grids share,
 
 the Richardson estimate of the solver's own error and the extrapolated kernels.
 
-**Full-grid result.** The shared points are every second point of the fine grid. Instead of
-returning :math:`E_N` there only, the *correction* :math:`C = E_N - K_N = (K_N - K_{N/2})/3`, a
-smooth field of size :math:`O(h^2)`, is interpolated linearly to the other fine points (along
-``j`` in even rows, along ``i`` in even columns, bilinear at odd-odd points and along the
-diagonal direction ``(1, 1)`` on the diagonal, which keeps every stencil inside the triangle
-``j <= i``) and added to :math:`K_N`. The
-interpolation adds :math:`O(H^2)\cdot O(h^2) = O(h^4)`, below the extrapolated error, so the full
-grid costs ``1 + 1/4`` solves plus a few array passes. (Solving on ``N`` and ``2N`` instead
-would cost 5 solves.)
+**Where the scheme's error is not a series in** :math:`h^2` **(measured, issue 11).** The
+extrapolation ``(4 K_N - K_{N/2})/3`` of the scheme as it was (every position ``k < theta + 3``
+started from the diagonal) was third order only: 2.9-3.1 on ``paper-2x2``, 1.3e-5 relative at
+``N = 400``. The error field of the extrapolated kernels against the closed form (lam = mu)
+divided by :math:`h^3` was an O(1) pattern of period 4 in ``k = i - j`` over the whole triangle,
+the same at N = 128 and 256 (0.29 at ``k = 2 mod 4``, 0.04 at odd ``k``, ~1e-5 at
+``k = 0 mod 4``), plus a layer at ``k = 1, 3, 5`` after a first fix. The cause is the start of
+the :math:`K^u` characteristics at the diagonal. With an integer ratio
+:math:`\theta = \lambda/\mu` the foot of position ``k`` is the node ``k - theta - 1``, so a
+characteristic stays in its class ``k mod (theta + 1)`` and starts at the diagonal with a
+partial trapezoid step of ``alpha = (k mod (theta + 1))/(theta + 1)`` of a full one. A composite
+trapezoid rule that starts with a partial step has the error
+:math:`a h^2 + \alpha (1 - \alpha^2) h^3 F''/12 + \dots`: an :math:`h^3` term that is smooth
+within a class but differs between classes, and a point shared by the grids has class
+``c'`` on grid ``N/2`` (``k' = k/2``) but ``2c' mod (theta + 1)`` on grid ``N``, so the plain
+two-grid formula cannot cancel it. Two changes remove it:
 
-**What the extrapolation gains, measured.** The scheme's error expansion is not a pure series
-in :math:`h^2`: it has an :math:`h^3` term (measured in ``tests/test_richardson.py``; it does not
-cancel even with a third grid that removes a smooth :math:`h^3` term, so its coefficient depends
-on the grid: the near-diagonal and corner start-up of the characteristics). The extrapolated
-kernels are therefore third order, not fourth: on the closed-form ARZ-type case and on the
-paper's plant the measured self-convergence order is 2.9-3.1. On ``paper-2x2`` at ``N = 400``
-this takes the sup error from 7.4e-4 (1.5e-4 relative) to 6.7e-5 (1.3e-5 relative) for ``Ku``;
-see ``benchmarks/RESULTS.md``.
+* the scheme (:mod:`._goursat`) starts only positions ``k <= theta`` from the diagonal when
+  ``theta`` is an integer (before: ``k <= theta + 2``, which mixed two start-up steps in one
+  class: the layer). Then every class has a single start-up, and the error is, in class ``c``,
+  :math:`a h^2 + e_c h^3 + O(h^4)` with ``a``, ``e_c`` smooth and ``e_0 = 0`` (class 0 starts
+  on a node with a full step). The plain kernels stay second order (their error changes by
+  O(h^3); second order measured 2.00);
+* the extrapolation (:func:`extrapolate_kernel`) uses the classes. At a coarse point of class
+  ``c'`` the grid difference is :math:`D = K_{N/2} - K_N = 3 a h^2 + 8 e_{c'} h^3 -
+  e_{2c' \bmod M} h^3`; interpolating ``D`` of each class linearly in ``k`` to every point
+  gives the ``M - 1`` fields :math:`e_c h^3` (:func:`class_errors`), then ``a h^2`` pointwise,
+  and each fine point is corrected by :math:`-(a h^2 + e_c h^3)` of its own class,
+  interpolated from the ``N/2`` points (in ``(i, k)`` storage: along ``k`` in even rows, the
+  mean of the rows above and below in odd rows). The interpolations add :math:`O(h^4)`.
+
+Measured (``tests/test_richardson.py``, ``benchmarks/richardson.py``): order 3.8-4.0 against
+the closed form for lam = mu and lam = 2 mu, 3.6-3.9 by self-convergence on ``paper-2x2``
+(c4 = cos(10.1 x)), and at ``N = 400`` on ``paper-2x2`` 7.1e-7 / 4.7e-7 relative sup error for
+``Ku`` / ``Km`` against a fine reference (plain 1.5e-4 / 1.8e-4). For a fractional ratio there
+are no classes (``M = 1``, the plain two-grid formula); the Beam-Warming interpolation of the
+foot then adds a smooth :math:`h^3` term and the extrapolation is third order (3.0 measured for
+lam/mu = 2/3).
+
+**Cost.** The ``N/2`` solve is 1/4 of the work (measured 0.2-0.6 of a plain solve, per-call
+overhead at small ``N``); the extrapolation itself is a handful of numpy passes over the
+coarse and the fine arrays (about 7 fine-array passes per kernel, ~0.5-1 ms per kernel at
+``N = 400``): see ``benchmarks/RESULTS.md``.
 
 **Error estimate of the extrapolated kernels.** With ``error_estimate=True`` and
 ``extrapolate=True`` a third grid ``N/4`` (1/16 of the cost) gives :math:`E_{N/2}` at the points
-of ``N/4``, and :math:`|E_N - E_{N/2}|/(2^3 - 1)` estimates the error of :math:`E_N`, assuming the
-measured order 3. For the plain kernels the estimate assumes order 2, and with ``N/4`` available
+of ``N/2``, and :math:`|E_N - E_{N/2}|/(2^p - 1)` at the points of ``N/4`` estimates the error
+of :math:`E_N`, assuming the measured order ``p`` (4 with classes, 3 without:
+:func:`extrapolated_order`). For the plain kernels the estimate assumes order 2, and with ``N/4`` available
 (``N`` divisible by 4) the observed order :math:`\log_2(|K_{N/2} - K_{N/4}|/|K_N - K_{N/2}|)` is
 reported too, so that a user sees whether the grid is in the asymptotic range.
 """

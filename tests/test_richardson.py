@@ -69,7 +69,7 @@ def test_interpolated_points_are_as_accurate_as_shared_points() -> None:
 
 def test_extrapolated_self_convergence_on_varying_c4_plant() -> None:
     """paper-2x2 (c4 = cos(10.1 x), lam = mu = 1): successive differences of the extrapolated
-    kernels shrink at order >= 3.5 (measured 3.7-3.9 here), those of the plain kernels at ~2."""
+    kernels shrink at order >= 3.5 (measured 3.64-3.86 here), those of the plain kernels at ~2."""
     plant = paper_2x2_plant()
     Ns = (100, 200, 400, 800)
     sols = {N: solve_kernels(plant, N, backend="numpy", extrapolate=True) for N in Ns}
