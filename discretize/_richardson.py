@@ -60,9 +60,10 @@ coarse and the fine arrays (about 7 fine-array passes per kernel, ~0.5-1 ms per 
 ``extrapolate=True`` a third grid ``N/4`` (1/16 of the cost) gives :math:`E_{N/2}` at the points
 of ``N/2``, and :math:`|E_N - E_{N/2}|/(2^p - 1)` at the points of ``N/4`` estimates the error
 of :math:`E_N`, assuming the measured order ``p`` (4 with classes, 3 without:
-:func:`extrapolated_order`). For the plain kernels the estimate assumes order 2, and with ``N/4`` available
-(``N`` divisible by 4) the observed order :math:`\log_2(|K_{N/2} - K_{N/4}|/|K_N - K_{N/2}|)` is
-reported too, so that a user sees whether the grid is in the asymptotic range.
+:func:`extrapolated_order`). For the plain kernels the estimate assumes order 2, and with
+``N/4`` available (``N`` divisible by 4) the observed order
+:math:`\log_2(|K_{N/2} - K_{N/4}|/|K_N - K_{N/2}|)` is reported too, so that a user sees whether
+the grid is in the asymptotic range.
 """
 
 from __future__ import annotations
