@@ -1,7 +1,8 @@
 r"""Richardson error estimates and extrapolation of the kernel solver (issue 11, section 3).
 
 The kernel scheme (:mod:`._goursat`) is second order: on the grid ``h = 1/N`` its kernels are
-:math:`K_N = K + a\,h^2 + O(h^3)`. Solving again on ``N/2`` (a quarter of the cost, the scheme
+:math:`K_N = K + a\,h^2 + O(h^3)` (the :math:`h^3` term is the subject of the section on
+classes below). Solving again on ``N/2`` (a quarter of the cost, the scheme
 being :math:`O(N^2)`) gives, at the points the two grids share,
 
 .. math::
@@ -11,51 +12,83 @@ being :math:`O(N^2)`) gives, at the points the two grids share,
 
 the Richardson estimate of the solver's own error and the extrapolated kernels.
 
-**Full-grid result.** The shared points are every second point of the fine grid. Instead of
-returning :math:`E_N` there only, the *correction* :math:`C = E_N - K_N = (K_N - K_{N/2})/3`, a
-smooth field of size :math:`O(h^2)`, is interpolated linearly to the other fine points (along
-``j`` in even rows, along ``i`` in even columns, bilinear at odd-odd points and along the
-diagonal direction ``(1, 1)`` on the diagonal, which keeps every stencil inside the triangle
-``j <= i``) and added to :math:`K_N`. The
-interpolation adds :math:`O(H^2)\cdot O(h^2) = O(h^4)`, below the extrapolated error, so the full
-grid costs ``1 + 1/4`` solves plus a few array passes. (Solving on ``N`` and ``2N`` instead
-would cost 5 solves.)
+**Where the scheme's error is not a series in** :math:`h^2` **(measured, issue 11).** The
+extrapolation ``(4 K_N - K_{N/2})/3`` of the scheme as it was (every position ``k < theta + 3``
+started from the diagonal) was third order only: 2.9-3.1 on ``paper-2x2``, 1.3e-5 relative at
+``N = 400``. The error field of the extrapolated kernels against the closed form (lam = mu)
+divided by :math:`h^3` was an O(1) pattern of period 4 in ``k = i - j`` over the whole triangle,
+the same at N = 128 and 256 (0.29 at ``k = 2 mod 4``, 0.04 at odd ``k``, ~1e-5 at
+``k = 0 mod 4``), plus a layer at ``k = 1, 3, 5`` after a first fix. The cause is the start of
+the :math:`K^u` characteristics at the diagonal. With an integer ratio
+:math:`\theta = \lambda/\mu` the foot of position ``k`` is the node ``k - theta - 1``, so a
+characteristic stays in its class ``k mod (theta + 1)`` and starts at the diagonal with a
+partial trapezoid step of ``alpha = (k mod (theta + 1))/(theta + 1)`` of a full one. A composite
+trapezoid rule that starts with a partial step has the error
+:math:`a h^2 + \alpha (1 - \alpha^2) h^3 F''/12 + \dots`: an :math:`h^3` term that is smooth
+within a class but differs between classes, and a point shared by the grids has class
+``c'`` on grid ``N/2`` (``k' = k/2``) but ``2c' mod (theta + 1)`` on grid ``N``, so the plain
+two-grid formula cannot cancel it. Two changes remove it:
 
-**What the extrapolation gains, measured.** The scheme's error expansion is not a pure series
-in :math:`h^2`: it has an :math:`h^3` term (measured in ``tests/test_richardson.py``; it does not
-cancel even with a third grid that removes a smooth :math:`h^3` term, so its coefficient depends
-on the grid: the near-diagonal and corner start-up of the characteristics). The extrapolated
-kernels are therefore third order, not fourth: on the closed-form ARZ-type case and on the
-paper's plant the measured self-convergence order is 2.9-3.1. On ``paper-2x2`` at ``N = 400``
-this takes the sup error from 7.4e-4 (1.5e-4 relative) to 6.7e-5 (1.3e-5 relative) for ``Ku``;
-see ``benchmarks/RESULTS.md``.
+* the scheme (:mod:`._goursat`) starts only positions ``k <= theta`` from the diagonal when
+  ``theta`` is an integer (before: ``k <= theta + 2``, which mixed two start-up steps in one
+  class: the layer). Then every class has a single start-up, and the error is, in class ``c``,
+  :math:`a h^2 + e_c h^3 + O(h^4)` with ``a``, ``e_c`` smooth and ``e_0 = 0`` (class 0 starts
+  on a node with a full step). The plain kernels stay second order (their error changes by
+  O(h^3); second order measured 2.00);
+* the extrapolation (:func:`extrapolate_kernel`) uses the classes. At a coarse point of class
+  ``c'`` the grid difference is :math:`D = K_{N/2} - K_N = 3 a h^2 + 8 e_{c'} h^3 -
+  e_{2c' \bmod M} h^3`; interpolating ``D`` of each class linearly in ``k`` to every point
+  gives the ``M - 1`` fields :math:`e_c h^3` (:func:`class_errors`), then ``a h^2`` pointwise,
+  and each fine point is corrected by :math:`-(a h^2 + e_c h^3)` of its own class,
+  interpolated from the ``N/2`` points (in ``(i, k)`` storage: along ``k`` in even rows, the
+  mean of the rows above and below in odd rows). The interpolations add :math:`O(h^4)`.
+
+Measured (``tests/test_richardson.py``, ``benchmarks/richardson.py``): order 3.8-4.0 against
+the closed form for lam = mu and lam = 2 mu, 3.6-3.9 by self-convergence on ``paper-2x2``
+(c4 = cos(10.1 x)), and at ``N = 400`` on ``paper-2x2`` 7.1e-7 / 4.7e-7 relative sup error for
+``Ku`` / ``Km`` against a fine reference (plain 1.5e-4 / 1.8e-4). For a fractional ratio there
+are no classes (``M = 1``, the plain two-grid formula); the Beam-Warming interpolation of the
+foot then adds a smooth :math:`h^3` term and the extrapolation is third order (3.0 measured for
+lam/mu = 2/3).
+
+**Cost.** The ``N/2`` solve is 1/4 of the work (measured 0.2-0.6 of a plain solve, per-call
+overhead at small ``N``); the extrapolation itself is a handful of numpy passes over the
+coarse and the fine arrays (about 7 fine-array passes per kernel, ~0.5-1 ms per kernel at
+``N = 400``): see ``benchmarks/RESULTS.md``.
 
 **Error estimate of the extrapolated kernels.** With ``error_estimate=True`` and
 ``extrapolate=True`` a third grid ``N/4`` (1/16 of the cost) gives :math:`E_{N/2}` at the points
-of ``N/4``, and :math:`|E_N - E_{N/2}|/(2^3 - 1)` estimates the error of :math:`E_N`, assuming the
-measured order 3. For the plain kernels the estimate assumes order 2, and with ``N/4`` available
-(``N`` divisible by 4) the observed order :math:`\log_2(|K_{N/2} - K_{N/4}|/|K_N - K_{N/2}|)` is
-reported too, so that a user sees whether the grid is in the asymptotic range.
+of ``N/2``, and :math:`|E_N - E_{N/2}|/(2^p - 1)` at the points of ``N/4`` estimates the error
+of :math:`E_N`, assuming the measured order ``p`` (4 with classes, 3 without:
+:func:`extrapolated_order`). For the plain kernels the estimate assumes order 2, and with
+``N/4`` available (``N`` divisible by 4) the observed order
+:math:`\log_2(|K_{N/2} - K_{N/4}|/|K_N - K_{N/2}|)` is reported too, so that a user sees whether
+the grid is in the asymptotic range.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
-from hyperno._validation import ParameterError
+from hyperno._validation import ParameterError, check_int
 from hyperno.symbolic import Plant2x2
 
 from ._compiled import OutputPool
-from ._goursat import GridError
-from ._kernels import Backend, KernelSolution, solve_kernels
+from ._goursat import GridError, characteristic_classes
+from ._kernels import Backend, KernelSolution, solve_kernels, triangle_view
 
-EXTRAPOLATED_ORDER = 3
-"""Order assumed for the extrapolated kernels in their error estimate (measured 2.9-3.1)."""
+
+def extrapolated_order(M: int) -> int:
+    """Order assumed for the extrapolated kernels in their error estimate: 4 with characteristic
+    classes (integer ``lam/mu``, ``M > 1``), 3 without (see the module docstring)."""
+    return 4 if M > 1 else 3
 
 KERNELS = ("Ku", "Km")
 
@@ -105,17 +138,206 @@ def interpolate_correction(C: NDArray[np.float64], N: int,
     return F
 
 
+def rows_by_k(K: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The triangle ``K[i, j]`` by distance from the diagonal: ``out[i, k] = K[i, i - k]``.
+
+    Parameters
+    ----------
+    K : ndarray, shape (n, n)
+        NaN above the diagonal.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        NaN for ``k > i``. For a solver result (:func:`._kernels.triangle_view`, strides
+        ``(n + 1, -1)`` elements) a read-only zero-copy view of its storage, else a copy.
+    """
+    n = K.shape[0]
+    s = K.itemsize
+    if K.strides == ((n + 1) * s, -s):
+        return as_strided(K, shape=(n, n), strides=(n * s, s), writeable=False)
+    i = np.arange(n)[:, None]
+    k = np.arange(n)[None, :]
+    return np.where(k <= i, K[i, np.clip(i - k, 0, None)], np.nan)
+
+
+@functools.lru_cache(maxsize=64)
+def _class_stencil(m: int, M: int, c: int) -> tuple[NDArray[np.int64], ...]:
+    """Columns ``L, R = L + M, L - M`` (clipped) and masks for :func:`_class_fields`."""
+    t = np.arange(m)
+    L = c + M * np.clip((t - c) // M, 0, None)
+    w = (t - L) / M
+    R = L + M
+    return (L, np.minimum(R, m - 1), np.maximum(L - M, 0), w[None, :], (R > m - 1)[None, :],
+            (L - M < 0)[None, :])
+
+
+def _class_fields(D: NDArray[np.float64], M: int) -> list[NDArray[np.float64]]:
+    """``D`` (by ``k``) of each class ``c``, linear in ``k`` between the columns ``k = c mod M``
+    of each row, extrapolated from the last two at the row's end."""
+    out = []
+    for c in range(M):
+        L, R, Lm, w, no_r, no_l = _class_stencil(D.shape[1], M, c)
+        DL = D[:, L]
+        inner = DL + w * (D[:, R] - DL)
+        outer = DL + w * (DL - D[:, Lm])
+        inner = np.where(no_r | np.isnan(inner), np.where(no_l, np.nan, outer), inner)
+        out.append(inner)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _class_system(M: int) -> tuple[NDArray[np.float64], tuple[int, ...]]:
+    """Inverse of ``8 E_c - E_{2c mod M} = D_c - D_0`` (``c = 1 .. M-1``, ``E_0 = 0``) and the
+    map ``c -> 2c mod M``."""
+    sig = tuple((2 * c) % M for c in range(M))
+    A = 8.0 * np.eye(M - 1)
+    for c in range(1, M):
+        if sig[c]:
+            A[c - 1, sig[c] - 1] -= 1.0
+    return np.linalg.inv(A), sig
+
+
+def class_errors(D: NDArray[np.float64], M: int,
+                 general: bool = False) -> list[NDArray[np.float64]]:
+    r"""The class terms :math:`e_c h^3` (``c = 0 .. M-1``, ``e_0 = 0``) from the grid difference.
+
+    Parameters
+    ----------
+    D : ndarray, shape (m, m)
+        ``K_{N/2} - K_N`` at the points of ``N/2``, by distance from the diagonal
+        (:func:`rows_by_k`), NaN past each row. At coarse class ``c'`` it is
+        :math:`3 a h^2 + 8 e_{c'} h^3 - e_{2c' \bmod M} h^3`.
+    M : int
+        Number of classes (>= 2, ``m >= 3 M``).
+    general : bool
+        Use the general path for ``M = 2`` too (the test compares the two).
+
+    Returns
+    -------
+    list of ndarray, shape (m, m)
+        ``E[0]`` zero; ``E[c]`` from :math:`D_c - D_0 = 8 E_c - E_{2c \bmod M}`, where
+        :math:`D_c` is ``D`` of class ``c`` interpolated linearly in ``k`` to every point. Rows
+        before ``2M - 1`` (too short for two lines of each class) take the values of that row.
+    """
+    m = D.shape[0]
+    if M == 2 and not general:
+        # D_1 - D_0 = (-1)^(k+1) (D - (D[k-1] + D[k+1]) / 2), the neighbours' mean replaced by
+        # the extrapolation 1.5 D[k-1] - 0.5 D[k-3] at the row's end and 1.5 D[1] - 0.5 D[3]
+        # at the diagonal.
+        E1 = np.empty_like(D)
+        np.add(D[:, :-2], D[:, 2:], out=E1[:, 1:-1])
+        E1[:, 1:-1] *= -0.5
+        E1[:, 1:-1] += D[:, 1:-1]
+        E1[:, 0] = D[:, 0] - 1.5 * D[:, 1] + 0.5 * D[:, 3]
+        E1[:, -1] = np.nan
+        r = np.arange(3, m)
+        E1[r, r] = D[r, r] - 1.5 * D[r, r - 1] + 0.5 * D[r, r - 3]
+        E1[:, 0::2] *= -1.0 / 8.0
+        E1[:, 1::2] *= 1.0 / 8.0
+        E = [np.zeros_like(D), E1]
+    else:
+        Dc = _class_fields(D, M)
+        inv = _class_system(M)[0]
+        rhs = [Dc[c] - Dc[0] for c in range(1, M)]
+        E = [np.zeros_like(D)] + [sum(inv[c - 1, b] * rhs[b] for b in range(M - 1))
+                                  for c in range(1, M)]
+    r0 = 2 * M - 1
+    for Ec in E[1:]:
+        for r in range(r0):
+            Ec[r, :r + 1] = Ec[r0, :r + 1]
+    return E
+
+
+def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
+                       M: int = 1) -> NDArray[np.float64]:
+    r"""Richardson extrapolation of one kernel from grids ``N`` and ``N/2`` on the whole ``N``
+    grid, with ``M`` characteristic classes (see the module docstring).
+
+    Parameters
+    ----------
+    K_fine : ndarray, shape (N + 1, N + 1)
+        ``K[i, j] = K(x_i, xi_j)`` on grid ``N`` (even), NaN above the diagonal.
+    K_half : ndarray, shape (N/2 + 1, N/2 + 1)
+        The same on grid ``N/2``.
+    M : int
+        :func:`._goursat.characteristic_classes` of the plant (1: error
+        :math:`a h^2 + b h^3`, no classes).
+
+    Returns
+    -------
+    ndarray, shape (N + 1, N + 1)
+        Read-only, NaN above the diagonal.
+    """
+    N = K_fine.shape[0] - 1
+    m = N // 2 + 1
+    if N % 2 or K_fine.shape != (N + 1, N + 1) or K_half.shape != (m, m):
+        raise ParameterError(f"K_fine must be (N+1, N+1) with N even and K_half (N/2+1, N/2+1); "
+                             f"got {K_fine.shape} and {K_half.shape}.", name="K_half",
+                             value=K_half.shape, allowed=f"shape ({m}, {m})")
+    check_int("M", M, low=1)
+    if m < 3 * M:  # too few classes' lines in the rows (see below): no classes
+        M = 1
+    F = rows_by_k(K_fine)
+    D = rows_by_k(K_half) - F[::2, ::2]  # 3 a h^2 + 8 e_c' h^3 - e_c h^3 at coarse class c'
+    if M == 1:
+        D *= -1.0 / 3.0
+        corr = [D]
+    else:
+        E = class_errors(D, M)
+        sig = _class_system(M)[1]
+        A = D  # 3 a h^2 = D - 8 E_c' + E_{2c' mod M} at coarse class c'
+        for c in range(1, M):
+            A[:, c::M] -= (8.0 * E[c][:, c::M] - E[sig[c]][:, c::M]) if sig[c] else (
+                8.0 * E[c][:, c::M])
+        A *= -1.0 / 3.0
+        corr = [A] + [np.subtract(A, Ec, out=Ec) for Ec in E[1:]]  # -(a h^2 + e_c h^3)
+    # Correction of fine column k (class k mod M) in even rows: coarse column k/2 (even k), the
+    # mean of (k-1)/2 and (k+1)/2 (odd k); odd rows: the mean of the rows above and below,
+    # except at xi = 0 of odd rows (k = i), where it is taken along (1, 1) in (i, k).
+    Ge, Co = corr[0], corr[-1]  # M <= 2: even k class 0, odd k class M - 1
+    GoL, GoR = Co[:, :-1], Co[:, 1:]
+    if M > 2:
+        ke, ko = np.arange(m), np.arange(m - 1)
+        Ge, GoL, GoR = Ge.copy(), corr[0][:, :-1].copy(), corr[0][:, 1:].copy()
+        for c in range(1, M):
+            se, so = (2 * ke) % M == c, (2 * ko + 1) % M == c
+            Ge[:, se] = corr[c][:, ke[se]]
+            GoL[:, so] = corr[c][:, ko[so]]
+            GoR[:, so] = corr[c][:, ko[so] + 1]
+    R = np.empty((m, N + 1))
+    R[:, 0::2] = Ge
+    Ro = R[:, 1::2]
+    np.add(GoL, GoR, out=Ro)
+    Ro *= 0.5
+    raw = _pooled_flat(N)
+    out = raw[N:].reshape(N + 1, N + 1)
+    np.add(F[0::2], R, out=out[0::2])
+    odd = out[1::2]
+    np.add(R[:-1], R[1:], out=odd)
+    odd *= 0.5
+    odd += F[1::2]
+    r = np.arange(m - 1)
+    out[2 * r + 1, 2 * r + 1] = F[2 * r + 1, 2 * r + 1] + 0.5 * (GoL[r, r] + GoR[r + 1, r])
+    return triangle_view(raw, N)
+
+
 _POOLS: dict[int, OutputPool] = {}
 
 
-def _pooled(N: int) -> NDArray[np.float64]:
-    """An ``(N+1, N+1)`` array from a per-``N`` :class:`OutputPool` (recycled once dropped, so a
-    loop of solves does not touch new pages)."""
+def _pooled_flat(N: int) -> NDArray[np.float64]:
+    """A flat ``(N + (N+1)^2,)`` buffer (solver layout, ``N`` NaN first) from a per-``N``
+    :class:`OutputPool` (recycled once dropped, so a loop of solves does not touch new
+    pages)."""
     pool = _POOLS.get(N)
     if pool is None:
         pool = _POOLS.setdefault(N, OutputPool(N))
-    raw = pool.take(1)[0]
-    return raw[N:].reshape(N + 1, N + 1)
+    return pool.take(1)[0]
+
+
+def _pooled(N: int) -> NDArray[np.float64]:
+    """An ``(N+1, N+1)`` array from :func:`_pooled_flat`."""
+    return _pooled_flat(N)[N:].reshape(N + 1, N + 1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,22 +432,23 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     sols = [solve_kernels(plant, n, kernel_form=kernel_form, backend=backend,  # type: ignore[arg-type]
                           cache_dir=cache_dir) for n in grids]
     fine = sols[0]
+    M = characteristic_classes(plant.lam, plant.mu)
+    order = extrapolated_order(M)
     out: dict[str, NDArray[np.float64]] = {}
     est: dict[str, float] = {}
     fields: dict[str, NDArray[np.float64] | None] = {}
     observed: list[float] = []
     for name in KERNELS:
         K = [getattr(s, name) for s in sols]
-        corr = (K[0][::2, ::2] - K[1]) / 3.0  # estimate of K - K_N at the N/2 points
         if extrapolate:
-            full = interpolate_correction(corr, N, base=K[0])
-            full.setflags(write=False)
+            full = extrapolate_kernel(K[0], K[1], M)
             out[name] = full
             if error_estimate:
-                E_half = (4.0 * K[1][::2, ::2] - K[2]) / 3.0
-                est[name] = _sup(full[::4, ::4] - E_half) / (2**EXTRAPOLATED_ORDER - 1)
+                E_half = extrapolate_kernel(K[1], K[2], M)
+                est[name] = _sup(full[::4, ::4] - E_half[::2, ::2]) / (2**order - 1)
             fields[name] = None
         else:
+            corr = (K[0][::2, ::2] - K[1]) / 3.0  # estimate of K - K_N at the N/2 points
             out[name] = K[0]
             if error_estimate:
                 est[name] = _sup(corr)
@@ -244,7 +467,7 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
             Ku=est["Ku"], Km=est["Km"],
             Ku_rel=est["Ku"] / scale["Ku"] if scale["Ku"] > 0 else math.inf,
             Km_rel=est["Km"] / scale["Km"] if scale["Km"] > 0 else math.inf,
-            order=EXTRAPOLATED_ORDER if extrapolate else 2,
+            order=order if extrapolate else 2,
             observed_order=min(observed) if observed else None,
             grids=tuple(grids), field_Ku=fields["Ku"], field_Km=fields["Km"],
             norm=f"sup over the grid points with xi <= x, from differences at the N = {pts} "
