@@ -84,18 +84,23 @@ def run(sc, controller, args: argparse.Namespace):
     return res, tm
 
 
-def replay_seconds(provider, loop, repeats: int) -> float:
-    """The total time of ``provider.gains`` on the estimates recorded along ``loop`` (the calls
-    the controller made), the minimum over ``repeats`` passes: on a loaded machine the minimum
-    is the least disturbed figure, the in-loop total the one the run actually paid."""
-    pairs = [(c, float(r)) for c, r in zip(loop.c_hat, loop.r_hat, strict=True)]
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for c, r in pairs:
-            provider.gains(c, r)
-        best = min(best, time.perf_counter() - t0)
-    return float(best)
+def replay_seconds(providers: dict, runs: dict, passes: dict) -> dict[str, float]:
+    """For each named provider, the CPU time (``time.process_time``) of ``provider.gains`` on
+    the estimates recorded along its own run (the calls its controller made), the minimum over
+    ``passes[name]`` passes, the providers interleaved pass by pass: on a loaded machine this
+    is the least disturbed figure, the in-loop total (wall clock) the one the run paid."""
+    pairs = {name: [(c, float(r)) for c, r in zip(runs[name].loop.c_hat, runs[name].loop.r_hat,
+                                                  strict=True)] for name in providers}
+    best = dict.fromkeys(providers, np.inf)
+    for k in range(max(passes.values())):
+        for name, prov in providers.items():
+            if k >= passes[name]:
+                continue
+            t0 = time.process_time()
+            for c, r in pairs[name]:
+                prov.gains(c, r)
+            best[name] = min(best[name], time.process_time() - t0)
+    return best
 
 
 def main() -> None:
@@ -155,16 +160,17 @@ def main() -> None:
     net_run = runs[rows[2][0]][0]
     err = no.gain_errors_along(net_run.loop, net, exact)
     ood = (net.ood_count, net.calls, net_np.ood_count)
-    replay = {name: replay_seconds(prov, runs[name][0].loop,
-                                   1 if args.smoke or prov is exact_np else 3)
-              for name, prov in rows if prov is not None}
+    provs = {name: prov for name, prov in rows if prov is not None}
+    replay = replay_seconds(provs, {name: runs[name][0] for name in provs},
+                            {name: 1 if args.smoke or prov is exact_np else 5
+                             for name, prov in provs.items()})
     print(f"\npaper-arz, tau = {args.tau:g} s, T = {args.T:g} s, dt = {sc.dt:g} s, "
           f"N = {args.N} cells, {sc.fv_scheme}; {n_calls} kernel/gain calls per adaptive run; "
           f"checkpoint {ckpt}\n")
-    print("| controller | kernel/gain calls in the loop, total (s) | the same calls replayed, "
-          "min of 3 passes (numpy solver: 1) (s) | per call, replayed (us) | whole loop (s) | "
-          "MSE % rho | MSE % v | MSE % of the deviation, rho / v | seed: time (s), MSE % rho, "
-          "v |")
+    print("| controller | kernel/gain calls in the loop, wall, total (s) | the same calls "
+          "replayed, CPU time, min of 5 passes (numpy solver: 1) (s) | per call, replayed "
+          "(us) | whole loop, wall (s) | MSE % rho | MSE % v | MSE % of the deviation, rho / v "
+          "| seed: time (s), MSE % rho, v |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, _ in rows:
         res, tm = runs[name]

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._plots import _heat, _l2, _plt, _save
+from ._plots import _arz_note, _heat, _l2, _plt, _save
 
 NO = "adaptive-no"
 NORM_FLOOR = 1e-2
@@ -101,6 +101,13 @@ def gain_errors_along(loop: Any, net: Any, exact: Any) -> dict[str, NDArray[np.f
 
 def _tri_masked(K: NDArray[np.float64]) -> Any:
     return np.ma.masked_invalid(np.asarray(K, dtype=float))
+
+
+def _positive(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a`` with its zeros (the two loops agree exactly at t = 0) as NaN, for a log axis: a
+    floor such as ``+ 1e-300`` would stretch the axis over 300 decades."""
+    a = np.asarray(a, dtype=float)
+    return np.where(a > 0, a, np.nan)
 
 
 def kernels_figure(loop: Any, net: Any, exact: Any, errors: dict, *, title: str) -> Any:
@@ -186,7 +193,7 @@ def states_2x2_compare_figure(exact: Any, net: Any, *, title: str) -> Any:
     ax = axs[1, 2]
     dx = float(net.x[1] - net.x[0])
     diff = np.sqrt(_l2(net.u - exact.u, dx) ** 2 + _l2(net.m - exact.m, dx) ** 2)
-    ax.semilogy(net.t, diff + 1e-300, "C3")
+    ax.semilogy(net.t, _positive(diff), "C3")
     ax.set_xlabel("t (s)")
     ax.set_title(r"$\|(u, m)_{NO} - (u, m)_{exact}\|_{L^2}$")
     ax.grid(True, which="both", alpha=0.3)
@@ -216,25 +223,27 @@ def states_arz_compare_figure(exact: Any, net: Any, arz: Any, *, title: str) -> 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax = axs[1, 2]
-    ax.semilogy(net.t, np.sqrt(np.mean((net.rho - exact.rho) ** 2, axis=1)) / arz.rho_star
-                + 1e-300, "C3", label=r"rms$_x(\rho_{NO} - \rho_{exact}) / \rho^*$")
-    ax.semilogy(net.t, np.sqrt(np.mean((net.v - exact.v) ** 2, axis=1)) / arz.v_star + 1e-300,
+    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.rho - exact.rho) ** 2, axis=1))
+                                 / arz.rho_star),
+                "C3", label=r"rms$_x(\rho_{NO} - \rho_{exact}) / \rho^*$")
+    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.v - exact.v) ** 2, axis=1)) / arz.v_star),
                 "C0", label=r"rms$_x(v_{NO} - v_{exact}) / v^*$")
     ax.set_xlabel("t (s)")
     ax.set_title("difference of the two closed loops")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.text(0.5, 0.01, _arz_note(arz), ha="center", fontsize=8.5, style="italic")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     return fig
 
 
 def estimates_compare_figure(exact: Any, net: Any, c_true: NDArray[np.float64], r_true: float,
                              adapted: tuple[bool, ...], *, x_scale: float = 1.0,
-                             x_label: str = "x", title: str) -> Any:
+                             x_label: str = "x", title: str, note: str | None = None) -> Any:
     r"""Final estimates of both loops against the truth (the adapted coefficients), and the
     relative estimate errors of both loops over time (``x_scale`` scales the plotted x, for
-    ARZ in metres)."""
+    ARZ in metres; ``note``, a line under the panels)."""
     plt = _plt()
     idx = [i for i in range(4) if adapted[i]]
     n = len(idx) + 1
@@ -262,7 +271,9 @@ def estimates_compare_figure(exact: Any, net: Any, c_true: NDArray[np.float64], 
     a.grid(True, which="both", alpha=0.3)
     a.legend(fontsize=7, ncol=2)
     fig.suptitle(title)
-    fig.tight_layout()
+    if note:
+        fig.text(0.5, 0.01, note, ha="center", fontsize=8.5, style="italic")
+    fig.tight_layout(rect=(0, 0.05 if note else 0, 1, 1))
     return fig
 
 
@@ -292,7 +303,8 @@ def write_figures(scenario: str, sc: Any, runs: dict, net: Any, exact: Any, erro
     files.append(_save(estimates_compare_figure(e_loop, n_loop, c_true, r_true,
                                                 tuple(sc.adaptation.adapt), x_scale=scale,
                                                 x_label=xl,
-                                                title=f"{scenario}: estimates of both loops"),
+                                                title=f"{scenario}: estimates of both loops",
+                                                note=_arz_note(sc.arz) if arz else None),
                        f"{stem}_estimates.png"))
     return files
 

@@ -102,3 +102,23 @@ def test_loop_mse_percent_closed_form() -> None:
     short = SimpleNamespace(t=t[:3], rho=ref.rho[:3], v=ref.v[:3])
     with pytest.raises(ParameterError, match="recorded times and cells"):
         loop_mse_percent(short, ref, arz)
+
+
+def test_arz_comparison_figure_axis_and_note(loops) -> None:
+    """The loops' difference is zero at t = 0: its log panel must not reach down to 1e-300
+    (it used to span 300 decades); the ERRATA 10 note (the open loop decays) is on the figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hyperno._simulate_no import states_arz_compare_figure
+
+    fig = states_arz_compare_figure(loops.exact, loops.network, loops.sc.arz, title="t")
+    try:
+        ax = next(a for a in fig.axes if a.get_title() == "difference of the two closed loops")
+        lo, hi = ax.get_ylim()
+        assert 0 < lo and np.log10(hi / lo) < 20, (lo, hi)
+        assert any("Open loop is stable here" in t.get_text() for t in fig.texts)
+    finally:
+        plt.close(fig)
