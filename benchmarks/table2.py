@@ -74,13 +74,15 @@ def build_and_train(args: argparse.Namespace) -> tuple[Path, dict]:
     return Path(args.ckpt), facts
 
 
-def run(sc, controller, args: argparse.Namespace):
-    """One closed loop of the benchmark's set-up; the run and its timings (s)."""
+def run(sc, controller, args: argparse.Namespace, T: float | None = None):
+    """One closed loop of the benchmark's set-up (horizon ``T``, default ``args.T``); the run
+    and its timings (s): the driver's (wall clock), ``wall`` and ``cpu`` (process time) of the
+    whole call."""
     tm: dict = {}
-    t0 = time.perf_counter()
-    res = simulate_arz(sc.arz, controller, T=args.T, dt=sc.dt, N=args.N, rho0=sc.rho0,
-                       v0=sc.v0, fv_scheme=sc.fv_scheme, timings=tm)
-    tm["wall"] = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = simulate_arz(sc.arz, controller, T=args.T if T is None else T, dt=sc.dt, N=args.N,
+                       rho0=sc.rho0, v0=sc.v0, fv_scheme=sc.fv_scheme, timings=tm)
+    tm["wall"], tm["cpu"] = time.perf_counter() - t0, time.process_time() - c0
     return res, tm
 
 
@@ -119,6 +121,8 @@ def main() -> None:
     ap.add_argument("--N", type=int, default=100, help="cells (the scenario's 100)")
     ap.add_argument("--T", type=float, default=300.0, help="horizon (s)")
     ap.add_argument("--tau", type=float, default=60.0, help="the true relaxation time (s)")
+    ap.add_argument("--no-numpy-solver", action="store_true",
+                    help="leave out the plain-numpy exact solver's row (the slow one)")
     ap.add_argument("--figures", help="directory for the rho, v, c-hat comparison figures")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -140,24 +144,34 @@ def main() -> None:
     sc = dataclasses.replace(base, arz=dataclasses.replace(base.arz, tau=args.tau), T=args.T,
                              N=args.N)
     plant = sc.arz.to_plant2x2()
-    net = no.network_provider(str(ckpt), N=args.N, lam=plant.lam, mu=plant.mu,
-                              scenario="paper-arz")
-    net_np = NetworkKernels(net.model, on_ood="count", backend="numpy", name=net.name)
+    model = no.network_provider(str(ckpt), N=args.N, lam=plant.lam, mu=plant.mu,
+                                scenario="paper-arz").model  # checks the grid and the speeds
     exact = ExactKernels.for_grid(plant.lam, plant.mu, args.N, backend="compiled")
     exact_np = ExactKernels.for_grid(plant.lam, plant.mu, args.N, backend="numpy")
-    exact.gains(plant.sample(exact.solver.x), plant.r)  # compile/load before timing
+
+    def network(backend: str) -> NetworkKernels:
+        return NetworkKernels(model, on_ood="count", backend=backend, name=str(ckpt))
+
+    def controller(prov):
+        return (OpenLoop() if prov is None else
+                AdaptiveBackstepping(provider=prov, options=sc.adaptation))
+
+    # warm-up: the first loop of a process pays ~2x (first calls), whatever its provider
+    for prov in (exact, exact_np, network("torch"), network("numpy"), None):
+        run(sc, controller(prov), args, T=20 * sc.dt)
+    net, net_np = network("torch"), network("numpy")  # counting from zero
     rows = [("exact kernels, compiled solver", exact), ("exact kernels, numpy solver", exact_np),
             ("network (torch, batch 1)", net), ("network (numpy backend)", net_np),
             ("open loop (U = 0)", None)]
+    if args.no_numpy_solver:
+        del rows[1]
     runs = {}
     for name, prov in rows:
-        ctrl = (OpenLoop() if prov is None else
-                AdaptiveBackstepping(provider=prov, options=sc.adaptation))
-        runs[name] = run(sc, ctrl, args)
+        runs[name] = run(sc, controller(prov), args)
         print(f"ran {name}: {runs[name][1]['wall']:.2f} s", flush=True)
     ref = runs[rows[0][0]][0]
     n_calls = ref.t.size
-    net_run = runs[rows[2][0]][0]
+    net_run = runs["network (torch, batch 1)"][0]
     err = no.gain_errors_along(net_run.loop, net, exact)
     ood = (net.ood_count, net.calls, net_np.ood_count)
     provs = {name: prov for name, prov in rows if prov is not None}
@@ -169,8 +183,8 @@ def main() -> None:
           f"checkpoint {ckpt}\n")
     print("| controller | kernel/gain calls in the loop, wall, total (s) | the same calls "
           "replayed, CPU time, min of 5 passes (numpy solver: 1) (s) | per call, replayed "
-          "(us) | whole loop, wall (s) | MSE % rho | MSE % v | MSE % of the deviation, rho / v "
-          "| seed: time (s), MSE % rho, v |")
+          "(us) | whole loop, wall / CPU (s) | MSE % rho | MSE % v | MSE % of the deviation, "
+          "rho / v | seed: time (s), MSE % rho, v |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, _ in rows:
         res, tm = runs[name]
@@ -181,17 +195,20 @@ def main() -> None:
         rp = replay.get(name)
         print(f"| {name} | {k:.3f} | "
               + (f"{rp:.3f} | {rp / n_calls * 1e6:.1f}" if rp is not None else "- | -")
-              + f" | {tm['total']:.2f} | {m['rho']:.2e} | {m['v']:.2e} | {m['rho_dev']:.2e} / "
-              f"{m['v_dev']:.2e} | " + (f"{seed[0]:g}, {seed[1]:g}, {seed[2]:g}" if seed
-                                         else "-") + " |")
-    k_ex, k_net = runs[rows[0][0]][1]["kernel"], runs[rows[2][0]][1]["kernel"]
+              + f" | {tm['total']:.2f} / {tm['cpu']:.2f} | {m['rho']:.2e} | {m['v']:.2e} | "
+              f"{m['rho_dev']:.2e} / {m['v_dev']:.2e} | "
+              + (f"{seed[0]:g}, {seed[1]:g}, {seed[2]:g}" if seed else "-") + " |")
+    k_ex, k_net = (runs[n][1]["kernel"] for n in ("exact kernels, compiled solver",
+                                                  "network (torch, batch 1)"))
     print(f"\nnetwork: {ood[0]} of {ood[1]} gain calls out of distribution (numpy "
           f"backend: {ood[2]}); relative gain error against the exact gains at its "
           f"estimates along the run: median {np.median(err['rel']):.2e}, max "
           f"{err['rel'].max():.2e}; final deviation from equilibrium: exact "
           f"{ref.deviation(sc.arz)[-1]:.3e}, network {net_run.deviation(sc.arz)[-1]:.3e}, open "
-          f"loop {runs[rows[4][0]][0].deviation(sc.arz)[-1]:.3e}")
-    r_ex, r_net, r_np = (replay[rows[i][0]] for i in (0, 2, 3))
+          f"loop {runs['open loop (U = 0)'][0].deviation(sc.arz)[-1]:.3e}")
+    r_ex, r_net, r_np = (replay[n] for n in ("exact kernels, compiled solver",
+                                             "network (torch, batch 1)",
+                                             "network (numpy backend)"))
     print(f"kernel/gain time, exact compiled / network torch: {k_ex / k_net:.2f}x in the loop, "
           f"{r_ex / r_net:.2f}x replayed; exact compiled / network numpy: {r_ex / r_np:.2f}x "
           f"replayed (the seed: {SEED_TABLE['exact'][0] / SEED_TABLE['network'][0]:.0f}x)")
