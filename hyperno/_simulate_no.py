@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._plots import _heat, _l2, _plt, _save
+from ._plots import _arz_note, _heat, _l2, _plt, _save
 
 NO = "adaptive-no"
 NORM_FLOOR = 1e-2
@@ -101,6 +101,13 @@ def gain_errors_along(loop: Any, net: Any, exact: Any) -> dict[str, NDArray[np.f
 
 def _tri_masked(K: NDArray[np.float64]) -> Any:
     return np.ma.masked_invalid(np.asarray(K, dtype=float))
+
+
+def _positive(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a`` with its zeros (the two loops agree exactly at t = 0) as NaN, for a log axis: a
+    floor such as ``+ 1e-300`` would stretch the axis over 300 decades."""
+    a = np.asarray(a, dtype=float)
+    return np.where(a > 0, a, np.nan)
 
 
 def kernels_figure(loop: Any, net: Any, exact: Any, errors: dict, *, title: str) -> Any:
@@ -186,7 +193,7 @@ def states_2x2_compare_figure(exact: Any, net: Any, *, title: str) -> Any:
     ax = axs[1, 2]
     dx = float(net.x[1] - net.x[0])
     diff = np.sqrt(_l2(net.u - exact.u, dx) ** 2 + _l2(net.m - exact.m, dx) ** 2)
-    ax.semilogy(net.t, diff + 1e-300, "C3")
+    ax.semilogy(net.t, _positive(diff), "C3")
     ax.set_xlabel("t (s)")
     ax.set_title(r"$\|(u, m)_{NO} - (u, m)_{exact}\|_{L^2}$")
     ax.grid(True, which="both", alpha=0.3)
@@ -216,25 +223,27 @@ def states_arz_compare_figure(exact: Any, net: Any, arz: Any, *, title: str) -> 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax = axs[1, 2]
-    ax.semilogy(net.t, np.sqrt(np.mean((net.rho - exact.rho) ** 2, axis=1)) / arz.rho_star
-                + 1e-300, "C3", label=r"rms$_x(\rho_{NO} - \rho_{exact}) / \rho^*$")
-    ax.semilogy(net.t, np.sqrt(np.mean((net.v - exact.v) ** 2, axis=1)) / arz.v_star + 1e-300,
+    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.rho - exact.rho) ** 2, axis=1))
+                                 / arz.rho_star),
+                "C3", label=r"rms$_x(\rho_{NO} - \rho_{exact}) / \rho^*$")
+    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.v - exact.v) ** 2, axis=1)) / arz.v_star),
                 "C0", label=r"rms$_x(v_{NO} - v_{exact}) / v^*$")
     ax.set_xlabel("t (s)")
     ax.set_title("difference of the two closed loops")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.text(0.5, 0.01, _arz_note(arz), ha="center", fontsize=8.5, style="italic")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     return fig
 
 
 def estimates_compare_figure(exact: Any, net: Any, c_true: NDArray[np.float64], r_true: float,
                              adapted: tuple[bool, ...], *, x_scale: float = 1.0,
-                             x_label: str = "x", title: str) -> Any:
+                             x_label: str = "x", title: str, note: str | None = None) -> Any:
     r"""Final estimates of both loops against the truth (the adapted coefficients), and the
     relative estimate errors of both loops over time (``x_scale`` scales the plotted x, for
-    ARZ in metres)."""
+    ARZ in metres; ``note``, a line under the panels)."""
     plt = _plt()
     idx = [i for i in range(4) if adapted[i]]
     n = len(idx) + 1
@@ -262,7 +271,9 @@ def estimates_compare_figure(exact: Any, net: Any, c_true: NDArray[np.float64], 
     a.grid(True, which="both", alpha=0.3)
     a.legend(fontsize=7, ncol=2)
     fig.suptitle(title)
-    fig.tight_layout()
+    if note:
+        fig.text(0.5, 0.01, note, ha="center", fontsize=8.5, style="italic")
+    fig.tight_layout(rect=(0, 0.05 if note else 0, 1, 1))
     return fig
 
 
@@ -292,6 +303,56 @@ def write_figures(scenario: str, sc: Any, runs: dict, net: Any, exact: Any, erro
     files.append(_save(estimates_compare_figure(e_loop, n_loop, c_true, r_true,
                                                 tuple(sc.adaptation.adapt), x_scale=scale,
                                                 x_label=xl,
-                                                title=f"{scenario}: estimates of both loops"),
+                                                title=f"{scenario}: estimates of both loops",
+                                                note=_arz_note(sc.arz) if arz else None),
                        f"{stem}_estimates.png"))
     return files
+
+
+def loop_mse_percent(run: Any, ref: Any, arz: Any) -> dict[str, float]:
+    r"""The paper's Table 2 "MSE %" of density and speed between two ARZ closed loops.
+
+    With :math:`q` one of :math:`\rho, v` on the cells :math:`x_k` and the recorded times
+    :math:`t_n` of both runs (which must share them),
+
+    .. math::
+
+        \mathrm{MSE}\%(q) = 100\, \frac{\sum_{n,k} (q_{NO}(x_k, t_n) - q(x_k, t_n))^2}
+                                     {\sum_{n,k} q(x_k, t_n)^2},
+
+    the mean square difference relative to the mean square of the reference loop ``ref`` (the
+    square of the relative :math:`L^2` error of the paper's ARZ state figure, in percent); the
+    reference loop against itself is 0 by definition. Because :math:`\rho, v` stay near
+    :math:`\rho^*, v^*`, this is small even for a controller that does nothing, so the stricter
+    ``*_dev`` variants divide instead by the reference loop's squared deviation from
+    equilibrium, :math:`\sum_{n,k} (q - q^*)^2`.
+
+    Parameters
+    ----------
+    run, ref : ARZResult
+        The compared loop (the network's) and the reference (the exact-kernel loop), with equal
+        ``t`` (n_t,) and ``rho``, ``v`` (n_t, M) in veh/m and m/s.
+    arz : ARZ
+        The model (its equilibrium ``rho_star``, ``v_star``).
+
+    Returns
+    -------
+    dict
+        ``rho``, ``v`` (percent, as in the paper's table) and ``rho_dev``, ``v_dev`` (percent of
+        the reference loop's deviation from equilibrium).
+    """
+    from ._validation import ParameterError
+
+    if run.rho.shape != ref.rho.shape or not np.array_equal(run.t, ref.t):
+        raise ParameterError(f"the two ARZ runs must share their recorded times and cells; got "
+                             f"rho of shapes {run.rho.shape} and {ref.rho.shape}, t ending at "
+                             f"{run.t[-1]:g} s and {ref.t[-1]:g} s (run both with the same T, dt, "
+                             "N and record_every).", name="run", value=run.rho.shape,
+                             allowed=f"shape {ref.rho.shape}, the same times")
+    out = {}
+    for name, star in (("rho", arz.rho_star), ("v", arz.v_star)):
+        a, b = getattr(run, name), getattr(ref, name)
+        err = float(np.sum((a - b) ** 2))
+        out[name] = 100.0 * err / float(np.sum(b ** 2))
+        out[f"{name}_dev"] = 100.0 * err / max(float(np.sum((b - star) ** 2)), 1e-300)
+    return out
