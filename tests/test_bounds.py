@@ -258,18 +258,18 @@ def test_bounds_cli_paper_arz_writes_json(tmp_path, capsys) -> None:
 
 
 def test_sensitivity_upper_dominates_sampled_plants_and_is_attained_without_c4() -> None:
-    """M upper (weighted majorant rate map) >= M of every sampled plant (same grid), for the
-    eight constants it covers; with c1 = c2 = c4 = 0 known the corner plant attains it."""
+    """M upper (weighted majorant rate map; the c4 one by the majorant march) >= M of every
+    sampled plant (same grid), all ten; with c1 = c2 = c4 = 0 known the corner plant attains
+    it."""
     from hyperno.verify import sensitivity_upper
     from hyperno.verify._bounds import sensitivity_norms
 
     s = ParameterSet(**SMALL)
     up = sensitivity_upper(s, 12)
-    assert np.isnan(up[3]) and np.isnan(up[8]) and np.all(np.isfinite(np.delete(up, [3, 8])))
+    assert np.all(np.isfinite(up)) and np.all(up > 0)
     for z in s.sample(np.random.default_rng(4), 8):
         M = sensitivity_norms(s, z, 12)
-        ok = np.isfinite(up)
-        assert np.all(M[ok] <= up[ok] * (1 + 1e-9)), (M, up)
+        assert np.all(M <= up * (1 + 1e-9)), (M, up)
     arz_like = ParameterSet(lam=1.3, mu=0.7, c_bounds=(0.0, 0.0, 2.0, 0.0), r_bound=1.5,
                             slope_bounds=(0.0, 0.0, 1.0, 0.0), degree=3)
     corner = np.zeros(arz_like.n_vars)
@@ -322,3 +322,193 @@ def test_bounds_runs_through_the_dataset_executor_with_the_same_numbers(small_bo
     assert np.array_equal(d.maximizer, b.maximizer) and d_M == serial_M
     with pytest.raises(ValueError, match="workers"):
         RunOptions(workers=0)
+
+
+def _weighted_majorant_kernels(s, N):
+    from hyperno.discretize import KernelSolver
+    from hyperno.verify._bounds import weighted_majorant_plant
+
+    P = weighted_majorant_plant(s)
+    solver = KernelSolver(s.lam, s.mu, N, backend="numpy")
+    return P, solver, P.sample(solver.x)
+
+
+@pytest.mark.parametrize("direction", [0, 1, 3])
+def test_majorant_march_agrees_with_the_rate_map_where_both_apply(direction: int) -> None:
+    """The majorant march, given the sources the rate map forms itself (c1t, c2t, c4t of the
+    weighted majorant plant, lam/mu = 2/3 so the K^u feet fall between nodes), reproduces the
+    compiled scheme's rate kernels (Kut, -Kmt): the two second-order schemes differ by less
+    than 1% and the difference falls at second order with the grid."""
+    from hyperno.verify._bounds import majorant_march
+
+    s = ParameterSet(**SMALL)
+    c1, c2, c3, c4 = s.c_bounds
+    diffs = []
+    for N in (20, 40, 80):
+        P, solver, c = _weighted_majorant_kernels(s, N)
+        x = solver.x
+        f = 1.0 + 0.5 * np.sin(3.0 * x)
+        ct = np.zeros((4, N + 1))
+        ct[direction] = -f if direction == 1 else f
+        Ku, Km, Kut, Kmt = (np.array(a) for a in solver.triangle(c, P.r, ct, 0.0))
+        U, M = np.nan_to_num(Ku), np.nan_to_num(-Km)
+        Su, Sm = np.zeros((1, N + 1, N + 1)), np.zeros((1, N + 1, N + 1))
+        if direction == 0:
+            Su[0] = f[None, :] * U
+        elif direction == 1:
+            Sm[0] = f[None, :] * U
+        else:
+            Su[0] = -f[:, None] * U
+            Sm[0] = (f[None, :] - f[:, None]) * M
+        V, W = majorant_march(s.lam, s.mu, (c1 - c4, c3, c2, 0.0), s.lam * s.r_bound / s.mu,
+                              Su, Sm)
+        scale = max(np.nanmax(np.abs(Kut)), np.nanmax(np.abs(Kmt)))
+        d = max(np.nanmax(np.abs(V[0] - Kut)), np.nanmax(np.abs(W[0] + Kmt))) / scale
+        diffs.append(d)
+    assert diffs[-1] < 1e-2, diffs
+    assert diffs[0] / diffs[1] > 3.0 and diffs[1] / diffs[2] > 3.0, diffs
+
+
+def test_M4_M9_upper_dominates_finite_differences_of_a_random_plant() -> None:
+    """||K(c4 + e g) - K(c4 - e g)|| / (2 e ||g||) of random plants of the set and random
+    directions g (central differences in c4, the L2 norms of sensitivity_norms) stays below
+    the M_4 (Ku) and M_9 (Km) upper estimates, computed on the same grid."""
+    from hyperno.verify import sensitivity_upper
+    from hyperno.verify._bounds import _l2_weights
+
+    s = ParameterSet(**SMALL)
+    N, eps = 12, 1e-6
+    up = sensitivity_upper(s, N)
+    wx, wT = _l2_weights(N)
+    low = np.tri(N + 1, dtype=bool)
+    x = np.arange(N + 1) / N
+    rng = np.random.default_rng(11)
+    ratios = []
+    for z in s.sample(rng, 4):
+        base = s.plant(z)
+        a = rng.normal(size=4)
+        g = np.polynomial.chebyshev.chebval(2 * x - 1, a)
+
+        def c4(t, sign, base=base, a=a):
+            return base.c4(t) + sign * eps * np.polynomial.chebyshev.chebval(
+                2 * np.asarray(t) - 1, a)
+
+        sols = [solve_kernels(Plant2x2(lam=s.lam, mu=s.mu, c1=base.c1, c2=base.c2, c3=base.c3,
+                                       c4=lambda t, sg=sg: c4(t, sg), r=base.r), N,
+                              backend="numpy") for sg in (1.0, -1.0)]
+        g_norm = math.sqrt(np.sum(wx * g**2))
+        for name, k in (("Ku", 3), ("Km", 8)):
+            d = (getattr(sols[0], name) - getattr(sols[1], name)) / (2 * eps)
+            fd = math.sqrt(np.sum(wT[low] * d[low] ** 2)) / g_norm
+            assert fd <= up[k], (name, fd, up[k])
+            ratios.append(fd / up[k])
+    assert max(ratios) > 1e-3  # a real comparison, not a vacuous one
+
+
+@pytest.mark.parametrize("name", ["paper-2x2", "paper-arz"])
+def test_M4_M9_upper_dominates_the_sampled_lower_estimate_on_the_presets(name: str) -> None:
+    from hyperno.verify import sensitivity_upper
+    from hyperno.verify._bounds import sensitivity_norms
+
+    s = parameter_set(name, degree=4)
+    up = sensitivity_upper(s, 24)  # the CLI's grid (N = 12 is too coarse for paper-2x2)
+    for z in s.sample(np.random.default_rng(5), 2):
+        M = sensitivity_norms(s, z, 24)
+        assert M[3] <= up[3] and M[8] <= up[8], (M, up)
+        assert M[3] > 0 and M[8] > 0
+
+
+def test_inverse_kernels_solve_the_inverse_goursat_system() -> None:
+    """The inverse-kernel system of verify/_bounds.py's docstring (the basis of the L-bar
+    majorant), checked on the resolvent of a varying-coefficient plant: the residuals of both
+    equations (central differences, trapezoid for the quadratic terms) fall at second order,
+    and the diagonal and boundary conditions hold to round-off."""
+    lam, mu = 1.0, 0.7
+    plant = Plant2x2(lam=lam, mu=mu, c1=lambda s: 0.5 + np.sin(3 * np.asarray(s)),
+                     c2=lambda s: 0.8 * np.cos(2 * np.asarray(s)),
+                     c3=lambda s: -0.7 + np.asarray(s),
+                     c4=lambda s: 0.6 * np.sin(5 * np.asarray(s)), r=1.3)
+    res = []
+    for N in (40, 80):
+        sol = solve_kernels(plant, N, backend="numpy")
+        Lu, Lm = inverse_kernels(sol)
+        h = 1.0 / N
+        c = plant.sample(sol.x)
+        Ii, J = np.nonzero(np.tri(N + 1, k=-2, dtype=bool))
+        keep = (Ii >= 1) & (Ii <= N - 1) & (J >= 1)
+        Ii, J = Ii[keep], J[keep]
+
+        def d(A, di, dj, Ii=Ii, J=J, h=h):
+            return (A[Ii + di, J + dj] - A[Ii - di, J - dj]) / (2 * h)
+
+        Qu, Qm = np.zeros(len(Ii)), np.zeros(len(Ii))
+        for n, (a, b) in enumerate(zip(Ii, J, strict=True)):
+            sgrid = np.arange(b, a + 1)
+            Qu[n] = np.trapezoid(Lu[a, sgrid] * c[1, sgrid] * Lu[sgrid, b], dx=h)
+            Qm[n] = np.trapezoid(Lu[a, sgrid] * c[1, sgrid] * Lm[sgrid, b], dx=h)
+        ru = mu * d(Lu, 1, 0) - lam * d(Lu, 0, 1) - (c[0, J] - c[3, Ii]) * Lu[Ii, J] - Qu
+        rm = (mu * (d(Lm, 1, 0) + d(Lm, 0, 1)) - (c[3, J] - c[3, Ii]) * Lm[Ii, J]
+              - c[1, J] * Lu[Ii, J] - Qm)
+        res.append((np.abs(ru).max(), np.abs(rm).max()))
+        assert np.allclose(np.diag(Lu), -c[2] / (lam + mu), atol=1e-14)
+        assert np.allclose(Lm[:, 0], lam * plant.r / mu * Lu[:, 0], atol=1e-14)
+    for k in range(2):
+        assert res[0][k] / res[1][k] > 3.0, res
+    assert max(res[1]) < 1e-2 * max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm)))
+
+
+def test_inverse_majorant_dominates_sampled_inverse_kernels_pointwise() -> None:
+    """|L^u| <= U and |L^m| <= M (plus the Richardson error) at every grid point for random
+    plants of the set and for a clipped c4 ramp outside the Chebyshev subset."""
+    from hyperno.verify._bounds import inverse_majorant
+
+    s = ParameterSet(**SMALL)
+    maj = inverse_majorant(s, 64, backend="numpy")
+    assert 1.8 < maj.order < 2.5
+    plants = [s.plant(z) for z in s.sample(np.random.default_rng(8), 10)]
+    plants.append(Plant2x2(lam=1.0, mu=1.5, c1=-1.0, c2=0.8, c3=1.2,
+                           c4=lambda x: np.clip(0.7 - 2.0 * x, -0.7, 0.7), r=1.5))
+    low = np.tri(65, dtype=bool)
+    worst = 0.0
+    for plant in plants:
+        assert s.violations(plant) == []
+        Lu, Lm = inverse_kernels(solve_kernels(plant, 64, backend="numpy"))
+        # the plant's own grid error (Richardson, as the majorant's): at the corners the
+        # plant's L^u solves the majorant's equation, and the two discrete errors differ
+        Lu2, Lm2 = inverse_kernels(solve_kernels(plant, 32, backend="numpy"))
+        err = max(np.nanmax(np.abs(Lu[::2, ::2] - Lu2)), np.nanmax(np.abs(Lm[::2, ::2] - Lm2))) / 3
+        assert np.all(np.abs(Lu[low]) <= maj.U[low] + maj.error + err)
+        assert np.all(np.abs(Lm[low]) <= maj.M[low] + maj.error + err)
+        worst = max(worst, np.abs(Lm[low]).max() / maj.sup, np.abs(Lu[low]).max() / maj.sup)
+    assert worst > 0.1
+
+
+def test_inverse_majorant_is_attained_in_closed_form_without_c1_c2_c4() -> None:
+    """With c1 = c2 = c4 = 0 known, L^u = -c3(p)/(lam + mu) and L^m = (lam r/mu) L^u(x-xi, 0)
+    exactly, so sup |L| over the set is c3-bar/(lam+mu) max(1, lam r-bar/mu), attained at the
+    constant corner; the upper estimate equals it."""
+    from hyperno.verify._bounds import inverse_majorant
+
+    s = ParameterSet(lam=1.3, mu=0.7, c_bounds=(0.0, 0.0, 2.0, 0.0), r_bound=1.5,
+                     slope_bounds=(0.0, 0.0, 1.0, 0.0), degree=3)
+    exact = 2.0 / 2.0 * max(1.0, 1.3 * 1.5 / 0.7)
+    corner = Plant2x2(lam=1.3, mu=0.7, c3=-2.0, r=-1.5)
+    Lu, Lm = inverse_kernels(solve_kernels(corner, 128, backend="numpy"))
+    # the discrete inverse kernels converge to it at second order (error 2e-3 at N = 128)
+    assert max(np.nanmax(np.abs(Lu)), np.nanmax(np.abs(Lm))) == pytest.approx(exact, rel=2e-3)
+    up = inverse_majorant(s, 128, backend="numpy").sup
+    assert exact <= up <= exact * (1 + 2e-3)
+
+
+@pytest.mark.parametrize("name", ["paper-2x2", "paper-arz"])
+def test_inverse_majorant_is_finite_and_above_the_sampled_presets(name: str) -> None:
+    """The L-bar upper estimate is finite on both presets (the resolvent of the majorant and
+    Gronwall overflow on paper-2x2) and above sup |L| of grid-converged sampled plants."""
+    from hyperno.verify._bounds import _converged_inverse_sup, inverse_majorant
+
+    s = parameter_set(name, degree=4)
+    up = inverse_majorant(s, 64, backend="numpy").sup
+    assert math.isfinite(up)
+    seen = [v for z in s.sample(np.random.default_rng(2), 6)
+            if (v := _converged_inverse_sup(s.plant(z), 64, "numpy", rtol=0.05)) is not None]
+    assert seen and max(seen) <= up

@@ -94,8 +94,64 @@ trapezoid resolvent is then not grid-converged either (checked against every sec
 the actual inverse kernels of such plants are not grid-converged at ``N = 200`` (for the
 ``paper-2x2`` maximizer sup |L| is 3738, 452, 109, 69 at N = 100, 200, 400, 800), so the lower
 estimate only keeps candidates whose inverse kernels agree to 2% on ``N`` and ``N/2``.
-Gamma-bar = 1 + L-bar. A finite upper L-bar for large sets would need a majorant of the inverse
-kernels' own Goursat system (not done).
+Gamma-bar = 1 + L-bar.
+
+Upper estimate of L-bar from the inverse kernels' own Goursat system
+--------------------------------------------------------------------
+The inverse transformation :math:`m = z + \int_0^x L^u u\,d\xi + \int_0^x L^m z\,d\xi` must
+map the target system (:math:`z_t = \mu z_x + c_4(x) z`, and the plant's own
+:math:`u_t = -\lambda u_x + c_1 u + c_2 m`) onto the plant's
+:math:`m_t = \mu m_x + c_3 u + c_4 m`, with :math:`u(0) = r m(0) = r z(0)`. Differentiating,
+integrating by parts and writing the :math:`c_2(\xi) m(\xi)` under the integral through the
+inverse transformation again (this is where the target system's :math:`\omega = c_2 L^u`,
+:math:`\kappa = c_2 L^m` come from), the coefficients of :math:`u(x)`, of :math:`z(0)` and of
+:math:`u(\xi)`, :math:`z(\xi)` under the integrals vanish iff
+
+.. math::
+
+    \mu L^u_x - \lambda L^u_\xi &= (c_1(\xi) - c_4(x)) L^u
+        + \int_\xi^x L^u(x, s) c_2(s) L^u(s, \xi)\,ds, \\
+    \mu (L^m_x + L^m_\xi) &= (c_4(\xi) - c_4(x)) L^m + c_2(\xi) L^u
+        + \int_\xi^x L^u(x, s) c_2(s) L^m(s, \xi)\,ds, \\
+    L^u(x, x) &= -\frac{c_3(x)}{\lambda + \mu}, \qquad
+    L^m(x, 0) = \frac{\lambda r}{\mu} L^u(x, 0).
+
+(:math:`c_3` enters through the diagonal only; the coupling is quadratic, through the target
+system's integral terms. ``tests/test_bounds.py`` checks these equations on the resolvent of a
+varying-coefficient plant: the residuals fall at second order.) Along the characteristics these
+are Volterra integral equations whose right-hand sides are increasing in :math:`|L|` when every
+coefficient is replaced by its majorant, so by the majorant method (Picard iterates dominated
+term by term, the dominating iterates increasing) :math:`|L^u| \le \Lambda^u`,
+:math:`|L^m| \le \Lambda^m` for the non-negative solution of
+
+.. math::
+
+    \mu\Lambda^u_x - \lambda\Lambda^u_\xi = (\bar c_1 + \bar c_4)\Lambda^u
+        + \bar c_2\int\Lambda^u\Lambda^u, \quad
+    \mu(\Lambda^m_x + \Lambda^m_\xi) = 2\bar c_4\Lambda^m + \bar c_2\Lambda^u
+        + \bar c_2\int\Lambda^u\Lambda^m,
+
+    \Lambda^u(x, x) = \frac{\bar c_3}{\lambda + \mu}, \qquad
+    \Lambda^m(x, 0) = \bar\rho\,\Lambda^u(x, 0),
+
+if it exists (it is the limit of the dominating iterates). The weight of upper estimate 3,
+:math:`\Lambda^m = e^{2\bar c_4 x/\mu}\tilde\Lambda^m`, removes the :math:`2\bar c_4` term
+(:math:`e^{2\bar c_4 (s - x)/\mu} \le 1` under the integral, and the boundary datum only
+shrinks), and :math:`(\Lambda^u, \tilde\Lambda^m)` is then the pair of inverse kernels of
+the (out-of-set) constant plant :math:`c_1 = \bar c_1 + \bar c_4`, :math:`c_2 = +\bar c_2`,
+:math:`c_3 = -\bar c_3`, :math:`c_4 = 0`, :math:`r = +\bar r`
+(:func:`inverse_majorant_plant`), whose every source is non-negative. So
+
+.. math::
+
+    |L^u| \le L^u_P, \qquad |L^m(x, \xi)| \le e^{2\bar c_4 x/\mu} L^m_P(x, \xi),
+
+computed by the exact solver and the resolvent on ``N`` and ``N/2`` (and ``N/4`` to check the
+second order), raised by the Richardson estimate :math:`|L_N - L_{N/2}|/3` of their error
+(:func:`inverse_majorant`). Unlike the resolvent of the majorant it grows with the
+coefficients, not with :math:`e^{\bar K}`. It is attained where :math:`c_1 = c_2 = c_4 = 0`
+(then :math:`L^u = -c_3(p)/(\lambda+\mu)` and :math:`L^m = (\lambda r/\mu) L^u(x-\xi, 0)`
+exactly, as for ``paper-arz``).
 """
 
 from __future__ import annotations
@@ -123,7 +179,7 @@ from hyperno.discretize import (
 )
 from hyperno.symbolic import Plant2x2
 
-from ._parameter_set import ParameterSet, chebyshev_matrices
+from ._parameter_set import ParameterSet, ParameterSetError, chebyshev_matrices
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +275,78 @@ def weighted_majorant_plant(pset: ParameterSet) -> Plant2x2:
     c1, c2, c3, c4 = pset.c_bounds
     return Plant2x2(lam=pset.lam, mu=pset.mu, c1=c1 - c4, c2=-c2, c3=-c3, c4=0.0,
                     r=-pset.r_bound)
+
+
+def inverse_majorant_plant(pset: ParameterSet) -> Plant2x2:
+    """The constant plant whose inverse kernels ``(L^u, L^m)`` majorize ``(|L^u|,
+    e^{-2 c4-bar x / mu} |L^m|)`` over the set (module docstring, L-bar upper estimate)."""
+    c1, c2, c3, c4 = pset.c_bounds
+    return Plant2x2(lam=pset.lam, mu=pset.mu, c1=c1 + c4, c2=c2, c3=-c3, c4=0.0,
+                    r=pset.r_bound)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class InverseMajorant:
+    """Pointwise majorants ``|L^u| <= U``, ``|L^m| <= M`` of the inverse kernels over a set.
+
+    Attributes
+    ----------
+    x : ndarray, shape (N+1,)
+    U, M : ndarray, shape (N+1, N+1)
+        The majorant on the ``N`` grid (NaN above the diagonal), without the error estimate.
+    error : float
+        Richardson estimate ``max |L_N - L_{N/2}| / 3`` of the grid error (weighted as ``M``).
+    order : float
+        Measured order ``log2`` of the ratio of the ``N/4 -> N/2`` and ``N/2 -> N`` changes.
+    """
+
+    x: NDArray[np.float64]
+    U: NDArray[np.float64]
+    M: NDArray[np.float64]
+    error: float
+    order: float
+
+    @property
+    def sup(self) -> float:
+        """``max(U, M)`` plus the error estimate: the upper L-bar."""
+        return float(max(np.nanmax(self.U), np.nanmax(self.M))) + self.error
+
+
+def inverse_majorant(pset: ParameterSet, N: int = 200, backend: str = "compiled"
+                     ) -> InverseMajorant:
+    """The L-bar majorant of the module docstring: inverse kernels of
+    :func:`inverse_majorant_plant` on ``N``, ``N/2`` and ``N/4`` (``N`` divisible by 4), the
+    ``L^m`` one weighted by ``exp(2 c4-bar x / mu)``.
+
+    Raises
+    ------
+    RuntimeError
+        If the majorant's kernels are not non-negative (the majorant would be wrong) or not
+        grid-converged at second order (measured order below 1.5).
+    """
+    N = check_int("N", N, low=8)
+    if N % 4:
+        raise ParameterSetError(f"N = {N} must be divisible by 4 (N/2 and N/4 grids).",
+                                name="N", value=N, allowed="a multiple of 4, >= 8")
+    plant = inverse_majorant_plant(pset)
+    kappa = 2.0 * pset.c_bounds[3] / pset.mu
+    levels = []
+    for n in (N, N // 2, N // 4):
+        sol = solve_kernels(plant, n, backend=backend)  # type: ignore[arg-type]
+        Lu, Lm = inverse_kernels(sol)
+        tol = 1e-9 * max(1.0, float(np.nanmax(np.abs(Lu))), float(np.nanmax(np.abs(Lm))))
+        if np.nanmin(Lu) < -tol or np.nanmin(Lm) < -tol:
+            raise RuntimeError("the inverse-kernel majorant is not non-negative; the majorant "
+                               "is wrong.")
+        levels.append((sol.x, Lu, np.exp(kappa * sol.x)[:, None] * Lm))
+    (x, U, M), (_, U2, M2), (_, U4, M4) = levels
+    d1 = max(np.nanmax(np.abs(U[::2, ::2] - U2)), np.nanmax(np.abs(M[::2, ::2] - M2)))
+    d2 = max(np.nanmax(np.abs(U2[::2, ::2] - U4)), np.nanmax(np.abs(M2[::2, ::2] - M4)))
+    order = math.log2(d2 / d1) if d1 > 0 and d2 > 0 else math.inf
+    if not order >= 1.5:
+        raise RuntimeError(f"the inverse-kernel majorant is not grid-converged at N = {N} "
+                           f"(measured order {order:.2f} < 1.5); use a larger N.")
+    return InverseMajorant(x=x, U=U, M=M, error=float(d1) / 3.0, order=order)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -545,12 +673,19 @@ def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None,
     Mu, Mm = _majorant_resolvent(maj, pset)
     L_maj = math.inf if Mu is None else float(max(np.nanmax(Mu), np.nanmax(Mm)))
     L_gr = max(gu, gm) * math.exp(gm) if gm < 700 else math.inf  # overflow: no bound
-    Luppers = {"Gronwall": L_gr, "majorant resolvent": L_maj}
+    try:
+        L_inv = inverse_majorant(pset, opts.N_check - opts.N_check % 4, opts.backend).sup
+    except RuntimeError as exc:
+        log.warning("L-bar inverse-kernel majorant not available: %s", exc)
+        L_inv = math.inf
+    Luppers = {"Gronwall": L_gr, "majorant resolvent": L_maj,
+               "inverse-kernel majorant": L_inv}
     secs = time.perf_counter() - t2
     note = ("lower: candidates whose inverse kernels agree to 2% on N and N/2 "
             f"({rejected} of {1 + len(ranked)} rejected as not grid-converged); upper: "
-            "resolvent of the pointwise majorant (inf when it is not grid-converged either), "
-            "Gronwall K-bar exp(K-bar_m) (inf on overflow)")
+            "inverse kernels of the constant majorant plant of the inverse Goursat system "
+            "(weighted, plus its Richardson error), the resolvent of the pointwise majorant "
+            "(inf when it is not grid-converged), Gronwall K-bar exp(K-bar_m) (inf on overflow)")
     Lb = BoundEstimate(name="L_bar", lower=L_low, upper=min(Luppers.values()), uppers=Luppers,
                        lower_method="inverse kernels of the K-bar maximizer and the samples",
                        upper_method=min(Luppers, key=Luppers.get), seconds=secs,
@@ -624,8 +759,7 @@ def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerS
                        run: RunOptions | None = None) -> list[BoundEstimate]:
     """``M_1 .. M_10`` over the set: lower estimates, the largest :func:`sensitivity_norms` over
     the K-bar maximizer and ``extra_samples`` random samples (one task each on the executor
-    ``run``); upper estimates from :func:`sensitivity_upper` (``inf`` for ``M_4``, ``M_9``: not
-    computed)."""
+    ``run``); upper estimates from :func:`sensitivity_upper`."""
     opts = options or LowerSearchOptions()
     run = run or RunOptions()
     t0 = time.perf_counter()
@@ -653,8 +787,118 @@ def sensitivity_bounds(pset: ParameterSet, bounds: KernelBounds, options: LowerS
     return out
 
 
+def _lagrange_rows(t: NDArray[np.float64], last: int, npts: int
+                   ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Nodes (shape (len(t), k)) among ``0..last`` nearest the fractional indices ``t`` and
+    the Lagrange weights there, ``k = min(npts, last + 1)``."""
+    k = min(npts, last + 1)
+    base = np.clip(np.floor(t).astype(np.int64) - (k - 1) // 2, 0, last + 1 - k)
+    nodes = base[:, None] + np.arange(k)[None, :]
+    w = np.ones(nodes.shape)
+    for a in range(k):
+        for b in range(k):
+            if a != b:
+                w[:, a] *= (t - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
+    return nodes, w
+
+
+def majorant_march(lam: float, mu: float, coef: tuple[float, float, float, float],
+                   rho: float, S_u: NDArray[np.float64], S_m: NDArray[np.float64],
+                   diag: float = 0.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""Second-order characteristic march of a constant-coefficient Goursat system with given
+    sources, batched:
+
+    .. math::
+
+        \mu V_x - \lambda V_\xi = a V + b W + S_u, \qquad
+        \mu (W_x + W_\xi) = g V + d W + S_m, \qquad
+        V(x, x) = v_d, \quad W(x, 0) = \rho V(x, 0).
+
+    The rate systems of :func:`sensitivity_upper` need sources the kernel scheme cannot form
+    (:math:`(|c_{4t}(\xi)| + |c_{4t}(x)|)\bar M`). Each point is reached by the trapezoid rule
+    along its characteristics, implicit in the new point (a 2x2 solve), from the previous row
+    (``W`` at the node ``(i-1, j-1)``; ``V`` at the foot ``xi_j + h lam/mu``, by three-point
+    Lagrange interpolation of ``V + h F_u/(2 mu)``) or, within one step of the diagonal, from
+    the diagonal point :math:`p = (\lambda x + \mu\xi)/(\lambda + \mu)` (``W`` on the
+    diagonal marched along it first, interpolated at ``p`` by four points). Checked against
+    the compiled scheme's rate map where both apply (``tests/test_bounds.py``).
+
+    Parameters
+    ----------
+    lam, mu : float
+        Transport speeds (1/s).
+    coef : (a, b, g, d)
+        Constant coefficients (1/s).
+    rho : float
+    S_u, S_m : ndarray, shape (B, N+1, N+1)
+        Sources ``S[b, i, j]`` at ``(x_i, xi_j)``, ``j <= i`` (1/s times the unknowns' unit).
+    diag : float
+        :math:`v_d`.
+
+    Returns
+    -------
+    (V, W) : ndarrays, shape (B, N+1, N+1)
+        NaN above the diagonal.
+    """
+    S_u = np.asarray(S_u, dtype=np.float64)
+    S_m = np.asarray(S_m, dtype=np.float64)
+    Bn, n, _ = S_u.shape
+    N = n - 1
+    h, theta = 1.0 / N, lam / mu
+    q = h / (2.0 * mu)
+    a, b, g, d = coef
+    V = np.zeros((Bn, n, n))
+    W = np.zeros((Bn, n, n))
+    idx = np.arange(n)
+    V[:, idx, idx] = diag
+    # W along the diagonal (a characteristic of W), implicit trapezoid
+    W[:, 0, 0] = rho * diag
+    for i in range(1, n):
+        Fp = g * diag + d * W[:, i - 1, i - 1] + S_m[:, i - 1, i - 1]
+        W[:, i, i] = (W[:, i - 1, i - 1] + q * (Fp + g * diag + S_m[:, i, i])) / (1 - q * d)
+    for i in range(1, n):
+        j = np.arange(i)
+        t = j + theta
+        inner = t <= i - 1 + 1e-12
+        A = np.empty((Bn, i))
+        qv = np.full(i, q)
+        if inner.any():
+            G = V[:, i - 1, :i] + q * (a * V[:, i - 1, :i] + b * W[:, i - 1, :i]
+                                       + S_u[:, i - 1, :i])
+            nodes, wts = _lagrange_rows(t[inner], i - 1, 3)
+            A[:, inner] = (G[:, nodes] * wts[None]).sum(axis=-1)
+        near = ~inner
+        if near.any():
+            P = (theta * i + j[near]) / (1.0 + theta)  # diagonal point, in grid units
+            ell = (i - P) * h  # x-length of the step from the diagonal
+            nodes, wts = _lagrange_rows(P, i, 4)
+            Wd = (W[:, nodes, nodes] * wts[None]).sum(axis=-1)
+            Sd = (S_u[:, nodes, nodes] * wts[None]).sum(axis=-1)
+            qq = ell / (2.0 * mu)
+            A[:, near] = diag + qq * (a * diag + b * Wd + Sd)
+            qv[near] = qq
+        # implicit 2x2 at the new points: rows (V eq; W eq or the boundary condition)
+        a11, a12 = 1 - qv * a, -qv * b
+        r1 = A + qv * S_u[:, i, :i]
+        a21 = np.full(i, -q * g)
+        a22 = np.full(i, 1 - q * d)
+        r2 = np.zeros((Bn, i))
+        if i > 1:
+            jj = j[1:]
+            Vp, Wp = V[:, i - 1, jj - 1], W[:, i - 1, jj - 1]
+            r2[:, 1:] = Wp + q * (g * Vp + d * Wp + S_m[:, i - 1, jj - 1]) + q * S_m[:, i, jj]
+        a21[0], a22[0] = -rho, 1.0
+        det = a11 * a22 - a12 * a21
+        V[:, i, :i] = (r1 * a22 - a12 * r2) / det
+        W[:, i, :i] = (a11 * r2 - a21 * r1) / det
+    upper = ~np.tri(n, dtype=bool)
+    V[:, upper] = np.nan
+    W[:, upper] = np.nan
+    return V, W
+
+
 def sensitivity_upper(pset: ParameterSet, N: int = 24) -> NDArray[np.float64]:
-    r"""Upper estimates of ``M_1 .. M_10`` (NaN for ``M_4``, ``M_9``: not computed).
+    r"""Upper estimates of ``M_1 .. M_10``.
 
     The time-differentiated kernels solve the kernel system with the same coefficients, the
     sources :math:`(c_{1t}(\xi) - c_{4t}(x))K^u + c_{3t}(\xi)K^m`,
@@ -669,9 +913,18 @@ def sensitivity_upper(pset: ParameterSet, N: int = 24) -> NDArray[np.float64]:
     :math:`(K^u_t, -K^m_t)` non-negative). So :math:`\|K_t\| \le \|e^{\kappa x/\mu}G_j\|\,
     \|c_{j,t}\|`, the operator norm computed as in :func:`sensitivity_norms` (from the discrete
     rate map, whose near-diagonal interpolation has small negative weights, so it approximates
-    the non-negative continuous map to the grid's accuracy). For ``c4`` the
-    rate enters the :math:`K^m` equation as :math:`c_{4t}(\xi) - c_{4t}(x)`, which no signed
-    direction of :math:`\tilde P` majorizes; ``M_4`` and ``M_9`` are left open.
+    the non-negative continuous map to the grid's accuracy). For ``c4`` the rate enters the
+    :math:`K^u` equation as :math:`-c_{4t}(x) K^u` and the :math:`K^m` equation as
+    :math:`(c_{4t}(\xi) - c_{4t}(x)) K^m`, which no signed direction of :math:`\tilde P`
+    majorizes; after the weight the sources are bounded by :math:`|c_{4t}(x)|\tilde U` and
+    :math:`(|c_{4t}(\xi)| + |c_{4t}(x)|)\tilde M`, and the (linear, non-negative) map from
+    :math:`|c_{4t}|` to the solution of :math:`\tilde P`'s rate system with those sources is
+    computed by :func:`majorant_march`, one unit rate per grid point; its weighted operator
+    norm bounds ``M_4`` (``K^u``) and ``M_9`` (``K^m``).
+
+    All of these are computed on the ``N`` grid and are not grid-converged for large sets
+    (for ``paper-2x2`` the rate kernels fall by ~1.8x from N = 24 to 96; coarse grids
+    overestimate them there).
     """
     P = weighted_majorant_plant(pset)
     solver = KernelSolver(pset.lam, pset.mu, N, backend="numpy")
@@ -701,7 +954,22 @@ def sensitivity_upper(pset: ParameterSet, N: int = 24) -> NDArray[np.float64]:
         M[j] = np.linalg.norm(np.array(cols_u).T, 2)
         M[5 + j] = np.linalg.norm(np.array(cols_m).T, 2)
     ct[:] = 0.0
-    _, _, Vu, Vm = solver.triangle(c, P.r, ct, -1.0)
+    Ut, Mt, Vu, Vm = solver.triangle(c, P.r, ct, -1.0)
     M[4] = float(np.sqrt(np.sum(wT[lower] * (w * Vu)[lower] ** 2)))
     M[9] = float(np.sqrt(np.sum(wT[lower] * (w * Vm)[lower] ** 2)))
+    # c4: the majorant sources |c4t(x)| U and (|c4t(xi)| + |c4t(x)|) M, one unit rate per grid
+    # point, by the majorant march (the rate map cannot form them)
+    U, Mm = np.where(lower, Ut, 0.0), np.where(lower, -Mt, 0.0)
+    E = np.eye(N + 1)  # E[b] = unit rate at x_b
+    S_u = E[:, :, None] * U[None]
+    S_m = (E[:, None, :] + E[:, :, None]) * Mm[None]
+    c1b, c2b, c3b, c4b = pset.c_bounds
+    Vu4, Vm4 = majorant_march(pset.lam, pset.mu, (c1b - c4b, c3b, c2b, 0.0),
+                              pset.lam * pset.r_bound / pset.mu, S_u, S_m)
+    if np.nanmin(Vu4) < 0 or np.nanmin(Vm4) < 0:
+        raise RuntimeError("the c4 rate majorant is not non-negative; the majorant is wrong.")
+    cols_u = [(w * Vu4[m])[lower] * sw / math.sqrt(wx[m]) for m in range(N + 1)]
+    cols_m = [(w * Vm4[m])[lower] * sw / math.sqrt(wx[m]) for m in range(N + 1)]
+    M[3] = np.linalg.norm(np.array(cols_u).T, 2)
+    M[8] = np.linalg.norm(np.array(cols_m).T, 2)
     return M
