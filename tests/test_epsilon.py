@@ -244,3 +244,25 @@ def test_bad_options_are_named(small: ProofBounds) -> None:
         proof_constants(small, delta=0, k=1.0, a=1.0)
     with pytest.raises(BoundsError, match=r"gains\[4\] = 0"):
         DesignGains(gains=(1, 1, 1, 1, 0))
+
+
+def test_success_with_an_infeasible_projected_point_says_so(small: ProofBounds, monkeypatch,
+                                                            caplog) -> None:
+    """IPOPT succeeding while the point projected onto the feasible set is infeasible is
+    reported as exactly that (it used to log 'did not converge: Solve_Succeeded'); the value is
+    NaN and the report says NOT CONVERGED."""
+    import dataclasses
+    import logging
+
+    import hyperno.verify._epsilon as E
+
+    real = E.proof_constants
+    monkeypatch.setattr(E, "proof_constants",
+                        lambda *a, **k: dataclasses.replace(real(*a, **k), feasible=False))
+    with caplog.at_level(logging.WARNING, logger=E.logger.name):
+        res = maximize_epsilon0(small)
+    assert not res.converged and math.isnan(res.value)
+    assert res.status.startswith("Solve_Succeeded (but the projected point is infeasible")
+    msg = caplog.records[-1].getMessage()
+    assert "did not converge" not in msg and "projected point is infeasible" in msg
+    assert "NOT CONVERGED" in str(res)

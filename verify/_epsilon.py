@@ -668,10 +668,18 @@ def maximize_epsilon0(bounds: ProofBounds, *, young_weight: float = 1.0,
     if k_s <= 1e-9 or abs(lam_x[1]) > 1e-9:
         active.append(CONSTRAINT_NAMES[3])
     status = str(stats.get("return_status", "unknown"))
+    success = bool(stats.get("success", False))
     if violated:
         status += " (constraint violated at the returned point)"
+    elif success and not const.feasible:
+        status += (f" (but the projected point is infeasible: d = {const.d:.6g} <= decay margin "
+                   f"{eta:g} or a mu = {a_s * b.mu:.6g} < h_1 = {s['h1']:.6g})")
     if not converged:
-        logger.warning("epsilon0 NLP did not converge: %s", status)
+        if success:
+            logger.warning("epsilon0 NLP: IPOPT reported %s; epsilon_0 is not reported (NaN).",
+                           status)
+        else:
+            logger.warning("epsilon0 NLP did not converge: %s", status)
     return Epsilon0Result(
         name="epsilon0", value=const.epsilon0 if converged else math.nan,
         log10_value=const.log10_epsilon0 if converged else math.nan, form=form,
