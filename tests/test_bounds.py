@@ -512,3 +512,29 @@ def test_inverse_majorant_is_finite_and_above_the_sampled_presets(name: str) -> 
     seen = [v for z in s.sample(np.random.default_rng(2), 6)
             if (v := _converged_inverse_sup(s.plant(z), 64, "numpy", rtol=0.05)) is not None]
     assert seen and max(seen) <= up
+
+
+def test_a_set_where_the_nlp_fails_says_not_converged() -> None:
+    """IPOPT stopped after one iteration: the K-bar report says "NLP NOT converged" (the lower
+    value is then the best sample, still an attained kernel), never a silent number."""
+    s = ParameterSet(**SMALL)
+    opts = LowerSearchOptions(samples=4, starts=1, N_sample=16, N_nlp=8, N_check=32,
+                              max_iter=1, backend="numpy")
+    b = kernel_bounds(s, opts)
+    assert not b.K.converged and b.nlp_status == ("Maximum_Iterations_Exceeded",)
+    assert "NLP NOT converged" in str(b.K) and b.K.to_dict()["converged"] is False
+    assert 0 < b.K.lower <= b.K.upper
+
+
+def test_majorant_march_and_inverse_majorant_reject_bad_input() -> None:
+    from hyperno.verify._bounds import inverse_majorant, majorant_march
+
+    S = np.zeros((1, 5, 5))
+    with pytest.raises(ValueError, match=r"S_u and S_m must have one shape \(B, N\+1, N\+1\)"):
+        majorant_march(1.0, 1.0, (0.0, 0.0, 0.0, 0.0), 0.0, S, np.zeros((1, 5, 4)))
+    bad = S.copy()
+    bad[0, 3, 1] = math.nan
+    with pytest.raises(ValueError, match="must be finite"):
+        majorant_march(1.0, 1.0, (0.0, 0.0, 0.0, 0.0), 0.0, bad, S)
+    with pytest.raises(ParameterSetError, match="N = 30 must be divisible by 4"):
+        inverse_majorant(ParameterSet(**SMALL), 30)

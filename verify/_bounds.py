@@ -168,7 +168,7 @@ from numpy.typing import NDArray
 from scipy.linalg import expm
 
 from hyperno._executor import run_tasks
-from hyperno._validation import check_int
+from hyperno._validation import ParameterError, check_int
 from hyperno.discretize import (
     GoursatScheme,
     KernelSolution,
@@ -842,6 +842,15 @@ def majorant_march(lam: float, mu: float, coef: tuple[float, float, float, float
     """
     S_u = np.asarray(S_u, dtype=np.float64)
     S_m = np.asarray(S_m, dtype=np.float64)
+    if S_u.ndim != 3 or S_u.shape[1] != S_u.shape[2] or S_u.shape[1] < 3 \
+            or S_m.shape != S_u.shape:
+        raise ParameterError(f"S_u and S_m must have one shape (B, N+1, N+1) with N >= 2; got "
+                             f"{S_u.shape} and {S_m.shape}.", name="S_u", value=S_u.shape,
+                             allowed="shape (B, N+1, N+1), the same for S_m")
+    if not (np.isfinite(S_u[:, np.tri(S_u.shape[1], dtype=bool)]).all()
+            and np.isfinite(S_m[:, np.tri(S_m.shape[1], dtype=bool)]).all()):
+        raise ParameterError("S_u and S_m must be finite on and below the diagonal.",
+                             name="S_u", value="non-finite", allowed="finite entries")
     Bn, n, _ = S_u.shape
     N = n - 1
     h, theta = 1.0 / N, lam / mu
