@@ -266,3 +266,19 @@ def test_success_with_an_infeasible_projected_point_says_so(small: ProofBounds, 
     msg = caplog.records[-1].getMessage()
     assert "did not converge" not in msg and "projected point is infeasible" in msg
     assert "NOT CONVERGED" in str(res)
+
+
+def test_large_bounds_converge_after_the_tolerance_retry() -> None:
+    """paper-2x2's upper estimates (K-bar 1.64e6, L-bar 1360) at nu = 1e-2: IPOPT's tol 1e-12
+    ends in Search_Direction_Becomes_Too_Small at delta ~ 1e6; the retry with tol 1e-10
+    converges, says so in the status, and beats random feasible points."""
+    b = ProofBounds(K_bar=1.637e6, M=(0.0,) * 10, L_bar=1360.36, Gamma_bar=1361.36,
+                    c_bar=(1.5, 1.5, 3.0, 1.5), r_bar=6.0, lam=1.0, mu=1.0)
+    res = maximize_epsilon0(b, young_weight=1e-2)
+    assert res.converged and math.isfinite(res.log10_value), res.status
+    assert "retried with tol 1e-10" in res.status
+    rng = np.random.default_rng(1)
+    best = max(proof_constants(b, delta=dl, k=kk, a=aa, alpha3=a3, alpha5=a5,
+                               young_weight=1e-2).log10_epsilon0
+               for dl, kk, aa, a3, a5 in sample_feasible(b, rng, 300, nu=1e-2))
+    assert best <= res.log10_value + 1e-9 * abs(res.log10_value)

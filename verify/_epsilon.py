@@ -633,7 +633,6 @@ def maximize_epsilon0(bounds: ProofBounds, *, young_weight: float = 1.0,
             "ipopt.tol": 1e-12, "ipopt.max_iter": 3000}
     for key, val in (ipopt_options or {}).items():
         opts[f"ipopt.{key}"] = val
-    solver = ca.nlpsol("epsilon0", "ipopt", {"x": v, "f": -obj, "g": g}, opts)
     a0 = max(2.0 * s["h1"] / b.mu, 1.0)
     d0 = eta + 1.0
     al0 = [math.sqrt(C) if C > 0 else 0.0 for C in (s["C3"], s["C5"])]
@@ -643,9 +642,23 @@ def maximize_epsilon0(bounds: ProofBounds, *, young_weight: float = 1.0,
           a0, d0, *al0]
     al_lb = [1e-12 if C > 0 else 0.0 for C in (s["C3"], s["C5"])]
     al_ub = [ca.inf if C > 0 else 0.0 for C in (s["C3"], s["C5"])]
-    sol = solver(x0=x0, lbx=[1e-12, 0.0, 1e-12, eta + 1e-12, *al_lb],
-                 ubx=[ca.inf] * 4 + al_ub, lbg=[0.0] * 3, ubg=[ca.inf] * 3)
-    stats = solver.stats()
+    # IPOPT's tol 1e-12 can end in Search_Direction_Becomes_Too_Small at the optimum when the
+    # variables are large (delta ~ 1e6 for paper-2x2's upper bounds); one retry from there with
+    # tol 1e-10 (unless the caller set tol) then succeeds at the same point.
+    attempts = [opts] + ([{**opts, "ipopt.tol": 1e-10}]
+                         if "tol" not in (ipopt_options or {}) else [])
+    first = ""
+    for n_try, o in enumerate(attempts):
+        solver = ca.nlpsol("epsilon0", "ipopt", {"x": v, "f": -obj, "g": g}, o)
+        sol = solver(x0=x0, lbx=[1e-12, 0.0, 1e-12, eta + 1e-12, *al_lb],
+                     ubx=[ca.inf] * 4 + al_ub, lbg=[0.0] * 3, ubg=[ca.inf] * 3)
+        stats = solver.stats()
+        if stats.get("success", False) or stats.get("return_status") in (
+                "Maximum_Iterations_Exceeded", "Infeasible_Problem_Detected"):
+            break
+        if n_try == 0:
+            first = str(stats.get("return_status", "unknown"))
+            x0 = [float(t) for t in np.asarray(sol["x"]).ravel()]
     xs = [float(t) for t in np.asarray(sol["x"]).ravel()]
     gs = np.asarray(sol["g"]).ravel()
     lam_g = np.asarray(sol["lam_g"]).ravel()
@@ -668,6 +681,8 @@ def maximize_epsilon0(bounds: ProofBounds, *, young_weight: float = 1.0,
     if k_s <= 1e-9 or abs(lam_x[1]) > 1e-9:
         active.append(CONSTRAINT_NAMES[3])
     status = str(stats.get("return_status", "unknown"))
+    if first:
+        status += f" (retried with tol 1e-10 after {first})"
     success = bool(stats.get("success", False))
     if violated:
         status += " (constraint violated at the returned point)"
