@@ -136,7 +136,8 @@ def _epsilon0(pset, rep) -> dict:
                          f"{'; '.join(res.active)}")
             out[side].append({"young_weight": nu, "log10_epsilon0": res.log10_value,
                               "converged": res.converged, "maximizer": res.maximizer,
-                              "active": list(res.active)})
+                              "active": list(res.active), "status": res.status,
+                              "constants": res.constants.as_dict()})
     lines.append("epsilon_0 bounds the gain error max ||K_hat(1, .) - K(1, .)||_L2 only "
                  "(Gamma(t) of eq. target_NO_4)")
     return {"lines": lines, "json": out}

@@ -106,8 +106,8 @@ plt.show()
 # ## M_1..M_10 against drawn plants, and the inequality they stand for
 #
 # `sensitivity_norms` is the operator norm of the rate map at one plant; the upper estimates
-# (`sensitivity_upper`) must dominate it at every drawn plant ($M_4, M_9$ have no upper estimate:
-# `inf`). Then the inequality itself: for random rate directions at a drawn plant,
+# (`sensitivity_upper`; $M_4, M_9$ by the majorant march of their $c_4$ sources) must dominate it
+# at every drawn plant. Then the inequality itself: for random rate directions at a drawn plant,
 # $\|K^u_t\|_{L^2(\mathcal T)} \le \sum_{j\le4} M_j\|c_{jt}\| + M_5|\dot r|$ with the rates
 # solved from (B2a).
 

@@ -21,8 +21,9 @@
 # The bounds used must hold for the *estimates*, which the projection keeps in the amplitude box
 # but not in the slope class, so only the upper estimates that need no smoothness are used:
 # K-bar from the Gronwall and exponentially weighted majorants, L-bar from Gronwall,
-# $M_j$ from the weighted majorant rate map, except $M_4, M_9$, which have no upper estimate and
-# are taken from the lower (sampled) one: **not certified**, and said so below.
+# $M_j$ from the weighted majorant rate map ($M_4, M_9$ by the majorant march of their $c_4$
+# sources); a constant without a finite upper estimate would be taken from the lower (sampled)
+# one: **not certified**, and listed below.
 #
 # Checked: the two-sided bound $k_1 S \le V_6 = V_1 + V_4 + a V_5 \le k_2 S$ at sampled times
 # (with the transformation built from the kernels of the estimates), and the estimate itself.
