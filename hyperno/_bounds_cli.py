@@ -26,11 +26,14 @@ from hyperno.verify import (
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``bounds`` on the ``hyperno`` argument parser's subparsers."""
     p = subparsers.add_parser(
-        "bounds", help="K-bar, L-bar, Gamma-bar over a scenario's parameter set (lower/upper)",
+        "bounds", help="K-bar, M_1..M_10, L-bar, Gamma-bar and epsilon_0 over a scenario's "
+                       "parameter set (lower/upper)",
         description="Estimate the constants of the paper's Lemma 2 over the scenario's compact "
                     "parameter set from below (sampling, then IPOPT through the CasADi kernel "
-                    "scheme) and above (Gronwall bound; majorant kernel), with the gap and the "
-                    "time taken.")
+                    "scheme) and above (Gronwall bound and majorant kernels for K-bar; weighted "
+                    "majorant rate maps for M_1..M_10; the majorant of the inverse kernels' own "
+                    "Goursat system for L-bar), with the gap and the time taken, and Theorem 3's "
+                    "epsilon_0 from both.")
     p.add_argument("--scenario", choices=tuple(PARAMETER_SETS), default="paper-2x2",
                    help="the parameter set (hyperno.verify.PARAMETER_SETS)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
@@ -43,8 +46,10 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     p.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the random samples")
     p.add_argument("--workers", type=_int_at_least(1), default=1,
-                   help="local processes for the sampling and multistart runs (1: in this "
-                        "process); the numbers do not depend on it")
+                   help="local processes for the sampling and multistart runs (default 1: in "
+                        "this process, because processes were slower: paper-2x2 took 25 s "
+                        "in-process and 65 s on 2 processes, measured 2026-12-14 on the 2-core "
+                        "dev VM; docs/bounds.md); the numbers do not depend on it")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run them on this Dask distributed scheduler instead (needs "
                         "hyperno[cluster])")

@@ -420,7 +420,9 @@ class RunOptions:
     do not depend on it."""
 
     workers: int = 1
-    """1: in this process; more: that many spawned local processes."""
+    """1 (the default): in this process; more: that many spawned local processes. In-process
+    is the default because it was faster for the presets' work (paper-2x2: 25 s against 65 s on
+    2 processes, 2026-12-14, 2-core dev VM, ``docs/bounds.md``)."""
     scheduler: Any = None
     """A Dask distributed scheduler address or ``Client`` (overrides ``workers``)."""
     progress: bool = False
