@@ -677,7 +677,7 @@ def kernel_bounds(pset: ParameterSet, options: LowerSearchOptions | None = None,
     L_gr = max(gu, gm) * math.exp(gm) if gm < 700 else math.inf  # overflow: no bound
     try:
         L_inv = inverse_majorant(pset, opts.N_check - opts.N_check % 4, opts.backend).sup
-    except RuntimeError as exc:
+    except (RuntimeError, ParameterError) as exc:  # not converged, or N_check < 8
         log.warning("L-bar inverse-kernel majorant not available: %s", exc)
         L_inv = math.inf
     Luppers = {"Gronwall": L_gr, "majorant resolvent": L_maj,
