@@ -134,11 +134,14 @@ term by term, the dominating iterates increasing) :math:`|L^u| \le \Lambda^u`,
     \Lambda^u(x, x) = \frac{\bar c_3}{\lambda + \mu}, \qquad
     \Lambda^m(x, 0) = \bar\rho\,\Lambda^u(x, 0),
 
-if it exists (it is the limit of the dominating iterates). The weight of upper estimate 3,
+the limit of the dominating iterates, which lies below every non-negative solution (the
+iteration is monotone), in particular below the plant's inverse kernels below, which are
+checked to be non-negative. The weight of upper estimate 3,
 :math:`\Lambda^m = e^{2\bar c_4 x/\mu}\tilde\Lambda^m`, removes the :math:`2\bar c_4` term
 (:math:`e^{2\bar c_4 (s - x)/\mu} \le 1` under the integral, and the boundary datum only
-shrinks), and :math:`(\Lambda^u, \tilde\Lambda^m)` is then the pair of inverse kernels of
-the (out-of-set) constant plant :math:`c_1 = \bar c_1 + \bar c_4`, :math:`c_2 = +\bar c_2`,
+shrinks), and :math:`(\Lambda^u, \tilde\Lambda^m)` is then at most the pair of inverse
+kernels (a non-negative solution of the weighted system) of the (out-of-set) constant
+plant :math:`c_1 = \bar c_1 + \bar c_4`, :math:`c_2 = +\bar c_2`,
 :math:`c_3 = -\bar c_3`, :math:`c_4 = 0`, :math:`r = +\bar r`
 (:func:`inverse_majorant_plant`), whose every source is non-negative. So
 
