@@ -46,10 +46,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     p.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the random samples")
     p.add_argument("--workers", type=_int_at_least(1), default=1,
-                   help="local processes for the sampling and multistart runs (default 1: in "
-                        "this process, because processes were slower: paper-2x2 took 25 s "
-                        "in-process and 65 s on 2 processes, measured 2026-12-14 on the 2-core "
-                        "dev VM; docs/bounds.md); the numbers do not depend on it")
+                   help="local processes for the sampling and multistart runs; 1 runs them in "
+                        "this process, which was faster than spawned processes for both presets "
+                        "(measurements in docs/bounds.md); the numbers do not depend on it")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run them on this Dask distributed scheduler instead (needs "
                         "hyperno[cluster])")

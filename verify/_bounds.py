@@ -933,8 +933,8 @@ def sensitivity_upper(pset: ParameterSet, N: int = 24) -> NDArray[np.float64]:
     majorizes; after the weight the sources are bounded by :math:`|c_{4t}(x)|\tilde U` and
     :math:`(|c_{4t}(\xi)| + |c_{4t}(x)|)\tilde M`, and the (linear, non-negative) map from
     :math:`|c_{4t}|` to the solution of :math:`\tilde P`'s rate system with those sources is
-    computed by :func:`majorant_march`, one unit rate per grid point; its weighted operator
-    norm bounds ``M_4`` (``K^u``) and ``M_9`` (``K^m``).
+    computed by :func:`majorant_march`, one unit rate per grid point; the weighted operator
+    norm of its absolute values bounds ``M_4`` (``K^u``) and ``M_9`` (``K^m``).
 
     All of these are computed on the ``N`` grid and are not grid-converged for large sets
     (for ``paper-2x2`` the rate kernels fall by ~1.8x from N = 24 to 96; coarse grids
@@ -980,10 +980,15 @@ def sensitivity_upper(pset: ParameterSet, N: int = 24) -> NDArray[np.float64]:
     c1b, c2b, c3b, c4b = pset.c_bounds
     Vu4, Vm4 = majorant_march(pset.lam, pset.mu, (c1b - c4b, c3b, c2b, 0.0),
                               pset.lam * pset.r_bound / pset.mu, S_u, S_m)
-    if np.nanmin(Vu4) < 0 or np.nanmin(Vm4) < 0:
+    # the sign convention: a constant rate gives a non-negative majorant. A unit rate at one
+    # grid point can give small negative values next to it (the three-point interpolation of
+    # the K^u feet has a negative weight), which the continuous map does not have; the norm is
+    # taken of |V|, which can only raise it (||A|| <= || |A| ||)
+    tol = 1e-9 * max(float(np.nanmax(Vu4.sum(axis=0))), float(np.nanmax(Vm4.sum(axis=0))), 1.0)
+    if np.nanmin(Vu4.sum(axis=0)) < -tol or np.nanmin(Vm4.sum(axis=0)) < -tol:
         raise RuntimeError("the c4 rate majorant is not non-negative; the majorant is wrong.")
-    cols_u = [(w * Vu4[m])[lower] * sw / math.sqrt(wx[m]) for m in range(N + 1)]
-    cols_m = [(w * Vm4[m])[lower] * sw / math.sqrt(wx[m]) for m in range(N + 1)]
+    cols_u = [np.abs(w * Vu4[m])[lower] * sw / math.sqrt(wx[m]) for m in range(N + 1)]
+    cols_m = [np.abs(w * Vm4[m])[lower] * sw / math.sqrt(wx[m]) for m in range(N + 1)]
     M[3] = np.linalg.norm(np.array(cols_u).T, 2)
     M[8] = np.linalg.norm(np.array(cols_m).T, 2)
     return M
