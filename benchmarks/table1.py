@@ -11,11 +11,15 @@ paper plant (sigma = (4, 0.9, 20.1, 10.1), r = 4, lam = mu = 1), in one run:
   included) and ``gains_batch`` at batch 1,000 (per call and per sample), for the ``gain``
   preset and, where its 2-D input fits in memory, the ``paper`` conv preset,
 * the gain network as C (``network_gain_function``, the path of ``hyperno codegen --model``),
-  compiled with gcc -O3 -march=native and timed by a C harness,
+  compiled with gcc -O3 -march=native and timed by a C harness: the trained model where it has
+  at most 120k multiply-adds, else the widest narrower (untrained) model that has; only up to
+  ``--c-max-N`` (200: gcc took 6 and 13 minutes at N = 1000 and 2000 on the loaded VM),
 * the network on a GPU with ``--device cuda`` (synchronized); without a GPU the column reads
   "not measured".
 
-The error column: per N a small ``gain`` model is trained here on independent draws of the
+The error column: per N a small ``gain`` model (width 64, depth 3, SiLU, POD trunk; its input,
+the 4 (N+1) samples and r, projected on 16 principal directions, ``input_modes``, so that a few
+hundred draws suffice at N = 2000) is trained here on independent draws of the
 paper family (sigma1 ~ U(3.5, 4.5), sigma2 ~ U(0.8, 1), sigma3 ~ U(20, 21), sigma4 ~ U(10, 11),
 r ~ U(2, 5)), split by draw 80/20, and its held-out error is reported as the relative L2 error
 of the gains, ||K_hat(1, .) - K(1, .)||_2 / ||K(1, .)||_2 over both kernels (median, max), and as
@@ -28,7 +32,7 @@ depend on the weights: rows timed on an untrained model of the same shape say so
 All times are the best of many short blocks of calls (the block no other process preempted, on a
 shared machine), torch and the C harness alike.
 
-    python benchmarks/table1.py            # the full table (about 15-25 min on the 2-core VM)
+    python benchmarks/table1.py            # the full table (15-20 min, loaded 2-core VM)
     python benchmarks/table1.py --smoke    # seconds: N = 20 only, tiny training
 """
 
@@ -73,8 +77,8 @@ SEED_TABLE1 = (  # the seed's Table 1, rows in the printed order (see ERRATA ite
 )
 
 # the budget of the gain model trained per N: (draws, epochs); the cost of a step grows with N
-BUDGET = {20: (2000, 300), 100: (2000, 200), 200: (1500, 150), 1000: (600, 120),
-          2000: (400, 100)}
+BUDGET = {20: (2000, 300), 100: (2000, 300), 200: (2000, 300), 1000: (2000, 300),
+          2000: (1000, 300)}
 C_MAX_MULTIPLY_ADDS = 120_000
 """Largest C export compiled here: gcc's time grows with the constant-weight source (78 s at
 106k multiply-adds on the loaded VM, ``benchmarks/deeponet_c.py``), and at 264k the C was
@@ -197,7 +201,9 @@ def run_size(N: int, args: argparse.Namespace) -> Row:
     row.comp_tri = timed_us(lambda: solver.triangle(c, PLANT_R), budget)
     row.comp_gain = timed_us(lambda: solver.gain(c, PLANT_R), budget)
     # -- the gain model, trained here
-    cfg = make_config("gain", N=N, width=args.width, depth=3, activation="silu")
+    modes = args.input_modes or None
+    cfg = make_config("gain", N=N, width=args.width, depth=3, activation="silu",
+                      input_modes=modes)
     n_train = int(round(0.8 * draws))
     opts = TrainOptions(epochs=epochs, batch_size=min(256, max(16, n_train // 8)), lr=2e-3,
                         lr_final=1e-6, seed=args.seed)
@@ -236,15 +242,17 @@ def run_size(N: int, args: argparse.Namespace) -> Row:
         del pnet
     # -- the gain network as C: the trained model, or a narrower untrained one for timing
     model, width = tr.model, args.width
-    while multiply_adds(model) > C_MAX_MULTIPLY_ADDS and width > 4:
+    while N <= args.c_max_N and multiply_adds(model) > C_MAX_MULTIPLY_ADDS and width > 4:
         width //= 2
-        ncfg = make_config("gain", N=N, width=width, depth=3, activation="silu")
+        ncfg = make_config("gain", N=N, width=width, depth=3, activation="silu",
+                           input_modes=modes)
         model = build_model(ncfg, fit_statistics(ncfg, data))
-    if multiply_adds(model) > C_MAX_MULTIPLY_ADDS:
+    if N > args.c_max_N:
+        row.c_note = (f"not built: N > --c-max-N {args.c_max_N} (gcc time: 348 s at N = 1000, "
+                      "784 s at N = 2000 with ~96k multiply-adds in the 2026-12-14 run)")
+    elif multiply_adds(model) > C_MAX_MULTIPLY_ADDS:
         row.c_note = (f"not built: {multiply_adds(model)} multiply-adds even at width {width} "
                       f"(> {C_MAX_MULTIPLY_ADDS}; gcc time)")
-    elif args.skip_c:
-        row.c_note = "skipped (--skip-c)"
     else:
         us, t_cc, size = c_time_us(network_gain_function(model, name="net"), 5 if args.smoke
                                    else 20)
@@ -290,7 +298,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu", help="also time the network on this torch "
                     "device (for example cuda), synchronized")
-    ap.add_argument("--skip-c", action="store_true", help="do not build the C export")
+    ap.add_argument("--input-modes", type=int, default=16,
+                    help="input_modes of the gain model (a PCA projection of its input; 0: "
+                    "the raw samples)")
+    ap.add_argument("--c-max-N", type=int, default=200,
+                    help="build the C export only up to this N (gcc's time grows with N)")
     ap.add_argument("--skip-paper-training", action="store_true")
     args = ap.parse_args()
     if args.smoke:
