@@ -65,7 +65,7 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "hyperno-deeponet"
 CHECKPOINT_VERSION = 1
-LOSSES: tuple[str, ...] = ("relative_l2", "relative_l2_squared")
+LOSSES: tuple[str, ...] = ("relative_l2", "relative_l2_squared", "relative_lp")
 SCHEDULES: tuple[str, ...] = ("cosine", "exponential")
 
 
@@ -114,8 +114,14 @@ class TrainOptions:
     seed: int = 0
     """Seed of the split, the initial weights and the batch order."""
     loss: str = "relative_l2"
-    """``"relative_l2"``: the batch mean of the per-sample relative L2 error;
-    ``"relative_l2_squared"``: the mean of its square (smoother near zero error)."""
+    r"""``"relative_l2"``: the batch mean of the per-sample relative L2 error;
+    ``"relative_l2_squared"``: the mean of its square (smoother near zero error);
+    ``"relative_lp"``: the batch's :math:`L^p` mean :math:`(\frac1B \sum_b e_b^p)^{1/p}` of the
+    per-sample errors :math:`e_b`, with :math:`p` = ``loss_power``: it weights the worst samples
+    (as :math:`p \to \infty` it tends to the batch maximum), which is what a bound on the
+    *maximum* held-out error needs; the root keeps the gradient's scale that of ``relative_l2``."""
+    loss_power: float = 4.0
+    r"""The exponent :math:`p \ge 1` of ``loss="relative_lp"`` (unused by the other losses)."""
     norm_floor: float = 1e-2
     """The relative error divides by ``max(||K||, norm_floor * median ||K||)`` (median over the
     training split), so a sample with zero kernels (zero estimates) does not divide by zero."""
@@ -128,11 +134,30 @@ class TrainOptions:
             check_positive(name, getattr(self, name), error=TrainingError)
         check_choice("schedule", self.schedule, SCHEDULES, error=TrainingError)
         check_choice("loss", self.loss, LOSSES, error=TrainingError)
+        check_real("loss_power", self.loss_power, low=1, high=64, error=TrainingError)
         check_real("norm_floor", self.norm_floor, low=0, high=1, high_open=True,
                    error=TrainingError)
         check_positive("weight_decay", self.weight_decay, allow_zero=True, error=TrainingError)
         check_real("test_fraction", self.test_fraction, low=0, high=1, low_open=True,
                    high_open=True, error=TrainingError)
+
+
+def batch_loss(rel: torch.Tensor, loss: str, power: float = 4.0) -> torch.Tensor:
+    r"""The training loss of a batch from its per-sample relative errors ``rel`` (B,).
+
+    ``"relative_l2"``: :math:`\frac1B\sum_b e_b`; ``"relative_l2_squared"``:
+    :math:`\frac1B\sum_b e_b^2`; ``"relative_lp"``: :math:`(\frac1B\sum_b e_b^p)^{1/p}` with
+    :math:`p` = ``power`` (computed as :math:`m (\frac1B\sum_b (e_b/m)^p)^{1/p}`, :math:`m`
+    the batch maximum, so that large ``p`` does not underflow).
+    """
+    if loss == "relative_l2":
+        return rel.mean()
+    if loss == "relative_l2_squared":
+        return rel.square().mean()
+    if loss == "relative_lp":
+        m = rel.detach().max().clamp_min(1e-30)
+        return m * (rel / m).pow(power).mean().pow(1.0 / power)
+    raise TrainingError(name="loss", value=loss, allowed=f"one of {LOSSES}")
 
 
 def dataset_hash(data: KernelData) -> str:
@@ -205,7 +230,6 @@ class Trainer:
         y = self._train[2]
         med = float(y.flatten(1).norm(dim=1).median())
         self.floor = max(o.norm_floor * med, 1e-12)
-        self._squared = o.loss == "relative_l2_squared"
         self.steps_per_epoch = max(1, math.ceil(n / o.batch_size))
         self.total_steps = o.epochs * self.steps_per_epoch
         self.step = 0
@@ -250,6 +274,7 @@ class Trainer:
         """
         end = self.total_steps if steps is None else min(self.total_steps, self.step + steps)
         c, r, y = self._train
+        o = self.options
         self.model.train()
         bar = tqdm(total=end - self.step, disable=not self.progress, desc="train",
                    unit="step", leave=False)
@@ -260,7 +285,7 @@ class Trainer:
                 for g in self.optimizer.param_groups:
                     g["lr"] = self.lr_at(self.step)
                 rel = relative_l2(self.model(c[idx], r[idx]), y[idx], self.floor)
-                loss = (rel.square() if self._squared else rel).mean()
+                loss = batch_loss(rel, o.loss, o.loss_power)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimizer.step()
@@ -510,10 +535,12 @@ PAPER_RANGES = {"sigma1": (3.5, 4.5), "sigma2": (0.8, 1.0), "sigma3": (20.0, 21.
 def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool = False,
                         lam: float = 1.0, mu: float = 1.0,
                         r_range: tuple[float, float] | None = None,
-                        sigma: tuple[float, float, float, float] | None = None) -> KernelData:
+                        sigma: tuple[float, float, float, float] | None = None,
+                        margin: float = 0.0) -> KernelData:
     """Independent draws of the paper family with their exact kernels (a test/benchmark helper).
 
-    Draws ``sigma_i``, ``r`` from :data:`PAPER_RANGES`, samples ``c`` of
+    Draws ``sigma_i``, ``r`` uniformly from :data:`PAPER_RANGES` (each widened by ``margin``),
+    samples ``c`` of
     :func:`hyperno.paper_2x2_plant` on the grid and solves with one compiled
     :class:`hyperno.KernelSolver`. Each draw is its own group.
 
@@ -530,9 +557,15 @@ def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool 
         Draw ``r`` from this range instead of the paper's (2, 5).
     sigma : 4 floats, optional
         Fix ``sigma`` (only ``r`` varies).
+    margin : float
+        Widen every range by this fraction of its width on both sides (0 <= margin <= 1), so that
+        a training set covers a neighbourhood of the box a uniform test set is drawn from: the
+        worst held-out errors of a model trained on the box itself sit at its faces and corners,
+        where the training draws are one-sided (``benchmarks/accuracy.py``; ``docs/datasets.md``).
     """
     from hyperno import KernelSolver, paper_2x2_plant
 
+    check_real("margin", margin, low=0, high=1)
     solver = KernelSolver(lam, mu, N)
     x = solver.x
     lo = np.array([v[0] for v in PAPER_RANGES.values()])
@@ -541,6 +574,7 @@ def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool 
         lo[4], hi[4] = r_range
     if sigma is not None:
         lo[:4] = hi[:4] = sigma
+    lo, hi = lo - margin * (hi - lo), hi + margin * (hi - lo)
     draws = lo + (hi - lo) * rng.random((n, 5))
     c = np.empty((n, 4, N + 1))
     Ku1 = np.empty((n, N + 1))
@@ -558,8 +592,9 @@ def sample_paper_family(n: int, N: int, *, rng: np.random.Generator, full: bool 
     return KernelData(x=x, lam=lam, mu=mu, c=c, r=draws[:, 4].copy(), Ku1=Ku1, Km1=Km1,
                       group=np.arange(n), Ku=Ku, Km=Km,
                       meta={"generator": "paper-family draws",
-                            "ranges": {**PAPER_RANGES, "r": (float(lo[4]), float(hi[4]))},
-                            "sigma": sigma})
+                            "ranges": {k: (float(a), float(b))
+                                       for k, a, b in zip(PAPER_RANGES, lo, hi, strict=True)},
+                            "sigma": sigma, "margin": margin, "draws": draws})
 
 
 def sample_paper_trajectories(n_traj: int, N: int, *, rng: np.random.Generator, T: float = 4.0,
