@@ -66,7 +66,11 @@ def fit(cfg, data, opts, out: Path | None, progress: bool) -> tuple[Trainer, flo
     l0 = load()
     t0 = time.perf_counter()
     tr = Trainer(config=cfg, data=data, options=opts, progress=progress)
-    tr.fit(checkpoint=out)
+    chunk = tr.steps_per_epoch * max(1, opts.epochs // 10)
+    while tr.step < tr.total_steps:  # the same schedule as one fit(); a line every tenth
+        h = tr.fit(steps=chunk, checkpoint=out)
+        print(f"  epoch {h['epoch'][-1]}: train {h['train'][-1]:.2e}, test {h['test'][-1]:.2e}, "
+              f"{h['seconds'][-1]:.0f} s, load {load()}", flush=True)
     if out is not None:
         tr.plot_losses(out.with_suffix(".loss.png"))
     return tr, time.perf_counter() - t0, f"{l0} -> {load()}"
@@ -174,10 +178,6 @@ def cmd_paper(args: argparse.Namespace) -> None:
     print(row("paper (triangle)", tri, tr, secs, ld, len(tr.train_data)))
     print(f"triangle test error: mean {tri.mean():.2e}; {secs / args.epochs:.2f} s per epoch; "
           f"slope of log10(test) against log10(epoch) over the last {k} epochs: {slope:.2f}")
-    for q in (0.25, 0.5, 0.75, 1.0):
-        i = max(0, int(q * len(h["test"])) - 1)
-        print(f"  epoch {h['epoch'][i]}: train {h['train'][i]:.2e}, test {h['test'][i]:.2e}, "
-              f"{h['seconds'][i]:.0f} s")
 
 
 def main() -> None:
@@ -188,8 +188,9 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=None, help="training draws (gain, paper)")
     ap.add_argument("--test-draws", type=int, default=4000)
     ap.add_argument("--epochs", type=int, default=None)
-    ap.add_argument("--margin", type=float, default=0.1)
-    ap.add_argument("--loss", default="relative_lp")
+    ap.add_argument("--margin", type=float, default=0.1,
+                    help="widening of the training box (gain), a fraction of each range")
+    ap.add_argument("--loss", default="relative_l2", help="TrainOptions.loss (gain, seta)")
     ap.add_argument("--power", type=float, default=4.0)
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--depth", type=int, default=3)
