@@ -207,7 +207,7 @@ def main() -> None:
     ap.add_argument("--out", default="/tmp/hyperno-accuracy")
     args = ap.parse_args()
     defaults = {"gain": (20000, 500), "ablation": (8000, 150), "paper": (10000, 300),
-                "seta": (None, 300)}
+                "seta": (None, 200)}
     d, e = defaults[args.command]
     args.draws = args.draws if args.draws is not None else d
     args.epochs = args.epochs if args.epochs is not None else e
