@@ -13,8 +13,9 @@ from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError
 
-MODEL_PRESETS: tuple[str, ...] = ("gain", "paper")
-"""The DeepONet presets (:mod:`hyperno.learn._deeponet`); here, free of torch, for the CLI."""
+MODEL_PRESETS: tuple[str, ...] = ("gain", "paper", "scaled")
+"""The DeepONet presets (:mod:`hyperno.learn._deeponet`, ``scaled`` in
+:mod:`hyperno.learn._scaled`); here, free of torch, for the CLI."""
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
 """The torch devices training runs on (:mod:`hyperno.learn._train`)."""
 

@@ -145,6 +145,15 @@ ModelConfig = GainNetConfig | PaperNetConfig
 _CONFIGS: dict[str, type] = {"gain": GainNetConfig, "paper": PaperNetConfig}
 
 
+def _config_class(preset: str) -> type:
+    """The config class of ``preset`` (``scaled`` is in ``_scaled.py``, imported on demand)."""
+    if preset == "scaled":
+        from ._scaled import ScaledNetConfig
+
+        return ScaledNetConfig
+    return _CONFIGS[preset]
+
+
 def config_to_dict(config: ModelConfig) -> dict:
     """A JSON-ready dict of ``config`` with its ``preset``."""
     d = asdict(config)
@@ -157,7 +166,7 @@ def config_from_dict(d: dict) -> ModelConfig:
     d = dict(d)
     preset = d.pop("preset", None)
     check_choice("preset", preset, PRESETS, error=ModelConfigError)
-    cls = _CONFIGS[preset]
+    cls = _config_class(preset)
     names = {f.name for f in fields(cls)}
     unknown = set(d) - names
     if unknown:
@@ -168,7 +177,7 @@ def config_from_dict(d: dict) -> ModelConfig:
 def make_config(preset: str, *, N: int, **kwargs: object) -> ModelConfig:
     """The config of ``preset`` on ``N`` intervals, with ``kwargs`` overriding its defaults."""
     check_choice("preset", preset, PRESETS, error=ModelConfigError)
-    return _CONFIGS[preset](N=N, **kwargs)
+    return _config_class(preset)(N=N, **kwargs)
 
 
 def triangle_index(N: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -184,7 +193,7 @@ def kernel_targets(config: ModelConfig, data: KernelData) -> NDArray[np.float64]
     if data.N != config.N:
         raise ModelConfigError(f"the dataset's grid has N = {data.N}; the model's has "
                                f"N = {config.N}.")
-    if config.preset == "gain":
+    if config.preset in ("gain", "scaled"):
         return np.stack([data.Ku1, data.Km1], axis=1)
     if data.Ku is None or data.Km is None:
         raise ModelConfigError("the 'paper' preset learns the full triangle, and this dataset "
@@ -218,6 +227,10 @@ def fit_statistics(config: ModelConfig, data: KernelData) -> dict[str, NDArray[n
         ``c_mean, c_std, c_min, c_max`` (4, N+1); ``r_stats`` (4,) = mean, std, min, max;
         ``y_mean, y_std`` (2, P); ``basis`` (2, n_basis, N+1) for the POD trunk.
     """
+    if config.preset == "scaled":
+        from ._scaled import fit_scaled_statistics
+
+        return fit_scaled_statistics(config, data)  # type: ignore[arg-type]
     if data.N != config.N:
         raise ModelConfigError(f"the dataset's grid has N = {data.N}; the model's has "
                                f"N = {config.N}.")
@@ -322,6 +335,12 @@ class KernelOperator(nn.Module):
         W, w0 = self.readout(gains_only=True)
         return torch.einsum("bkf,kfp->bkp", self.features(c, r), W) + w0
 
+    def training_errors(self, c: torch.Tensor, r: torch.Tensor, y: torch.Tensor,
+                        floor: float) -> torch.Tensor:
+        """Per-sample errors the :class:`~hyperno.learn.Trainer` minimizes, (B,): the relative
+        L2 error of :func:`relative_l2` (a preset may override it with an equivalent one)."""
+        return relative_l2(self(c, r), y, floor)
+
 
 class GainDeepONet(KernelOperator):
     """The ``gain`` preset (see the module docstring)."""
@@ -408,8 +427,13 @@ def build_model(config: ModelConfig, stats: dict[str, NDArray[np.float64]] | Non
         model = GainDeepONet(config)
     elif isinstance(config, PaperNetConfig):
         model = PaperDeepONet(config)
+    elif getattr(config, "preset", None) == "scaled":
+        from ._scaled import ScaledGainNet
+
+        model = ScaledGainNet(config)  # type: ignore[arg-type]
     else:
-        raise ModelConfigError(f"config must be a GainNetConfig or PaperNetConfig; got "
+        raise ModelConfigError(f"config must be a GainNetConfig, PaperNetConfig or "
+                               f"ScaledNetConfig; got "
                                f"{type(config).__name__}.")
     if stats is not None:
         model.set_statistics(stats)

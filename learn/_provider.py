@@ -127,6 +127,10 @@ class NetworkKernels:
     # -- the cached evaluation ------------------------------------------------------------------
     @torch.no_grad()
     def _build(self, model: KernelOperator) -> None:
+        self._n1 = self.N + 1
+        self._generic = not isinstance(model, GainDeepONet | PaperDeepONet)
+        if self._generic:  # no linear readout to cache (the 'scaled' preset): model.gains
+            return
         W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
         n1 = self.N + 1
         if isinstance(model, GainDeepONet):
@@ -207,6 +211,10 @@ class NetworkKernels:
                 h = act(h @ w + b)
             M, m0 = self._readout_np
             return (h @ M + m0).astype(np.float64)
+        if self._generic:
+            ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
+            rt = torch.tensor([r], dtype=torch.float32)
+            return self.model.gains(ct, rt)[0].flatten().double().numpy()
         M, m0 = self._readout
         return torch.addmm(m0, self._branch_torch(c, r), M)[0].double().numpy()
 

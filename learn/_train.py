@@ -259,7 +259,7 @@ class Trainer:
                 idx = self._batch(self.step)
                 for g in self.optimizer.param_groups:
                     g["lr"] = self.lr_at(self.step)
-                rel = relative_l2(self.model(c[idx], r[idx]), y[idx], self.floor)
+                rel = self.model.training_errors(c[idx], r[idx], y[idx], self.floor)
                 loss = (rel.square() if self._squared else rel).mean()
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()

@@ -1,0 +1,376 @@
+r"""The ``scaled`` preset: a gain operator that copes with gains spanning orders of magnitude.
+
+On the set of the theorem (set (b): smooth :math:`|c_i| \le 3`, :math:`|r| \le 5`) the gain
+norm :math:`\|K(1, \cdot)\|` spans eight orders of magnitude (1e-4 to 3e4 on 2,000 draws at
+``N = 20``). A model that normalizes its targets by their spread over the training set (the
+``gain`` preset) fits the largest gains and leaves the others at relative errors near 1: the
+per-point statistics and the POD basis are those of a handful of huge samples. This preset
+factors each sample's gains into a magnitude and a shape and learns both on a scale where the
+samples are comparable:
+
+.. math::
+
+    \hat K(1, \xi_j) = e^{\hat\ell(\hat c, \hat r)}\,
+    \frac{\hat S(\hat c, \hat r)_j}{\|\hat S(\hat c, \hat r)\|_2}, \qquad
+    \hat\ell \approx \ell = \log \|K(1, \cdot)\|_2, \quad
+    \hat S \approx K(1, \cdot) / \|K(1, \cdot)\|_2,
+
+with the norm over both kernels and all grid points together (the norm of the relative
+:math:`L^2` error). One MLP branch on the normalized inputs (as in the ``gain`` preset: per-point
+mean and floored spread of :math:`\hat c_k(x_i)`, and :math:`\hat r`) feeds two heads: a scalar
+for the log-norm, denormalized by the training mean and spread of :math:`\ell`, and the
+coefficients of the shape on a POD basis of the training shapes (normalized by their per-point
+mean and spread, one basis per kernel). The predicted norm is exactly :math:`e^{\hat\ell}`, so a
+log-norm error :math:`\delta` and a shape error :math:`\epsilon` give a relative error
+:math:`\approx \sqrt{\delta^2 + \epsilon^2}`; the relative :math:`L^2` loss of the
+:class:`~hyperno.learn.Trainer` needs no change.
+
+Optional *growth features* (``growth_features=True``): the log-norm of the gains depends mostly
+on integrals of the coefficients (a kernel grows like the exponential of integrated
+coefficients), so the branch also receives the trapezoidal means
+:math:`\int_0^1 \hat c_k\,dx` and :math:`\int_0^x \hat c_k` at ``x = 1/2``. They are linear in the
+input and so cost one small matrix product.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+
+from hyperno._validation import check_choice, check_int, check_positive
+
+from ._data import KernelData
+from ._deeponet import ACTIVATIONS, KernelOperator, ModelConfigError, _floored_std, _mlp
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScaledNetConfig:
+    """The ``scaled`` preset: per-sample log-norm and normalized shape of the gains."""
+
+    preset: ClassVar[str] = "scaled"
+    N: int
+    """Grid intervals; inputs are ``(4, N+1)`` samples, outputs ``K(1, xi_j)``, ``j = 0..N``."""
+    width: int = 256
+    """Hidden width of the branch MLP."""
+    depth: int = 4
+    """Hidden layers of the branch MLP."""
+    activation: str = "silu"
+    """Nonlinearity of the hidden layers, one of ``ACTIVATIONS``."""
+    n_basis: int | None = None
+    """POD functions per kernel for the shape (at most ``N + 1``); default ``N + 1``."""
+    growth_features: bool = True
+    """Also feed the branch the integrals of each coefficient over ``[0, 1]`` and ``[0, 1/2]``
+    (normalized by their training statistics)."""
+    std_floor: float = 0.05
+    """Input spreads are floored at this fraction of the channel's RMS spread, as in
+    :class:`~hyperno.learn.GainNetConfig`."""
+    coarse_N: int | None = 10
+    """If set, the *prior*: the exact compiled gains on a coarse grid of ``coarse_N`` intervals
+    (inputs interpolated linearly onto it, gains back), whose log-norm and shape the network
+    corrects; ``None``: no prior, the network predicts log-norm and shape alone."""
+    lam: float = 1.0
+    """Transport speed of the prior's kernel solver (the dataset's; checked when fitting)."""
+    mu: float = 1.0
+    """Transport speed of the prior's kernel solver (the dataset's; checked when fitting)."""
+
+    def __post_init__(self) -> None:
+        check_int("N", self.N, low=2, error=ModelConfigError)
+        if self.coarse_N is not None:
+            check_int("coarse_N", self.coarse_N, low=2, high=self.N, error=ModelConfigError)
+        for name in ("lam", "mu"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name),
+                                                          error=ModelConfigError))
+        if self.n_basis is None:
+            object.__setattr__(self, "n_basis", self.N + 1)
+        check_int("width", self.width, low=1, error=ModelConfigError)
+        check_int("depth", self.depth, low=1, error=ModelConfigError)
+        check_int("n_basis", self.n_basis, low=1, high=self.N + 1, error=ModelConfigError)
+        check_choice("activation", self.activation, ACTIVATIONS, error=ModelConfigError)
+        if not isinstance(self.growth_features, bool):
+            raise ModelConfigError(name="growth_features", value=self.growth_features,
+                                   allowed="True or False")
+        if not (math.isfinite(self.std_floor) and 0 < self.std_floor <= 1):
+            raise ModelConfigError(name="std_floor", value=self.std_floor, allowed="in (0, 1]")
+
+
+def _growth_matrix(N: int) -> NDArray[np.float64]:
+    """Trapezoidal weights (N+1, 2): columns integrate over ``[0, 1]`` and ``[0, 1/2]``."""
+    x = np.arange(N + 1) / N
+    w = np.full(N + 1, 1.0 / N)
+    w[[0, -1]] = 0.5 / N
+    half = np.minimum(x, 0.5)  # the grid cut at 1/2
+    wh = np.zeros(N + 1)
+    for i in range(N):  # trapezoid of [x_i, x_{i+1}] clipped to [0, 1/2]
+        a, b = half[i], half[i + 1]
+        if b > a:
+            t0, t1 = (a - x[i]) * N, (b - x[i]) * N
+            wh[i] += (b - a) * (1 - 0.5 * (t0 + t1))
+            wh[i + 1] += (b - a) * 0.5 * (t0 + t1)
+    return np.stack([w, wh], axis=1)
+
+
+def _interpolation(x_from: NDArray[np.float64], x_to: NDArray[np.float64]
+                   ) -> NDArray[np.float64]:
+    """Matrix (len(x_to), len(x_from)) of piecewise-linear interpolation between grids."""
+    eye = np.eye(x_from.size)
+    return np.stack([np.interp(x_to, x_from, eye[k]) for k in range(x_from.size)], axis=1)
+
+
+class CoarsePrior:
+    """The exact compiled gains on a coarse grid, as log-norm and unit shape on the fine grid.
+
+    ``__call__(c, r)`` with ``c`` (B, 4, N+1), ``r`` (B,) returns ``ell0`` (B,), the log of the
+    joint norm of the coarse gains interpolated to the fine grid, and ``u0`` (B, 2, N+1), those
+    gains divided by their norm. The solver is built (and compiled, or loaded from the cache)
+    on first use.
+    """
+
+    def __init__(self, *, N: int, coarse_N: int, lam: float, mu: float) -> None:
+        x, xc = np.arange(N + 1) / N, np.arange(coarse_N + 1) / coarse_N
+        self.to_coarse = _interpolation(x, xc)  # (Nc+1, N+1)
+        self.to_fine = _interpolation(xc, x)  # (N+1, Nc+1)
+        self.coarse_N, self.lam, self.mu = coarse_N, lam, mu
+        self._solver: object | None = None
+
+    def __call__(self, c: NDArray[np.float64], r: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if self._solver is None:
+            from hyperno.discretize import KernelSolver
+
+            self._solver = KernelSolver(self.lam, self.mu, self.coarse_N)
+        gain = self._solver.gain  # type: ignore[attr-defined]
+        cc = c @ self.to_coarse.T
+        g = np.stack([np.stack(gain(cc[b], float(r[b]))) for b in range(len(r))])
+        y0 = g @ self.to_fine.T
+        n0 = np.maximum(_joint_norm(y0), 1e-300)
+        return np.log(n0), y0 / n0[:, None, None]
+
+
+def _joint_norm(y: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``||y[s]||_2`` over kernels and grid points, (n,), for ``y`` of shape (n, 2, P)."""
+    return np.sqrt(np.einsum("skp,skp->s", y, y))
+
+
+def make_prior(config: ScaledNetConfig) -> CoarsePrior | None:
+    """The coarse-grid prior of ``config`` (None if ``coarse_N`` is None)."""
+    if config.coarse_N is None:
+        return None
+    return CoarsePrior(N=config.N, coarse_N=config.coarse_N, lam=config.lam, mu=config.mu)
+
+
+def _prior_or_zero(prior: CoarsePrior | None, c: NDArray[np.float64], r: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    if prior is None:
+        return np.zeros(len(r)), np.zeros((len(r), 2, c.shape[-1]))
+    return prior(c, r)
+
+
+def fit_scaled_statistics(config: ScaledNetConfig, data: KernelData
+                          ) -> dict[str, NDArray[np.float64]]:
+    """Normalization statistics and the shape basis of the ``scaled`` preset from training data.
+
+    Runs the coarse prior (if any) on every training sample.
+
+    Returns
+    -------
+    dict of ndarray
+        ``c_mean, c_std, c_min, c_max`` (4, N+1) and ``r_stats`` (4,) as for the other presets;
+        ``y_mean, y_std`` (2, N+1): mean and floored spread of the shape corrections
+        :math:`K / \\|K\\| - u_0`; ``ell_stats`` (2,): mean and spread of the log-norm
+        correction :math:`\\log\\|K\\| - \\ell_0`; ``g_mean, g_std`` (8,): of the growth
+        features; ``p_mean, p_std`` (2 (N+1) + 1,): of the prior's features
+        :math:`(u_0, \\ell_0)`; ``basis`` (2, n_basis, N+1), the POD basis of the normalized
+        shape corrections. Without a prior, :math:`u_0 = 0` and :math:`\\ell_0 = 0`.
+    """
+    if data.N != config.N:
+        raise ModelConfigError(f"the dataset's grid has N = {data.N}; the model's has "
+                               f"N = {config.N}.")
+    for name in ("lam", "mu"):
+        if config.coarse_N is not None and not np.isclose(getattr(data, name),
+                                                          getattr(config, name), rtol=1e-12):
+            raise ModelConfigError(f"the dataset has {name} = {getattr(data, name)}; the model's "
+                                   f"coarse prior has {name} = {getattr(config, name)}. Pass "
+                                   f"{name}={getattr(data, name)} to the config.")
+    c = np.asarray(data.c, dtype=np.float64)
+    r = np.asarray(data.r, dtype=np.float64)
+    y = np.stack([data.Ku1, data.Km1], axis=1)
+    norm = _joint_norm(y)
+    # zero gains (zero estimates at the start of an adaptive run) have no shape and no log
+    keep = norm > 1e-12 * max(float(np.median(norm)), 1e-300)
+    if not np.any(keep):
+        raise ModelConfigError("all training samples have zero gains; the 'scaled' preset "
+                               "learns log ||K(1, .)|| and the shape K / ||K||.")
+    ell0, u0 = _prior_or_zero(make_prior(config), c, r)
+    dz = y[keep] / norm[keep, None, None] - u0[keep]
+    dell = np.log(norm[keep]) - ell0[keep]
+    c_std = np.stack([_floored_std(c[:, k], 0, config.std_floor, 1e-3) for k in range(4)])
+    r_std = float(r.std()) or 1.0
+    z_std = np.stack([_floored_std(dz[:, k], 0, 1e-3, 1e-6) for k in range(2)])
+    g = (c @ _growth_matrix(config.N)).reshape(len(c), 8)
+    pf = np.concatenate([u0.reshape(len(c), -1), ell0[:, None]], axis=1)
+    st = {"c_mean": c.mean(axis=0), "c_std": c_std, "c_min": c.min(axis=0),
+          "c_max": c.max(axis=0), "r_stats": np.array([r.mean(), r_std, r.min(), r.max()]),
+          "y_mean": dz.mean(axis=0), "y_std": z_std,
+          "ell_stats": np.array([dell.mean(), dell.std() or 1.0]),
+          "g_mean": g.mean(axis=0), "g_std": np.maximum(g.std(axis=0), 1e-6),
+          "p_mean": pf.mean(axis=0), "p_std": np.maximum(pf.std(axis=0), 1e-6)}
+    zn = (dz - st["y_mean"]) / z_std
+    basis = np.zeros((2, config.n_basis, config.N + 1))
+    for k in range(2):
+        _, _, vt = np.linalg.svd(zn[:, k], full_matrices=False)
+        p = min(config.n_basis, vt.shape[0])
+        basis[k, :p] = vt[:p]
+    st["basis"] = basis
+    return st
+
+
+class ScaledGainNet(KernelOperator):
+    """The ``scaled`` preset (see the module docstring).
+
+    ``y_mean``, ``y_std`` are the statistics of the *shape corrections*, not of the gains;
+    :meth:`log_norm` is the predicted :math:`\\log\\|K(1, \\cdot)\\|_2`.
+    """
+
+    def __init__(self, config: ScaledNetConfig) -> None:
+        n1 = config.N + 1
+        super().__init__(config, n1)
+        p = config.n_basis
+        self.prior = make_prior(config)
+        self._cache: dict[bytes, tuple[float, NDArray[np.float64]]] = {}
+        self.register_buffer("ell_stats", torch.tensor([0.0, 1.0]))
+        self.register_buffer("basis", torch.zeros(2, p, n1))
+        self.register_buffer("growth", torch.as_tensor(_growth_matrix(config.N),
+                                                       dtype=torch.float32))
+        self.register_buffer("g_mean", torch.zeros(8))
+        self.register_buffer("g_std", torch.ones(8))
+        self.register_buffer("p_mean", torch.zeros(2 * n1 + 1))
+        self.register_buffer("p_std", torch.ones(2 * n1 + 1))
+        n_in = 4 * n1 + 1 + (8 if config.growth_features else 0)
+        n_in += 0 if self.prior is None else 2 * n1 + 1
+        self.body = _mlp([n_in] + [config.width] * config.depth, config.activation,
+                         last_activation=True)
+        self.head = nn.Linear(config.width, 2 * p)
+        self.head_ell = nn.Linear(config.width, 1)
+        nn.init.zeros_(self.head_ell.weight)  # start at the training mean of the log-norm
+        nn.init.zeros_(self.head_ell.bias)
+        self.bias = nn.Parameter(torch.zeros(2, 1))
+
+    def _prior(self, c: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(ell0, u0)`` of the coarse prior as tensors like ``c`` (zeros without a prior).
+
+        In training mode the prior of each sample is computed once and kept (keyed by the
+        sample's bytes): the training set is fixed and a coarse solve costs more than a step's
+        share of the network; in eval mode (the loop) nothing is kept.
+        """
+        cn, rn = c.detach().cpu().double().numpy(), r.detach().cpu().double().numpy()
+        if self.prior is not None and self.training:
+            keys = [cn[b].tobytes() + rn[b].tobytes() for b in range(len(rn))]
+            new = [b for b, k in enumerate(keys) if k not in self._cache]
+            if new:
+                e, u = self.prior(cn[new], rn[new])
+                for i, b in enumerate(new):
+                    self._cache[keys[b]] = (e[i], u[i])
+            ell0 = np.array([self._cache[k][0] for k in keys])
+            u0 = np.stack([self._cache[k][1] for k in keys])
+        else:
+            ell0, u0 = _prior_or_zero(self.prior, cn, rn)
+        return (torch.as_tensor(ell0, dtype=c.dtype, device=c.device),
+                torch.as_tensor(u0, dtype=c.dtype, device=c.device))
+
+    def _split(self, c: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(ell, shape)``: the predicted log-norm (B,) and un-normalized shape (B, 2, N+1)."""
+        ell0, u0 = self._prior(c, r)
+        cn, rn = self.normalize_inputs(c, r)
+        parts = [cn.flatten(1), rn.unsqueeze(1)]
+        if self.config.growth_features:
+            g = (c @ self.growth).flatten(1)  # (B, 8)
+            parts.append((g - self.g_mean) / self.g_std)
+        if self.prior is not None:
+            pf = torch.cat([u0.flatten(1), ell0.unsqueeze(1)], dim=1)
+            parts.append((pf - self.p_mean) / self.p_std)
+        h = self.body(torch.cat(parts, dim=1))
+        coef = self.head(h).reshape(-1, 2, self.config.n_basis)
+        shape = u0 + self.y_mean + self.y_std * (
+            torch.einsum("bkf,kfp->bkp", coef, self.basis) + self.bias)
+        ell = ell0 + self.ell_stats[0] + self.ell_stats[1] * self.head_ell(h)[:, 0]
+        return ell, shape
+
+    def log_norm(self, c: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        r"""Predicted :math:`\log\|K(1, \cdot)\|_2`, shape (B,), from ``c`` (B, 4, N+1), ``r``
+        (B,)."""
+        return self._split(c, r)[0]
+
+    def forward(self, c: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        """Gains (B, 2, N+1) from ``c`` (B, 4, N+1) and ``r`` (B,) (physical units, 1/s)."""
+        ell, shape = self._split(c, r)
+        unit = shape / shape.flatten(1).norm(dim=1).clamp_min(1e-30)[:, None, None]
+        return torch.exp(ell)[:, None, None] * unit
+
+    def gains(self, c: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        """Gains ``K(1, xi_j)``, shape (B, 2, N+1) (the model's whole output)."""
+        return self.forward(c, r)
+
+    def training_errors(self, c: torch.Tensor, r: torch.Tensor, y: torch.Tensor,
+                        floor: float) -> torch.Tensor:
+        r"""Per-sample *log-relative* L2 error, (B,), the loss of this preset:
+
+        .. math::
+
+            e = \sqrt{(\hat\ell - \log\|K\|)^2 + \|\hat S/\|\hat S\| - K/\|K\|\|^2},
+
+        equal to the relative L2 error :math:`\|\hat K - K\| / \|K\|` to first order in the
+        errors, but symmetric in the log-magnitude: the relative error of an under-predicted
+        norm saturates at 1 and its gradient with respect to :math:`\hat\ell` vanishes, so a
+        relative-L2 loss drives the predicted norms of gains spanning orders of magnitude to
+        zero and stalls there (measured on set (b): stuck at 0.998 from the second epoch).
+        Samples with :math:`\|K\| <` ``floor`` (zero gains) keep the plain relative error
+        divided by ``floor``.
+        """
+        ell, shape = self._split(c, r)
+        unit = shape / shape.flatten(1).norm(dim=1).clamp_min(1e-30)[:, None, None]
+        norm = y.flatten(1).norm(dim=1)
+        small = norm < floor
+        safe = torch.where(small, torch.ones_like(norm), norm)
+        e_shape = (unit - y / safe[:, None, None]).flatten(1).norm(dim=1)
+        e_log = (ell - torch.log(safe)).square().add(e_shape.square()).sqrt()
+        e_plain = (torch.exp(ell)[:, None, None] * unit - y).flatten(1).norm(dim=1) / floor
+        return torch.where(small, e_plain, e_log)
+
+    def readout(self, gains_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError("the 'scaled' preset has no linear readout: its output is "
+                                  "exp(log-norm) times a normalized shape.")
+
+
+def sample_theorem_set(n: int, N: int, *, rng: np.random.Generator,
+                       c_bounds: tuple[float, float, float, float] = (3.0, 3.0, 3.0, 3.0),
+                       r_bound: float = 5.0, lam: float = 1.0, mu: float = 1.0) -> KernelData:
+    """``n`` independent draws of set (b) with their exact gains (a test and benchmark helper).
+
+    Draws with :class:`~hyperno.learn.TheoremSet` (Chebyshev series of degree 12, default
+    bounds :math:`|c_i| \\le 3`, :math:`|r| \\le 5`), solves with one compiled
+    :class:`~hyperno.KernelSolver` of ``(lam, mu, N)``; each draw is its own group. The
+    on-disk, resumable form of the same set is ``hyperno dataset --set theorem``.
+    """
+    from hyperno.discretize import KernelSolver
+
+    from ._sampling import TheoremSet
+
+    check_int("n", n, low=1)
+    gen = TheoremSet(c_bounds=c_bounds, r_bound=r_bound)
+    solver = KernelSolver(lam, mu, N)
+    x = solver.x
+    c = np.empty((n, 4, N + 1))
+    r = np.empty(n)
+    Ku1 = np.empty((n, N + 1))
+    Km1 = np.empty((n, N + 1))
+    for k in range(n):
+        c[k], r[k] = gen.sample(rng, x)
+        Ku1[k], Km1[k] = solver.gain(c[k], r[k])
+    return KernelData(x=x, lam=lam, mu=mu, c=c, r=r, Ku1=Ku1, Km1=Km1, group=np.arange(n),
+                      meta={"generator": "theorem-set draws", "params": gen.params()})
