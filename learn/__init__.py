@@ -21,6 +21,8 @@ _LAZY = {
     # _deeponet: the presets
     "GainNetConfig": "_deeponet", "PaperNetConfig": "_deeponet", "ModelConfigError": "_deeponet",
     "KernelOperator": "_deeponet", "build_model": "_deeponet", "make_config": "_deeponet",
+    # _scaled: the set-(b) preset (log-norm and shape over a coarse exact prior)
+    "ScaledNetConfig": "_scaled", "sample_theorem_set": "_scaled",
     # _train: training and checkpoints
     "Trainer": "_train", "TrainOptions": "_train", "TrainingError": "_train", "train": "_train",
     "Checkpoint": "_train", "CheckpointError": "_train", "load_checkpoint": "_train",

@@ -257,8 +257,10 @@ class ScaledGainNet(KernelOperator):
                          last_activation=True)
         self.head = nn.Linear(config.width, 2 * p)
         self.head_ell = nn.Linear(config.width, 1)
-        nn.init.zeros_(self.head_ell.weight)  # start at the training mean of the log-norm
-        nn.init.zeros_(self.head_ell.bias)
+        # start at the prior plus the mean corrections of the training set
+        for layer in (self.head, self.head_ell):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
         self.bias = nn.Parameter(torch.zeros(2, 1))
 
     def _prior(self, c: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
