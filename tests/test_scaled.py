@@ -185,3 +185,21 @@ def test_train_cli_preset_scaled(tmp_path, capsys) -> None:
                  "--epochs", "3", "--no-progress"]) == 0
     assert "trained 'scaled'" in capsys.readouterr().out
     assert isinstance(load_checkpoint(ckpt, N=N).model, ScaledGainNet)
+
+
+def test_trainer_minimizes_the_models_training_errors(data, monkeypatch) -> None:
+    """The Trainer's loss is the model's ``training_errors`` (the log-relative error here), not
+    the plain relative error, which stalls for gains over orders of magnitude."""
+    seen = []
+    original = ScaledGainNet.training_errors
+
+    def spy(self, c, r, y, floor):
+        e = original(self, c, r, y, floor)
+        seen.append(float(e.detach().mean()))
+        return e
+
+    monkeypatch.setattr(ScaledGainNet, "training_errors", spy)
+    t = Trainer(config=ScaledNetConfig(N=N, width=8, depth=1, coarse_N=None), data=data,
+                progress=False, options=TrainOptions(epochs=1, batch_size=len(data)))
+    t.fit()
+    assert len(seen) == 1 and t.history["train"] == pytest.approx(seen)
