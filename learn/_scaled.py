@@ -16,20 +16,32 @@ samples are comparable:
     \hat S \approx K(1, \cdot) / \|K(1, \cdot)\|_2,
 
 with the norm over both kernels and all grid points together (the norm of the relative
-:math:`L^2` error). One MLP branch on the normalized inputs (as in the ``gain`` preset: per-point
-mean and floored spread of :math:`\hat c_k(x_i)`, and :math:`\hat r`) feeds two heads: a scalar
-for the log-norm, denormalized by the training mean and spread of :math:`\ell`, and the
-coefficients of the shape on a POD basis of the training shapes (normalized by their per-point
-mean and spread, one basis per kernel). The predicted norm is exactly :math:`e^{\hat\ell}`, so a
-log-norm error :math:`\delta` and a shape error :math:`\epsilon` give a relative error
-:math:`\approx \sqrt{\delta^2 + \epsilon^2}`; the relative :math:`L^2` loss of the
-:class:`~hyperno.learn.Trainer` needs no change.
+:math:`L^2` error).
 
-Optional *growth features* (``growth_features=True``): the log-norm of the gains depends mostly
-on integrals of the coefficients (a kernel grows like the exponential of integrated
-coefficients), so the branch also receives the trapezoidal means
-:math:`\int_0^1 \hat c_k\,dx` and :math:`\int_0^x \hat c_k` at ``x = 1/2``. They are linear in the
-input and so cost one small matrix product.
+**The prior** (``coarse_N``, default 10): the exact compiled gains :math:`K_0` on a coarse grid
+of ``coarse_N`` intervals (inputs interpolated linearly onto it, gains interpolated back), with
+:math:`\ell_0 = \log\|K_0\|` and :math:`u_0 = K_0/\|K_0\|`. The network predicts corrections,
+:math:`\hat\ell = \ell_0 + \bar d + s_d\, h_\ell` and
+:math:`\hat S = u_0 + \bar z + s_z \odot (\sum_p a_p \phi_p + \beta)`, with the statistics
+:math:`\bar d, s_d` of :math:`\ell - \ell_0` and :math:`\bar z, s_z` (per point) of
+:math:`K/\|K\| - u_0` over the training set, and :math:`\phi_p` a POD basis of the normalized
+shape corrections (one per kernel). Both heads start at zero, so an untrained model is the prior
+plus the mean corrections. ``coarse_N=None`` drops the prior (:math:`\ell_0 = 0`,
+:math:`u_0 = 0`). On set (b) at ``N = 20`` (``benchmarks/RESULTS.md``, "set (b)") the prior alone
+has a median relative error of 6.9e-2, the network on top of it 9.7e-3, the factorization without
+it 8.8e-2, the ``gain`` preset 0.13.
+
+**The branch**: one MLP on the normalized inputs (as in the ``gain`` preset: per-point mean and
+floored spread of :math:`\hat c_k(x_i)`, and :math:`\hat r`), the normalized prior features
+:math:`(u_0, \ell_0)` and, with ``growth_features=True``, the trapezoidal integrals of each
+coefficient over :math:`[0, 1]` and :math:`[0, 1/2]` (the log-norm depends mostly on integrated
+coefficients); two linear heads give :math:`h_\ell` and the POD coefficients :math:`a_p`.
+
+**The loss** is :meth:`ScaledGainNet.training_errors`, a log-relative error, which the
+:class:`~hyperno.learn.Trainer` asks the model for: the plain relative error stalls (see there).
+
+In the loop (:class:`~hyperno.learn.NetworkKernels`) every call runs the coarse compiled solve
+and the torch forward; at ``N = 20`` that is slower than the exact gains themselves.
 """
 
 from __future__ import annotations
