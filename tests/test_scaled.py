@@ -203,3 +203,18 @@ def test_trainer_minimizes_the_models_training_errors(data, monkeypatch) -> None
                 progress=False, options=TrainOptions(epochs=1, batch_size=len(data)))
     t.fit()
     assert len(seen) == 1 and t.history["train"] == pytest.approx(seen)
+
+
+def test_adaptive_loop_runs_with_the_scaled_model(trained) -> None:
+    """The checkpoint as the loop's kernel provider: a short adaptive run of the paper plant
+    calls it every step and stays finite and bounded (its gains are set-(b) gains)."""
+    from hyperno import SCENARIOS, AdaptiveBackstepping, paper_2x2_plant, simulate
+
+    _, path = trained
+    p = NetworkKernels.from_checkpoint(path, N=N, on_ood="count")
+    opts = SCENARIOS["paper-2x2"]().adaptation
+    res = simulate(paper_2x2_plant(), AdaptiveBackstepping(provider=p, options=opts), T=0.5,
+                   dt=0.005, N=N, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+    assert p.calls == 101
+    norm = res.norm()
+    assert np.all(np.isfinite(norm)) and norm.max() < 10 * norm[0]
