@@ -28,7 +28,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
     t.add_argument("--preset", choices=MODEL_PRESETS, default="gain",
                    help="gain: MLP branch on the samples, gains only; paper: the paper's conv "
-                        "DeepONet on the full triangle")
+                        "DeepONet on the full triangle; scaled: log-norm and shape of the gains "
+                        "over a coarse exact solve, for the theorem's set (--set theorem)")
     t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
     t.add_argument("--epochs", type=_int_at_least(1), default=100,
                    help="passes over the training set")
