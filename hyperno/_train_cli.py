@@ -21,7 +21,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     """Register ``train`` on ``subparsers``; returns its parser."""
     t = subparsers.add_parser(
         "train", help="train a DeepONet kernel operator on a dataset directory",
-        description="Train the 'gain' (K(1, xi) only) or 'paper' (full triangle) DeepONet on a "
+        description="Train the 'gain' or 'scaled' (K(1, xi) only) or 'paper' (full triangle) "
+                    "DeepONet on a "
                     "dataset written by 'hyperno dataset', split by trajectory/draw, and write a "
                     "checkpoint (JSON config, dataset hash, version, normalization statistics) "
                     "and its loss curves.")
