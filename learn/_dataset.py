@@ -347,8 +347,8 @@ def read_shard(path: Path, *, keys: tuple[str, ...] | None = None
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError,
             json.JSONDecodeError) as exc:
         raise DatasetError(f"shard {path} is corrupt or truncated ({type(exc).__name__}: "
-                           f"{exc}); delete it and run `hyperno dataset` again with the same "
-                           "arguments to regenerate it.") from None
+                           f"{exc}); run `hyperno dataset` again with the same arguments to "
+                           "regenerate it.") from None
     if meta.get("format") != FORMAT:
         raise DatasetError(f"{path} is not a hyperno dataset shard (format "
                            f"{meta.get('format')!r}).")
@@ -384,8 +384,8 @@ def _check_shard(path: Path, meta: dict, arrays: dict[str, NDArray], spec: Datas
         if h != meta.get("sha256") or (expect_hash is not None and h != expect_hash):
             raise DatasetError(f"{path} is corrupt: its arrays hash to {h[:12]}..., the "
                                f"manifest records {str(expect_hash or meta.get('sha256'))[:12]}"
-                               "...; delete it and run `hyperno dataset` again with the same "
-                               "arguments to regenerate it.")
+                               "...; run `hyperno dataset` again with the same arguments to "
+                               "regenerate it.")
         return h
     h = str(meta.get("sha256"))
     if expect_hash is not None and h != expect_hash:
@@ -432,7 +432,8 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
 
     Resumable: shards already in ``out`` are checked and kept, missing ones are made; a run
     killed at any point and started again ends with the same files and content hash as an
-    uninterrupted run. A complete dataset of the same spec is returned as it is.
+    uninterrupted run. A complete dataset of the same spec is checked shard by shard against
+    its manifest, and a damaged or missing shard is made again (the rest are kept).
 
     Parameters
     ----------
@@ -483,10 +484,6 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
             raise DatasetError(f"{out} already holds another dataset (differs in "
                                f"{', '.join(diff)}); use another --out, or the same arguments "
                                "to resume it.")
-        if manifest["complete"]:
-            # the summary (samples, content hash) is the caller's to print: the CLI does
-            logger.info("%s is already complete: nothing to generate", out)
-            return out
     else:
         if out.is_dir() and any(out.glob("shard-*.npz")):
             raise DatasetError(f"{out} holds shard files but no {MANIFEST}; it is not a "
@@ -499,6 +496,10 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
     for tmp in out.glob("*.tmp-*"):
         tmp.unlink()  # left by a killed writer; the file it was replacing is intact or absent
 
+    # a complete dataset is checked too (every shard against the manifest's hash), so that
+    # running the same command again repairs a damaged or deleted shard
+    recorded = ({k: e.get("sha256") for k, e in enumerate(manifest.get("shards", []))}
+                if manifest.get("complete") else {})
     hashes: dict[int, str] = {}
     sizes: dict[int, int] = {}
     for i in tqdm(range(spec.n_shards), desc="checking shards", unit="shard",
@@ -508,12 +509,17 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
             continue
         try:
             meta, arrays = read_shard(path)
-            hashes[i] = _check_shard(path, meta, arrays, spec, i, None)
+            hashes[i] = _check_shard(path, meta, arrays, spec, i, recorded.get(i))
             sizes[i] = int(arrays["r"].size)
         except DatasetError as exc:
             logger.warning("regenerating %s: %s", path, exc)
             path.unlink()
     todo = [i for i in range(spec.n_shards) if i not in hashes]
+    if not todo and manifest.get("complete"):
+        # the summary (samples, content hash) is the caller's to print: the CLI does
+        logger.info("%s is already complete: all %d shards checked, nothing to generate", out,
+                    spec.n_shards)
+        return out
     if todo:
         n_workers = workers or os.cpu_count() or 1
         tasks = (result for _, result in run_tasks(make_shard, [(spec, i) for i in todo],

@@ -266,6 +266,23 @@ def test_resume_drops_partial_writes_and_regenerates_a_corrupt_shard(
     assert not list(out.glob("*.tmp-*"))
 
 
+def test_rerun_repairs_a_damaged_shard_of_a_complete_dataset(
+        copy_of, theorem_dir: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """The corrupt-shard message says "run `hyperno dataset` again": on a *complete* dataset
+    that must check the shards and regenerate the damaged one and a deleted one, not answer
+    "already complete"."""
+    d = copy_of()
+    shard = d / "shard-00001.npz"
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
+    (d / "shard-00002.npz").unlink()
+    with pytest.raises(DatasetError, match="run `hyperno dataset` again"):
+        load_dataset(d)
+    generate_dataset(d, theorem_spec(full=True), workers=1, progress=False)
+    assert "regenerating" in caplog.text and "shard-00001.npz" in caplog.text
+    assert read_manifest(d)["content_hash"] == read_manifest(theorem_dir)["content_hash"]
+    assert load_dataset(d).meta["content_hash"] == read_manifest(theorem_dir)["content_hash"]
+
+
 def test_resume_refuses_another_spec(tmp_path: Path) -> None:
     out = generate_dataset(tmp_path / "ds", theorem_spec(), workers=1, progress=False)
     with pytest.raises(DatasetError, match="another dataset .*seed"):
