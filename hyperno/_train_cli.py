@@ -27,13 +27,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                     "checkpoint (JSON config, dataset hash, version, normalization statistics) "
                     "and its loss curves.")
     t.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
-    t.add_argument("--preset", choices=MODEL_PRESETS, default="gain",
+    t.add_argument("--preset", choices=MODEL_PRESETS, default=None,
                    help="gain: MLP branch on the samples, gains only; paper: the paper's conv "
                         "DeepONet on the full triangle; scaled: log-norm and shape of the gains "
                         "over a coarse exact solve, for the theorem's set (--set theorem)")
     t.add_argument("--out", required=True, metavar="CKPT", help="checkpoint file to write")
-    t.add_argument("--epochs", type=_int_at_least(1), default=100,
-                   help="passes over the training set")
+    t.add_argument("--epochs", type=_int_at_least(1), default=None,
+                   help="passes over the training set (default 100; with --resume: the "
+                        "checkpoint's)")
     t.add_argument("--batch-size", type=_int_at_least(1), default=256, help="samples per step")
     t.add_argument("--lr", type=float, default=1e-3, help="initial learning rate")
     t.add_argument("--seed", type=_int_at_least(0), default=0,
@@ -46,6 +47,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                         "--epochs the result equals an uninterrupted run; a larger --epochs "
                         "stretches the learning-rate schedule, so it differs from a run of "
                         "that length from scratch")
+    t.add_argument("--overwrite", action="store_true",
+                   help="train a new model even if --out exists (without it, an existing "
+                        "--out is refused unless --resume is given)")
     t.add_argument("--plot", metavar="PNG", help="loss figure (default: CKPT with .loss.png)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=run_train)
@@ -62,6 +66,7 @@ def run_train(args: argparse.Namespace) -> int:
     from hyperno.learn._deeponet import make_config
     from hyperno.learn._train import Trainer, TrainOptions
 
+    from ._cli import CLIError
     from ._outputs import check_output_file, image_path
 
     torch.set_num_threads(args.threads)
@@ -75,14 +80,33 @@ def run_train(args: argparse.Namespace) -> int:
     if load_dataset is None:
         raise DatasetError("this hyperno has no dataset reader (hyperno.learn.load_dataset); "
                            "install a version with 'hyperno dataset'.")
+    if args.resume and args.overwrite:
+        raise CLIError("--resume and --overwrite exclude each other.")
+    if args.resume and not Path(args.out).is_file():
+        raise CLIError(f"--resume: --out {args.out} does not exist; there is nothing to resume "
+                       "(leave out --resume to train a new model).")
+    if not args.resume and not args.overwrite and Path(args.out).exists():
+        raise CLIError(f"--out {args.out} exists; pass --resume to continue training it, or "
+                       "--overwrite to train a new model over it.")
     data = load_dataset(data_dir)
     if args.resume:
         trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
                                  progress=not args.no_progress)
+        if args.preset is not None and args.preset != trainer.config.preset:
+            raise CLIError(f"--preset {args.preset}: the checkpoint {out} is a "
+                           f"{trainer.config.preset!r} model; leave out --preset to resume it, "
+                           "or train a new one with --overwrite.")
+        done, total = trainer.step, trainer.total_steps
+        if done > total:
+            raise CLIError(f"--epochs {args.epochs}: the checkpoint {out} has already trained "
+                           f"{done // trainer.steps_per_epoch} epochs; give at least that many.")
+        print(f"resuming {out} at step {done} of {total}" if done < total else
+              f"{out} has finished its {total // trainer.steps_per_epoch} epochs; nothing to "
+              "train (give a larger --epochs to extend the schedule)")
     else:
-        config = make_config(args.preset, N=data.N)
-        options = TrainOptions(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                               seed=args.seed)
+        config = make_config(args.preset or "gain", N=data.N)
+        options = TrainOptions(epochs=args.epochs or 100, batch_size=args.batch_size,
+                               lr=args.lr, seed=args.seed)
         trainer = Trainer(config=config, data=data, options=options, device=args.device,
                           progress=not args.no_progress)
     # a checkpoint after every epoch: a killed run resumes with --resume

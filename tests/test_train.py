@@ -266,6 +266,11 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
     assert args.func(args) == 0
     again = load_checkpoint(ck)
     assert again.step == 2 * first.step and again.options.epochs == 4
+    assert f"resuming {ck} at step {first.step} of {again.step}" in capsys.readouterr().out
+    # resuming a finished checkpoint says so and keeps it; a shorter schedule is refused
+    args = _train_parser().parse_args(argv[:7] + ["--resume", "--no-progress"])
+    assert args.func(args) == 0 and load_checkpoint(ck).step == again.step
+    assert "has finished its 4 epochs; nothing to train" in capsys.readouterr().out
     # bad input: one line naming the problem from the CLI's entry point, exit status 2
     from hyperno._cli import main
 
@@ -277,6 +282,16 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
 
     assert "none does not exist" in one_line(["train", "--data", str(tmp_path / "none"),
                                               "--out", str(ck), "--no-progress"])
+    # an existing checkpoint is never overwritten silently, nor resumed as another preset
+    assert "--out" in (msg := one_line(argv)) and "exists; pass --resume" in msg
+    assert "is a 'gain' model" in one_line(argv[:4] + ["paper"] + argv[5:] + ["--resume"])
+    assert "has already trained 4 epochs" in one_line(argv[:7] + ["--epochs", "3",
+                                                                  "--resume"])
+    assert "exclude each other" in one_line(argv + ["--resume", "--overwrite"])
+    assert load_checkpoint(ck).step == again.step  # none of these touched it
+    args = _train_parser().parse_args(argv + ["--overwrite"])
+    assert args.func(args) == 0 and load_checkpoint(ck).step == first.step
+    capsys.readouterr()
     assert "missing.pt does not exist" in one_line(
         ["train", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "missing.pt"),
          "--resume", "--no-progress"])
@@ -284,7 +299,7 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
         _train_parser().parse_args(["train", "--data", "d", "--out", "o", "--epochs", "0"])
     capsys.readouterr()  # argparse's own usage message of the bare parser above
     monkeypatch.delattr(hyperno.learn, "load_dataset")
-    assert "no dataset reader" in one_line(argv)
+    assert "no dataset reader" in one_line(argv + ["--overwrite"])
 
 
 @pytest.mark.parametrize("schedule", ["cosine", "exponential"])
