@@ -78,8 +78,11 @@ def _affine_maps(model: KernelOperator
     follows. The input normalization is not among them (it is applied before)."""
     if not isinstance(model, GainDeepONet):
         preset = getattr(getattr(model, "config", None), "preset", type(model).__name__)
+        why = {"paper": "its conv branch on the 2-D grid has no export",
+               "scaled": "it calls the exact solver on a coarse grid and normalizes its output, "
+                         "which the export does not write"}.get(preset, "it has no export")
         raise ExportError(f"only the gain-only preset 'gain' can be exported to C; this model is "
-                          f"{preset!r} (its conv branch on the 2-D grid has no export).")
+                          f"{preset!r} ({why}).")
     cfg = model.config
     model = copy.deepcopy(model).double().eval()  # products of weights (the readout) in float64
     lin = [m for m in model.body if isinstance(m, torch.nn.Linear)]
