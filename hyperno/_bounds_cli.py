@@ -49,6 +49,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="local processes for the sampling and multistart runs; 1 runs them in "
                         "this process, which was faster than spawned processes for both presets "
                         "(measurements in docs/bounds.md); the numbers do not depend on it")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run them on this Dask distributed scheduler instead (needs "
                         "hyperno[cluster])")
@@ -72,7 +73,8 @@ def run_bounds(args: argparse.Namespace) -> int:
         raise CLIError(f"--degree {args.degree} is out of range; allowed: {exc.allowed}."
                        ) from exc
     opts = LowerSearchOptions(samples=args.samples, starts=args.starts, seed=args.seed)
-    run = RunOptions(workers=args.workers, scheduler=args.scheduler, progress=True)
+    run = RunOptions(workers=args.workers, scheduler=args.scheduler,
+                     progress=not args.no_progress)
     rep = kernel_bounds(pset, opts, run=run)
     sens = [] if args.no_sensitivities else sensitivity_bounds(pset, rep, opts, run=run)
     total = time.perf_counter() - t0

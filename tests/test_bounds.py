@@ -288,7 +288,7 @@ def test_bounds_command_reports_epsilon0_from_both_estimates(tmp_path, capsys) -
 
     out = tmp_path / "b.json"
     assert main(["bounds", "--scenario", "paper-arz", "--samples", "4", "--starts", "1",
-                 "--no-sensitivities", "--json", str(out)]) == 0
+                 "--no-sensitivities", "--no-progress", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     eps = data["epsilon0"]
     assert data["Gamma_bar"]["lower"] < data["Gamma_bar"]["upper"]
@@ -298,8 +298,9 @@ def test_bounds_command_reports_epsilon0_from_both_estimates(tmp_path, capsys) -
     # a smaller Young weight trades larger theta_1, theta_2 for a larger epsilon_0
     logs = [e["log10_epsilon0"] for e in eps["lower"]]
     assert logs == sorted(logs)
-    text = capsys.readouterr().out
-    assert "epsilon_0 from the upper estimates (a certificate)" in text
+    captured = capsys.readouterr()
+    assert "epsilon_0 from the upper estimates (a certificate)" in captured.out
+    assert "K-bar samples" not in captured.err  # --no-progress: no bars
 
 
 def test_bounds_runs_through_the_dataset_executor_with_the_same_numbers(small_bounds) -> None:
