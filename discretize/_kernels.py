@@ -371,7 +371,8 @@ def solve_kernels(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "correct
         Directory of compiled libraries (default ``$HYPERNO_CACHE_DIR`` or ``~/.cache/hyperno``).
     extrapolate : bool
         Return the Richardson-extrapolated kernels (from grids ``N`` and ``N/2``) on the full
-        ``N`` grid (``N`` even): the solver work of 1.25 solves plus a few array passes;
+        ``N`` grid (``N`` even): the solver work of 1.25 solves plus the extrapolation's
+        array passes (measured 2.6x a plain solve at ``N = 400``, ``benchmarks/RESULTS.md``);
         measured fourth order for integer ``lam/mu``, third otherwise (see
         ``hyperno.discretize._richardson``).
     error_estimate : bool

@@ -355,11 +355,12 @@ class KernelErrorEstimate:
     Ku_rel, Km_rel : float
         The same relative to ``max |K|`` on the returned grid.
     order : int
-        Convergence order assumed by the estimate (2 plain, 3 extrapolated, see the module
-        docstring).
+        Convergence order assumed by the estimate (2 plain; extrapolated: 4 for integer
+        ``lam/mu``, 3 otherwise; see the module docstring).
     observed_order : float or None
-        Order measured from the three grids (plain kernels, ``N`` divisible by 4); ``None``
-        without a third grid.
+        Order measured from the three grids, for plain kernels only (``N`` divisible by 4);
+        ``None`` (printed "n/a") for extrapolated kernels, whose third grid is used for their
+        estimate, or without a third grid.
     grids : tuple of int
         The grid sizes solved.
     field_Ku, field_Km : ndarray, shape (N+1, N+1), or None
