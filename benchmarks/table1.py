@@ -359,9 +359,12 @@ def main() -> None:
     wins = [r.N for r in rows if r.comp_gain < r.net_b1]
     loses = [r.N for r in rows if r.comp_gain >= r.net_b1]
     c_wins = [r.N for r in rows if r.c_us is not None and r.comp_gain < r.c_us]
-    print("\nIn words: the compiled exact gains beat the torch network at batch 1 at N = "
-          f"{wins or 'none'}; the network is faster at N = {loses or 'none'}. "
-          f"Against the network as C the compiled exact gains win at N = {c_wins or 'none'}.")
+    def at(ns: list) -> str:
+        return f"at N = {', '.join(map(str, ns))}" if ns else "at none of the grids measured"
+
+    print(f"\nIn words: the compiled exact gains beat the torch network at batch 1 {at(wins)}; "
+          f"the network is faster {at(loses)}. Against the network as C the compiled exact "
+          f"gains win {at(c_wins)}.")
 
 
 if __name__ == "__main__":
