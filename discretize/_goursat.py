@@ -73,13 +73,21 @@ def characteristic_classes(lam: float, mu: float) -> int:
     return int(theta) + 1 if theta == math.floor(theta) else 1
 
 
-def lagrange_weights(nodes: NDArray[np.float64], t: float) -> NDArray[np.float64]:
-    """Weights of the Lagrange interpolant on ``nodes`` evaluated at ``t``; shape (len(nodes),)."""
-    w = np.ones(len(nodes))
-    for a in range(len(nodes)):
-        for b in range(len(nodes)):
+def lagrange_weights(nodes: NDArray[np.float64], t: float | NDArray[np.float64]
+                     ) -> NDArray[np.float64]:
+    """Weights of the Lagrange interpolant on ``nodes`` evaluated at ``t``.
+
+    ``nodes`` has shape ``(..., k)`` and ``t`` the leading shape ``(...)`` (a scalar for one
+    set of ``k`` nodes); the weights have the shape of ``nodes``.
+    """
+    nodes = np.asarray(nodes, dtype=float)
+    t = np.asarray(t, dtype=float)
+    k = nodes.shape[-1]
+    w = np.ones(nodes.shape)
+    for a in range(k):
+        for b in range(k):
             if a != b:
-                w[a] *= (t - nodes[b]) / (nodes[a] - nodes[b])
+                w[..., a] *= (t - nodes[..., b]) / (nodes[..., a] - nodes[..., b])
     return w
 
 

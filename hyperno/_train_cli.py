@@ -22,10 +22,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t = subparsers.add_parser(
         "train", help="train a DeepONet kernel operator on a dataset directory",
         description="Train the 'gain' or 'scaled' (K(1, xi) only) or 'paper' (full triangle) "
-                    "DeepONet on a "
-                    "dataset written by 'hyperno dataset', split by trajectory/draw, and write a "
-                    "checkpoint (JSON config, dataset hash, version, normalization statistics) "
-                    "and its loss curves.")
+                    "DeepONet on a dataset written by 'hyperno dataset', split by "
+                    "trajectory/draw, and write a checkpoint (JSON config, dataset hash, "
+                    "version, normalization statistics) and its loss curves.")
     t.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
     t.add_argument("--preset", choices=MODEL_PRESETS, default=None,
                    help="gain: MLP branch on the samples, gains only; paper: the paper's conv "

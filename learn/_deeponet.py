@@ -57,6 +57,12 @@ class ModelConfigError(ParameterError):
     """A model configuration has a bad value; the message names the field and the allowed range."""
 
 
+def check_std_floor(value: float) -> None:
+    """Raise :class:`ModelConfigError` unless the configs' ``std_floor`` is in ``(0, 1]``."""
+    if not (math.isfinite(value) and 0 < value <= 1):
+        raise ModelConfigError(name="std_floor", value=value, allowed="in (0, 1]")
+
+
 @dataclass(frozen=True, kw_only=True)
 class GainNetConfig:
     """The ``gain`` preset: MLP branch on the sampled estimates, fixed trunk on the grid."""
@@ -103,8 +109,7 @@ class GainNetConfig:
         if self.trunk == "pod" and self.n_basis > self.N + 1:
             raise ModelConfigError(f"n_basis = {self.n_basis} is out of range for trunk='pod'; it "
                                    f"must be <= N + 1 = {self.N + 1}.")
-        if not (math.isfinite(self.std_floor) and 0 < self.std_floor <= 1):
-            raise ModelConfigError(name="std_floor", value=self.std_floor, allowed="in (0, 1]")
+        check_std_floor(self.std_floor)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -137,8 +142,7 @@ class PaperNetConfig:
         if self.trunk_widths[-1] != self.fc[1]:
             raise ModelConfigError(f"trunk_widths[-1] = {self.trunk_widths[-1]} must equal "
                                    f"fc[1] = {self.fc[1]} (the inner product's length).")
-        if not (math.isfinite(self.std_floor) and 0 < self.std_floor <= 1):
-            raise ModelConfigError(name="std_floor", value=self.std_floor, allowed="in (0, 1]")
+        check_std_floor(self.std_floor)
 
 
 ModelConfig = GainNetConfig | PaperNetConfig

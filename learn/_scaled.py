@@ -46,7 +46,6 @@ and the torch forward; at ``N = 20`` that is slower than the exact gains themsel
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -58,7 +57,14 @@ from torch import nn
 from hyperno._validation import check_choice, check_int, check_positive
 
 from ._data import KernelData
-from ._deeponet import ACTIVATIONS, KernelOperator, ModelConfigError, _floored_std, _mlp
+from ._deeponet import (
+    ACTIVATIONS,
+    KernelOperator,
+    ModelConfigError,
+    _floored_std,
+    _mlp,
+    check_std_floor,
+)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -107,8 +113,7 @@ class ScaledNetConfig:
         if not isinstance(self.growth_features, bool):
             raise ModelConfigError(name="growth_features", value=self.growth_features,
                                    allowed="True or False")
-        if not (math.isfinite(self.std_floor) and 0 < self.std_floor <= 1):
-            raise ModelConfigError(name="std_floor", value=self.std_floor, allowed="in (0, 1]")
+        check_std_floor(self.std_floor)
 
 
 def _growth_matrix(N: int) -> NDArray[np.float64]:

@@ -178,6 +178,7 @@ from hyperno.discretize import (
     KernelSolver,
     build_kernel_functions,
     inverse_kernels,
+    lagrange_weights,
     solve_kernels,
 )
 from hyperno.symbolic import Plant2x2
@@ -799,12 +800,7 @@ def _lagrange_rows(t: NDArray[np.float64], last: int, npts: int
     k = min(npts, last + 1)
     base = np.clip(np.floor(t).astype(np.int64) - (k - 1) // 2, 0, last + 1 - k)
     nodes = base[:, None] + np.arange(k)[None, :]
-    w = np.ones(nodes.shape)
-    for a in range(k):
-        for b in range(k):
-            if a != b:
-                w[:, a] *= (t - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
-    return nodes, w
+    return nodes, lagrange_weights(nodes, t)
 
 
 def majorant_march(lam: float, mu: float, coef: tuple[float, float, float, float],
