@@ -53,7 +53,7 @@ from deeponet_c import best_call_us, c_time_us
 from kernels import cpu_name
 
 from hyperno import KernelSolver, paper_2x2_plant
-from hyperno.discretize._transport import trapezoid
+from hyperno.discretize.plants._transport import trapezoid
 from hyperno.learn._deeponet import build_model, fit_statistics, make_config, triangle_index
 from hyperno.learn._export import multiply_adds, network_gain_function
 from hyperno.learn._provider import NetworkKernels

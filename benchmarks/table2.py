@@ -12,10 +12,11 @@ sinusoidal initial state) it runs, on the same plant, initial state and scheme:
 and prints the total time of the controller's kernel/gain calls over the run (the column
 comparable to the paper's: it is the only part in which the two controllers differ) and of the
 whole loop (plant, identifier, update laws, kernels), the MSE % of rho and v against the reference
-loop (:func:`hyperno._simulate_no.loop_mse_percent`: 100 sum (q - q_ref)^2 / sum q_ref^2 over all
+loop (:func:`hyperno.cli._simulate_no.loop_mse_percent`:
+100 sum (q - q_ref)^2 / sum q_ref^2 over all
 cells and steps, and the stricter variant relative to the reference loop's deviation from
 equilibrium), the network's out-of-distribution count and its relative gain error against the
-exact gains at its own estimates along the run (:func:`hyperno._simulate_no.gain_errors_along`).
+exact gains at its own estimates along the run (:func:`hyperno.cli._simulate_no.gain_errors_along`).
 
     python benchmarks/table2.py --train                   # build the ARZ dataset (10 runs of
                                                           # tau ~ U[50, 70] s, 30,010 pairs),

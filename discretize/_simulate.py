@@ -28,17 +28,17 @@ from __future__ import annotations
 from hyperno._validation import check_choice
 from hyperno.symbolic import Coefficient, Plant2x2
 
-from ._adaptive import AdaptiveBackstepping as AdaptiveBackstepping
-from ._compiled_loop import simulate_compiled
-from ._controllers import Backstepping as Backstepping
-from ._controllers import ExactKernels as ExactKernels
-from ._controllers import KernelProvider as KernelProvider
-from ._controllers import OpenLoop as OpenLoop
-from ._driver import run_loop
-from ._failures import SimulationBlowUp as SimulationBlowUp
-from ._loop_api import Controller
-from ._plant_2x2 import Linear2x2Plant
-from ._results import SimulationResult as SimulationResult
+from .compiled._compiled_loop import simulate_compiled
+from .loop._adaptive import AdaptiveBackstepping as AdaptiveBackstepping
+from .loop._controllers import Backstepping as Backstepping
+from .loop._controllers import ExactKernels as ExactKernels
+from .loop._controllers import KernelProvider as KernelProvider
+from .loop._controllers import OpenLoop as OpenLoop
+from .loop._driver import run_loop
+from .loop._failures import SimulationBlowUp as SimulationBlowUp
+from .loop._loop_api import Controller
+from .loop._results import SimulationResult as SimulationResult
+from .plants._plant_2x2 import Linear2x2Plant
 
 LOOP_BACKENDS: tuple[str, ...] = ("numpy", "compiled")
 """The backends of :func:`simulate`: the Python driver, or the whole step in generated C."""

@@ -11,7 +11,7 @@ work as before.
 
 from typing import TYPE_CHECKING
 
-from ._lazy import lazy_attributes
+from hyperno._lazy import lazy_attributes
 
 __version__ = "0.1.0"
 
@@ -47,6 +47,11 @@ __all__ = sorted(n for n, m in _NAMES.items() if m)
 __getattr__, __dir__ = lazy_attributes(__name__, _NAMES)
 
 if TYPE_CHECKING:  # what the names are, for type checkers and IDEs
+    from hyperno._scenarios import PRESETS as PRESETS
+    from hyperno._scenarios import SCENARIOS as SCENARIOS
+    from hyperno._scenarios import paper_2x2_plant as paper_2x2_plant
+    from hyperno._validation import HypernoError as HypernoError
+    from hyperno._validation import ParameterError as ParameterError
     from hyperno.discretize import AdaptationOptions as AdaptationOptions
     from hyperno.discretize import AdaptiveBackstepping as AdaptiveBackstepping
     from hyperno.discretize import ARZPlant as ARZPlant
@@ -74,9 +79,3 @@ if TYPE_CHECKING:  # what the names are, for type checkers and IDEs
     from hyperno.symbolic import ParameterRates as ParameterRates
     from hyperno.symbolic import Plant2x2 as Plant2x2
     from hyperno.symbolic import PlantParameterError as PlantParameterError
-
-    from ._scenarios import PRESETS as PRESETS
-    from ._scenarios import SCENARIOS as SCENARIOS
-    from ._scenarios import paper_2x2_plant as paper_2x2_plant
-    from ._validation import HypernoError as HypernoError
-    from ._validation import ParameterError as ParameterError

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
-from ._validation import HypernoError
+from hyperno._validation import HypernoError
 
 
 class UnknownNameError(HypernoError, KeyError):

@@ -114,7 +114,7 @@ def paper_arz_scenario() -> ScenarioARZ:
 
 
 # The containers: read-only mappings whose unknown names raise a KeyError listing the valid ones.
-from ._names import NamedFactories  # noqa: E402  (kept beside the containers it builds)
+from hyperno._names import NamedFactories  # noqa: E402  (kept beside the containers it builds)
 
 PRESETS = NamedFactories("preset", {"paper-2x2": paper_2x2_plant})
 """Plants by name: ``PRESETS["paper-2x2"]()`` is :func:`paper_2x2_plant`."""

@@ -16,8 +16,8 @@ from scipy.optimize import brentq
 
 from hyperno import SCENARIOS
 from hyperno.discretize import CFLError
-from hyperno.discretize._arz_fv import relative_deviation
-from hyperno.discretize._arz_schemes import (
+from hyperno.discretize.loop._arz_fv import relative_deviation
+from hyperno.discretize.plants._arz_schemes import (
     ARZ_CFL_LIMITS,
     ARZ_SCHEME_ORDERS,
     ARZ_SCHEMES,

@@ -229,7 +229,7 @@ def test_sensitivity_norms_match_casadi_ad_and_finite_differences() -> None:
 def _bounds_parser():
     import argparse
 
-    from hyperno._bounds_cli import add_subcommand
+    from hyperno.cli._bounds import add_subcommand
 
     p = argparse.ArgumentParser(prog="hyperno")
     add_subcommand(p.add_subparsers(dest="command", required=True))
@@ -284,7 +284,7 @@ def test_bounds_command_reports_epsilon0_from_both_estimates(tmp_path, capsys) -
     """``hyperno bounds`` (through the main CLI) gives epsilon_0 from the lower and the upper
     estimates; epsilon_0 falls as Gamma-bar grows, so the certified value (upper estimates) can
     never exceed the optimistic one (lower estimates)."""
-    from hyperno._cli import main
+    from hyperno.cli._main import main
 
     out = tmp_path / "b.json"
     assert main(["bounds", "--scenario", "paper-arz", "--samples", "4", "--starts", "1",

@@ -20,14 +20,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 import hyperno  # noqa: E402
 from hyperno import PRESETS, SCENARIOS, _cli, paper_2x2_plant, solve_kernels  # noqa: E402
-from hyperno._cli import main
-from hyperno._codegen_cli import export_c
+from hyperno.cli._codegen import export_c
+from hyperno.cli._main import main
 
 
 def _entry_point() -> list[str]:
-    """The installed ``hyperno`` console script (else ``python -m hyperno._cli``)."""
+    """The installed ``hyperno`` console script (else ``python -m hyperno.cli._main``)."""
     script = Path(sys.executable).parent / "hyperno"
-    return [str(script)] if script.exists() else [sys.executable, "-m", "hyperno._cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "hyperno.cli._main"]
 
 
 def _deny_writes(monkeypatch: pytest.MonkeyPatch, denied: Path) -> None:
@@ -316,7 +316,7 @@ def test_an_uncreatable_output_is_refused_before_any_work(
 def test_the_output_checks_leave_no_trace(tmp_path: Path) -> None:
     """The real try creates the missing folders and a temporary file and removes them again;
     an existing file is opened for writing, not changed."""
-    from hyperno._outputs import check_output_dir, check_output_file
+    from hyperno.cli._outputs import check_output_dir, check_output_file
 
     assert check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
     assert check_output_file(tmp_path / "a" / "b.json") == tmp_path / "a" / "b.json"

@@ -20,7 +20,7 @@ from hyperno import (
     OpenLoop,
     simulate,
 )
-from hyperno._cli import (
+from hyperno.cli._main import (
     MEM_BASE_BYTES,
     SIM_RECORD_BYTES,
     CLIError,

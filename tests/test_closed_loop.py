@@ -16,7 +16,7 @@ from hyperno import (
     simulate,
 )
 from hyperno.discretize import SCHEMES, CFLError, ExactKernels, PassiveIdentifier
-from hyperno.discretize._identifier import damped_flow, proj
+from hyperno.discretize.loop._identifier import damped_flow, proj
 
 
 def c3_plant(r: float) -> Plant2x2:
@@ -249,7 +249,7 @@ def test_proj_matches_its_definition() -> None:
 def test_clip_counter_sees_a_projection_that_does_nothing(monkeypatch) -> None:
     """The violation count is what catches a broken projection: with proj() replaced by the
     identity, the clip has to hold estimates the projection should have held."""
-    import hyperno.discretize._identifier as ident_mod
+    import hyperno.discretize.loop._identifier as ident_mod
 
     monkeypatch.setattr(ident_mod, "proj", lambda tau, hat, bound: tau)
     opt = AdaptationOptions(c_bounds=(1.05, 1.05, 2.05, 1.05), r_bound=4.2)

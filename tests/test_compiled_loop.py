@@ -25,8 +25,8 @@ from hyperno.discretize import (
     HeldPolicy,
     simulate_compiled,
 )
-from hyperno.discretize._casadi_step import damped_flow_sx
-from hyperno.discretize._identifier import damped_flow
+from hyperno.discretize.compiled._casadi_step import damped_flow_sx
+from hyperno.discretize.loop._identifier import damped_flow
 
 FIELDS = ("t", "u", "m", "U", "u_hat", "m_hat", "c_hat", "r_hat", "Ku1", "Km1", "V1")
 N = 10

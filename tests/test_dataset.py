@@ -426,14 +426,14 @@ def test_dask_local_cluster_gives_the_local_content_hash(tmp_path: Path,
 # --- command line ------------------------------------------------------------------------------
 
 def test_learn_imports_neither_torch_nor_dask() -> None:
-    code = ("import sys, hyperno.learn, hyperno._dataset_cli; "
+    code = ("import sys, hyperno.learn, hyperno.cli._dataset; "
             "bad = [m for m in ('torch', 'distributed', 'tqdm') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def _parser() -> argparse.ArgumentParser:
-    from hyperno._dataset_cli import add_subcommand
+    from hyperno.cli._dataset import add_subcommand
 
     p = argparse.ArgumentParser(prog="hyperno")
     add_subcommand(p.add_subparsers(dest="command", required=True))
@@ -454,7 +454,7 @@ def test_cli_writes_the_dataset_of_the_api(tmp_path: Path, theorem_dir: Path,
 
 
 def test_cli_reports_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from hyperno._cli import main
+    from hyperno.cli._main import main
 
     def one_line(argv: list[str]) -> str:
         assert main(argv) == 2

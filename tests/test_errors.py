@@ -25,8 +25,8 @@ def _public_errors() -> dict[str, type]:
             if (isinstance(obj, type) and issubclass(obj, Exception)
                     and not issubclass(obj, Warning)):
                 found.setdefault(name, obj)
-    from hyperno._cli import CLIError
     from hyperno._names import UnknownNameError
+    from hyperno.cli._main import CLIError
 
     found.update(CLIError=CLIError, UnknownNameError=UnknownNameError)
     return found

@@ -43,7 +43,7 @@ def test_import_symbolic_imports_only_what_it_needs() -> None:
     "import hyperno.learn",
     "import hyperno.verify",
     "from hyperno import simulate, SCENARIOS, PRESETS, solve_kernels",
-    "from hyperno._cli import build_parser; build_parser()",  # what `hyperno --help` builds
+    "from hyperno.cli._main import build_parser; build_parser()",  # what `hyperno --help` builds
 ])
 def test_nothing_before_training_imports_torch(code: str) -> None:
     assert "torch" not in _modules_after(code)

@@ -211,7 +211,7 @@ def test_row_segments_tile_the_rows_and_keep_special_positions_general(lam: floa
                                                                         N: int) -> None:
     """The interior point Function (masks folded in as constants) only ever sees positions that
     are past the near-diagonal ones and before every row's boundary and padding."""
-    from hyperno.discretize._compiled import CHUNK, block_layout, row_segments
+    from hyperno.discretize.kernels._compiled import CHUNK, block_layout, row_segments
 
     scheme = GoursatScheme(lam, 1.0, N)
     layout = block_layout(scheme)
@@ -268,7 +268,7 @@ def test_output_pool_recycles_only_dropped_results() -> None:
     into it gives the right kernels (the stale binding is the same memory)."""
     import gc
 
-    from hyperno.discretize._compiled import OutputPool
+    from hyperno.discretize.kernels._compiled import OutputPool
 
     pool = OutputPool(4, keep=2)
     a = pool.take(2)

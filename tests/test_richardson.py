@@ -5,7 +5,7 @@ import pytest
 
 from hyperno import Plant2x2, paper_2x2_plant, solve_kernels
 from hyperno.discretize import GridError, RichardsonKernelSolution, interpolate_correction
-from hyperno.discretize._richardson import extrapolate_kernel, rows_by_k
+from hyperno.discretize.kernels._richardson import extrapolate_kernel, rows_by_k
 from hyperno.verify import arz_type_kernels
 
 TAU, V_STAR, R0 = 0.5, 0.8, 0.6
@@ -228,7 +228,7 @@ def test_rows_by_k_views_the_solver_storage() -> None:
 
 
 def test_two_class_fast_path_equals_the_general_one() -> None:
-    from hyperno.discretize._richardson import class_errors
+    from hyperno.discretize.kernels._richardson import class_errors
 
     sol, half = (solve_kernels(paper_2x2_plant(), N, backend="numpy") for N in (64, 32))
     D = rows_by_k(half.Km) - rows_by_k(sol.Km)[::2, ::2]

@@ -12,9 +12,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from hyperno._cli import main  # noqa: E402
+from hyperno.cli._main import main  # noqa: E402
 from hyperno.envs import EnvOptionError  # noqa: E402
-from hyperno.envs._ppo import (  # noqa: E402
+from hyperno.rl._ppo import (  # noqa: E402
     CURVE_FIELDS,
     PPOConfig,
     RLTrainingError,
@@ -160,7 +160,7 @@ def test_corrupt_files_are_one_line_errors_naming_the_file(
     import shutil
 
     from hyperno._validation import HypernoError
-    from hyperno.envs._ppo import load_model, read_state
+    from hyperno.rl._ppo import load_model, read_state
 
     out = tmp_path / "run"
     shutil.copytree(trained, out)

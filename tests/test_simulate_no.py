@@ -16,7 +16,7 @@ from hyperno import (  # noqa: E402
     KernelSolver,
     simulate_arz,
 )
-from hyperno._cli import main  # noqa: E402
+from hyperno.cli._main import main  # noqa: E402
 from hyperno.learn._deeponet import GainNetConfig  # noqa: E402
 from hyperno.learn._train import (  # noqa: E402
     TrainOptions,
@@ -72,7 +72,7 @@ def test_gain_error_is_the_exact_gains_of_the_estimates(ckpt: Path) -> None:
     """The printed gain error against an independent evaluation: the exact solver at the
     recorded estimates of the network's run, and the network itself at those estimates."""
     from hyperno import AdaptiveBackstepping, ExactKernels, simulate
-    from hyperno._simulate_no import gain_errors_along
+    from hyperno.cli._simulate_no import gain_errors_along
     from hyperno.learn import NetworkKernels
 
     sc = SCENARIOS["paper-2x2"]()

@@ -17,7 +17,7 @@ from hyperno import (  # noqa: E402
     ParameterError,
     simulate_arz,
 )
-from hyperno._simulate_no import gain_errors_along, loop_mse_percent  # noqa: E402
+from hyperno.cli._simulate_no import gain_errors_along, loop_mse_percent  # noqa: E402
 
 N, T = 20, 60.0
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -112,7 +112,7 @@ def test_arz_comparison_figure_axis_and_note(loops) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hyperno._simulate_no import states_arz_compare_figure
+    from hyperno.cli._simulate_no import states_arz_compare_figure
 
     fig = states_arz_compare_figure(loops.exact, loops.network, loops.sc.arz, title="t")
     try:

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-import hyperno.discretize._goursat as goursat
+import hyperno.discretize.kernels._goursat as goursat
 import hyperno.verify._checks as checks
 from hyperno import paper_2x2_plant, solve_kernels
 from hyperno.symbolic import kernel_rhs, paper_arz

@@ -3,7 +3,8 @@ r"""The 2x2 plant step and the adaptive controller's step as CasADi Functions.
 The arithmetic is that of :func:`hyperno.discretize.simulate` (the numpy reference), written
 once more over CasADi ``SX``: the scheme's own ``d_right``/``d_left`` and the shared
 :func:`explicit_step` run on ``SX`` unchanged; the exact local flow of the identifier errors and
-estimates (:func:`hyperno.discretize._identifier.damped_flow`) is spelled out in real arithmetic
+estimates (:func:`hyperno.discretize.loop._identifier.damped_flow`)
+is spelled out in real arithmetic
 on (real, imaginary) pairs, branch for branch. The kernel gains
 :math:`(K^u(1, \cdot), K^m(1, \cdot))` are an input of every step, so any
 :class:`KernelProvider` plugs in; :mod:`._compiled_loop` composes the exact kernel scheme into
@@ -21,7 +22,7 @@ are those of the previous step):
 with the boundary values of every RK4 stage set the same way (``U`` from the stage's state, or
 held). The adaptive step adds the identifier transport and the :math:`\hat r` law to the
 explicit step and the exact local flow over ``h`` after it (Strang splitting, see
-:mod:`hyperno.discretize._identifier`).
+:mod:`hyperno.discretize.loop._identifier`).
 
 Parameters that do not change the structure of the graph (the plant's coefficients, ``r``, the
 adaptation gains and bounds, ``dt``) are inputs, so one compiled library serves every plant with
@@ -37,8 +38,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ._identifier import PassiveIdentifier
-from ._transport import TransportScheme, explicit_step, get_scheme
+from ..loop._identifier import PassiveIdentifier
+from ..plants._transport import TransportScheme, explicit_step, get_scheme
 
 CONTROLS: tuple[str, ...] = ("input", "gains")
 """How the plant step gets ``U``: held over the step (``"input"``), or the trapezoidal law of

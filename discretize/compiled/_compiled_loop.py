@@ -34,7 +34,17 @@ from numpy.typing import NDArray
 from hyperno._validation import ParameterError, check_choice
 from hyperno.symbolic import Coefficient, Plant2x2, compile_functions, default_cache_dir
 
-from ._adaptive import AdaptiveBackstepping
+from ..kernels._compiled import _Buffered, build_kernel_functions
+from ..kernels._goursat import GoursatScheme
+from ..kernels._solver import DET_LIMIT, KernelOverflowError
+from ..loop._adaptive import AdaptiveBackstepping
+from ..loop._controllers import Backstepping, ExactKernels, OpenLoop, resolve_provider
+from ..loop._driver import blowup_message, check_controller, check_timing
+from ..loop._failures import SimulationBlowUp
+from ..loop._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
+from ..loop._loop_api import Controller, ControllerRecord, LoopContext, Measurement
+from ..loop._results import Recorder, SimulationResult
+from ..plants._plant_2x2 import Linear2x2Plant
 from ._casadi_step import (
     ADAPTIVE_OUTPUTS,
     ADAPTIVE_STATE,
@@ -43,16 +53,6 @@ from ._casadi_step import (
     adaptive_step_function,
     plant_step_function,
 )
-from ._compiled import _Buffered, build_kernel_functions
-from ._controllers import Backstepping, ExactKernels, OpenLoop, resolve_provider
-from ._driver import blowup_message, check_controller, check_timing
-from ._failures import SimulationBlowUp
-from ._goursat import GoursatScheme
-from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
-from ._kernels import DET_LIMIT, KernelOverflowError
-from ._loop_api import Controller, ControllerRecord, LoopContext, Measurement
-from ._plant_2x2 import Linear2x2Plant
-from ._results import Recorder, SimulationResult
 
 CHUNKS: tuple[int, ...] = (256, 64, 16, 4, 1)
 """Steps per call of the compiled loop Functions (a run uses the largest that fit)."""

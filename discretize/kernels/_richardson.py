@@ -82,7 +82,7 @@ from hyperno.symbolic import Plant2x2
 
 from ._compiled import OutputPool
 from ._goursat import GridError, characteristic_classes
-from ._kernels import Backend, KernelSolution, solve_kernels, triangle_view
+from ._solver import Backend, KernelSolution, solve_kernels, triangle_view
 
 
 def extrapolated_order(M: int) -> int:

@@ -374,7 +374,7 @@ def solve_kernels(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "correct
         ``N`` grid (``N`` even): the solver work of 1.25 solves plus the extrapolation's
         array passes (measured 2.6x a plain solve at ``N = 400``, ``benchmarks/RESULTS.md``);
         measured fourth order for integer ``lam/mu``, third otherwise (see
-        ``hyperno.discretize._richardson``).
+        ``hyperno.discretize.kernels._richardson``).
     error_estimate : bool
         Attach an a posteriori estimate of the solver's own error (sup norm over the grid) from
         the ``N/2`` grid (and ``N/4`` if ``N`` is divisible by 4) as ``.error_estimate``.

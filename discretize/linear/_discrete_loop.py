@@ -1,7 +1,7 @@
 r"""The linearized discretized 2x2 loop: CasADi's Jacobian of one time step.
 
 One step of the plant of :func:`simulate` (upwind differences and forward Euler or RK4, see
-:func:`hyperno.discretize._casadi_step.plant_step_expressions`) maps the state
+:func:`hyperno.discretize.compiled._casadi_step.plant_step_expressions`) maps the state
 :math:`q_n = (u_1..u_N, m_0..m_{N-1})` (the boundary nodes are algebraic) and an additive
 actuator input :math:`v` to :math:`q_{n+1}`; for the open loop :math:`m_N = v`, for exact
 backstepping :math:`m_N = U + v` with :math:`U = \mathrm{trapz}(K^u(1,\cdot) u + K^m(1,\cdot) m)`
@@ -29,11 +29,11 @@ from numpy.typing import NDArray
 from hyperno._validation import check_choice, check_positive
 from hyperno.symbolic import Plant2x2
 
-from ._casadi_step import plant_step_expressions
-from ._controllers import KernelProvider
-from ._goursat import check_grid_size
+from ..compiled._casadi_step import plant_step_expressions
+from ..kernels._goursat import check_grid_size
+from ..loop._controllers import KernelProvider
+from ..plants._transport import get_scheme
 from ._linear_loop import LOOPS, LinearLoop, linear_loop
-from ._transport import get_scheme
 
 if TYPE_CHECKING:
     import control

@@ -11,7 +11,8 @@ The plant of :func:`hyperno.discretize.simulate` on the node grid :math:`x_i = i
     U = \mathrm{trapz}\big(K^u(1, \cdot)\, u + K^m(1, \cdot)\, m\big) \ \text{or} \ U = 0,
 
 with :math:`D_r, D_l` the upwind differences of the scheme (``upwind1`` or ``upwind2``,
-:mod:`hyperno.discretize._transport`) and the gains of the exact (compiled) kernel solver. The
+:mod:`hyperno.discretize.plants._transport`) and the gains of the exact (compiled) kernel
+solver. The
 state is :math:`q = (u_1..u_N, m_0..m_{N-1})`, shape (2N,): the boundary nodes are algebraic.
 Because :math:`m_N` enters its own trapezoid (weight :math:`\Delta x\, K^m(1, 1)/2`), :math:`U` is
 the solution of that scalar linear equation; ``simulate`` uses the previous stage's :math:`m_N`
@@ -34,9 +35,9 @@ from numpy.typing import NDArray
 from hyperno._validation import ParameterError, check_choice
 from hyperno.symbolic import Plant2x2
 
-from ._closed_loop import ExactKernels, KernelProvider
-from ._goursat import check_grid_size
-from ._transport import TransportScheme, get_scheme, trapezoid
+from .._simulate import ExactKernels, KernelProvider
+from ..kernels._goursat import check_grid_size
+from ..plants._transport import TransportScheme, get_scheme, trapezoid
 
 if TYPE_CHECKING:
     import control

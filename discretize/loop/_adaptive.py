@@ -45,10 +45,10 @@ from numpy.typing import NDArray
 
 from hyperno._validation import check_int
 
+from ..plants._transport import explicit_step
 from ._controllers import KernelProvider, feedback, resolve_provider
 from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._loop_api import Controller, ControllerRecord, LoopContext, Measurement
-from ._transport import explicit_step
 
 
 def _copy_state(s: dict) -> dict:

@@ -12,13 +12,13 @@ import numpy as np
 from hyperno._validation import ParameterError
 from hyperno.symbolic import ARZ, Coefficient
 
-from ._arz_plant import ARZPlant
-from ._arz_plant import ARZResult as ARZResult
-from ._arz_plant import relative_deviation as relative_deviation
+from ..plants._arz_plant import ARZPlant
+from ..plants._arz_plant import ARZResult as ARZResult
+from ..plants._arz_plant import relative_deviation as relative_deviation
+from ..plants._transport import SCHEMES
 from ._driver import run_loop
 from ._identifier import AdaptationOptions
 from ._loop_api import Controller
-from ._transport import SCHEMES
 
 
 def arz_adaptation(arz: ARZ, tau_guess: float, **kw: object) -> AdaptationOptions:

@@ -17,9 +17,9 @@ from numpy.typing import NDArray
 
 from hyperno._validation import ParameterError, check_int
 
-from ._kernels import KernelSolver
+from ..kernels._solver import KernelSolver
+from ..plants._transport import trapezoid
 from ._loop_api import Controller, ControllerRecord, LoopContext, Measurement
-from ._transport import trapezoid
 
 
 @runtime_checkable

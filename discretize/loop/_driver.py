@@ -33,10 +33,10 @@ import numpy as np
 
 from hyperno._validation import ParameterError, ParameterTypeError, check_int, check_positive
 
+from ..plants._transport import TransportScheme
 from ._failures import ControllerOutputError, SimulationBlowUp, SimulationError
 from ._loop_api import Controller, LoopContext, Plant
 from ._results import Recorder
-from ._transport import TransportScheme
 
 
 def check_timing(T: float, dt: float, record_every: int, delay: float) -> tuple[int, int]:

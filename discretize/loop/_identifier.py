@@ -60,7 +60,7 @@ from hyperno._validation import (
 )
 from hyperno.symbolic import Coefficient, sample_coefficient
 
-from ._transport import TransportScheme, trapezoid
+from ..plants._transport import TransportScheme, trapezoid
 
 IDENTIFIER_INITS: tuple[str, ...] = ("zero", "measured")
 """Choices of :attr:`AdaptationOptions.identifier_init`."""

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from hyperno._validation import check_positive, check_real
 from hyperno.symbolic import Plant2x2
 
-from ._transport import TransportScheme
+from ..plants._transport import TransportScheme
 
 
 def check_step_input(U: object, dt: object) -> None:

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..plants._transport import trapezoid
 from ._identifier import ClipCount
 from ._loop_api import ControllerRecord, Measurement
-from ._transport import trapezoid
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,10 +19,10 @@ from numpy.typing import NDArray
 from hyperno._validation import ParameterError, check_choice, check_positive
 from hyperno.symbolic import ARZ, Coefficient, Plant2x2, sample_coefficient
 
+from ..kernels._goursat import check_grid_size
+from ..loop._loop_api import Measurement, check_step_input
+from ..loop._results import SimulationResult
 from ._arz_schemes import ARZ_CFL_LIMITS, ARZ_SCHEMES, arz_fv_step
-from ._goursat import check_grid_size
-from ._loop_api import Measurement, check_step_input
-from ._results import SimulationResult
 from ._transport import CFLError
 
 

@@ -68,7 +68,7 @@ from numpy.typing import NDArray
 from hyperno._validation import ParameterError, check_choice, check_positive
 from hyperno.symbolic import ARZ
 
-from ._failures import PositivityLoss
+from ..loop._failures import PositivityLoss
 from ._transport import CFLError
 
 ARZ_SCHEMES: tuple[str, ...] = ("rusanov", "muscl")

@@ -23,9 +23,9 @@ from numpy.typing import NDArray
 from hyperno._validation import ParameterError
 from hyperno.symbolic import Coefficient, Plant2x2, sample_coefficient
 
-from ._goursat import check_grid_size
-from ._loop_api import Measurement, StageCoupling, check_step_input
-from ._results import SimulationResult
+from ..kernels._goursat import check_grid_size
+from ..loop._loop_api import Measurement, StageCoupling, check_step_input
+from ..loop._results import SimulationResult
 from ._transport import SCHEMES, TransportScheme, explicit_step
 
 

@@ -10,9 +10,9 @@ import json
 import time
 from pathlib import Path
 
-from hyperno._cli import CLIError, _int_at_least
-from hyperno._outputs import check_output_file
 from hyperno._validation import ParameterError
+from hyperno.cli._main import CLIError, _int_at_least
+from hyperno.cli._outputs import check_output_file
 from hyperno.verify import (
     PARAMETER_SETS,
     LowerSearchOptions,

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hyperno._scenarios import PAPER_R, PAPER_SIGMA
 from hyperno.discretize import GoursatScheme, build_kernel_functions
 from hyperno.symbolic import KernelForm, generate_c
 
 from ._outputs import check_output_dir
-from ._scenarios import PAPER_R, PAPER_SIGMA
 
 EXAMPLE_C = r"""/* Example: evaluate the {what} K(1, xi) for the paper-2x2 plant.
  * Build:  {gcc}
@@ -157,7 +157,7 @@ def export_network_c(out: Path, model_path: str | Path, *, name: str = "hyperno_
 def run_codegen_model(args: object) -> int:
     """``hyperno codegen --model CKPT --out DIR``: write the network's C (see
     :func:`export_network_c`); refuse the kernel solver's options, which the checkpoint fixes."""
-    from ._cli import CLIError
+    from ._main import CLIError
 
     given = [f"--{k.replace('_', '-')}" for k in ("N", "lam", "mu")
              if getattr(args, k) is not None]

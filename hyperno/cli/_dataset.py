@@ -9,7 +9,7 @@ from typing import Any
 from hyperno.learn._sampling import GENERATORS
 from hyperno.symbolic import KERNEL_FORMS
 
-from ._cli import CLIError, _int_at_least, _positive_float
+from ._main import CLIError, _int_at_least, _positive_float
 from ._outputs import check_output_dir
 
 
@@ -88,7 +88,7 @@ def _generator(args: argparse.Namespace) -> Any:
 
 def run_dataset(args: argparse.Namespace) -> int:
     """Run ``hyperno dataset``; print a summary. Errors (a bad option value, an unusable
-    --out, a malformed dataset) are reported by :func:`hyperno._cli.main` in one line."""
+    --out, a malformed dataset) are reported by :func:`hyperno.cli._main.main` in one line."""
     from hyperno.learn import DatasetSpec, generate_dataset, read_manifest
 
     t0 = time.perf_counter()

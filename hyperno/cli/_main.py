@@ -22,7 +22,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from ._validation import HypernoError
+from hyperno._validation import HypernoError
 
 log = logging.getLogger("hyperno.cli")
 
@@ -364,7 +364,7 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
           + (f"{res_u:.3e} (Ku), {res_m:.3e} (Km)" if args.N >= RESIDUAL_MIN_N
              else f"not checked (no interior points below N = {RESIDUAL_MIN_N})"))
     if plot is not None:
-        from ._plots import plot_kernels
+        from hyperno._plots import plot_kernels
 
         with progress("plotting the kernels"):
             written = plot_kernels(sol, plot, title=f"{args.preset} kernels, N = {args.N}")
@@ -373,7 +373,7 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from ._codegen_cli import export_c, run_codegen_model
+    from ._codegen import export_c, run_codegen_model
     from ._outputs import check_output_dir
 
     if args.model is not None:
@@ -408,7 +408,7 @@ def _controller(name: str, options: object, provider: object):
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from hyperno import SCENARIOS
+    from hyperno import SCENARIOS, _plots
     from hyperno.discretize import (
         AdaptiveBackstepping,
         CompiledLoopError,
@@ -418,7 +418,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         simulate_arz,
     )
 
-    from . import _plots
     from . import _simulate_no as no
     from ._outputs import check_output_dir
 
@@ -648,10 +647,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
                    help="the kernel equations: corrected (ERRATA item 1) or as printed")
 
-    from ._bounds_cli import add_subcommand as add_bounds
-    from ._dataset_cli import add_subcommand as add_dataset
-    from ._rl_cli import add_subcommand as add_rl
-    from ._train_cli import add_subcommand as add_train
+    from ._bounds import add_subcommand as add_bounds
+    from ._dataset import add_subcommand as add_dataset
+    from ._rl import add_subcommand as add_rl
+    from ._train import add_subcommand as add_train
 
     for add in (add_dataset, add_train, add_bounds, add_rl):
         sp = add(sub)

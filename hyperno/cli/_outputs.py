@@ -15,7 +15,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from ._validation import ParameterError
+from hyperno._validation import ParameterError
 
 
 def _nearest_existing(path: Path) -> Path:

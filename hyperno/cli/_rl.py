@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from ._cli import _finite_float, _HelpFormatter, _int_at_least, _positive_float
+from ._main import _finite_float, _HelpFormatter, _int_at_least, _positive_float
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +74,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
 def _config(args: argparse.Namespace):  # noqa: ANN202  (PPOConfig; imported lazily)
     """The :class:`PPOConfig` of ``rl train``; a bad field is reported as its option."""
     from hyperno._validation import ParameterError
-    from hyperno.envs._ppo import PPOConfig
+    from hyperno.rl._ppo import PPOConfig
 
     try:
         return PPOConfig(timesteps=args.timesteps, omega0=args.omega0, N=args.N, T=args.T,
@@ -90,7 +90,7 @@ def _config(args: argparse.Namespace):  # noqa: ANN202  (PPOConfig; imported laz
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``hyperno rl train``."""
-    from hyperno.envs._ppo import train_seed
+    from hyperno.rl._ppo import train_seed
 
     config = _config(args)
     max_s = None if args.max_minutes is None else 60.0 * args.max_minutes
@@ -105,7 +105,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     """Run ``hyperno rl evaluate``."""
     from pathlib import Path
 
-    from hyperno.envs._ppo import (
+    from hyperno.rl._ppo import (
         comparison_table,
         evaluate,
         plot_comparison,

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._plots import _arz_note, _heat, _l2, _plt, _save
+from hyperno._plots import _arz_note, _heat, _l2, _plt, _save
 
 NO = "adaptive-no"
 NORM_FLOOR = 1e-2
@@ -30,7 +30,7 @@ the run), as the training loss does: the zero estimates at t = 0 have zero exact
 
 def check_model_options(args: argparse.Namespace) -> None:
     """Refuse ``--model`` without ``adaptive-no`` and ``adaptive-no`` without ``--model``."""
-    from ._cli import CLIError
+    from ._main import CLIError
 
     if args.model is not None and args.controller != NO:
         raise CLIError(f"--model {args.model} is for --controller {NO} (the network's gains in "
@@ -50,7 +50,7 @@ def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str)
     from hyperno.learn._provider import NetworkKernels
     from hyperno.learn._train import load_checkpoint
 
-    from ._cli import CLIError
+    from ._main import CLIError
 
     ck = load_checkpoint(path)  # missing, truncated, another format or version: CheckpointError
     g = ck.grid
@@ -341,7 +341,7 @@ def loop_mse_percent(run: Any, ref: Any, arz: Any) -> dict[str, float]:
         ``rho``, ``v`` (percent, as in the paper's table) and ``rho_dev``, ``v_dev`` (percent of
         the reference loop's deviation from equilibrium).
     """
-    from ._validation import ParameterError
+    from hyperno._validation import ParameterError
 
     if run.rho.shape != ref.rho.shape or not np.array_equal(run.t, ref.t):
         raise ParameterError(f"the two ARZ runs must share their recorded times and cells; got "

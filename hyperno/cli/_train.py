@@ -12,7 +12,7 @@ from pathlib import Path
 
 from hyperno.learn._data import DEVICES, MODEL_PRESETS
 
-from ._cli import _int_at_least
+from ._main import _int_at_least
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +57,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``hyperno train``. Errors (a missing or malformed dataset, a bad option value, a
-    checkpoint that does not fit) are reported by :func:`hyperno._cli.main` in one line."""
+    checkpoint that does not fit) are reported by :func:`hyperno.cli._main.main` in one line."""
     import torch
 
     import hyperno.learn as learn
@@ -65,7 +65,7 @@ def run_train(args: argparse.Namespace) -> int:
     from hyperno.learn._deeponet import make_config
     from hyperno.learn._train import Trainer, TrainOptions
 
-    from ._cli import CLIError
+    from ._main import CLIError
     from ._outputs import check_output_file, image_path
 
     torch.set_num_threads(args.threads)

@@ -2,7 +2,7 @@ r"""``ARZ-v0``: the nonlinear ARZ freeway model (``paper-arz``) under outlet spe
 
 The state is the cell averages of density and speed on ``N`` cells of [0, L]; the action is the
 outlet speed offset :math:`U` (m/s), :math:`v(L, t) = v^* + U`, held over each step of ``dt``;
-the inflow flux is constant (:func:`hyperno.discretize._arz_schemes.ghost_cells`). The reward
+the inflow flux is constant (:func:`hyperno.discretize.plants._arz_schemes.ghost_cells`). The reward
 of a step is
 
 .. math::
@@ -10,7 +10,7 @@ of a step is
     r_k = -\big(D_{k+1} - D_k\big) - \alpha\, (U_k / v^*)^2\, dt, \qquad
     D = \frac{\|\rho - \rho^*\|}{\rho^* \sqrt L} + \frac{\|v - v^*\|}{v^* \sqrt L}
 
-(:func:`hyperno.discretize._arz_fv.relative_deviation`). The initial state is the paper's
+(:func:`hyperno.discretize.loop._arz_fv.relative_deviation`). The initial state is the paper's
 :math:`\rho_0 = \rho^* (1 + a_\rho \sin(3 \pi x / L))`,
 :math:`v_0 = v^* (1 - a_v \sin(3 \pi x / L))`, plus optional relative Gaussian noise from the
 env's seeded generator. Note (ERRATA item 10): with this boundary configuration the open loop
@@ -36,7 +36,7 @@ from hyperno._validation import (
     check_real,
 )
 from hyperno.discretize import ARZPlant, CFLError, PositivityLoss
-from hyperno.discretize._arz_schemes import ARZ_CFL_LIMITS, ARZ_SCHEMES, arz_flux
+from hyperno.discretize.plants._arz_schemes import ARZ_CFL_LIMITS, ARZ_SCHEMES, arz_flux
 
 from ._common import (
     EnvOptionError,

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from hyperno._scenarios import paper_2x2_scenario
 from hyperno._validation import check_choice, check_int, check_positive, check_real
 from hyperno.discretize import Linear2x2Plant, PlantState
-from hyperno.discretize._transport import SCHEMES, CFLError
+from hyperno.discretize.plants._transport import SCHEMES, CFLError
 
 from ._common import (
     EnvOptionError,

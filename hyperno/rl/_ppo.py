@@ -31,9 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError, check_int, check_positive, check_real
-
-from ._common import EnvOptionError
-from ._hyperbolic import ENV_ID, Hyperbolic2x2Options
+from hyperno.envs._common import EnvOptionError
+from hyperno.envs._hyperbolic import ENV_ID, Hyperbolic2x2Options
 
 log = logging.getLogger(__name__)
 
