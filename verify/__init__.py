@@ -26,6 +26,10 @@ from ._epsilon import ProofBounds as ProofBounds
 from ._epsilon import TheoremConstants as TheoremConstants
 from ._epsilon import maximize_epsilon0 as maximize_epsilon0
 from ._epsilon import proof_constants as proof_constants
+from ._margin import DiscreteMargin as DiscreteMargin
+from ._margin import StabilityMargin as StabilityMargin
+from ._margin import UnstableLoopError as UnstableLoopError
+from ._margin import stability_margin as stability_margin
 from ._parameter_set import PARAMETER_SETS as PARAMETER_SETS
 from ._parameter_set import ParameterSet as ParameterSet
 from ._parameter_set import ParameterSetError as ParameterSetError

@@ -261,7 +261,8 @@ def plant_step_expressions(lam: float, mu: float, N: int, scheme: str, control: 
                            u: ca.SX, m: ca.SX, c: list[ca.SX], r: ca.SX, dt: ca.SX,
                            U: ca.SX | None = None,
                            gains: tuple[ca.SX, ca.SX] | None = None,
-                           solve_boundary: bool = False) -> dict[str, ca.SX]:
+                           solve_boundary: bool = False,
+                           stage_inputs: list[ca.SX] | None = None) -> dict[str, ca.SX]:
     """The plant step as SX expressions (see :func:`plant_step_function`).
 
     With ``solve_boundary`` the law ``U = trapz(Ku u + Km m)`` is solved for ``U`` with
@@ -269,16 +270,26 @@ def plant_step_expressions(lam: float, mu: float, N: int, scheme: str, control: 
     additive input), the algebraic constraint of :func:`linear_loop`; without, ``simulate``'s
     lagged form is used (the trapezoid reads the incoming boundary values :math:`u_0, m_N`),
     plus ``U`` if given.
+
+    ``stage_inputs`` (lagged form only): one SX scalar per evaluation of the law (1 for Euler,
+    4 for RK4: the step's start and the three intermediate stages, in order), added to that
+    evaluation only; the states the law reads are returned under ``"stage_u"``, ``"stage_m"``
+    (lists of SX). This is the structure a gain error has in ``simulate``: it acts through the
+    trapezoid at every stage.
     """
     sch = get_scheme(scheme)
     n = N + 1
     dx = 1.0 / N
     reaction, rates = _plant_parts(lam, mu, N, sch, c, r)
+    seen: list[dict] = []
 
     def law(s: dict) -> ca.SX:
         if control == "input":
             return U
         Ku, Km = gains
+        if stage_inputs is not None:
+            seen.append({"u": ca.SX(s["u"]), "m": ca.SX(s["m"])})
+            return _trapz(Ku * s["u"] + Km * s["m"], dx) + stage_inputs[len(seen) - 1]
         if solve_boundary:  # U = rest + w_N Km_N (U + v), with u_0 = r m_0 of this state
             uu = ca.vertcat(r * s["m"][0], s["u"][1:])
             mm = ca.vertcat(s["m"][:n - 1], 0.0)
@@ -304,7 +315,11 @@ def plant_step_expressions(lam: float, mu: float, N: int, scheme: str, control: 
     bc(s, U_n)
     post = {"u": ca.SX(s["u"]), "m": ca.SX(s["m"])}
     new = explicit_step(s, rhs, axpy, dt, sch.stages, lambda st: bc(st, law(st)))
-    return {"u_post": post["u"], "m_post": post["m"], "U": U_n, "u": new["u"], "m": new["m"]}
+    out = {"u_post": post["u"], "m_post": post["m"], "U": U_n, "u": new["u"], "m": new["m"]}
+    if stage_inputs is not None:
+        out["stage_u"] = [z["u"] for z in seen]
+        out["stage_m"] = [z["m"] for z in seen]
+    return out
 
 
 def plant_step_function(lam: float, mu: float, N: int, *, scheme: str = "upwind2",

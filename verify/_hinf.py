@@ -1,0 +1,134 @@
+r"""The H-infinity norm of a state-space system by the Boyd-Balakrishnan iteration.
+
+python-control's ``linfnorm`` needs slycot (SLICOT's ``ab13dd``), which is not a dependency of
+hyperno; its slycot-free ``norm(sys, inf)`` is a plain bisection with a fixed ``np.isclose``
+test for imaginary eigenvalues. So the iteration is written here with numpy/scipy: the
+Hamiltonian
+
+.. math::
+
+    H(\gamma) = \begin{pmatrix} A + B R^{-1} D^T C & B R^{-1} B^T \\
+        -C^T (I + D R^{-1} D^T) C & -(A + B R^{-1} D^T C)^T \end{pmatrix}, \qquad
+    R = \gamma^2 I - D^T D,
+
+has an eigenvalue :math:`i\omega` exactly when :math:`\gamma` is a singular value of
+:math:`G(i\omega) = C (i\omega I - A)^{-1} B + D` (for :math:`\gamma > \sigma_{\max}(D)`, A
+without imaginary-axis eigenvalues). The iteration raises a lower bound (a value of
+:math:`\sigma_{\max}(G(i\omega))` actually attained) to the midpoints of the frequency intervals
+where :math:`\sigma_{\max} > \gamma`; it converges quadratically to the global peak. The
+*certificate* is the same test at :math:`\gamma (1 + \mathrm{tol})`: no eigenvalue on the
+imaginary axis there means :math:`\|G\|_\infty < \gamma (1 + \mathrm{tol})`, up to the floating
+point of one eigenvalue computation (the threshold for "on the axis" is stated below).
+Discrete-time systems go through the bilinear map :math:`z = (1 + s)/(1 - s)`, which keeps the
+norm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import NDArray
+
+#: An eigenvalue ``l`` of the Hamiltonian counts as on the imaginary axis when
+#: ``|Re l| <= AXIS_TOL * (1 + |l|)``.
+AXIS_TOL = 1e-7
+
+
+@dataclass(frozen=True, kw_only=True)
+class HinfResult:
+    """The peak of :math:`\\sigma_{\\max}(G(i\\omega))` and its certificate."""
+
+    gamma: float
+    """Attained lower bound: :math:`\\sigma_{\\max}(G(i\\omega_{peak}))`."""
+    omega_peak: float
+    """Frequency of the peak (rad/s; :math:`\\infty` when the peak is :math:`\\sigma(D)`)."""
+    gamma_upper: float
+    """:math:`\\gamma (1 + tol)`, the value the Hamiltonian test was run at."""
+    certified: bool
+    """``True``: :math:`H(\\gamma_{upper})` has no imaginary-axis eigenvalue, so
+    :math:`\\|G\\|_\\infty < \\gamma_{upper}`."""
+    iterations: int
+
+
+def sigma_max(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omega: float) -> float:
+    """:math:`\\sigma_{\\max}(C (i\\omega I - A)^{-1} B + D)` by one dense solve."""
+    n = A.shape[0]
+    G = C @ np.linalg.solve(1j * omega * np.eye(n) - A, B.astype(complex)) + D
+    return float(np.linalg.norm(G, 2))
+
+
+def _hamiltonian(A: NDArray, B: NDArray, CtC: NDArray, DtC: NDArray, DtD: NDArray,
+                 gamma: float) -> NDArray:
+    m = B.shape[1]
+    Rinv = np.linalg.inv(gamma ** 2 * np.eye(m) - DtD)
+    Ah = A + B @ Rinv @ DtC
+    lower = -(CtC + DtC.T @ Rinv @ DtC)
+    return np.block([[Ah, B @ Rinv @ B.T], [lower, -Ah.T]])
+
+
+def _axis_frequencies(H: NDArray) -> NDArray[np.float64]:
+    ev = sla.eigvals(H, overwrite_a=True, check_finite=False)
+    on = np.abs(ev.real) <= AXIS_TOL * (1.0 + np.abs(ev))
+    return np.unique(np.round(np.abs(ev[on].imag), 12))
+
+
+def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e-3,
+              rtol_iter: float = 1e-8, max_iter: int = 50,
+              seed_omegas: NDArray | None = None) -> HinfResult:
+    """:math:`\\|G\\|_\\infty` of a continuous-time system with Hurwitz ``A``.
+
+    Parameters
+    ----------
+    A, B, C, D : ndarrays, shapes (n, n), (n, m), (p, n), (p, m)
+    tol : float
+        Relative slack of the certificate (the Hamiltonian test at ``gamma (1 + tol)``).
+    rtol_iter : float
+        The iteration stops when the test at ``gamma (1 + rtol_iter)`` finds no crossing.
+    seed_omegas : ndarray, optional
+        Frequencies (rad/s) to start the lower bound from (default: 0 and the imaginary parts of
+        the eigenvalues of A).
+
+    Returns
+    -------
+    HinfResult
+    """
+    A, B, C, D = (np.asarray(z, dtype=float) for z in (A, B, C, D))
+    CtC, DtC, DtD = C.T @ C, D.T @ C, D.T @ D
+    if seed_omegas is None:
+        seed_omegas = np.concatenate([[0.0], np.abs(np.linalg.eigvals(A).imag)])
+    best_g, best_w = float(np.linalg.norm(D, 2)), np.inf
+    for w in np.unique(seed_omegas):
+        g = sigma_max(A, B, C, D, float(w))
+        if g > best_g:
+            best_g, best_w = g, float(w)
+    it = 0
+    while it < max_iter:
+        it += 1
+        ws = _axis_frequencies(_hamiltonian(A, B, CtC, DtC, DtD, best_g * (1 + 2 * rtol_iter)))
+        if ws.size == 0:
+            break
+        pts = np.concatenate([ws, [0.0]]) if ws.size == 1 else 0.5 * (ws[1:] + ws[:-1])
+        improved = False
+        for w in np.concatenate([pts, ws]):
+            g = sigma_max(A, B, C, D, float(w))
+            if g > best_g * (1 + rtol_iter):
+                best_g, best_w, improved = g, float(w), True
+        if not improved:
+            break
+    upper = best_g * (1 + tol)
+    certified = _axis_frequencies(_hamiltonian(A, B, CtC, DtC, DtD, upper)).size == 0
+    return HinfResult(gamma=best_g, omega_peak=best_w, gamma_upper=upper, certified=certified,
+                      iterations=it)
+
+
+def bilinear_to_continuous(Ad: NDArray, Bd: NDArray, Cd: NDArray, Dd: NDArray
+                           ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    r"""The continuous system :math:`G_c(s) = G_d((1 + s)/(1 - s))` (same norm; :math:`A_d`
+    Schur-stable iff :math:`A_c` Hurwitz; :math:`e^{i\theta} \leftrightarrow s = i\tan(\theta/2)`).
+    """
+    n = Ad.shape[0]
+    P = np.linalg.inv(np.eye(n) + Ad)
+    s2 = np.sqrt(2.0)
+    return P @ (Ad - np.eye(n)), s2 * P @ Bd, s2 * Cd @ P, Dd - Cd @ P @ Bd
