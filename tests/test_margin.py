@@ -94,7 +94,7 @@ def test_discrete_lft_is_the_simulated_map_with_perturbed_gains(margins):
 
     N, dt = 10, 0.02
     Ku, Km = _loop_gains(OSC, N, None)
-    A, B, C, D, _ = _discrete_parts(OSC, N, dt, "upwind2", Ku, Km)
+    A, B, C, D = _discrete_parts(OSC, N, dt, "upwind2", Ku, Km)
     rng = np.random.default_rng(3)
     eu, em = rng.normal(size=N + 1), rng.normal(size=N + 1)
     es = np.concatenate([eu, em]) / np.sqrt(N)  # e' = sqrt(dx) e
@@ -178,3 +178,19 @@ def test_margin_converges_in_N():
     m80 = stability_margin(PAPER, 80, discrete=False)
     m160 = stability_margin(PAPER, 160, discrete=False)
     assert abs(m160.delta_c / m80.delta_c - 1) < 0.01
+
+
+def test_margin_over_box_is_attained_and_labelled():
+    from hyperno.verify import PAPER_BOX, margin_over_box
+
+    box = dict(PAPER_BOX)
+    b = margin_over_box(N=12, box=box, samples=6, starts=1, max_evals=8, seed=1)
+    assert b.inf_upper == pytest.approx(float(np.min(b.delta_c)))
+    assert np.all(b.worst >= b.lower) and np.all(b.worst <= b.upper)
+    # attained: the loop at the worst point has that margin (recomputed by the full routine)
+    p = hyperno.paper_2x2_plant(tuple(b.worst[:4]), float(b.worst[4]))
+    assert stability_margin(p, 12, discrete=False).delta_c == pytest.approx(b.inf_upper,
+                                                                            rel=1e-9)
+    assert "ESTIMATE" in str(b) and "upper bound on the infimum" in str(b)
+    with pytest.raises(hyperno.ParameterError, match="box"):
+        margin_over_box(box={"r": (2.0, 5.0)})

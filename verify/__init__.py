@@ -30,6 +30,10 @@ from ._margin import DiscreteMargin as DiscreteMargin
 from ._margin import StabilityMargin as StabilityMargin
 from ._margin import UnstableLoopError as UnstableLoopError
 from ._margin import stability_margin as stability_margin
+from ._margin_box import PAPER_BOX as PAPER_BOX
+from ._margin_box import BoxMargin as BoxMargin
+from ._margin_box import margin_grid as margin_grid
+from ._margin_box import margin_over_box as margin_over_box
 from ._parameter_set import PARAMETER_SETS as PARAMETER_SETS
 from ._parameter_set import ParameterSet as ParameterSet
 from ._parameter_set import ParameterSetError as ParameterSetError

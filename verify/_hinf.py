@@ -43,7 +43,8 @@ class HinfResult:
     gamma: float
     """Attained lower bound: :math:`\\sigma_{\\max}(G(i\\omega_{peak}))`."""
     omega_peak: float
-    """Frequency of the peak (rad/s; :math:`\\infty` when the peak is :math:`\\sigma(D)`)."""
+    """Frequency of the best lower bound (rad/s; :math:`\\infty` when it is
+    :math:`\\sigma_{\\max}(D)`)."""
     gamma_upper: float
     """:math:`\\gamma (1 + tol)`, the value the Hamiltonian test was run at."""
     certified: bool
@@ -74,21 +75,38 @@ def _axis_frequencies(H: NDArray) -> NDArray[np.float64]:
     return np.unique(np.round(np.abs(ev[on].imag), 12))
 
 
+def _modal_sigmas(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omegas: NDArray
+                  ) -> NDArray[np.float64]:
+    r""":math:`\sigma_{\max}(G(i\omega))` at many frequencies through the eigenvectors of A
+    (cheap; its rounding grows with their condition number, so only for choosing seeds)."""
+    lam, V = np.linalg.eig(A)
+    CV = C @ V
+    VB = np.linalg.solve(V, B.astype(complex))
+    out = np.empty(omegas.size)
+    for k, w in enumerate(omegas):
+        out[k] = np.linalg.norm(CV @ (VB / (1j * w - lam)[:, None]) + D, 2)
+    return out
+
+
 def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e-3,
-              rtol_iter: float = 1e-8, max_iter: int = 50,
-              seed_omegas: NDArray | None = None) -> HinfResult:
-    """:math:`\\|G\\|_\\infty` of a continuous-time system with Hurwitz ``A``.
+              max_iter: int = 50, seeds: int = 4) -> HinfResult:
+    r""":math:`\|G\|_\infty` of a continuous-time system with Hurwitz ``A``, to a relative
+    ``tol``, certified.
+
+    The lower bound starts from the largest of :math:`\sigma_{\max}(D)` and dense evaluations
+    at the ``seeds`` best frequencies of a modal sweep (0, the eigenvalues' imaginary parts and a
+    log grid); each iteration runs the Hamiltonian test at :math:`\gamma (1 + tol)`: no
+    imaginary-axis eigenvalue ends it (certified), else :math:`\gamma` rises to the largest
+    dense evaluation at the midpoints of the crossing frequencies.
 
     Parameters
     ----------
     A, B, C, D : ndarrays, shapes (n, n), (n, m), (p, n), (p, m)
     tol : float
-        Relative slack of the certificate (the Hamiltonian test at ``gamma (1 + tol)``).
-    rtol_iter : float
-        The iteration stops when the test at ``gamma (1 + rtol_iter)`` finds no crossing.
-    seed_omegas : ndarray, optional
-        Frequencies (rad/s) to start the lower bound from (default: 0 and the imaginary parts of
-        the eigenvalues of A).
+        Relative slack: the result satisfies
+        :math:`\gamma \le \|G\|_\infty < \gamma (1 + tol)` when ``certified``.
+    max_iter : int
+    seeds : int
 
     Returns
     -------
@@ -96,31 +114,30 @@ def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e
     """
     A, B, C, D = (np.asarray(z, dtype=float) for z in (A, B, C, D))
     CtC, DtC, DtD = C.T @ C, D.T @ C, D.T @ D
-    if seed_omegas is None:
-        seed_omegas = np.concatenate([[0.0], np.abs(np.linalg.eigvals(A).imag)])
+    lam = np.linalg.eigvals(A)
+    wmax = max(10.0, 2.0 * float(np.max(np.abs(lam.imag))))
+    grid = np.unique(np.concatenate([[0.0], np.abs(lam.imag), np.geomspace(1e-3, wmax, 200)]))
+    modal = _modal_sigmas(A, B, C, D, grid)
     best_g, best_w = float(np.linalg.norm(D, 2)), np.inf
-    for w in np.unique(seed_omegas):
+    for w in grid[np.argsort(-modal)[:seeds]]:
         g = sigma_max(A, B, C, D, float(w))
         if g > best_g:
             best_g, best_w = g, float(w)
-    it = 0
+    it, certified = 0, False
     while it < max_iter:
         it += 1
-        ws = _axis_frequencies(_hamiltonian(A, B, CtC, DtC, DtD, best_g * (1 + 2 * rtol_iter)))
+        ws = _axis_frequencies(_hamiltonian(A, B, CtC, DtC, DtD, best_g * (1 + tol)))
         if ws.size == 0:
+            certified = True
             break
-        pts = np.concatenate([ws, [0.0]]) if ws.size == 1 else 0.5 * (ws[1:] + ws[:-1])
-        improved = False
-        for w in np.concatenate([pts, ws]):
-            g = sigma_max(A, B, C, D, float(w))
-            if g > best_g * (1 + rtol_iter):
-                best_g, best_w, improved = g, float(w), True
-        if not improved:
+        pts = np.concatenate([ws, 0.5 * (ws[1:] + ws[:-1])])
+        g_new = [sigma_max(A, B, C, D, float(w)) for w in pts]
+        k = int(np.argmax(g_new))
+        if g_new[k] <= best_g:  # crossings the evaluations do not confirm: stop, uncertified
             break
-    upper = best_g * (1 + tol)
-    certified = _axis_frequencies(_hamiltonian(A, B, CtC, DtC, DtD, upper)).size == 0
-    return HinfResult(gamma=best_g, omega_peak=best_w, gamma_upper=upper, certified=certified,
-                      iterations=it)
+        best_g, best_w = g_new[k], float(pts[k])
+    return HinfResult(gamma=best_g, omega_peak=best_w, gamma_upper=best_g * (1 + tol),
+                      certified=certified, iterations=it)
 
 
 def bilinear_to_continuous(Ad: NDArray, Bd: NDArray, Cd: NDArray, Dd: NDArray

@@ -189,14 +189,17 @@ def _real_radius(tf: _Transfer) -> tuple[float, float, NDArray[np.float64]]:
     cands = [(_radius_at(tf, 0.0)[0], 0.0)]
     if np.linalg.norm(tf.D) > 0:
         cands.append((_radius_at(tf, math.inf)[0], math.inf))
-    for k in np.argsort(vals)[:4]:
+    for k in np.argsort(vals)[:3]:
         if not np.isfinite(vals[k]):
             continue
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-        res = so.minimize_scalar(lambda w: _radius_at(tf, w)[0], bounds=(lo, hi),
-                                 method="bounded", options={"xatol": 1e-9 * hi})
+        res = so.minimize_scalar(lambda w: float(_real_radii(tf.sweep(np.array([w])))[0][0]),
+                                 bounds=(lo, hi), method="bounded",
+                                 options={"xatol": 1e-9 * hi})
         cands.append((float(res.fun), float(res.x)))
-    delta, w = min(cands)
+    # the candidates' values by dense solves (the modal sweep only chose them)
+    dense = [(_radius_at(tf, w)[0], w) for _, w in cands]
+    delta, w = min(dense)
     return delta, w, _radius_at(tf, w)[1]
 
 
@@ -325,9 +328,10 @@ class StabilityMargin:
 
 
 def _discrete_parts(plant: Plant2x2, N: int, dt: float, scheme: str, Ku: NDArray,
-                    Km: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray, ca.Function]:
-    """The one-step map as :math:`q_+ = A q + B v`, :math:`y = C q + D v` with one input per
-    stage, and a Function ``(q, eu, em) -> q_+`` with gains ``k + e`` (no stage inputs)."""
+                    Km: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    r"""The one-step map as :math:`q_+ = A q + B v`, :math:`y = C q + D v` with one input per
+    stage (``S`` inputs, ``S (2N + 2)`` outputs); with gains :math:`k + e` the map is
+    :math:`A + B (I - E D)^{-1} E C`, :math:`E = I_S \otimes e'^T`."""
     from hyperno.discretize.compiled._casadi_step import plant_step_expressions
     from hyperno.discretize.plants._transport import get_scheme
 
@@ -343,16 +347,10 @@ def _discrete_parts(plant: Plant2x2, N: int, dt: float, scheme: str, Ku: NDArray
     scale = ca.DM(np.concatenate([_weights(N), _weights(N)]) * math.sqrt(N))
     y = ca.vertcat(*[scale * ca.vertcat(su, sm)
                      for su, sm in zip(ex["stage_u"], ex["stage_m"], strict=True)])
-    qn = ca.vertcat(ex["u"], ex["m"])
-    jac = ca.Function("lft", [q, v], [ca.jacobian(qn, q), ca.jacobian(qn, v),
-                                      ca.jacobian(y, q), ca.jacobian(y, v)])
-    A, B, C, D = (np.asarray(z, float) for z in jac(np.zeros(2 * n), np.zeros(S)))
-    eu, em = ca.SX.sym("eu", n), ca.SX.sym("em", n)
-    ex2 = plant_step_expressions(plant.lam, plant.mu, N, scheme, "gains",
-                                 gains=(ca.SX(Ku) + eu, ca.SX(Km) + em), **kw)
-    qn2 = ca.vertcat(ex2["u"], ex2["m"])
-    pert = ca.Function("perturbed_jac", [q, eu, em], [ca.jacobian(qn2, q)])
-    return A, B, C, D, pert
+    out = ca.vertcat(ex["u"], ex["m"], y)
+    J = np.asarray(ca.Function("lft", [q, v], [ca.jacobian(out, ca.vertcat(q, v))])(
+        np.zeros(2 * n), np.zeros(S)), float)
+    return J[:2 * n, :2 * n], J[:2 * n, 2 * n:], J[2 * n:, :2 * n], J[2 * n:, 2 * n:]
 
 
 def _discrete_margin(plant: Plant2x2, N: int, dt: float, scheme: str, Ku: NDArray,
@@ -360,8 +358,7 @@ def _discrete_margin(plant: Plant2x2, N: int, dt: float, scheme: str, Ku: NDArra
     from hyperno.discretize.plants._transport import get_scheme
 
     get_scheme(scheme).check_cfl(max(plant.lam, plant.mu), dt, 1.0 / N)
-    A, B, C, D, pert = _discrete_parts(plant, N, dt, scheme, Ku, Km)
-    n = A.shape[0]
+    A, B, C, D = _discrete_parts(plant, N, dt, scheme, Ku, Km)
     rho = float(np.max(np.abs(np.linalg.eigvals(A))))
     if rho >= 1.0:
         raise UnstableLoopError(
@@ -371,8 +368,11 @@ def _discrete_margin(plant: Plant2x2, N: int, dt: float, scheme: str, Ku: NDArra
     Ac, Bc, Cc, Dc = bilinear_to_continuous(A, B, C, D)
     res = hinf_norm(Ac, Bc, Cc, Dc, tol=tol)
 
+    S = B.shape[1]
+    E1 = np.kron(np.eye(S), np.concatenate(worst)[None, :] / math.sqrt(N))
+
     def radius(s: float) -> float:
-        J = np.asarray(pert(np.zeros(n), s * worst[0], s * worst[1]), float)
+        J = A + B @ np.linalg.solve(np.eye(S) - s * E1 @ D, s * E1 @ C)
         return float(np.max(np.abs(np.linalg.eigvals(J))))
 
     lo, hi = 0.0, 1.0
@@ -413,6 +413,28 @@ def _loop_gains(plant: Plant2x2, N: int, gains: tuple[NDArray, NDArray] | None
     return Ku, Km
 
 
+def _check_stable(A: NDArray, N: int, scheme: str, gains: object) -> float:
+    abscissa = float(np.max(np.linalg.eigvals(A).real))
+    if abscissa >= 0.0:
+        raise UnstableLoopError(
+            f"the nominal loop is not stable: spectral abscissa {abscissa:.6g} >= 0 1/s "
+            f"(N = {N}, {scheme}), so it has no stability margin.", name="gains",
+            value="exact" if gains is None else "given", allowed="gains of a stable loop")
+    return abscissa
+
+
+def complex_radius(plant: Plant2x2, N: int, *, scheme: str = "upwind2",
+                   gains: tuple[NDArray, NDArray] | None = None, tol: float = 1e-3
+                   ) -> tuple[float, float, bool]:
+    """``(delta_c, delta_c_lower, certified)`` of the semi-discrete loop only (the cheap part of
+    :func:`stability_margin`, for sweeps over parameters)."""
+    Ku, Km = _loop_gains(plant, N, gains)
+    A, B, C, D = loop_matrices(plant, Ku.size - 1, scheme, Ku, Km)
+    _check_stable(A, Ku.size - 1, scheme, gains)
+    res = hinf_norm(A, B, C, D, tol=tol)
+    return 1.0 / res.gamma, 1.0 / res.gamma_upper, res.certified
+
+
 def stability_margin(plant: Plant2x2, N: int, *, scheme: str = "upwind2",
                      gains: tuple[NDArray, NDArray] | None = None, dt: float | None = None,
                      discrete: bool = True, tol: float = 1e-3) -> StabilityMargin:
@@ -450,12 +472,7 @@ def stability_margin(plant: Plant2x2, N: int, *, scheme: str = "upwind2",
     if tol >= 1.0:
         raise ParameterError(name="tol", value=tol, allowed="0 < tol < 1")
     A, B, C, D = loop_matrices(plant, N, scheme, Ku, Km)
-    abscissa = float(np.max(np.linalg.eigvals(A).real))
-    if abscissa >= 0.0:
-        raise UnstableLoopError(
-            f"the nominal loop is not stable: spectral abscissa {abscissa:.6g} >= 0 1/s "
-            f"(N = {N}, {scheme}), so it has no stability margin.", name="gains",
-            value="exact" if gains is None else "given", allowed="gains of a stable loop")
+    abscissa = _check_stable(A, N, scheme, gains)
     res = hinf_norm(A, B, C, D, tol=tol)
     delta_r, w_r, e_scaled = _real_radius(_Transfer(A, B, C, D))
     knorm = gain_norm(Ku, Km)
