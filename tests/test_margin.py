@@ -184,12 +184,13 @@ def test_margin_over_box_is_attained_and_labelled():
     from hyperno.verify import PAPER_BOX, margin_over_box
 
     box = dict(PAPER_BOX)
-    b = margin_over_box(N=12, box=box, samples=6, starts=1, max_evals=8, seed=1)
+    b = margin_over_box(N=20, box=box, samples=6, starts=1, max_evals=8, seed=1)
     assert b.inf_upper == pytest.approx(float(np.min(b.delta_c)))
     assert np.all(b.worst >= b.lower) and np.all(b.worst <= b.upper)
     # attained: the loop at the worst point has that margin (recomputed by the full routine)
     p = hyperno.paper_2x2_plant(tuple(b.worst[:4]), float(b.worst[4]))
-    assert stability_margin(p, 12, discrete=False).delta_c == pytest.approx(b.inf_upper,
+    assert b.unstable == 0
+    assert stability_margin(p, 20, discrete=False).delta_c == pytest.approx(b.inf_upper,
                                                                             rel=1e-9)
     assert "ESTIMATE" in str(b) and "upper bound on the infimum" in str(b)
     with pytest.raises(hyperno.ParameterError, match="box"):

@@ -68,6 +68,9 @@ class BoxMargin:
         scaled to the unit cube): an estimate from samples, **not** a bound.
     certified : bool
         Every evaluated margin passed its Hamiltonian test.
+    unstable : int
+        Evaluated points whose nominal loop is not stable (margin 0; on coarse grids the exact
+        gains do not stabilize the whole box).
     N : int
     scheme : str
     """
@@ -81,6 +84,7 @@ class BoxMargin:
     inf_upper: float
     lipschitz_estimate: float
     certified: bool
+    unstable: int
     N: int
     scheme: str
 
@@ -90,6 +94,7 @@ class BoxMargin:
                 f"{self.inf_upper:.4g} (attained at {where}; an upper bound on the infimum, no "
                 f"lower bound claimed); sampled Lipschitz constant {self.lipschitz_estimate:.3g} "
                 "per unit cube side (an ESTIMATE from samples, not a bound); "
+                + (f"{self.unstable} evaluated loops NOT stable; " if self.unstable else "")
                 + ("every margin certified" if self.certified else "NOT every margin certified"))
 
 
@@ -159,7 +164,8 @@ def margin_over_box(*, N: int = 20, box: dict[str, tuple[float, float]] | None =
     P, V = np.array(pts), np.array(vals)
     k = int(np.argmin(V))
     out = BoxMargin(names=names, lower=lo, upper=hi, points=P, delta_c=V, worst=P[k],
-                    inf_upper=float(V[k]), lipschitz_estimate=lip, certified=all(certs), N=N,
+                    inf_upper=float(V[k]), lipschitz_estimate=lip, certified=all(certs),
+                    unstable=int(np.sum(V == 0.0)), N=N,
                     scheme=scheme)
     logger.info("%s", out)
     return out
