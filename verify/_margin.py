@@ -489,5 +489,5 @@ def stability_margin(plant: Plant2x2, N: int, *, scheme: str = "upwind2",
                           relative_c=1.0 / res.gamma / knorm, relative_r=delta_r / knorm,
                           omega_peak=res.omega_peak, spectral_abscissa=abscissa,
                           certified=res.certified, tol=tol, discrete=dm)
-    logger.info("%s", out)
+    logger.debug("%s", out)
     return out

@@ -167,7 +167,7 @@ def margin_over_box(*, N: int = 20, box: dict[str, tuple[float, float]] | None =
                     inf_upper=float(V[k]), lipschitz_estimate=lip, certified=all(certs),
                     unstable=int(np.sum(V == 0.0)), N=N,
                     scheme=scheme)
-    logger.info("%s", out)
+    logger.debug("%s", out)
     return out
 
 

@@ -648,11 +648,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the kernel equations: corrected (ERRATA item 1) or as printed")
 
     from ._bounds import add_subcommand as add_bounds
+    from ._certify import add_subcommand as add_certify
     from ._dataset import add_subcommand as add_dataset
     from ._rl import add_subcommand as add_rl
     from ._train import add_subcommand as add_train
 
-    for add in (add_dataset, add_train, add_bounds, add_rl):
+    for add in (add_dataset, add_train, add_bounds, add_rl, add_certify):
         sp = add(sub)
         sp.formatter_class = _HelpFormatter
         sp.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,

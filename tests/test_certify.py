@@ -1,0 +1,146 @@
+"""``hyperno certify`` and its parts: interval bounds through the gain network (sound by dense
+sampling), the paper family's coefficient ranges (sound and tight), the verdict (refuted for an
+injected error above the margin), and the command line's bad-input lines."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import hyperno  # noqa: E402
+from hyperno.cli import main  # noqa: E402
+from hyperno.verify import PAPER_BOX  # noqa: E402
+from hyperno.verify._certify import (  # noqa: E402
+    certify_network,
+    network_interval,
+    paper_coefficient_ranges,
+)
+
+N = 10
+X = np.arange(N + 1) / N
+NAMES = tuple(PAPER_BOX)
+LO = np.array([PAPER_BOX[k][0] for k in NAMES])
+HI = np.array([PAPER_BOX[k][1] for k in NAMES])
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def _model(activation: str, out=None):
+    from hyperno.learn._deeponet import GainNetConfig
+    from hyperno.learn._train import TrainOptions, sample_paper_family, train
+
+    data = sample_paper_family(120, N, rng=np.random.default_rng(2))
+    return train(config=GainNetConfig(N=N, width=16, depth=2, n_basis=6, activation=activation),
+                 data=data, options=TrainOptions(epochs=3, batch_size=32, lr=1e-2),
+                 out=out, progress=False)
+
+
+@pytest.fixture(scope="module", params=["relu", "tanh", "silu"])
+def net(request):
+    from hyperno.learn._provider import NetworkKernels
+
+    torch.set_num_threads(1)
+    return NetworkKernels(_model(request.param).model, on_ood="count")
+
+
+def _cell(rng, width):
+    a = LO + rng.uniform(size=5) * (HI - LO) * (1 - width)
+    return a, a + width * (HI - LO)
+
+
+def test_coefficient_ranges_are_sound_and_tight():
+    rng = np.random.default_rng(0)
+    for width in (0.05, 0.3, 1.0):
+        lo, hi = _cell(rng, width)
+        c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
+        samples = np.stack([hyperno.paper_2x2_plant(tuple(p[:4]), p[4]).sample(X)
+                            for p in lo + rng.uniform(size=(3000, 5)) * (hi - lo)])
+        assert np.all(samples >= c_lo) and np.all(samples <= c_hi)
+        # tight: the sampled extremes come within 2 % of the range of the bounds
+        span = np.maximum(c_hi - c_lo, 1e-9)
+        assert np.max((samples.min(axis=0) - c_lo) / span) < 0.02
+        assert np.max((c_hi - samples.max(axis=0)) / span) < 0.02
+
+
+@pytest.mark.parametrize("width", [0.02, 0.2, 1.0])
+def test_interval_bounds_contain_every_sampled_output(net, width):
+    """Dense sampling: no evaluation of the network (torch and numpy backends, float32) over
+    the cell leaves the propagated bounds."""
+    from hyperno.learn._provider import NetworkKernels
+
+    rng = np.random.default_rng(int(width * 100))
+    lo, hi = _cell(rng, width)
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
+    g_lo, g_hi = network_interval(net, c_lo, c_hi, lo[4], hi[4])
+    numpy_net = NetworkKernels(net.model, on_ood="count", backend="numpy")
+    # plant points, and also arbitrary points of the input box (corners included)
+    worst = -np.inf
+    for k in range(400):
+        if k % 2:
+            p = lo + rng.uniform(size=5) * (hi - lo)
+            pl = hyperno.paper_2x2_plant(tuple(p[:4]), p[4])
+            c, r = pl.sample(X), pl.r
+        else:
+            t = rng.uniform(size=c_lo.shape) if k % 4 else rng.integers(0, 2, c_lo.shape)
+            c, r = c_lo + t * (c_hi - c_lo), lo[4] + rng.uniform() * (hi[4] - lo[4])
+        for p_ in (net, numpy_net):
+            g = np.concatenate(p_.gains(c, r))
+            worst = max(worst, float(np.max(g - g_hi)), float(np.max(g_lo - g)))
+    assert worst <= 0.0
+
+
+class _Injected:
+    """Exact gains plus a fixed error of norm ``size`` (a stand-in for a network)."""
+
+    def __init__(self, size: float) -> None:
+        self.N = 20
+        self.exact = hyperno.ExactKernels.for_grid(1.0, 1.0, 20)
+        e = np.cos(np.arange(42) * 0.7)
+        self.e = size * e / np.sqrt(np.sum(e ** 2) / 20)  # ||e|| = size
+
+    def gains(self, c, r):
+        k = np.concatenate(self.exact.gains(c, r)) + self.e
+        return k[:21], k[21:]
+
+
+def _no_interval(c_lo, c_hi, r_lo, r_hi):
+    return np.full(42, -np.inf), np.full(42, np.inf)
+
+
+def test_verdict_is_refuted_for_an_error_above_the_margin():
+    kw = {"samples": 4, "starts": 1, "max_evals": 6, "cells": (1, 1), "budget": 1.0,
+          "interval": _no_interval}
+    small = certify_network(_Injected(0.01), **kw)  # below delta_c everywhere (min ~0.033)
+    assert small.verdict == "undecided" and small.counterexample is None
+    assert small.adversarial["max_ratio"] < 1.0
+    big = certify_network(_Injected(1.0), **kw)     # above delta_c everywhere (max ~0.5)
+    assert big.verdict == "refuted"
+    ce = big.counterexample
+    assert ce["error_norm"] == pytest.approx(1.0, rel=1e-9) and ce["error_norm"] > ce["delta_c"]
+
+
+def test_cli_certify_verdict_and_bad_input(tmp_path):
+    torch.set_num_threads(1)
+    ckpt = tmp_path / "g.pt"
+    _model("silu", out=ckpt)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = main(["certify", "--model", str(ckpt), "--scenario", "paper-2x2", "--samples", "4",
+                   "--starts", "1", "--cells", "1", "1", "--budget", "5",
+                   "--json", str(tmp_path / "c.json"), "--report", str(tmp_path / "c.md")])
+    data = json.loads((tmp_path / "c.json").read_text())
+    assert rc == {"certified": 0, "refuted": 4, "undecided": 5}[data["verdict"]]
+    assert "verdict:" in out.getvalue() and (tmp_path / "c.md").read_text().startswith("#")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["certify", "--model", str(ckpt), "--scenario", "paper-arz"]) == 2
+        assert main(["certify", "--model", str(tmp_path / "none.pt"),
+                     "--scenario", "paper-2x2"]) == 2
+    lines = [s for s in err.getvalue().splitlines() if s.startswith("hyperno: error")]
+    assert len(lines) == 2 and "paper-arz" in lines[0]

@@ -1,0 +1,471 @@
+r"""A verdict for a trained gain network over the paper's (sigma, r) box: its gain error against
+the loop's stability margin.
+
+At a parameter point :math:`p` the network's gains :math:`\hat k(p)` differ from the exact
+:math:`k(p)` by :math:`e(p)`; the loop with the network's gains is stable (semi-discrete, frozen
+:math:`p`) whenever :math:`\|e(p)\| < \delta_c(p)` (:func:`~hyperno.verify.stability_margin`).
+The error is compared with the margin three ways, each labelled:
+
+* **sampled**: held-out Latin-hypercube points; at each one both numbers are computed, so the
+  comparison is a proof *for that point* (floating point, certified Hamiltonian test);
+* **adversarial**: bounded Nelder-Mead ascent of :math:`\|e\| / \delta_c` from several starts
+  (derivative-free, not gradient ascent): the largest ratio found is a *lower bound* on the sup;
+  a ratio >= 1 refutes the certificate (the point is saved);
+* **over cells**: the box is split into cells (in r and sigma_1 first). On each cell the
+  network's output range comes from interval bound propagation (:func:`network_interval`,
+  **sound** for the float32 network, rounding included) over the exact range of the paper's
+  coefficient functions on the cell (:func:`paper_coefficient_ranges`, **sound**); the exact
+  gains' variation over the cell and the margin's minimum over the cell are taken from the
+  cell's corners, centre and random points (an **ESTIMATE**, not a bound: no derivative bound of
+  the kernel map enters). A cell is *certified* when the error bound is below the margin there.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hyperno._validation import HypernoError, ParameterError
+
+from ._margin import UnstableLoopError, complex_radius, gain_norm, stability_margin
+from ._margin_box import PAPER_BOX
+
+logger = logging.getLogger(__name__)
+
+VERDICTS = ("certified", "refuted", "undecided")
+U32 = 2.0 ** -24  # unit roundoff of float32
+
+
+class CertifyError(HypernoError, ValueError):
+    """A model or scenario that cannot be certified (wrong grid, family or architecture)."""
+
+
+# -- sound input ranges of the paper family ----------------------------------------------------
+def _cos_range(a: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
+    """Exact range of :math:`\\cos t` over :math:`t \\in [a, b]` (elementwise)."""
+    ca, cb = np.cos(a), np.cos(b)
+    lo, hi = np.minimum(ca, cb), np.maximum(ca, cb)
+    k_max = np.ceil(a / (2 * np.pi))          # a multiple of 2 pi in [a, b] -> max 1
+    hi = np.where(2 * np.pi * k_max <= b, 1.0, hi)
+    k_min = np.ceil((a - np.pi) / (2 * np.pi))  # pi + 2 pi k in [a, b] -> min -1
+    lo = np.where(np.pi + 2 * np.pi * k_min <= b, -1.0, lo)
+    return lo, hi
+
+
+def paper_coefficient_ranges(lo: NDArray, hi: NDArray, x: NDArray
+                             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""The exact range of :func:`hyperno.paper_2x2_plant`'s :math:`c_1..c_4` at the nodes ``x``
+    over :math:`\sigma \in [lo_{0:4}, hi_{0:4}]`, shape (4, n) each, widened by 1e-12 for the
+    rounding of ``cos``.
+
+    :math:`c_1 = \cos(\sigma_1 \theta)`, :math:`\theta = \arccos x \ge 0`;
+    :math:`c_2` alike; :math:`c_3 = \sin(1 - \sigma_3 x) + 1`; :math:`c_4 = \cos(\sigma_4 x)`:
+    each the cosine of an argument monotone in its sigma, whose range is exact.
+    """
+    x = np.asarray(x, float)
+    th = np.arccos(np.clip(x, -1.0, 1.0))
+    out_lo, out_hi = np.empty((4, x.size)), np.empty((4, x.size))
+    for i in (0, 1):
+        out_lo[i], out_hi[i] = _cos_range(lo[i] * th, hi[i] * th)
+    # sin(t) = cos(t - pi/2), t = 1 - sigma3 x in [1 - hi x, 1 - lo x]
+    s_lo, s_hi = _cos_range(1.0 - hi[2] * x - np.pi / 2, 1.0 - lo[2] * x - np.pi / 2)
+    out_lo[2], out_hi[2] = s_lo + 1.0, s_hi + 1.0
+    out_lo[3], out_hi[3] = _cos_range(lo[3] * x, hi[3] * x)
+    return out_lo - 1e-12, out_hi + 1e-12
+
+
+# -- interval bound propagation through the gain MLP -------------------------------------------
+def _act_range(name: str, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
+    if name == "relu":
+        return np.maximum(lo, 0.0), np.maximum(hi, 0.0)
+    if name == "tanh":
+        return np.tanh(lo), np.tanh(hi)
+    if name == "silu":  # decreasing below x* = -1.27846, increasing above
+        xs = -1.2784645427610738
+        f = lambda a: a / (1.0 + np.exp(-a))  # noqa: E731
+        fl, fh = f(lo), f(hi)
+        top = np.maximum(fl, fh)
+        bot = np.where((lo < xs) & (hi > xs), f(np.array(xs)), np.minimum(fl, fh))
+        return bot, top
+    raise CertifyError(f"interval bounds support relu, tanh and silu layers; this network uses "
+                       f"{name!r}.")
+
+
+def network_interval(net: Any, c_lo: NDArray, c_hi: NDArray, r_lo: float, r_hi: float
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""Sound bounds on a ``gain``-preset :class:`~hyperno.learn.NetworkKernels` output over an
+    input box (interval bound propagation in float64 through its float32 weights).
+
+    Each affine layer maps centre/radius as :math:`(m W + b, \rho |W|)`; each activation is
+    applied to the endpoints (monotone pieces, SiLU's minimum handled); the float32 evaluation's
+    rounding is added as the standard dot-product bound :math:`\gamma_n |h| |W|`,
+    :math:`\gamma_n = n u / (1 - n u)`, :math:`u = 2^{-24}`, plus :math:`4u` relative for the
+    normalization, the bias sum and the activation.
+
+    Parameters
+    ----------
+    net : NetworkKernels
+        A ``gain`` model (MLP branch, cached linear readout).
+    c_lo, c_hi : ndarray, shape (4, N+1)
+    r_lo, r_hi : float
+
+    Returns
+    -------
+    (lo, hi) : ndarrays, shape (2 (N+1),)
+        Bounds on ``(Ku(1, .), Km(1, .))`` concatenated.
+    """
+    if not hasattr(net, "_layers_np"):
+        raise CertifyError(f"{getattr(net, 'name', 'the network')} is not a 'gain'-preset model "
+                           "(MLP branch); interval bounds are written for that preset only.")
+    act = net._act
+    lo = np.concatenate([np.ravel(c_lo), [r_lo]]).astype(float)
+    hi = np.concatenate([np.ravel(c_hi), [r_hi]]).astype(float)
+    mean, std = net._mean32.astype(float), net._std32.astype(float)
+    lo, hi = (lo - mean) / std, (hi - mean) / std
+    mag = np.maximum(np.abs(lo), np.abs(hi))
+    lo, hi = lo - 4 * U32 * mag, hi + 4 * U32 * mag   # float32 subtract and divide
+    layers = [(w.astype(float), b.astype(float)) for w, b in net._layers_np]
+    M, m0 = (a.astype(float) for a in net._readout_np)
+
+    def affine(lo: NDArray, hi: NDArray, W: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
+        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        out_mid = mid @ W + b
+        out_rad = rad @ np.abs(W)
+        n = W.shape[0]
+        g = n * U32 / (1 - n * U32)
+        mag = np.maximum(np.abs(lo), np.abs(hi))
+        err = g * (mag @ np.abs(W)) + 2 * U32 * (np.abs(out_mid) + out_rad + np.abs(b))
+        return out_mid - out_rad - err, out_mid + out_rad + err
+
+    for W, b in layers:
+        lo, hi = affine(lo, hi, W, b)
+        lo, hi = _act_range(act, lo, hi)
+        mag = np.maximum(np.abs(lo), np.abs(hi))
+        lo, hi = lo - 4 * U32 * mag - 1e-30, hi + 4 * U32 * mag + 1e-30
+    lo, hi = affine(lo, hi, M, m0)
+    return lo, hi
+
+
+# -- the certificate ---------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class Cell:
+    """One cell of the box and its verdict."""
+
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    error_bound: float
+    """Sound network range (IBP) plus the ESTIMATED exact-gain variation: ||e|| <= this."""
+    margin_estimate: float
+    """Smallest certified delta_c at the cell's sample points (an ESTIMATE of its minimum)."""
+    certified: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class Certificate:
+    """The verdict of :func:`certify_network` and every number behind it."""
+
+    verdict: str
+    N: int
+    box: dict[str, tuple[float, float]]
+    sampled: dict[str, Any]
+    adversarial: dict[str, Any]
+    cells: list[Cell]
+    certified_fraction: float
+    smallest_ratio: float
+    smallest_ratio_at: list[float]
+    counterexample: dict[str, Any] | None
+    seconds: float
+    epsilon0_log10: float | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def statements(self) -> list[str]:
+        """One sentence each on what is proved and what is not."""
+        return [
+            "Proved (floating point): at each sampled point the loop with the network's gains "
+            "has its gain error below the certified margin delta_c, so it is stable there; the "
+            "margin is exact for the discretized loop with frozen parameters.",
+            "Proved: the network's output range on each cell (interval bound propagation over "
+            "the exact coefficient ranges, float32 rounding included).",
+            "Estimated, not proved: the exact gains' variation and the margin's minimum over "
+            "each cell (sampled at corners, centre and random points), so a certified cell is a "
+            "strong estimate, not a proof.",
+            "The adversarial search gives a lower bound on the worst error/margin ratio only.",
+            "The claim for the PDE rests on the grid convergence of the margin "
+            "(docs/certificate.md); the adaptive loop (moving estimates) is not covered by a "
+            "frozen-parameter margin: see MonitoredKernels.",
+        ]
+
+    def summary(self) -> str:
+        eps = ("epsilon_0 (Theorem 3) " + (f"10^{self.epsilon0_log10:.1f}"
+               if self.epsilon0_log10 is not None else "not given (--bounds-json)"))
+        s = self.sampled
+        return (f"verdict: {self.verdict.upper()} (N = {self.N}); certified fraction of the box "
+                f"{100 * self.certified_fraction:.1f} % ({sum(c.certified for c in self.cells)}"
+                f" of {len(self.cells)} cells); smallest margin/error ratio "
+                f"{self.smallest_ratio:.3g} at " + ", ".join(
+                    f"{k} = {v:.4g}" for k, v in zip(self.box, self.smallest_ratio_at,
+                                                     strict=True))
+                + f"; sampled ({s['n']} held-out points): max ||e|| = {s['max_error']:.3g}, "
+                f"min delta_c = {s['min_margin']:.3g}, min ratio {s['min_ratio']:.3g}; "
+                f"adversarial max error/margin {self.adversarial['max_ratio']:.3g} (a lower "
+                f"bound on the sup); {eps}; {self.seconds:.0f} s")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"verdict": self.verdict, "N": self.N, "box": self.box,
+                "sampled": self.sampled, "adversarial": self.adversarial,
+                "cells": [{"lower": c.lower.tolist(), "upper": c.upper.tolist(),
+                           "error_bound": c.error_bound, "error_bound_kind":
+                           "IBP (sound) + exact-gain variation (ESTIMATE)",
+                           "margin_estimate": c.margin_estimate, "certified": c.certified}
+                          for c in self.cells],
+                "certified_fraction": self.certified_fraction,
+                "smallest_ratio": self.smallest_ratio,
+                "smallest_ratio_at": self.smallest_ratio_at,
+                "counterexample": self.counterexample, "seconds": self.seconds,
+                "epsilon0_log10": self.epsilon0_log10, "statements": self.statements(),
+                "notes": self.notes}
+
+    def report(self) -> str:
+        """A markdown report."""
+        lines = ["# Gain-network certificate", "", self.summary(), "", "## What is proved", ""]
+        lines += [f"- {s}" for s in self.statements()]
+        lines += ["", "## Cells", "", "| cell (lower .. upper) | error bound | margin (est.) | "
+                  "certified |", "|---|---|---|---|"]
+        for c in self.cells:
+            rng = "; ".join(f"{a:.3g}..{b:.3g}" for a, b in zip(c.lower, c.upper, strict=True))
+            lines.append(f"| {rng} | {c.error_bound:.3g} | {c.margin_estimate:.3g} | "
+                         f"{c.certified} |")
+        if self.counterexample is not None:
+            lines += ["", "## Counterexample", "", "```", str(self.counterexample), "```"]
+        lines += [""] + [f"note: {n}" for n in self.notes]
+        return "\n".join(lines) + "\n"
+
+
+def _plant(p: NDArray):
+    from hyperno._scenarios import paper_2x2_plant
+
+    return paper_2x2_plant(tuple(float(v) for v in p[:4]), float(p[4]))
+
+
+class _Evaluator:
+    """Exact gains, network gains and margin at parameter points (cached by point)."""
+
+    def __init__(self, net: Any, N: int) -> None:
+        from hyperno.discretize.loop._controllers import ExactKernels
+
+        self.net, self.N = net, N
+        self.exact = ExactKernels.for_grid(1.0, 1.0, N)
+        self.x = np.arange(N + 1) / N
+        self.cache: dict[tuple, tuple] = {}
+
+    def __call__(self, p: NDArray) -> tuple[NDArray, NDArray, float]:
+        key = tuple(np.round(p, 14))
+        if key not in self.cache:
+            pl = _plant(p)
+            c = pl.sample(self.x)
+            k = np.concatenate(self.exact.gains(c, pl.r))
+            kh = np.concatenate(self.net.gains(c, pl.r))
+            try:
+                _, dlow, _ = complex_radius(pl, self.N)
+            except UnstableLoopError:
+                dlow = 0.0
+            self.cache[key] = (k, kh, dlow)
+        return self.cache[key]
+
+    def error(self, p: NDArray) -> tuple[float, float]:
+        k, kh, d = self(p)
+        e = kh - k
+        return gain_norm(e[:self.N + 1], e[self.N + 1:]), d
+
+
+def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = None,
+                    samples: int = 32, starts: int = 4, max_evals: int = 40,
+                    cells: tuple[int, int] = (4, 2), cell_samples: int = 6,
+                    budget: float = 240.0, seed: int = 0,
+                    epsilon0_log10: float | None = None, interval: Any = None) -> Certificate:
+    """Certify a ``gain``-preset network over the paper's box (see the module text).
+
+    Parameters
+    ----------
+    net : NetworkKernels
+        Trained on the paper family with lam = mu = 1.
+    box : dict, optional
+        Default :data:`~hyperno.verify.PAPER_BOX`.
+    samples : int
+        Held-out Latin-hypercube points.
+    starts, max_evals : int
+        Adversarial searches and evaluations each.
+    cells : (n_r, n_sigma1)
+        Initial cells along r and sigma_1 (the parameters the margin depends on most);
+        undecided cells are bisected (widest scaled side) while ``budget`` lasts.
+    cell_samples : int
+        Random points per cell, besides its corners in (r, sigma_1) and its centre.
+    budget : float
+        Seconds; the cell refinement stops when it is spent (cells left undecided).
+    epsilon0_log10 : float, optional
+        Theorem 3's epsilon_0 (log10), reported beside the margin.
+    interval : callable, optional
+        ``interval(c_lo, c_hi, r_lo, r_hi) -> (lo, hi)``, sound bounds on the network's output
+        over an input box; default :func:`network_interval` of ``net``.
+    """
+    t0 = time.perf_counter()
+    box = dict(PAPER_BOX if box is None else box)
+    names = tuple(PAPER_BOX)
+    if set(box) != set(names):
+        raise ParameterError(name="box", value=sorted(box), allowed=f"the keys {list(names)}")
+    lo = np.array([box[k][0] for k in names], float)
+    hi = np.array([box[k][1] for k in names], float)
+    N = int(net.N)
+    ev = _Evaluator(net, N)
+    if interval is None:
+        def interval(c_lo, c_hi, r_lo, r_hi):  # noqa: ANN001, ANN202
+            return network_interval(net, c_lo, c_hi, r_lo, r_hi)
+    rng = np.random.default_rng(seed)
+    notes: list[str] = []
+    # sampled
+    cube = (np.stack([rng.permutation(samples) for _ in range(5)], axis=1)
+            + rng.uniform(size=(samples, 5))) / samples
+    pts = lo + cube * (hi - lo)
+    errs = np.array([ev.error(p) for p in pts])  # (n, 2): ||e||, delta_c lower
+    ratios = np.where(errs[:, 0] > 0, errs[:, 1] / np.maximum(errs[:, 0], 1e-300), np.inf)
+    sampled = {"n": samples, "max_error": float(errs[:, 0].max()),
+               "min_margin": float(errs[:, 1].min()), "min_ratio": float(ratios.min()),
+               "median_relative_error": float(np.median(
+                   [errs[i, 0] / gain_norm(*np.split(ev(p)[0], 2)) for i, p in
+                    enumerate(pts)])),
+               "kind": "proved at each point (floating point)"}
+    # adversarial: maximize ||e|| / delta_c
+    import scipy.optimize as so
+
+    best = {"ratio": -np.inf, "p": None}
+
+    def neg_ratio(z: NDArray) -> float:
+        p = lo + np.clip(z, 0, 1) * (hi - lo)
+        e, d = ev.error(p)
+        r = e / d if d > 0 else np.inf
+        if r > best["ratio"]:
+            best.update(ratio=r, p=p.copy())
+        return -min(r, 1e300)
+
+    for k in np.argsort(ratios)[:starts]:
+        so.minimize(neg_ratio, cube[k], method="Nelder-Mead", bounds=[(0.0, 1.0)] * 5,
+                    options={"maxfev": max_evals, "xatol": 1e-4, "fatol": 1e-9})
+    for i, p in enumerate(pts):
+        r = errs[i, 0] / errs[i, 1] if errs[i, 1] > 0 else np.inf
+        if r > best["ratio"]:
+            best.update(ratio=r, p=p.copy())
+    adversarial = {"max_ratio": float(best["ratio"]), "at": best["p"].tolist(),
+                   "starts": starts, "kind": "lower bound on the sup (Nelder-Mead, "
+                   "derivative-free)"}
+    counter = None
+    if best["ratio"] >= 1.0:
+        p = best["p"]
+        k, kh, d = ev(p)
+        pl = _plant(p)
+        try:
+            stability_margin(pl, N, gains=(kh[:N + 1], kh[N + 1:]), discrete=False)
+            stable = True
+            absc = None
+        except UnstableLoopError as exc:
+            stable, absc = False, str(exc)
+        counter = {"point": dict(zip(names, p.tolist(), strict=True)),
+                   "error_norm": float(ev.error(p)[0]), "delta_c": float(d),
+                   "network_gains": kh.tolist(), "exact_gains": k.tolist(),
+                   "network_loop_stable": stable, "network_loop_instability": absc}
+    # cells
+    c_list = _initial_cells(lo, hi, cells)
+    done: list[Cell] = []
+    span = hi - lo
+    while c_list:
+        clo, chi = c_list.pop(0)
+        cell = _cell_verdict(ev, interval, clo, chi, cell_samples, rng)
+        if cell.certified or time.perf_counter() - t0 > budget or counter is not None:
+            done.append(cell)
+            continue
+        if np.max((chi - clo) / np.where(span > 0, span, 1)) < 1 / 64:
+            done.append(cell)
+            continue
+        j = int(np.argmax((chi - clo) / np.where(span > 0, span, 1)))
+        mid = 0.5 * (clo[j] + chi[j])
+        a_hi, b_lo = chi.copy(), clo.copy()
+        a_hi[j], b_lo[j] = mid, mid
+        c_list += [(clo, a_hi), (b_lo, chi)]
+    if c_list:
+        notes.append(f"{len(c_list)} cells not examined (budget)")
+    vol = np.prod(np.where(span > 0, span, 1))
+    frac = sum(np.prod(np.where(span > 0, c.upper - c.lower, 1)) / vol
+               for c in done if c.certified)
+    ratio_all = [(c.margin_estimate / c.error_bound if c.error_bound > 0 else np.inf,
+                  0.5 * (c.lower + c.upper)) for c in done]
+    rmin, at = min(ratio_all, key=lambda t: t[0])
+    if counter is not None:
+        verdict = "refuted"
+    elif all(c.certified for c in done) and not c_list:
+        verdict = "certified"
+    else:
+        verdict = "undecided"
+    out = Certificate(verdict=verdict, N=N, box=box, sampled=sampled, adversarial=adversarial,
+                      cells=done, certified_fraction=float(frac), smallest_ratio=float(rmin),
+                      smallest_ratio_at=[float(v) for v in at], counterexample=counter,
+                      seconds=time.perf_counter() - t0, epsilon0_log10=epsilon0_log10,
+                      notes=notes)
+    logger.debug("%s", out.summary())
+    return out
+
+
+def _initial_cells(lo: NDArray, hi: NDArray, cells: tuple[int, int]
+                   ) -> list[tuple[NDArray, NDArray]]:
+    n_r, n_s = cells
+    out = []
+    r_edges = np.linspace(lo[4], hi[4], n_r + 1)
+    s_edges = np.linspace(lo[0], hi[0], n_s + 1)
+    for i, j in itertools.product(range(n_r), range(n_s)):
+        a, b = lo.copy(), hi.copy()
+        a[4], b[4] = r_edges[i], r_edges[i + 1]
+        a[0], b[0] = s_edges[j], s_edges[j + 1]
+        out.append((a, b))
+    return out
+
+
+def _cell_verdict(ev: _Evaluator, interval: Any, lo: NDArray, hi: NDArray, n_random: int,
+                  rng: np.random.Generator) -> Cell:
+    N = ev.N
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, ev.x)
+    g_lo, g_hi = interval(c_lo, c_hi, lo[4], hi[4])
+    centre = 0.5 * (lo + hi)
+    pts = [centre]
+    for corner in itertools.product((0, 1), repeat=2):  # corners in (sigma1, r)
+        p = centre.copy()
+        p[0] = (lo[0], hi[0])[corner[0]]
+        p[4] = (lo[4], hi[4])[corner[1]]
+        pts.append(p)
+    pts += [lo + rng.uniform(size=5) * (hi - lo) for _ in range(n_random)]
+    vals = [ev(p) for p in pts]
+    kc = vals[0][0]
+    var = np.max([np.abs(v[0] - kc) for v in vals], axis=0)   # ESTIMATED variation
+    emax = np.maximum(g_hi - (kc - var), (kc + var) - g_lo)
+    bound = gain_norm(emax[:N + 1], emax[N + 1:])
+    margin = float(min(v[2] for v in vals))
+    return Cell(lower=lo, upper=hi, error_bound=float(bound), margin_estimate=margin,
+                certified=bool(bound < margin and margin > 0))
+
+
+def read_epsilon0(path: str) -> float | None:
+    """``log10 epsilon_0`` (upper estimates, Young weight 1) from ``hyperno bounds --json``."""
+    import json
+
+    data = json.loads(open(path).read())  # noqa: SIM115
+    up = (data.get("epsilon0") or {}).get("upper")
+    if not up:
+        return None
+    return float(up[0]["log10_epsilon0"])
+
+
+__all__ = ["Certificate", "CertifyError", "certify_network", "network_interval",
+           "paper_coefficient_ranges", "read_epsilon0", "VERDICTS"]
