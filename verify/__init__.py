@@ -34,6 +34,8 @@ from ._margin_box import PAPER_BOX as PAPER_BOX
 from ._margin_box import BoxMargin as BoxMargin
 from ._margin_box import margin_grid as margin_grid
 from ._margin_box import margin_over_box as margin_over_box
+from ._monitor import MonitoredKernels as MonitoredKernels
+from ._monitor import MonitorRecord as MonitorRecord
 from ._parameter_set import PARAMETER_SETS as PARAMETER_SETS
 from ._parameter_set import ParameterSet as ParameterSet
 from ._parameter_set import ParameterSetError as ParameterSetError
