@@ -19,7 +19,7 @@ pytest.importorskip("ipykernel")
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.py"))
 EXPECTED = {"a_target_system", "b_identifier_lemma1", "c_kernel_bounds_lemma2",
-            "d_theorem3_estimate", "e_errata"}
+            "d_theorem3_estimate", "e_errata", "f_margin"}
 
 
 WORKERS = 2
@@ -89,7 +89,7 @@ def executed(tmp_path_factory: pytest.TempPathFactory) -> dict[Path, object]:
     return execute_all(NOTEBOOKS, tmp_path_factory.mktemp("notebooks"))
 
 
-def test_the_five_notebooks_are_there() -> None:
+def test_the_six_notebooks_are_there() -> None:
     assert {p.stem for p in NOTEBOOKS} == EXPECTED
 
 
