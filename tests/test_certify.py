@@ -31,12 +31,12 @@ HI = np.array([PAPER_BOX[k][1] for k in NAMES])
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def _model(activation: str, out=None):
+def _model(activation: str, out=None, n: int = N, **family):
     from hyperno.learn._deeponet import GainNetConfig
     from hyperno.learn._train import TrainOptions, sample_paper_family, train
 
-    data = sample_paper_family(120, N, rng=np.random.default_rng(2))
-    return train(config=GainNetConfig(N=N, width=16, depth=2, n_basis=6, activation=activation),
+    data = sample_paper_family(120, n, rng=np.random.default_rng(2), **family)
+    return train(config=GainNetConfig(N=n, width=16, depth=2, n_basis=6, activation=activation),
                  data=data, options=TrainOptions(epochs=3, batch_size=32, lr=1e-2),
                  out=out, progress=False)
 
@@ -137,10 +137,17 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
     data = json.loads((tmp_path / "c.json").read_text())
     assert rc == {"certified": 0, "refuted": 4, "undecided": 5}[data["verdict"]]
     assert "verdict:" in out.getvalue() and (tmp_path / "c.md").read_text().startswith("#")
+    coarse, other = tmp_path / "n6.pt", tmp_path / "other.pt"
+    _model("silu", out=coarse, n=6)                   # paper-2x2 is unstable at N = 6
+    _model("silu", out=other, r_range=(8.0, 9.0))     # another family: r outside the box
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         assert main(["certify", "--model", str(ckpt), "--scenario", "paper-arz"]) == 2
         assert main(["certify", "--model", str(tmp_path / "none.pt"),
                      "--scenario", "paper-2x2"]) == 2
+        assert main(["certify", "--model", str(coarse), "--scenario", "paper-2x2"]) == 2
+        assert main(["certify", "--model", str(other), "--scenario", "paper-2x2"]) == 2
     lines = [s for s in err.getvalue().splitlines() if s.startswith("hyperno: error")]
-    assert len(lines) == 2 and "paper-arz" in lines[0]
+    assert len(lines) == 4 and "paper-arz" in lines[0]
+    assert "spectral abscissa" in lines[2] and "N = 6" in lines[2]
+    assert "not trained on the paper-2x2 family" in lines[3]
