@@ -151,3 +151,29 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
     assert len(lines) == 4 and "paper-arz" in lines[0]
     assert "spectral abscissa" in lines[2] and "N = 6" in lines[2]
     assert "not trained on the paper-2x2 family" in lines[3]
+
+
+@pytest.mark.parametrize("width", [0.01, 0.1])
+def test_affine_bounds_contain_every_sampled_output(net, width):
+    """Dense sampling of the cell's parameters: the network (both backends) stays within its
+    affine form c0 + G eps +- rho, and the form is much tighter than the interval bound."""
+    from hyperno.learn._provider import NetworkKernels
+    from hyperno.verify._certify import network_affine
+
+    rng = np.random.default_rng(int(width * 1000) + 1)
+    lo, hi = _cell(rng, width)
+    z0, G, rho = network_affine(net, lo, hi, X)
+    numpy_net = NetworkKernels(net.model, on_ood="count", backend="numpy")
+    worst = -np.inf
+    for k in range(300):
+        eps = rng.uniform(-1, 1, 5) if k % 3 else rng.choice([-1.0, 1.0], 5)
+        p = 0.5 * (lo + hi) + eps * 0.5 * (hi - lo)
+        pl = hyperno.paper_2x2_plant(tuple(p[:4]), p[4])
+        for p_ in (net, numpy_net):
+            g = np.concatenate(p_.gains(pl.sample(X), pl.r))
+            worst = max(worst, float(np.max(np.abs(g - z0 - G @ eps) - rho)))
+    assert worst <= 0.0
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
+    g_lo, g_hi = network_interval(net, c_lo, c_hi, lo[4], hi[4])
+    if width <= 0.01:
+        assert np.sum(np.abs(G).sum(1) + rho) < 0.5 * np.sum(0.5 * (g_hi - g_lo))

@@ -12,12 +12,14 @@ The error is compared with the margin three ways, each labelled:
   (derivative-free, not gradient ascent): the largest ratio found is a *lower bound* on the sup;
   a ratio >= 1 refutes the certificate (the point is saved);
 * **over cells**: the box is split into cells (in r and sigma_1 first). On each cell the
-  network's output range comes from interval bound propagation (:func:`network_interval`,
-  **sound** for the float32 network, rounding included) over the exact range of the paper's
-  coefficient functions on the cell (:func:`paper_coefficient_ranges`, **sound**); the exact
-  gains' variation over the cell and the margin's minimum over the cell are taken from the
-  cell's corners, centre and random points (an **ESTIMATE**, not a bound: no derivative bound of
-  the kernel map enters). A cell is *certified* when the error bound is below the margin there.
+  network's output comes from interval bound propagation (:func:`network_interval`) and from
+  affine arithmetic in the 5 parameters (:func:`network_affine`: it keeps the correlation of
+  the 4(N+1) inputs), both **sound** for the float32 network, rounding included, over the
+  exact ranges / Taylor forms of the paper's coefficient functions on the cell; the exact
+  gains' linearization (central differences) and variation over the cell and the margin's
+  minimum over the cell are taken from the cell's corners, centre and random points (an
+  **ESTIMATE**, not a bound: no derivative bound of the kernel map enters). A cell is
+  *certified* when the error bound is below the margin there.
 """
 
 from __future__ import annotations
@@ -152,6 +154,121 @@ def network_interval(net: Any, c_lo: NDArray, c_hi: NDArray, r_lo: float, r_hi: 
     return lo, hi
 
 
+def _dact_range(name: str, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
+    """Exact range of the activation's derivative over ``[lo, hi]`` (elementwise)."""
+    if name == "relu":
+        return np.where(hi > 0, np.where(lo >= 0, 1.0, 0.0), 0.0), np.where(hi > 0, 1.0, 0.0)
+    if name == "tanh":  # 1 - tanh^2: increasing below 0, decreasing above
+        d = lambda a: 1.0 - np.tanh(a) ** 2  # noqa: E731
+        dl, dh = d(lo), d(hi)
+        return np.minimum(dl, dh), np.where((lo < 0) & (hi > 0), 1.0, np.maximum(dl, dh))
+    if name == "silu":  # s (1 + a (1 - s)): minimum at -2.39936, maximum at +2.39936
+        def d(a):
+            sg = 1.0 / (1.0 + np.exp(-a))
+            return sg * (1.0 + a * (1.0 - sg))
+        xs = 2.399357280515467
+        dl, dh = d(lo), d(hi)
+        bot = np.where((lo < -xs) & (hi > -xs), d(np.array(-xs)), np.minimum(dl, dh))
+        top = np.where((lo < xs) & (hi > xs), d(np.array(xs)), np.maximum(dl, dh))
+        return bot, top
+    raise CertifyError(f"affine bounds support relu, tanh and silu layers; this network uses "
+                       f"{name!r}.")
+
+
+def _act(name: str, a: NDArray) -> NDArray:
+    if name == "relu":
+        return np.maximum(a, 0.0)
+    if name == "tanh":
+        return np.tanh(a)
+    return a / (1.0 + np.exp(-a))
+
+
+def paper_coefficient_affine(lo: NDArray, hi: NDArray, x: NDArray
+                             ) -> tuple[NDArray, NDArray, NDArray]:
+    r"""The paper family's coefficients on a cell as an affine form in the cell's normalized
+    parameters :math:`\varepsilon \in [-1, 1]^5` (:math:`p = p_0 + h \circ \varepsilon`):
+    :math:`c(p) = c_0 + G \varepsilon + \rho`, :math:`|\rho| \le` ``rem``, by Taylor's theorem
+    with the exact second-derivative bounds (:math:`\theta^2` for :math:`\cos(\sigma \theta)`,
+    :math:`x^2` for the others). Shapes (4n,), (4n, 5), (4n,), rows ``c1..c4`` node by node
+    as ``c.ravel()``."""
+    x = np.asarray(x, float)
+    n = x.size
+    p0, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    th = np.arccos(np.clip(x, -1.0, 1.0))
+    c0 = np.empty((4, n))
+    G = np.zeros((4, n, 5))
+    rem = np.empty((4, n))
+    for i in (0, 1):
+        c0[i] = np.cos(p0[i] * th)
+        G[i, :, i] = -th * np.sin(p0[i] * th) * h[i]
+        rem[i] = 0.5 * th ** 2 * h[i] ** 2
+    c0[2] = np.sin(1.0 - p0[2] * x) + 1.0
+    G[2, :, 2] = -x * np.cos(1.0 - p0[2] * x) * h[2]
+    rem[2] = 0.5 * x ** 2 * h[2] ** 2
+    c0[3] = np.cos(p0[3] * x)
+    G[3, :, 3] = -x * np.sin(p0[3] * x) * h[3]
+    rem[3] = 0.5 * x ** 2 * h[3] ** 2
+    return c0.ravel(), G.reshape(4 * n, 5), rem.ravel() + 1e-12
+
+
+def network_affine(net: Any, lo: NDArray, hi: NDArray, x: NDArray
+                   ) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Sound affine bounds of a ``gain`` network's output over a cell of the paper box:
+    :math:`\hat k(p_0 + h \circ \varepsilon) \in c_0 + G \varepsilon \pm \rho` for every
+    :math:`\varepsilon \in [-1, 1]^5` (affine arithmetic).
+
+    The input is the Taylor form of :func:`paper_coefficient_affine`; an affine layer maps the
+    form exactly; an activation :math:`\phi` at a neuron with form :math:`z_0 + g \cdot
+    \varepsilon \pm \rho` and range :math:`[l, u]` becomes :math:`\phi(z_0) + \alpha (g \cdot
+    \varepsilon) \pm (|\alpha| \rho + \beta (|g|_1 + \rho))` by the mean-value theorem, with
+    :math:`\alpha \pm \beta` the exact range of :math:`\phi'` on :math:`[l, u]`. The float32
+    evaluation's rounding is added to :math:`\rho` as in :func:`network_interval`. Unlike
+    interval bounds this keeps the correlation of the 4(N+1) inputs through the 5 parameters.
+
+    Returns
+    -------
+    (c0, G, rho) : shapes (2 (N+1),), (2 (N+1), 5), (2 (N+1),)
+    """
+    if not hasattr(net, "_layers_np"):
+        raise CertifyError(f"{getattr(net, 'name', 'the network')} is not a 'gain'-preset model "
+                           "(MLP branch); affine bounds are written for that preset only.")
+    act = net._act
+    c0, G, rem = paper_coefficient_affine(lo, hi, x)
+    h_r = 0.5 * (hi[4] - lo[4])
+    z0 = np.concatenate([c0, [0.5 * (lo[4] + hi[4])]])
+    Gz = np.vstack([G, np.eye(5)[4] * h_r])
+    rho = np.concatenate([rem, [0.0]])
+    mean, std = net._mean32.astype(float), net._std32.astype(float)
+    z0, Gz, rho = (z0 - mean) / std, Gz / std[:, None], rho / std
+    rho = rho + 4 * U32 * (np.abs(z0) + np.abs(Gz).sum(1) + rho)
+    layers = [(w.astype(float), b.astype(float)) for w, b in net._layers_np]
+    M, m0 = (a.astype(float) for a in net._readout_np)
+
+    def affine(z0, Gz, rho, W, b):
+        n_in = W.shape[0]
+        g = n_in * U32 / (1 - n_in * U32)
+        mag = np.abs(z0) + np.abs(Gz).sum(1) + rho
+        z1 = z0 @ W + b
+        G1 = W.T @ Gz
+        r1 = rho @ np.abs(W)
+        r1 = r1 + g * (mag @ np.abs(W)) + 2 * U32 * (np.abs(z1) + np.abs(G1).sum(1) + r1
+                                                     + np.abs(b))
+        return z1, G1, r1
+
+    for W, b in layers:
+        z0, Gz, rho = affine(z0, Gz, rho, W, b)
+        spread = np.abs(Gz).sum(1) + rho
+        dlo, dhi = _dact_range(act, z0 - spread, z0 + spread)
+        alpha, beta = 0.5 * (dlo + dhi), 0.5 * (dhi - dlo)
+        v0 = _act(act, z0)
+        rho = np.abs(alpha) * rho + beta * spread
+        Gz = alpha[:, None] * Gz
+        z0 = v0
+        rho = rho + 4 * U32 * (np.abs(z0) + np.abs(Gz).sum(1) + rho) + 1e-30
+    z0, Gz, rho = affine(z0, Gz, rho, M, m0)
+    return z0, Gz, rho
+
+
 # -- the certificate ---------------------------------------------------------------------------
 @dataclass(frozen=True, kw_only=True)
 class Cell:
@@ -190,8 +307,8 @@ class Certificate:
             "Proved (floating point): at each sampled point the loop with the network's gains "
             "has its gain error below the certified margin delta_c, so it is stable there; the "
             "margin is exact for the discretized loop with frozen parameters.",
-            "Proved: the network's output range on each cell (interval bound propagation over "
-            "the exact coefficient ranges, float32 rounding included).",
+            "Proved: the network's output range on each cell (interval bound propagation and "
+            "affine arithmetic over the exact coefficient ranges, float32 rounding included).",
             "Estimated, not proved: the exact gains' variation and the margin's minimum over "
             "each cell (sampled at corners, centre and random points), so a certified cell is a "
             "strong estimate, not a proof.",
@@ -221,7 +338,8 @@ class Certificate:
                 "sampled": self.sampled, "adversarial": self.adversarial,
                 "cells": [{"lower": c.lower.tolist(), "upper": c.upper.tolist(),
                            "error_bound": c.error_bound, "error_bound_kind":
-                           "IBP (sound) + exact-gain variation (ESTIMATE)",
+                           "IBP / affine network bounds (sound) + exact-gain variation "
+                           "(ESTIMATE)",
                            "margin_estimate": c.margin_estimate, "certified": c.certified}
                           for c in self.cells],
                 "certified_fraction": self.certified_fraction,
@@ -312,7 +430,8 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         Theorem 3's epsilon_0 (log10), reported beside the margin.
     interval : callable, optional
         ``interval(c_lo, c_hi, r_lo, r_hi) -> (lo, hi)``, sound bounds on the network's output
-        over an input box; default :func:`network_interval` of ``net``.
+        over an input box; default :func:`network_interval` of ``net`` (and then also the
+        tighter affine form :func:`network_affine`).
     """
     t0 = time.perf_counter()
     box = dict(PAPER_BOX if box is None else box)
@@ -323,9 +442,13 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     hi = np.array([box[k][1] for k in names], float)
     N = int(net.N)
     ev = _Evaluator(net, N)
+    aff = None
     if interval is None:
         def interval(c_lo, c_hi, r_lo, r_hi):  # noqa: ANN001, ANN202
             return network_interval(net, c_lo, c_hi, r_lo, r_hi)
+
+        def aff(a, b):  # noqa: ANN001, ANN202
+            return network_affine(net, a, b, ev.x)
     rng = np.random.default_rng(seed)
     notes: list[str] = []
     # sampled
@@ -384,7 +507,7 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     span = hi - lo
     while c_list:
         clo, chi = c_list.pop(0)
-        cell = _cell_verdict(ev, interval, clo, chi, cell_samples, rng)
+        cell = _cell_verdict(ev, interval, clo, chi, cell_samples, rng, aff)
         if cell.certified or time.perf_counter() - t0 > budget or counter is not None:
             done.append(cell)
             continue
@@ -434,14 +557,17 @@ def _initial_cells(lo: NDArray, hi: NDArray, cells: tuple[int, int]
 
 
 def _cell_verdict(ev: _Evaluator, interval: Any, lo: NDArray, hi: NDArray, n_random: int,
-                  rng: np.random.Generator) -> Cell:
+                  rng: np.random.Generator, affine: Any = None) -> Cell:
+    """A cell's error bound: per gain component the smaller of the interval bound and the affine
+    bound (network form minus the exact gains' central-difference linearization), each plus the
+    exact gains' sampled deviation from their own linearization or centre value (ESTIMATES)."""
     N = ev.N
     c_lo, c_hi = paper_coefficient_ranges(lo, hi, ev.x)
     g_lo, g_hi = interval(c_lo, c_hi, lo[4], hi[4])
-    centre = 0.5 * (lo + hi)
-    pts = [centre]
+    p0, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    pts = [p0]
     for corner in itertools.product((0, 1), repeat=2):  # corners in (sigma1, r)
-        p = centre.copy()
+        p = p0.copy()
         p[0] = (lo[0], hi[0])[corner[0]]
         p[4] = (lo[4], hi[4])[corner[1]]
         pts.append(p)
@@ -450,6 +576,19 @@ def _cell_verdict(ev: _Evaluator, interval: Any, lo: NDArray, hi: NDArray, n_ran
     kc = vals[0][0]
     var = np.max([np.abs(v[0] - kc) for v in vals], axis=0)   # ESTIMATED variation
     emax = np.maximum(g_hi - (kc - var), (kc + var) - g_lo)
+    if affine is not None:
+        z0, Gz, rho = affine(lo, hi)
+        D = np.zeros((kc.size, 5))                              # d k / d eps (central differences)
+        for i in range(5):
+            if h[i] > 0:
+                e = np.zeros(5)
+                e[i] = h[i]
+                D[:, i] = 0.5 * (ev(p0 + e)[0] - ev(p0 - e)[0])
+        eps = [(p - p0) / np.where(h > 0, h, 1.0) for p in pts]
+        rem = np.max([np.abs(v[0] - kc - D @ z) for v, z in zip(vals, eps, strict=True)],
+                     axis=0)
+        e_aff = np.abs(z0 - kc) + np.abs(Gz - D).sum(axis=1) + rho + 2.0 * rem
+        emax = np.minimum(emax, e_aff)
     bound = gain_norm(emax[:N + 1], emax[N + 1:])
     margin = float(min(v[2] for v in vals))
     return Cell(lower=lo, upper=hi, error_bound=float(bound), margin_estimate=margin,
@@ -467,5 +606,6 @@ def read_epsilon0(path: str) -> float | None:
     return float(up[0]["log10_epsilon0"])
 
 
-__all__ = ["Certificate", "CertifyError", "certify_network", "network_interval",
+__all__ = ["Certificate", "CertifyError", "certify_network", "network_affine",
+           "network_interval", "paper_coefficient_affine",
            "paper_coefficient_ranges", "read_epsilon0", "VERDICTS"]
