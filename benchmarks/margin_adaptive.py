@@ -5,12 +5,15 @@ and the run-time monitor's record and overhead.
 
 1. the largest constant gain error (added to the exact gains at every estimate) under which the
    adaptive loop still converges, by bisection on its norm, for the worst direction of the true
-   plant's frozen margin and for random directions; "converges": the state norm at T, relative
-   to its initial value, is at most 3 times that of the exact adaptive loop (and below 1).
-   Printed beside delta_c of the true plant (frozen parameters).
-2. with ``--model CKPT`` (a gain network on N = 20): the network's adaptive run with
-   ``MonitoredKernels(every=10)`` against the plain network run (CPU time, interleaved, best of
-   repetitions) and the monitor's record.
+   plant's frozen margin and for random directions; "converges": the state norm at T is below
+   1e-2 of its initial value and falls over the last quarter of the run (the exact loop: about
+   1e-4). Printed beside delta_c of the true plant (frozen parameters).
+2. the monitor's overhead: the adaptive run with a provider of exact gains + an error of norm
+   1e-3 (a stand-in for a good network: one exact solve per call, the cost of a small network
+   call), plain and wrapped in ``MonitoredKernels(every=10, margin_every=M)`` (CPU time, best of
+   repetitions), for M = 1, 10, 50.
+3. with ``--model CKPT`` (a gain network on N = 20): its adaptive run plain and monitored, and
+   the monitor's record.
 
 ``--smoke``: T = 4 s, 3 bisection steps, one random direction, no network.
 """
@@ -42,22 +45,24 @@ class Offset:
         return k[:N + 1], k[N + 1:]
 
 
-def run(provider, T: float) -> float:
+def run(provider, T: float) -> tuple[float, bool]:
+    """``(norm(T) / norm(0), converged)``."""
     ctrl = hyperno.AdaptiveBackstepping(provider=provider, options=SC.adaptation)
+    steps = int(round(T / DT))
     try:
         res = hyperno.simulate(SC.plant, ctrl, T=T, dt=DT, N=N, u0=SC.u0, m0=SC.m0,
-                               record_every=int(round(T / DT)))
+                               record_every=steps // 4)
     except hyperno.SimulationBlowUp:
-        return np.inf
+        return np.inf, False
     nrm = res.norm()
-    return float(nrm[-1] / nrm[0])
+    ratio = float(nrm[-1] / nrm[0])
+    return ratio, bool(ratio < 1e-2 and nrm[-1] < nrm[-2])
 
 
-def largest_converging(direction: np.ndarray, T: float, steps: int, hi: float,
-                       ref: float) -> float:
+def largest_converging(direction: np.ndarray, T: float, steps: int, hi: float) -> float:
     unit = direction / np.sqrt(np.sum(direction ** 2) / N)
     lo = 0.0
-    ok = lambda s: run(Offset(s * unit), T) <= min(3 * ref, 1.0)  # noqa: E731
+    ok = lambda s: run(Offset(s * unit), T)[1]  # noqa: E731
     if ok(hi):
         return hi
     for _ in range(steps):
@@ -80,18 +85,35 @@ def main() -> None:
     m = stability_margin(SC.plant, N, discrete=False)
     print(f"true plant, frozen: {m}")
     ref = run(None, args.T)
-    print(f"exact adaptive loop: norm(T)/norm(0) = {ref:.3g} (T = {args.T:g})")
+    print(f"exact adaptive loop: norm(T)/norm(0) = {ref[0]:.3g}, converged {ref[1]} "
+          f"(T = {args.T:g})")
     t = time.perf_counter()
     worst = np.concatenate(m.worst)
-    out = {"worst": largest_converging(worst, args.T, args.steps, 4.0, ref)}
+    out = {"worst": largest_converging(worst, args.T, args.steps, 4.0)}
     rng = np.random.default_rng(0)
     for k in range(args.random):
         out[f"random {k}"] = largest_converging(rng.normal(size=2 * N + 2), args.T,
-                                                args.steps, 4.0, ref)
+                                                args.steps, 4.0)
     for k, v in out.items():
         print(f"largest converging error, {k} direction: ||e|| = {v:.4g} "
               f"({v / m.delta_c:.3g} x delta_c, {100 * v / m.gain_norm:.3g} % of ||k||)")
     print(f"({time.perf_counter() - t:.0f} s)")
+    e = np.cos(np.arange(2 * N + 2) * 0.7)
+    good = Offset(1e-3 * e / np.sqrt(np.sum(e ** 2) / N))
+    times: dict = {}
+    mons = {}
+    for _ in range(args.reps):
+        for key in ("plain", 1, 10, 50):
+            prov = good if key == "plain" else MonitoredKernels(good, every=10, fraction=0.5,
+                                                                margin_every=key)
+            c0 = time.process_time()
+            run(prov, args.T)
+            times[key] = min(times.get(key, np.inf), time.process_time() - c0)
+            mons[key] = prov
+    for key in (1, 10, 50):
+        over = 100 * (times[key] / times["plain"] - 1)
+        print(f"monitor every=10, margin_every={key}: {times[key]:.2f} s CPU against "
+              f"{times['plain']:.2f} s plain: overhead {over:.0f} %; {mons[key].summary()}")
     if args.model is None:
         return
     import torch
@@ -100,18 +122,11 @@ def main() -> None:
 
     torch.set_num_threads(1)
     net = NetworkKernels.from_checkpoint(args.model, on_ood="count", backend="numpy")
-    plain, mon_t = [], []
-    for _ in range(args.reps):
-        c0 = time.process_time()
-        run(net, args.T)
-        plain.append(time.process_time() - c0)
-        mon = MonitoredKernels(net, every=10, fraction=0.5, margin_every=10)
-        c0 = time.process_time()
-        run(mon, args.T)
-        mon_t.append(time.process_time() - c0)
-    print(f"network run {min(plain):.2f} s CPU, monitored (every=10, margin_every=10) "
-          f"{min(mon_t):.2f} s: overhead {100 * (min(mon_t) / min(plain) - 1):.0f} %")
-    print(mon.summary())
+    plain = run(net, args.T)
+    mon = MonitoredKernels(net, every=10, fraction=0.5, margin_every=10)
+    watched = run(mon, args.T)
+    print(f"network {args.model}: norm(T)/norm(0) {plain[0]:.3g} (converged {plain[1]}); "
+          f"monitored {watched[0]:.3g} (converged {watched[1]}); {mon.summary()}")
 
 
 if __name__ == "__main__":
