@@ -328,7 +328,8 @@ class Certificate:
                 f"{self.smallest_ratio:.3g} at " + ", ".join(
                     f"{k} = {v:.4g}" for k, v in zip(self.box, self.smallest_ratio_at,
                                                      strict=True))
-                + f"; sampled ({s['n']} held-out points): max ||e|| = {s['max_error']:.3g}, "
+                + f"; sampled ({s['n']} held-out points, {100 * s['proved_fraction']:.0f} % "
+                f"proved stable): max ||e|| = {s['max_error']:.3g}, "
                 f"min delta_c = {s['min_margin']:.3g}, min ratio {s['min_ratio']:.3g}; "
                 f"adversarial max error/margin {self.adversarial['max_ratio']:.3g} (a lower "
                 f"bound on the sup); {eps}; {self.seconds:.0f} s")
@@ -459,6 +460,7 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     ratios = np.where(errs[:, 0] > 0, errs[:, 1] / np.maximum(errs[:, 0], 1e-300), np.inf)
     sampled = {"n": samples, "max_error": float(errs[:, 0].max()),
                "min_margin": float(errs[:, 1].min()), "min_ratio": float(ratios.min()),
+               "proved_fraction": float(np.mean(errs[:, 0] < errs[:, 1])),
                "median_relative_error": float(np.median(
                    [errs[i, 0] / gain_norm(*np.split(ev(p)[0], 2)) for i, p in
                     enumerate(pts)])),
