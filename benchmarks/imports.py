@@ -28,7 +28,7 @@ TARGETS: dict[str, str] = {
     "import hyperno": "import hyperno",
     "import hyperno.symbolic": "import hyperno.symbolic",
     "import hyperno.discretize": "import hyperno.discretize",
-    "hyperno --help": ("import sys, contextlib, io\nfrom hyperno.cli._main import main\n"
+    "hyperno --help": ("import sys, contextlib, io\nfrom hyperno.cli import main\n"
                        "with contextlib.redirect_stdout(io.StringIO()):\n"
                        "    try:\n        main(['--help'])\n    except SystemExit:\n"
                        "        pass"),

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from hyperno import SCENARIOS, AdaptiveBackstepping, ExactKernels, OpenLoop, simulate_arz
-from hyperno import _simulate_no as no
+from hyperno.cli import _simulate_no as no
 from hyperno.learn import ArzSet, DatasetSpec, generate_dataset, load_dataset
 from hyperno.learn._deeponet import make_config
 from hyperno.learn._provider import NetworkKernels

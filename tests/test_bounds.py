@@ -284,7 +284,7 @@ def test_bounds_command_reports_epsilon0_from_both_estimates(tmp_path, capsys) -
     """``hyperno bounds`` (through the main CLI) gives epsilon_0 from the lower and the upper
     estimates; epsilon_0 falls as Gamma-bar grows, so the certified value (upper estimates) can
     never exceed the optimistic one (lower estimates)."""
-    from hyperno.cli._main import main
+    from hyperno.cli import main
 
     out = tmp_path / "b.json"
     assert main(["bounds", "--scenario", "paper-arz", "--samples", "4", "--starts", "1",

@@ -19,9 +19,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import hyperno  # noqa: E402
-from hyperno import PRESETS, SCENARIOS, _cli, paper_2x2_plant, solve_kernels  # noqa: E402
+from hyperno import PRESETS, SCENARIOS, paper_2x2_plant, solve_kernels  # noqa: E402
+from hyperno.cli import _common, _kernel, _simulate, build_parser, main  # noqa: E402
 from hyperno.cli._codegen import export_c
-from hyperno.cli._main import main
 
 
 def _entry_point() -> list[str]:
@@ -155,7 +155,7 @@ def test_internal_error_is_one_line_with_a_hint(monkeypatch: pytest.MonkeyPatch,
     def broken(args: argparse.Namespace) -> int:
         return 1 // 0
 
-    monkeypatch.setattr(_cli, "_cmd_kernel", broken)
+    monkeypatch.setattr(_kernel, "_cmd_kernel", broken)
     assert main(["kernel"]) == 3
     err = capsys.readouterr().err
     assert "internal error: ZeroDivisionError" in _one_error_line(err)
@@ -179,7 +179,7 @@ def test_entry_point_exit_status_and_no_traceback() -> None:
 
 def _no_compiler(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """No C compiler on PATH, no $CC, an empty cache: building a compiled solver must fail."""
-    from hyperno.discretize import _kernels
+    from hyperno.discretize.kernels import _solver as _kernels
 
     empty = tmp_path / "bin"
     empty.mkdir(exist_ok=True)
@@ -368,8 +368,8 @@ def test_simulate_loop_compiled_is_refused_for_arz_and_delegates_controller_erro
     class Custom(OpenLoop):
         name = "open-loop"
 
-    monkeypatch.setattr(_cli, "_controller_classes", lambda: {"open-loop": Custom})
-    monkeypatch.setattr(_cli, "_controller", lambda name, options, provider: Custom())
+    monkeypatch.setattr(_simulate, "_controller_classes", lambda: {"open-loop": Custom})
+    monkeypatch.setattr(_simulate, "_controller", lambda name, options, provider: Custom())
     assert main(["simulate", "--controller", "open-loop", "--T", "0.1", "--N", "10",
                  "--loop", "compiled"]) == 2
     line = _one_error_line(capsys.readouterr().err)
@@ -447,21 +447,21 @@ def test_huge_grid_is_refused_up_front(capsys: pytest.CaptureFixture) -> None:
     assert main(["kernel", "--N", "1000000"]) == 2
     line = _one_error_line(capsys.readouterr().err)
     assert time.perf_counter() - t0 < 60  # refused, not attempted (would take hours)
-    need = _cli.kernel_memory_bytes(1_000_000, plot=False)
+    need = _common.kernel_memory_bytes(1_000_000, plot=False)
     assert need > 2 * 8 * 1e12  # at least the two float64 triangles
     assert f"{need / 1e12:.3g} TB" in line and "available" in line and "use N <=" in line
 
 
 def test_memory_refusal_uses_the_available_memory(monkeypatch: pytest.MonkeyPatch,
                                                   capsys: pytest.CaptureFixture) -> None:
-    need = _cli.kernel_memory_bytes(300, plot=False)
-    monkeypatch.setattr(_cli, "available_memory", lambda: int(need) - 1)
+    need = _common.kernel_memory_bytes(300, plot=False)
+    monkeypatch.setattr(_kernel, "available_memory", lambda: int(need) - 1)
     assert main(["kernel", "--N", "300", "--backend", "numpy"]) == 2
     line = _one_error_line(capsys.readouterr().err)
     n_max = int(line.rsplit("use N <= ", 1)[1].rstrip("."))
-    assert n_max < 300 and _cli.kernel_memory_bytes(n_max, plot=False) <= need - 1
-    assert _cli.kernel_memory_bytes(n_max + 2, plot=False) > need - 1
-    monkeypatch.setattr(_cli, "available_memory", lambda: int(need) + 1)
+    assert n_max < 300 and _common.kernel_memory_bytes(n_max, plot=False) <= need - 1
+    assert _common.kernel_memory_bytes(n_max + 2, plot=False) > need - 1
+    monkeypatch.setattr(_kernel, "available_memory", lambda: int(need) + 1)
     assert main(["kernel", "--N", "300", "--backend", "numpy"]) == 0
 
 
@@ -475,17 +475,17 @@ def test_memory_estimate_covers_real_use(tmp_path: Path) -> None:
                            "--backend", "numpy"], capture_output=True, text=True, check=True,
                           timeout=300)
     peak = int(proc.stdout.split()[-1]) * 1024  # ru_maxrss is in kB on Linux
-    estimate = _cli.kernel_memory_bytes(N, plot=False)
+    estimate = _common.kernel_memory_bytes(N, plot=False)
     assert peak <= estimate <= 2 * peak
 
 
 def test_progress_logs_long_steps(monkeypatch: pytest.MonkeyPatch,
                                   caplog: pytest.LogCaptureFixture) -> None:
-    monkeypatch.setattr(_cli, "HEARTBEAT_S", 0.05)
+    monkeypatch.setattr(_common, "HEARTBEAT_S", 0.05)
     with caplog.at_level(logging.INFO, logger="hyperno.cli"):
-        with _cli.progress("waiting for the test"):
+        with _common.progress("waiting for the test"):
             time.sleep(0.3)
-        with _cli.progress("a short step"):
+        with _common.progress("a short step"):
             pass
     text = caplog.text
     assert "still waiting for the test (" in text and "waiting for the test took" in text
@@ -500,7 +500,7 @@ def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser
 
 
 def test_help_lists_every_command_and_default(capsys: pytest.CaptureFixture) -> None:
-    p = _cli.build_parser()
+    p = build_parser()
     with pytest.raises(SystemExit):
         p.parse_args(["--help"])
     top = capsys.readouterr().out
@@ -521,7 +521,7 @@ def test_help_lists_every_command_and_default(capsys: pytest.CaptureFixture) -> 
 
 
 def test_choices_come_from_the_library() -> None:
-    from hyperno import _simulate_no
+    from hyperno.cli import _simulate_no
     from hyperno.discretize import (
         BACKENDS,
         SCHEMES,
@@ -531,7 +531,7 @@ def test_choices_come_from_the_library() -> None:
     )
     from hyperno.symbolic import KERNEL_FORMS
 
-    subs = _subparsers(_cli.build_parser())
+    subs = _subparsers(build_parser())
     choices = {(n, a.dest): list(a.choices) for n, sp in subs.items() for a in sp._actions
                if a.choices}
     assert choices[("kernel", "preset")] == list(PRESETS)

@@ -20,13 +20,12 @@ from hyperno import (
     OpenLoop,
     simulate,
 )
-from hyperno.cli._main import (
+from hyperno.cli import build_parser, main
+from hyperno.cli._common import (
     MEM_BASE_BYTES,
     SIM_RECORD_BYTES,
     CLIError,
-    build_parser,
     check_simulation_size,
-    main,
 )
 
 
@@ -102,7 +101,7 @@ def test_choices_are_the_librarys_tuples() -> None:
 
 def test_the_compile_notice_is_printed_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                             capsys: pytest.CaptureFixture) -> None:
-    from hyperno.discretize import _kernels
+    from hyperno.discretize.kernels import _solver as _kernels
 
     monkeypatch.setenv("HYPERNO_CACHE_DIR", str(tmp_path / "cache"))
     _kernels._compiled.cache_clear()

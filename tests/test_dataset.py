@@ -454,7 +454,7 @@ def test_cli_writes_the_dataset_of_the_api(tmp_path: Path, theorem_dir: Path,
 
 
 def test_cli_reports_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from hyperno.cli._main import main
+    from hyperno.cli import main
 
     def one_line(argv: list[str]) -> str:
         assert main(argv) == 2

@@ -26,7 +26,7 @@ def _public_errors() -> dict[str, type]:
                     and not issubclass(obj, Warning)):
                 found.setdefault(name, obj)
     from hyperno._names import UnknownNameError
-    from hyperno.cli._main import CLIError
+    from hyperno.cli._common import CLIError
 
     found.update(CLIError=CLIError, UnknownNameError=UnknownNameError)
     return found

@@ -43,7 +43,7 @@ def test_import_symbolic_imports_only_what_it_needs() -> None:
     "import hyperno.learn",
     "import hyperno.verify",
     "from hyperno import simulate, SCENARIOS, PRESETS, solve_kernels",
-    "from hyperno.cli._main import build_parser; build_parser()",  # what `hyperno --help` builds
+    "from hyperno.cli import build_parser; build_parser()",  # what `hyperno --help` builds
 ])
 def test_nothing_before_training_imports_torch(code: str) -> None:
     assert "torch" not in _modules_after(code)
@@ -75,7 +75,7 @@ def test_dir_shows_the_public_names_only() -> None:
     """dir(hyperno) (and dir of the lazy learn room) lists __all__ and the dunders, not the
     plumbing of its __init__ (TYPE_CHECKING, lazy_attributes) nor private modules."""
     import hyperno.learn
-    from hyperno import _cli  # noqa: F401  (a private submodule, now in the namespace)
+    from hyperno.cli import _main as _cli  # noqa: F401  (a private submodule, now in the namespace)
 
     for module in (hyperno, hyperno.learn):
         shown = dir(module)

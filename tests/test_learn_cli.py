@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from hyperno import SCENARIOS, AdaptiveBackstepping, paper_2x2_plant, simulate
-from hyperno.cli._main import main
+from hyperno.cli import main
 
 torch = pytest.importorskip("torch")
 

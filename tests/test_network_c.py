@@ -11,7 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from hyperno import paper_2x2_plant  # noqa: E402
-from hyperno.cli._main import main  # noqa: E402
+from hyperno.cli import main  # noqa: E402
 from hyperno.learn._deeponet import GainNetConfig, PaperNetConfig  # noqa: E402
 from hyperno.learn._export import (  # noqa: E402
     ExportError,

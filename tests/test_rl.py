@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from hyperno.cli._main import main  # noqa: E402
+from hyperno.cli import main  # noqa: E402
 from hyperno.envs import EnvOptionError  # noqa: E402
 from hyperno.rl._ppo import (  # noqa: E402
     CURVE_FIELDS,

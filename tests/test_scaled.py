@@ -8,7 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from hyperno import KernelSolver  # noqa: E402
-from hyperno.cli._main import main  # noqa: E402
+from hyperno.cli import main  # noqa: E402
 from hyperno.learn._deeponet import (  # noqa: E402
     ModelConfigError,
     build_model,

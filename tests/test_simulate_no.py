@@ -16,7 +16,7 @@ from hyperno import (  # noqa: E402
     KernelSolver,
     simulate_arz,
 )
-from hyperno.cli._main import main  # noqa: E402
+from hyperno.cli import main  # noqa: E402
 from hyperno.learn._deeponet import GainNetConfig  # noqa: E402
 from hyperno.learn._train import (  # noqa: E402
     TrainOptions,

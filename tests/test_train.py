@@ -272,7 +272,7 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
     assert args.func(args) == 0 and load_checkpoint(ck).step == again.step
     assert "has finished its 4 epochs; nothing to train" in capsys.readouterr().out
     # bad input: one line naming the problem from the CLI's entry point, exit status 2
-    from hyperno.cli._main import main
+    from hyperno.cli import main
 
     def one_line(argv: list[str]) -> str:
         assert main(argv) == 2

@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 from hyperno._validation import ParameterError
-from hyperno.cli._main import CLIError, _int_at_least
 from hyperno.cli._outputs import check_output_file
 from hyperno.verify import (
     PARAMETER_SETS,
@@ -21,6 +20,8 @@ from hyperno.verify import (
     parameter_set,
     sensitivity_bounds,
 )
+
+from ._common import CLIError, _int_at_least
 
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -9,12 +9,14 @@ the time of one call (microseconds, best of 7 blocks).
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from hyperno._scenarios import PAPER_R, PAPER_SIGMA
 from hyperno.discretize import GoursatScheme, build_kernel_functions
 from hyperno.symbolic import KernelForm, generate_c
 
+from ._common import EXIT_OK, CLIError, _grid_size, _positive_float, add_command, progress
 from ._outputs import check_output_dir
 
 EXAMPLE_C = r"""/* Example: evaluate the {what} K(1, xi) for the paper-2x2 plant.
@@ -157,7 +159,6 @@ def export_network_c(out: Path, model_path: str | Path, *, name: str = "hyperno_
 def run_codegen_model(args: object) -> int:
     """``hyperno codegen --model CKPT --out DIR``: write the network's C (see
     :func:`export_network_c`); refuse the kernel solver's options, which the checkpoint fixes."""
-    from ._main import CLIError
 
     given = [f"--{k.replace('_', '-')}" for k in ("N", "lam", "mu")
              if getattr(args, k) is not None]
@@ -179,3 +180,51 @@ def run_codegen_model(args: object) -> int:
     print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example  "
           f"(then '{out}/example time' prints the time of one call)")
     return 0
+
+
+# --------------------------------------------------------------------------------------------
+# the subcommand
+
+
+def _cmd_codegen(args: argparse.Namespace) -> int:
+    from ._outputs import check_output_dir
+
+    if args.model is not None:
+        return run_codegen_model(args)
+    out = check_output_dir(args.out, what="--out")
+    N, lam, mu = (200 if args.N is None else args.N, 1.0 if args.lam is None else args.lam,
+                  1.0 if args.mu is None else args.mu)
+    with progress(f"generating C for N = {N}"):
+        files = export_c(out, N, lam=lam, mu=mu, kernel_form=args.kernel_form)
+    for f in files:
+        print(f"wrote {f} ({f.stat().st_size} bytes)")
+    print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example")
+    return EXIT_OK
+
+
+
+def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``codegen`` on ``subparsers``; returns its parser."""
+    from hyperno.symbolic import KERNEL_FORMS
+
+    c = add_command(
+        subparsers, "codegen",
+        "write standalone C for the kernel solver (or, with --model, a "
+        "trained gain network), an example and a Makefile", _cmd_codegen)
+    c.add_argument("--N", type=_grid_size, default=None,
+                   help="grid intervals (>= 2); default 200 (with --model: the checkpoint's)")
+    c.add_argument("--out", required=True, metavar="DIR",
+                   help="folder to write the C files into (created if missing)")
+    c.add_argument("--lam", type=_positive_float, default=None,
+                   help="transport speed lambda of u (> 0), fixed in the generated code; "
+                        "default 1")
+    c.add_argument("--mu", type=_positive_float, default=None,
+                   help="transport speed mu of m (> 0), fixed in the generated code; default 1")
+    c.add_argument("--model", metavar="CKPT", default=None,
+                   help="write the gain network of this checkpoint (from 'hyperno train', "
+                        "preset gain) instead of the kernel solver; its grid and speeds are "
+                        "the checkpoint's")
+    c.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
+                   help="the kernel equations: corrected (ERRATA item 1) or as printed")
+
+    return c

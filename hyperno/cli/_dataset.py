@@ -9,7 +9,7 @@ from typing import Any
 from hyperno.learn._sampling import GENERATORS
 from hyperno.symbolic import KERNEL_FORMS
 
-from ._main import CLIError, _int_at_least, _positive_float
+from ._common import CLIError, _int_at_least, _positive_float
 from ._outputs import check_output_dir
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from ._main import _finite_float, _HelpFormatter, _int_at_least, _positive_float
+from ._common import _finite_float, _HelpFormatter, _int_at_least, _positive_float
 
 log = logging.getLogger(__name__)
 

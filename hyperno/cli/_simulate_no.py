@@ -22,6 +22,8 @@ from numpy.typing import NDArray
 
 from hyperno._plots import _arz_note, _heat, _l2, _plt, _save
 
+from ._common import CLIError
+
 NO = "adaptive-no"
 NORM_FLOOR = 1e-2
 """The relative gain error divides by ``max(||K||, NORM_FLOOR * median ||K||)`` (median over
@@ -30,7 +32,6 @@ the run), as the training loss does: the zero estimates at t = 0 have zero exact
 
 def check_model_options(args: argparse.Namespace) -> None:
     """Refuse ``--model`` without ``adaptive-no`` and ``adaptive-no`` without ``--model``."""
-    from ._main import CLIError
 
     if args.model is not None and args.controller != NO:
         raise CLIError(f"--model {args.model} is for --controller {NO} (the network's gains in "
@@ -50,7 +51,6 @@ def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str)
     from hyperno.learn._provider import NetworkKernels
     from hyperno.learn._train import load_checkpoint
 
-    from ._main import CLIError
 
     ck = load_checkpoint(path)  # missing, truncated, another format or version: CheckpointError
     g = ck.grid

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from hyperno.learn._data import DEVICES, MODEL_PRESETS
 
-from ._main import _int_at_least
+from ._common import CLIError, _int_at_least
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,6 @@ def run_train(args: argparse.Namespace) -> int:
     from hyperno.learn._deeponet import make_config
     from hyperno.learn._train import Trainer, TrainOptions
 
-    from ._main import CLIError
     from ._outputs import check_output_file, image_path
 
     torch.set_num_threads(args.threads)
