@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from hyperno import KernelSolver, paper_2x2_plant
-from hyperno.learn._deeponet import build_model, fit_statistics, make_config
+from hyperno.learn import build_model, fit_statistics, make_config
 from hyperno.learn._provider import NetworkKernels
 from hyperno.learn._train import TrainOptions, gain_errors, sample_paper_family, train
 

@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 import torch
 
-from hyperno.learn._deeponet import build_model, fit_statistics, make_config
+from hyperno.learn import build_model, fit_statistics, make_config
 from hyperno.learn._export import (
     INPUT_NAMES,
     _activate,

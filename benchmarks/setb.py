@@ -31,7 +31,7 @@ import torch
 from deeponet import per_call_us  # benchmarks/ is on the path when run as a script
 
 from hyperno import KernelSolver
-from hyperno.learn._deeponet import make_config
+from hyperno.learn import make_config
 from hyperno.learn._provider import NetworkKernels
 from hyperno.learn._scaled import CoarsePrior, sample_theorem_set
 from hyperno.learn._train import Trainer, TrainOptions, gain_errors

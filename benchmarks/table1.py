@@ -54,7 +54,8 @@ from kernels import cpu_name
 
 from hyperno import KernelSolver, paper_2x2_plant
 from hyperno.discretize.plants._transport import trapezoid
-from hyperno.learn._deeponet import build_model, fit_statistics, make_config, triangle_index
+from hyperno.learn import build_model, fit_statistics, make_config
+from hyperno.learn._deeponet import triangle_index
 from hyperno.learn._export import multiply_adds, network_gain_function
 from hyperno.learn._provider import NetworkKernels
 from hyperno.learn._train import (

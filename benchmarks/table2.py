@@ -38,8 +38,7 @@ import torch
 
 from hyperno import SCENARIOS, AdaptiveBackstepping, ExactKernels, OpenLoop, simulate_arz
 from hyperno.cli import _simulate_no as no
-from hyperno.learn import ArzSet, DatasetSpec, generate_dataset, load_dataset
-from hyperno.learn._deeponet import make_config
+from hyperno.learn import ArzSet, DatasetSpec, generate_dataset, load_dataset, make_config
 from hyperno.learn._provider import NetworkKernels
 from hyperno.learn._train import TrainOptions, train
 

@@ -19,6 +19,7 @@ from .kernels._goursat import march_numpy as march_numpy
 from .kernels._richardson import KernelErrorEstimate as KernelErrorEstimate
 from .kernels._richardson import RichardsonKernelSolution as RichardsonKernelSolution
 from .kernels._richardson import interpolate_correction as interpolate_correction
+from .kernels._solve import solve_kernels as solve_kernels
 from .kernels._solver import BACKENDS as BACKENDS
 from .kernels._solver import KernelOverflowError as KernelOverflowError
 from .kernels._solver import KernelRateSolution as KernelRateSolution
@@ -27,7 +28,6 @@ from .kernels._solver import KernelSolver as KernelSolver
 from .kernels._solver import apply_volterra as apply_volterra
 from .kernels._solver import inverse_kernels as inverse_kernels
 from .kernels._solver import solve_kernel_rates as solve_kernel_rates
-from .kernels._solver import solve_kernels as solve_kernels
 from .kernels._solver import triangle_view as triangle_view
 from .linear._discrete_loop import DiscreteLoop as DiscreteLoop
 from .linear._discrete_loop import discrete_loop as discrete_loop

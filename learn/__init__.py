@@ -20,7 +20,9 @@ from ._sampling import TheoremSet as TheoremSet
 _LAZY = {
     # _deeponet: the presets
     "GainNetConfig": "_deeponet", "PaperNetConfig": "_deeponet", "ModelConfigError": "_deeponet",
-    "KernelOperator": "_deeponet", "build_model": "_deeponet", "make_config": "_deeponet",
+    "KernelOperator": "_deeponet",
+    # _presets: the registry of presets and what dispatches on it
+    "build_model": "_presets", "make_config": "_presets", "fit_statistics": "_presets",
     # _scaled: the set-(b) preset (log-norm and shape over a coarse exact prior)
     "ScaledNetConfig": "_scaled", "sample_theorem_set": "_scaled",
     # _train: training and checkpoints

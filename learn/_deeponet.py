@@ -36,7 +36,7 @@ buffers of the module, so they travel in its ``state_dict`` (and so in every che
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -146,42 +146,11 @@ class PaperNetConfig:
 
 
 ModelConfig = GainNetConfig | PaperNetConfig
-_CONFIGS: dict[str, type] = {"gain": GainNetConfig, "paper": PaperNetConfig}
-
-
-def _config_class(preset: str) -> type:
-    """The config class of ``preset`` (``scaled`` is in ``_scaled.py``, imported on demand)."""
-    if preset == "scaled":
-        from ._scaled import ScaledNetConfig
-
-        return ScaledNetConfig
-    return _CONFIGS[preset]
-
-
 def config_to_dict(config: ModelConfig) -> dict:
     """A JSON-ready dict of ``config`` with its ``preset``."""
     d = asdict(config)
     d["preset"] = config.preset
     return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
-
-
-def config_from_dict(d: dict) -> ModelConfig:
-    """Inverse of :func:`config_to_dict`; unknown presets or fields raise ``ModelConfigError``."""
-    d = dict(d)
-    preset = d.pop("preset", None)
-    check_choice("preset", preset, PRESETS, error=ModelConfigError)
-    cls = _config_class(preset)
-    names = {f.name for f in fields(cls)}
-    unknown = set(d) - names
-    if unknown:
-        raise ModelConfigError(f"unknown fields {sorted(unknown)} for preset {preset!r}.")
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
-
-
-def make_config(preset: str, *, N: int, **kwargs: object) -> ModelConfig:
-    """The config of ``preset`` on ``N`` intervals, with ``kwargs`` overriding its defaults."""
-    check_choice("preset", preset, PRESETS, error=ModelConfigError)
-    return _config_class(preset)(N=N, **kwargs)
 
 
 def triangle_index(N: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -222,8 +191,11 @@ def _floored_std(a: NDArray[np.float64], axis: int, frac: float,
     return np.maximum(s, floor)
 
 
-def fit_statistics(config: ModelConfig, data: KernelData) -> dict[str, NDArray[np.float64]]:
-    """Normalization statistics (and, for ``trunk="pod"``, the basis) from training data.
+def fit_deeponet_statistics(config: GainNetConfig | PaperNetConfig, data: KernelData
+                            ) -> dict[str, NDArray[np.float64]]:
+    """Normalization statistics (and, for ``trunk="pod"``, the basis) of the ``gain`` and
+    ``paper`` presets from training data (the registry's
+    :func:`~hyperno.learn._presets.fit_statistics` dispatches here).
 
     Returns
     -------
@@ -231,10 +203,6 @@ def fit_statistics(config: ModelConfig, data: KernelData) -> dict[str, NDArray[n
         ``c_mean, c_std, c_min, c_max`` (4, N+1); ``r_stats`` (4,) = mean, std, min, max;
         ``y_mean, y_std`` (2, P); ``basis`` (2, n_basis, N+1) for the POD trunk.
     """
-    if config.preset == "scaled":
-        from ._scaled import fit_scaled_statistics
-
-        return fit_scaled_statistics(config, data)  # type: ignore[arg-type]
     if data.N != config.N:
         raise ModelConfigError(f"the dataset's grid has N = {data.N}; the model's has "
                                f"N = {config.N}.")
@@ -305,7 +273,8 @@ class KernelOperator(nn.Module):
         self.r_stats[1] = 1.0  # an unfitted model normalizes by 1, not 0
 
     def set_statistics(self, stats: dict[str, NDArray[np.float64]]) -> None:
-        """Copy :func:`fit_statistics` output into the buffers (shapes must match)."""
+        """Copy :func:`~hyperno.learn._presets.fit_statistics` output into the buffers (shapes
+        must match)."""
         for name, value in stats.items():
             buf = getattr(self, name)
             v = torch.as_tensor(np.asarray(value), dtype=buf.dtype)
@@ -421,27 +390,6 @@ class PaperDeepONet(KernelOperator):
         std = self.y_std[:, -n1:] if gains_only else self.y_std
         mean = self.y_mean[:, -n1:] if gains_only else self.y_mean
         return tau.unsqueeze(0) * std.unsqueeze(1), mean + std * self.bias
-
-
-def build_model(config: ModelConfig, stats: dict[str, NDArray[np.float64]] | None = None
-                ) -> KernelOperator:
-    """The module of ``config`` (float32), with its statistics set if ``stats`` is given."""
-    model: KernelOperator
-    if isinstance(config, GainNetConfig):
-        model = GainDeepONet(config)
-    elif isinstance(config, PaperNetConfig):
-        model = PaperDeepONet(config)
-    elif getattr(config, "preset", None) == "scaled":
-        from ._scaled import ScaledGainNet
-
-        model = ScaledGainNet(config)  # type: ignore[arg-type]
-    else:
-        raise ModelConfigError(f"config must be a GainNetConfig, PaperNetConfig or "
-                               f"ScaledNetConfig; got "
-                               f"{type(config).__name__}.")
-    if stats is not None:
-        model.set_statistics(stats)
-    return model
 
 
 def relative_l2(pred: torch.Tensor, target: torch.Tensor, floor: float = 1e-12) -> torch.Tensor:

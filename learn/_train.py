@@ -53,13 +53,11 @@ from ._data import DEVICES, KernelData
 from ._deeponet import (
     KernelOperator,
     ModelConfig,
-    build_model,
-    config_from_dict,
     config_to_dict,
-    fit_statistics,
     kernel_targets,
     relative_l2,
 )
+from ._presets import build_model, config_from_dict, fit_statistics
 
 log = logging.getLogger(__name__)
 

@@ -631,8 +631,7 @@ def test_train_checks_its_outputs_first_and_takes_debug(tmp_path: Path,
     assert "Traceback" in capsys.readouterr().err
     # a checkpoint is written after every epoch, so a killed run can resume: stop after the
     # first epoch's steps and find the checkpoint of that epoch
-    from hyperno.learn import Trainer, load_dataset
-    from hyperno.learn._deeponet import make_config
+    from hyperno.learn import Trainer, load_dataset, make_config
     from hyperno.learn._train import TrainOptions, load_checkpoint
 
     data = load_dataset(ds)

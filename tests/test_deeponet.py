@@ -9,14 +9,16 @@ from hyperno.learn._deeponet import (  # noqa: E402
     GainNetConfig,
     ModelConfigError,
     PaperNetConfig,
-    build_model,
-    config_from_dict,
     config_to_dict,
-    fit_statistics,
     kernel_targets,
-    make_config,
     relative_l2,
     triangle_index,
+)
+from hyperno.learn._presets import (  # noqa: E402
+    build_model,
+    config_from_dict,
+    fit_statistics,
+    make_config,
 )
 from hyperno.learn._train import sample_paper_family  # noqa: E402
 

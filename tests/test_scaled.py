@@ -11,12 +11,10 @@ from hyperno import KernelSolver  # noqa: E402
 from hyperno.cli import main  # noqa: E402
 from hyperno.learn._deeponet import (  # noqa: E402
     ModelConfigError,
-    build_model,
-    config_from_dict,
     config_to_dict,
-    make_config,
     relative_l2,
 )
+from hyperno.learn._presets import build_model, config_from_dict, make_config  # noqa: E402
 from hyperno.learn._provider import NetworkKernels  # noqa: E402
 from hyperno.learn._scaled import (  # noqa: E402
     CoarsePrior,

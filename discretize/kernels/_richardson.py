@@ -82,7 +82,7 @@ from hyperno.symbolic import Plant2x2
 
 from ._compiled import OutputPool
 from ._goursat import GridError, characteristic_classes
-from ._solver import Backend, KernelSolution, solve_kernels, triangle_view
+from ._solver import Backend, KernelSolution, solve_plain, triangle_view
 
 
 def extrapolated_order(M: int) -> int:
@@ -430,8 +430,8 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     grids = [N, N // 2]
     if error_estimate and N % 4 == 0 and N // 4 >= 2:
         grids.append(N // 4)
-    sols = [solve_kernels(plant, n, kernel_form=kernel_form, backend=backend,  # type: ignore[arg-type]
-                          cache_dir=cache_dir) for n in grids]
+    sols = [solve_plain(plant, n, kernel_form=kernel_form, backend=backend,  # type: ignore[arg-type]
+                        cache_dir=cache_dir) for n in grids]
     fine = sols[0]
     M = characteristic_classes(plant.lam, plant.mu)
     order = extrapolated_order(M)

@@ -61,8 +61,8 @@ def run_train(args: argparse.Namespace) -> int:
     import torch
 
     import hyperno.learn as learn
+    from hyperno.learn import make_config
     from hyperno.learn._data import DatasetError
-    from hyperno.learn._deeponet import make_config
     from hyperno.learn._train import Trainer, TrainOptions
 
     from ._outputs import check_output_file, image_path
