@@ -85,7 +85,7 @@ def test_upper_bounds_dominate_sampled_kernels() -> None:
 def test_weighted_majorant_needs_no_smoothness() -> None:
     """Upper estimate 3 uses amplitudes only: plants whose c4 oscillates far faster than the
     slope bound allows (so outside the set) still stay below it."""
-    from hyperno.verify._bounds import weighted_majorant_plant
+    from hyperno.verify._majorants import weighted_majorant_plant
 
     s = ParameterSet(**SMALL)
     b = solve_kernels(weighted_majorant_plant(s), 200, backend="numpy")
@@ -193,7 +193,7 @@ def test_sensitivity_norms_match_casadi_ad_and_finite_differences() -> None:
     import casadi as ca
 
     from hyperno.discretize import GoursatScheme, build_kernel_functions
-    from hyperno.verify._bounds import _l2_weights, sensitivity_norms
+    from hyperno.verify._rate_bounds import _l2_weights, sensitivity_norms
 
     s = ParameterSet(**SMALL)
     z = s.sample(np.random.default_rng(3), 1)[0]
@@ -262,7 +262,7 @@ def test_sensitivity_upper_dominates_sampled_plants_and_is_attained_without_c4()
     sampled plant (same grid), all ten; with c1 = c2 = c4 = 0 known the corner plant attains
     it."""
     from hyperno.verify import sensitivity_upper
-    from hyperno.verify._bounds import sensitivity_norms
+    from hyperno.verify._rate_bounds import sensitivity_norms
 
     s = ParameterSet(**SMALL)
     up = sensitivity_upper(s, 12)
@@ -327,7 +327,7 @@ def test_bounds_runs_through_the_dataset_executor_with_the_same_numbers(small_bo
 
 def _weighted_majorant_kernels(s, N):
     from hyperno.discretize import KernelSolver
-    from hyperno.verify._bounds import weighted_majorant_plant
+    from hyperno.verify._majorants import weighted_majorant_plant
 
     P = weighted_majorant_plant(s)
     solver = KernelSolver(s.lam, s.mu, N, backend="numpy")
@@ -340,7 +340,7 @@ def test_majorant_march_agrees_with_the_rate_map_where_both_apply(direction: int
     weighted majorant plant, lam/mu = 2/3 so the K^u feet fall between nodes), reproduces the
     compiled scheme's rate kernels (Kut, -Kmt): the two second-order schemes differ by less
     than 1% and the difference falls at second order with the grid."""
-    from hyperno.verify._bounds import majorant_march
+    from hyperno.verify._rate_bounds import majorant_march
 
     s = ParameterSet(**SMALL)
     c1, c2, c3, c4 = s.c_bounds
@@ -375,7 +375,7 @@ def test_M4_M9_upper_dominates_finite_differences_of_a_random_plant() -> None:
     directions g (central differences in c4, the L2 norms of sensitivity_norms) stays below
     the M_4 (Ku) and M_9 (Km) upper estimates, computed on the same grid."""
     from hyperno.verify import sensitivity_upper
-    from hyperno.verify._bounds import _l2_weights
+    from hyperno.verify._rate_bounds import _l2_weights
 
     s = ParameterSet(**SMALL)
     N, eps = 12, 1e-6
@@ -409,7 +409,7 @@ def test_M4_M9_upper_dominates_finite_differences_of_a_random_plant() -> None:
 @pytest.mark.parametrize("name", ["paper-2x2", "paper-arz"])
 def test_M4_M9_upper_dominates_the_sampled_lower_estimate_on_the_presets(name: str) -> None:
     from hyperno.verify import sensitivity_upper
-    from hyperno.verify._bounds import sensitivity_norms
+    from hyperno.verify._rate_bounds import sensitivity_norms
 
     s = parameter_set(name, degree=4)
     up = sensitivity_upper(s, 24)  # the CLI's grid (N = 12 is too coarse for paper-2x2)
@@ -461,7 +461,7 @@ def test_inverse_kernels_solve_the_inverse_goursat_system() -> None:
 def test_inverse_majorant_dominates_sampled_inverse_kernels_pointwise() -> None:
     """|L^u| <= U and |L^m| <= M (plus the Richardson error) at every grid point for random
     plants of the set and for a clipped c4 ramp outside the Chebyshev subset."""
-    from hyperno.verify._bounds import inverse_majorant
+    from hyperno.verify._majorants import inverse_majorant
 
     s = ParameterSet(**SMALL)
     maj = inverse_majorant(s, 64, backend="numpy")
@@ -488,7 +488,7 @@ def test_inverse_majorant_is_attained_in_closed_form_without_c1_c2_c4() -> None:
     """With c1 = c2 = c4 = 0 known, L^u = -c3(p)/(lam + mu) and L^m = (lam r/mu) L^u(x-xi, 0)
     exactly, so sup |L| over the set is c3-bar/(lam+mu) max(1, lam r-bar/mu), attained at the
     constant corner; the upper estimate equals it."""
-    from hyperno.verify._bounds import inverse_majorant
+    from hyperno.verify._majorants import inverse_majorant
 
     s = ParameterSet(lam=1.3, mu=0.7, c_bounds=(0.0, 0.0, 2.0, 0.0), r_bound=1.5,
                      slope_bounds=(0.0, 0.0, 1.0, 0.0), degree=3)
@@ -505,7 +505,8 @@ def test_inverse_majorant_is_attained_in_closed_form_without_c1_c2_c4() -> None:
 def test_inverse_majorant_is_finite_and_above_the_sampled_presets(name: str) -> None:
     """The L-bar upper estimate is finite on both presets (the resolvent of the majorant and
     Gronwall overflow on paper-2x2) and above sup |L| of grid-converged sampled plants."""
-    from hyperno.verify._bounds import _converged_inverse_sup, inverse_majorant
+    from hyperno.verify._bounds import _converged_inverse_sup
+    from hyperno.verify._majorants import inverse_majorant
 
     s = parameter_set(name, degree=4)
     up = inverse_majorant(s, 64, backend="numpy").sup
@@ -528,7 +529,8 @@ def test_a_set_where_the_nlp_fails_says_not_converged() -> None:
 
 
 def test_majorant_march_and_inverse_majorant_reject_bad_input() -> None:
-    from hyperno.verify._bounds import inverse_majorant, majorant_march
+    from hyperno.verify._majorants import inverse_majorant
+    from hyperno.verify._rate_bounds import majorant_march
 
     S = np.zeros((1, 5, 5))
     with pytest.raises(ValueError, match=r"S_u and S_m must have one shape \(B, N\+1, N\+1\)"):

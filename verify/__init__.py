@@ -4,14 +4,7 @@ from ._bounds import BoundEstimate as BoundEstimate
 from ._bounds import KernelBounds as KernelBounds
 from ._bounds import LowerSearchOptions as LowerSearchOptions
 from ._bounds import RunOptions as RunOptions
-from ._bounds import gronwall_kernel_bound as gronwall_kernel_bound
 from ._bounds import kernel_bounds as kernel_bounds
-from ._bounds import majorant_kernels as majorant_kernels
-from ._bounds import majorant_plant as majorant_plant
-from ._bounds import sensitivity_bounds as sensitivity_bounds
-from ._bounds import sensitivity_norms as sensitivity_norms
-from ._bounds import sensitivity_upper as sensitivity_upper
-from ._bounds import weighted_majorant_plant as weighted_majorant_plant
 from ._checks import arz_boundary_coefficient as arz_boundary_coefficient
 from ._checks import identifier_boundary_residual as identifier_boundary_residual
 from ._checks import kernel_pde_residual as kernel_pde_residual
@@ -26,6 +19,10 @@ from ._epsilon import ProofBounds as ProofBounds
 from ._epsilon import TheoremConstants as TheoremConstants
 from ._epsilon import maximize_epsilon0 as maximize_epsilon0
 from ._epsilon import proof_constants as proof_constants
+from ._majorants import gronwall_kernel_bound as gronwall_kernel_bound
+from ._majorants import majorant_kernels as majorant_kernels
+from ._majorants import majorant_plant as majorant_plant
+from ._majorants import weighted_majorant_plant as weighted_majorant_plant
 from ._parameter_set import PARAMETER_SETS as PARAMETER_SETS
 from ._parameter_set import ParameterSet as ParameterSet
 from ._parameter_set import ParameterSetError as ParameterSetError
@@ -40,6 +37,9 @@ from ._proof_checks import target_residual_along_run as target_residual_along_ru
 from ._proof_checks import theorem3_estimate as theorem3_estimate
 from ._proof_checks import triangle_norm as triangle_norm
 from ._proof_checks import v6_functional as v6_functional
+from ._rate_bounds import sensitivity_bounds as sensitivity_bounds
+from ._rate_bounds import sensitivity_norms as sensitivity_norms
+from ._rate_bounds import sensitivity_upper as sensitivity_upper
 from ._spectrum import SpectrumRow as SpectrumRow
 from ._spectrum import SpectrumTable as SpectrumTable
 from ._spectrum import paper_spectra as paper_spectra

@@ -42,9 +42,9 @@ from hyperno.discretize import (
 )
 from hyperno.symbolic import ParameterRates, Plant2x2
 
-from ._bounds import _l2_weights
 from ._checks import transformation_matrices
 from ._epsilon import L1Hypotheses, TheoremConstants
+from ._rate_bounds import _l2_weights
 
 Array = NDArray[np.float64]
 
