@@ -30,7 +30,7 @@ coefficients reversed, ``Q[t] = q c(xi_{N-t})``, read from ``t = N - i`` on, giv
 (:func:`call_data`, :func:`row_constants`, :func:`row_offsets`). The update of one grid point,
 :func:`point_update`, is written once over an "ops" adapter and runs elementwise on numpy arrays
 (a whole row at a time, :func:`march_numpy`) or on CasADi ``SX`` symbols, as the fused point
-Function that ``discretize/_compiled.py`` maps over each row.
+Function that ``discretize/kernels/_compiled.py`` maps over each row.
 """
 
 from __future__ import annotations

@@ -27,6 +27,7 @@ import math
 import numbers
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -96,6 +97,31 @@ def _checked_output(controller: Controller, U: object, t: float) -> float:
     raise ControllerOutputError(
         f"controller {controller.name!r} ({type(controller).__name__}) returned U = {U!r} at "
         f"t = {t:.6g} s; control() must return a finite real number.")
+
+
+class Section:
+    """Wall time of one part of the loop, accumulated into ``timings[name]`` on each ``with``
+    block; with ``minus``, less the time the block itself added to ``timings[minus]`` (a part
+    timed inside it, e.g. the kernel solve inside the control). One object is reused for every
+    sample, so a block costs two clock reads and no allocation."""
+
+    __slots__ = ("timings", "name", "minus", "clock", "_t0", "_inner0")
+
+    def __init__(self, timings: dict, name: str, *, minus: str | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.timings, self.name, self.minus, self.clock = timings, name, minus, clock
+
+    def __enter__(self) -> Section:
+        if self.minus is not None:
+            self._inner0 = self.timings.get(self.minus, 0.0)
+        self._t0 = self.clock()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        elapsed = self.clock() - self._t0
+        if self.minus is not None:
+            elapsed -= self.timings.get(self.minus, 0.0) - self._inner0
+        self.timings[self.name] = self.timings.get(self.name, 0.0) + elapsed
 
 
 def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: float,
@@ -175,28 +201,32 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
         return SimulationBlowUp(blowup_message(size, size0, limit, t, loop, plant.size_name),
                                 result())
 
+    control_time = Section(tm, "control", minus="kernel", clock=clock)
+    step_time = Section(tm, "plant", minus="identifier", clock=clock)
+    settle_time = Section(tm, "plant", clock=clock)
     try:
         for n in range(n_steps + 1):
             t = n * dt
+            # measure (the state the last step's settle measured already is not measured again)
             y = y0 if n == 0 else (y_next if y_next_of is state else plant.measure(state))
-            t0 = clock()
-            kernel0 = tm.get("kernel", 0.0)
-            U = controller.control(y)
-            if not (type(U) is float and math.isfinite(U)):
-                U = _checked_output(controller, U, t)
-            U_hist.append(U)
-            tm["control"] = (tm.get("control", 0.0) + clock() - t0
-                             - (tm.get("kernel", 0.0) - kernel0))
+            # control
+            with control_time:
+                U = controller.control(y)
+                if not (type(U) is float and math.isfinite(U)):
+                    U = _checked_output(controller, U, t)
+                U_hist.append(U)
             U_app = U_hist[0]  # U(t - delay)
+            # actuate, and let the controller observe the boundary-updated measurement
             acted = plant.actuate(state, U_app)
             y_bc = y if acted is state else plant.measure(acted)
             state = acted
             controller.observe(y_bc, U_app)
+            # the blow-up rule: the size after the step, unless the boundary made a new state
             if n > 0:
-                # the size after the step, unless the boundary update made a new state
                 size = stepped_size if state is stepped else plant.size(state)
                 if not size <= limit:  # also NaN
                     raise fail(size, t)
+            # record
             if n % record_every == 0 or n == n_steps:
                 y_rec = y0 if n == 0 else y_bc
                 rec.add(t, y_rec, U_app,
@@ -204,26 +234,24 @@ def run_loop(plant: Plant, controller: Controller, state: Any, *, T: float, dt: 
                         plant.extras(state))
             if n == n_steps:
                 break
-            t0 = clock()
-            ident0 = tm.get("identifier", 0.0)
-            cp = controller.coupling() if coupled else None
-            z = None
-            if cp is None:
-                state = plant.step(state, U_app, dt, t=t)
-            else:
-                state, z = plant.step_with(state, U_app, dt, cp[0], cp[1],  # type: ignore
-                                           actuated=True, clock=clock, timings=tm)
-            tm["plant"] = (tm.get("plant", 0.0) + clock() - t0
-                           - (tm.get("identifier", 0.0) - ident0))
+            # step (with the controller's stage-coupled part, if any)
+            with step_time:
+                cp = controller.coupling() if coupled else None
+                z = None
+                if cp is None:
+                    state = plant.step(state, U_app, dt, t=t)
+                else:
+                    state, z = plant.step_with(state, U_app, dt, cp[0], cp[1],  # type: ignore
+                                               actuated=True, clock=clock, timings=tm)
             stepped, stepped_size = state, plant.size(state)
             if not np.isfinite(stepped_size):
                 raise fail(float("nan"), t + dt)
+            # settle, and advance the controller's own state to t + dt
             if dynamic:
-                t0 = clock()
-                settled = plant.settle(state)
-                y_next = plant.measure(settled, rates=coupled)
+                with settle_time:
+                    settled = plant.settle(state)
+                    y_next = plant.measure(settled, rates=coupled)
                 y_next_of = settled  # the next sample measures this same state again
-                tm["plant"] += clock() - t0
                 controller.advance(y_next, z, last=n + 1 == n_steps)
     except SimulationError as exc:
         if exc.result is None:
