@@ -1,4 +1,5 @@
-"""The compiled closed loop (discretize/compiled/_compiled_loop.py) against the numpy ``simulate``: the
+"""The compiled closed loop (discretize/compiled/_compiled_loop.py) against the numpy
+``simulate``: the
 same samples to 1e-10, the same ClipCount, the same blow-up; and the SX local flow against
 the numpy one."""
 

@@ -1,4 +1,5 @@
-"""The discretized loop as a linear system (discretize/linear/_linear_loop.py, verify/_spectrum.py)."""
+"""The discretized loop as a linear system (discretize/linear/_linear_loop.py,
+verify/_spectrum.py)."""
 
 import numpy as np
 import pytest
