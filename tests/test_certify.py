@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch")
 import hyperno  # noqa: E402
 from hyperno.cli import main  # noqa: E402
 from hyperno.verify import PAPER_BOX  # noqa: E402
-from hyperno.verify._certify import (  # noqa: E402
+from hyperno.verify.margin._certify import (  # noqa: E402
     certify_network,
     network_interval,
     paper_coefficient_ranges,
@@ -158,7 +158,7 @@ def test_affine_bounds_contain_every_sampled_output(net, width):
     """Dense sampling of the cell's parameters: the network (both backends) stays within its
     affine form c0 + G eps +- rho, and the form is much tighter than the interval bound."""
     from hyperno.learn._provider import NetworkKernels
-    from hyperno.verify._certify import network_affine
+    from hyperno.verify.margin._certify import network_affine
 
     rng = np.random.default_rng(int(width * 1000) + 1)
     lo, hi = _cell(rng, width)

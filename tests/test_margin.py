@@ -14,8 +14,8 @@ import hyperno
 from hyperno.discretize import discrete_loop, linear_loop
 from hyperno.symbolic import Plant2x2
 from hyperno.verify import UnstableLoopError, stability_margin
-from hyperno.verify._hinf import bilinear_to_continuous, hinf_norm, sigma_max
-from hyperno.verify._margin import FixedGains, _loop_gains, gain_norm, loop_matrices
+from hyperno.verify.margin._hinf import bilinear_to_continuous, hinf_norm, sigma_max
+from hyperno.verify.margin._margin import FixedGains, _loop_gains, gain_norm, loop_matrices
 
 PAPER = hyperno.paper_2x2_plant()
 # A plant whose peak and real-radius frequency are not at omega = 0 (lam != mu).
@@ -90,7 +90,7 @@ def test_worst_error_destabilizes_between_0_9_and_1_1(margins, name):
 
 
 def test_discrete_lft_is_the_simulated_map_with_perturbed_gains(margins):
-    from hyperno.verify._margin import _discrete_parts
+    from hyperno.verify.margin._margin import _discrete_parts
 
     N, dt = 10, 0.02
     Ku, Km = _loop_gains(OSC, N, None)

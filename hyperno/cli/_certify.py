@@ -1,5 +1,5 @@
 """``hyperno certify``: a verdict for a trained gain network against the loop's stability margin
-over the scenario's parameter box (:func:`hyperno.verify._certify.certify_network`).
+over the scenario's parameter box (:func:`hyperno.verify.margin._certify.certify_network`).
 
 Exit status: 0 certified, :data:`EXIT_REFUTED` refuted (a point where the network's gain error
 exceeds the margin; the counterexample is written), :data:`EXIT_UNDECIDED` undecided within
@@ -21,7 +21,7 @@ CERTIFY_SCENARIOS = ("paper-2x2",)
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``certify`` on ``subparsers``; returns its parser."""
-    from ._main import _int_at_least, _positive_float
+    from ._common import _int_at_least, _positive_float
 
     c = subparsers.add_parser(
         "certify", help="certify a trained gain network against the loop's stability margin",
@@ -43,18 +43,19 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="where a refutation's point is written (default CKPT with "
                         ".counterexample.json)")
     c.add_argument("--budget", type=_positive_float, default=240.0,
-                   help="seconds for the cell refinement (default 240); cells left are "
+                   help="seconds for the cell refinement; cells left are "
                         "undecided")
     c.add_argument("--samples", type=_int_at_least(2), default=32,
-                   help="held-out points (default 32)")
+                   help="held-out points")
     c.add_argument("--starts", type=_int_at_least(0), default=4,
-                   help="adversarial searches (default 4)")
+                   help="adversarial searches")
     c.add_argument("--cells", type=_int_at_least(1), nargs=2, default=[4, 2],
                    metavar=("N_R", "N_SIGMA1"), help="initial cells along r and sigma_1")
     c.add_argument("--bounds-json", type=Path, default=None, metavar="FILE",
                    help="the JSON of 'hyperno bounds --scenario S --json FILE', for Theorem 3's "
                         "epsilon_0 beside the margin")
-    c.add_argument("--seed", type=_int_at_least(0), default=0)
+    c.add_argument("--seed", type=_int_at_least(0), default=0,
+                   help="seed of the held-out sample and the cells' random points")
     c.set_defaults(func=run_certify)
     return c
 
@@ -67,9 +68,9 @@ def run_certify(args: argparse.Namespace) -> int:
     from hyperno.learn._provider import NetworkKernels
     from hyperno.learn._train import load_checkpoint
     from hyperno.verify import PAPER_BOX, UnstableLoopError, stability_margin
-    from hyperno.verify._certify import CertifyError, certify_network, read_epsilon0
+    from hyperno.verify.margin._certify import CertifyError, certify_network, read_epsilon0
 
-    from ._main import CLIError
+    from ._common import CLIError
     from ._outputs import check_output_file
 
     torch.set_num_threads(1)
@@ -129,7 +130,7 @@ def _family_note(net, args: argparse.Namespace) -> str | None:
     import numpy as np
 
     from hyperno.verify import PAPER_BOX
-    from hyperno.verify._certify import CertifyError, paper_coefficient_ranges
+    from hyperno.verify.margin._certify import CertifyError, paper_coefficient_ranges
 
     names = tuple(PAPER_BOX)
     lo = np.array([PAPER_BOX[k][0] for k in names])

@@ -35,8 +35,8 @@ from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError, ParameterError
 
+from ._box import PAPER_BOX
 from ._margin import UnstableLoopError, complex_radius, gain_norm, stability_margin
-from ._margin_box import PAPER_BOX
 
 logger = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@ r"""A run-time monitor for a gain network in the loop: :class:`MonitoredKernels`
 The adaptive loop's estimates move, so a margin for frozen parameters is no proof for it. The
 monitor watches the quantity the margin is about, at run time: at *check* calls it computes the
 exact gains at the current estimates and the frozen-parameter margin :math:`\delta_c` there
-(:func:`~hyperno.verify._margin.complex_radius`), and the network's error
+(:func:`~hyperno.verify.margin._margin.complex_radius`), and the network's error
 :math:`\|\hat k - k\|`. Between checks it bounds the error by the last checked error plus
 :math:`L\,\|(\hat c, \hat r) - (\hat c, \hat r)_{\text{check}}\|` with :math:`L` the largest
 difference quotient of the error seen between checks (an **estimate**, not a Lipschitz bound);
