@@ -75,11 +75,11 @@ def _axis_frequencies(H: NDArray) -> NDArray[np.float64]:
     return np.unique(np.round(np.abs(ev[on].imag), 12))
 
 
-def _modal_sigmas(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omegas: NDArray
-                  ) -> NDArray[np.float64]:
+def _modal_sigmas(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omegas: NDArray,
+                  modal: tuple[NDArray, NDArray] | None = None) -> NDArray[np.float64]:
     r""":math:`\sigma_{\max}(G(i\omega))` at many frequencies through the eigenvectors of A
     (cheap; its rounding grows with their condition number, so only for choosing seeds)."""
-    lam, V = np.linalg.eig(A)
+    lam, V = np.linalg.eig(A) if modal is None else modal
     CV = C @ V
     VB = np.linalg.solve(V, B.astype(complex))
     out = np.empty(omegas.size)
@@ -89,7 +89,8 @@ def _modal_sigmas(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omegas: NDArra
 
 
 def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e-3,
-              max_iter: int = 50, seeds: int = 4) -> HinfResult:
+              max_iter: int = 50, seeds: int = 4,
+              modal: tuple[NDArray, NDArray] | None = None) -> HinfResult:
     r""":math:`\|G\|_\infty` of a continuous-time system with Hurwitz ``A``, to a relative
     ``tol``, certified.
 
@@ -107,6 +108,8 @@ def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e
         :math:`\gamma \le \|G\|_\infty < \gamma (1 + tol)` when ``certified``.
     max_iter : int
     seeds : int
+    modal : (eigenvalues, eigenvectors) of A, optional
+        Reused if given (for the seeds only).
 
     Returns
     -------
@@ -114,12 +117,13 @@ def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e
     """
     A, B, C, D = (np.asarray(z, dtype=float) for z in (A, B, C, D))
     CtC, DtC, DtD = C.T @ C, D.T @ C, D.T @ D
-    lam = np.linalg.eigvals(A)
+    modal = np.linalg.eig(A) if modal is None else modal
+    lam = modal[0]
     wmax = max(10.0, 2.0 * float(np.max(np.abs(lam.imag))))
     grid = np.unique(np.concatenate([[0.0], np.abs(lam.imag), np.geomspace(1e-3, wmax, 200)]))
-    modal = _modal_sigmas(A, B, C, D, grid)
+    sig = _modal_sigmas(A, B, C, D, grid, modal)
     best_g, best_w = float(np.linalg.norm(D, 2)), np.inf
-    for w in grid[np.argsort(-modal)[:seeds]]:
+    for w in grid[np.argsort(-sig)[:seeds]]:
         g = sigma_max(A, B, C, D, float(w))
         if g > best_g:
             best_g, best_w = g, float(w)

@@ -161,9 +161,10 @@ def _radius_at(tf: _Transfer, omega: float) -> tuple[float, NDArray[np.float64]]
 class _Transfer:
     """:math:`h(i\\omega)` of (A, B, C, D), by a modal sweep (cheap) or a dense solve (exact)."""
 
-    def __init__(self, A: NDArray, B: NDArray, C: NDArray, D: NDArray) -> None:
+    def __init__(self, A: NDArray, B: NDArray, C: NDArray, D: NDArray,
+                 modal: tuple[NDArray, NDArray] | None = None) -> None:
         self.A, self.B, self.C, self.D = A, B, C, D
-        lam, V = np.linalg.eig(A)
+        lam, V = np.linalg.eig(A) if modal is None else modal
         self.lam = lam
         self.CV = C @ V
         self.VinvB = np.linalg.solve(V, B.astype(complex))[:, 0]
@@ -413,8 +414,10 @@ def _loop_gains(plant: Plant2x2, N: int, gains: tuple[NDArray, NDArray] | None
     return Ku, Km
 
 
-def _check_stable(A: NDArray, N: int, scheme: str, gains: object) -> float:
-    abscissa = float(np.max(np.linalg.eigvals(A).real))
+def _check_stable(A: NDArray, N: int, scheme: str, gains: object,
+                  lam: NDArray | None = None) -> float:
+    lam = np.linalg.eigvals(A) if lam is None else lam
+    abscissa = float(np.max(lam.real))
     if abscissa >= 0.0:
         raise UnstableLoopError(
             f"the nominal loop is not stable: spectral abscissa {abscissa:.6g} >= 0 1/s "
@@ -430,8 +433,9 @@ def complex_radius(plant: Plant2x2, N: int, *, scheme: str = "upwind2",
     :func:`stability_margin`, for sweeps over parameters)."""
     Ku, Km = _loop_gains(plant, N, gains)
     A, B, C, D = loop_matrices(plant, Ku.size - 1, scheme, Ku, Km)
-    _check_stable(A, Ku.size - 1, scheme, gains)
-    res = hinf_norm(A, B, C, D, tol=tol)
+    modal = np.linalg.eig(A)
+    _check_stable(A, Ku.size - 1, scheme, gains, modal[0])
+    res = hinf_norm(A, B, C, D, tol=tol, modal=modal)
     return 1.0 / res.gamma, 1.0 / res.gamma_upper, res.certified
 
 
@@ -472,9 +476,10 @@ def stability_margin(plant: Plant2x2, N: int, *, scheme: str = "upwind2",
     if tol >= 1.0:
         raise ParameterError(name="tol", value=tol, allowed="0 < tol < 1")
     A, B, C, D = loop_matrices(plant, N, scheme, Ku, Km)
-    abscissa = _check_stable(A, N, scheme, gains)
-    res = hinf_norm(A, B, C, D, tol=tol)
-    delta_r, w_r, e_scaled = _real_radius(_Transfer(A, B, C, D))
+    modal = np.linalg.eig(A)
+    abscissa = _check_stable(A, N, scheme, gains, modal[0])
+    res = hinf_norm(A, B, C, D, tol=tol, modal=modal)
+    delta_r, w_r, e_scaled = _real_radius(_Transfer(A, B, C, D, modal))
     knorm = gain_norm(Ku, Km)
     worst = _split(e_scaled, N)
     dm = None
