@@ -78,6 +78,7 @@ def main() -> None:
     ap.add_argument("--random", type=int, default=3)
     ap.add_argument("--model", default=None)
     ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--no-search", action="store_true", help="skip part 1 (the bisections)")
     ap.add_argument("--smoke", action="store_true")
     args = ap.parse_args()
     if args.smoke:
@@ -88,10 +89,12 @@ def main() -> None:
     print(f"exact adaptive loop: norm(T)/norm(0) = {ref[0]:.3g}, converged {ref[1]} "
           f"(T = {args.T:g})")
     t = time.perf_counter()
+    if args.no_search:
+        args.random = -1
     worst = np.concatenate(m.worst)
-    out = {"worst": largest_converging(worst, args.T, args.steps, 4.0)}
+    out = {} if args.no_search else {"worst": largest_converging(worst, args.T, args.steps, 4.0)}
     rng = np.random.default_rng(0)
-    for k in range(args.random):
+    for k in range(max(args.random, 0)):
         out[f"random {k}"] = largest_converging(rng.normal(size=2 * N + 2), args.T,
                                                 args.steps, 4.0)
     for k, v in out.items():

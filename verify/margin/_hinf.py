@@ -82,10 +82,11 @@ def _modal_sigmas(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omegas: NDArra
     lam, V = np.linalg.eig(A) if modal is None else modal
     CV = C @ V
     VB = np.linalg.solve(V, B.astype(complex))
-    out = np.empty(omegas.size)
-    for k, w in enumerate(omegas):
-        out[k] = np.linalg.norm(CV @ (VB / (1j * w - lam)[:, None]) + D, 2)
-    return out
+    R = VB[None, :, :] / (1j * omegas[:, None, None] - lam[None, :, None])  # (K, n, m)
+    G = CV @ R + D                                                          # (K, p, m)
+    if G.shape[2] == 1:
+        return np.linalg.norm(G[:, :, 0], axis=1)
+    return np.linalg.svd(G, compute_uv=False)[:, 0]
 
 
 def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e-3,
