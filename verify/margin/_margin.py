@@ -349,8 +349,11 @@ def _discrete_parts(plant: Plant2x2, N: int, dt: float, scheme: str, Ku: NDArray
     y = ca.vertcat(*[scale * ca.vertcat(su, sm)
                      for su, sm in zip(ex["stage_u"], ex["stage_m"], strict=True)])
     out = ca.vertcat(ex["u"], ex["m"], y)
-    J = np.asarray(ca.Function("lft", [q, v], [ca.jacobian(out, ca.vertcat(q, v))])(
-        np.zeros(2 * n), np.zeros(S)), float)
+    # the step is linear in (q, v) with no constant term, so its Jacobian's columns are its
+    # values at the unit vectors: one mapped evaluation instead of a symbolic Jacobian
+    f = ca.Function("lft", [ca.vertcat(q, v)], [out])
+    k = 2 * n + S
+    J = np.asarray(f.map(k)(np.eye(k)), float)
     return J[:2 * n, :2 * n], J[:2 * n, 2 * n:], J[2 * n:, :2 * n], J[2 * n:, 2 * n:]
 
 
@@ -376,12 +379,34 @@ def _discrete_margin(plant: Plant2x2, N: int, dt: float, scheme: str, Ku: NDArra
         J = A + B @ np.linalg.solve(np.eye(S) - s * E1 @ D, s * E1 @ C)
         return float(np.max(np.abs(np.linalg.eigvals(J))))
 
+    # a bracket [lo, hi] of rho(s) = 1, narrowed by the Illinois variant of regula falsi (the
+    # bracket stays valid at every step) to a relative width of 1e-6
     lo, hi = 0.0, 1.0
-    while radius(hi) < 1.0 and hi < 1e3:
-        lo, hi = hi, 2.0 * hi
-    while hi - lo > 1e-6 * hi:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+    f_lo, f_hi = rho - 1.0, radius(hi) - 1.0
+    while f_hi < 0.0 and hi < 1e3:
+        lo, f_lo, hi = hi, f_hi, 2.0 * hi
+        f_hi = radius(hi) - 1.0
+    side = 0
+    for _ in range(60):
+        if hi - lo <= 1e-6 * hi:
+            break
+        mid = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+        if not lo < mid < hi:
+            mid = 0.5 * (lo + hi)
+        f_mid = radius(mid) - 1.0
+        if f_mid < 0.0:
+            lo, f_lo = mid, f_mid
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
+        else:
+            hi, f_hi = mid, f_mid
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
+        if abs(f_mid) < 1e-13:
+            lo = hi = mid
+            break
     return DiscreteMargin(dt=dt, delta_c=1.0 / res.gamma, delta_c_lower=1.0 / res.gamma_upper,
                           certified=res.certified, worst_scale=0.5 * (lo + hi),
                           spectral_abscissa=math.log(rho) / dt, stages=B.shape[1])
