@@ -11,7 +11,7 @@ and the run-time monitor's record and overhead.
 2. the monitor's overhead: the adaptive run with a provider of exact gains + an error of norm
    1e-3 (a stand-in for a good network: one exact solve per call, the cost of a small network
    call), plain and wrapped in ``MonitoredKernels(every=10, margin_every=M)`` (CPU time, best of
-   repetitions), for M = 1, 10, 50.
+   repetitions), for M = 1, 10, 50, and M = 50 with a refresh when the estimates moved by 5 %.
 3. with ``--model CKPT`` (a gain network on N = 20): its adaptive run plain and monitored, and
    the monitor's record.
 
@@ -106,16 +106,22 @@ def main() -> None:
     times: dict = {}
     mons = {}
     for _ in range(args.reps):
-        for key in ("plain", 1, 10, 50):
-            prov = good if key == "plain" else MonitoredKernels(good, every=10, fraction=0.5,
-                                                                margin_every=key)
+        for key in ("plain", 1, 10, 50, "travel"):
+            if key == "plain":
+                prov = good
+            elif key == "travel":
+                prov = MonitoredKernels(good, every=10, fraction=0.5, margin_every=50,
+                                        margin_travel=0.05)
+            else:
+                prov = MonitoredKernels(good, every=10, fraction=0.5, margin_every=key)
             c0 = time.process_time()
             run(prov, args.T)
             times[key] = min(times.get(key, np.inf), time.process_time() - c0)
             mons[key] = prov
-    for key in (1, 10, 50):
+    for key in (1, 10, 50, "travel"):
         over = 100 * (times[key] / times["plain"] - 1)
-        print(f"monitor every=10, margin_every={key}: {times[key]:.2f} s CPU against "
+        what = "50, margin_travel=0.05" if key == "travel" else key
+        print(f"monitor every=10, margin_every={what}: {times[key]:.2f} s CPU against "
               f"{times['plain']:.2f} s plain: overhead {over:.0f} %; {mons[key].summary()}")
     if args.model is None:
         return

@@ -56,3 +56,15 @@ def test_a_good_provider_is_used_and_its_error_recorded():
     np.testing.assert_allclose(checked, 1e-3, rtol=1e-9)   # the exact error at the checks
     assert 0 < rec.worst_fraction() < 0.5
     assert "ESTIMATE" in mon.summary()
+
+
+def test_margin_refreshes_when_the_estimates_move():
+    """With margin_every large, a travel threshold still refreshes the margin while the
+    estimates move: the record's margins change along the run, and without it they do not."""
+    stale = MonitoredKernels(Offset(1e-3), every=10, fraction=0.5, margin_every=10_000)
+    moving = MonitoredKernels(Offset(1e-3), every=10, fraction=0.5, margin_every=10_000,
+                              margin_travel=0.05)
+    _final_norm(stale, T=2.0)
+    _final_norm(moving, T=2.0)
+    assert len(set(stale.record.margin)) == 1
+    assert len(set(moving.record.margin)) > 3

@@ -80,13 +80,20 @@ def _modal_sigmas(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omegas: NDArra
     r""":math:`\sigma_{\max}(G(i\omega))` at many frequencies through the eigenvectors of A
     (cheap; its rounding grows with their condition number, so only for choosing seeds)."""
     lam, V = np.linalg.eig(A) if modal is None else modal
-    CV = C @ V
-    VB = np.linalg.solve(V, B.astype(complex))
-    R = VB[None, :, :] / (1j * omegas[:, None, None] - lam[None, :, None])  # (K, n, m)
-    G = CV @ R + D                                                          # (K, p, m)
-    if G.shape[2] == 1:
-        return np.linalg.norm(G[:, :, 0], axis=1)
-    return np.linalg.svd(G, compute_uv=False)[:, 0]
+    # an ill-conditioned eigenbasis (transport with small gains is nearly defective) overflows
+    # here: such values only lose their place as seeds (set to 0), they certify nothing
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        CV = C @ V
+        VB = np.linalg.solve(V, B.astype(complex))
+        R = VB[None, :, :] / (1j * omegas[:, None, None] - lam[None, :, None])  # (K, n, m)
+        G = CV @ R + D                                                          # (K, p, m)
+        if not np.all(np.isfinite(G)):
+            G = np.where(np.isfinite(G), G, 0.0)
+        if G.shape[2] == 1:
+            out = np.sqrt(np.sum(np.abs(G[:, :, 0]) ** 2, axis=1))
+        else:
+            out = np.linalg.svd(G, compute_uv=False)[:, 0]
+    return np.where(np.isfinite(out), out, 0.0)
 
 
 def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e-3,

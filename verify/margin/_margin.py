@@ -171,8 +171,10 @@ class _Transfer:
 
     def sweep(self, omegas: NDArray) -> NDArray[np.complex128]:
         """``h`` at many frequencies, shape (p, len(omegas)) (modal form: a seed only)."""
-        R = self.VinvB[:, None] / (1j * omegas[None, :] - self.lam[:, None])
-        return self.CV @ R + self.D
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            R = self.VinvB[:, None] / (1j * omegas[None, :] - self.lam[:, None])
+            H = self.CV @ R + self.D
+        return np.where(np.isfinite(H), H, np.nan)
 
     def exact(self, omega: float) -> NDArray[np.complex128]:
         n = self.A.shape[0]

@@ -81,6 +81,11 @@ class MonitoredKernels:
         computed at every check, and at every call while the exact gains are in use). The
         margin varies slowly with the estimates; it is the cost of a check (a Hamiltonian
         eigenvalue problem), so larger values cut the overhead.
+    margin_travel : float, optional
+        Also recompute the margin at a regular check when the estimates have moved, since the
+        margin's point, by more than this fraction of their norm (RMS over the nodes): a margin
+        refreshed where the estimates move and kept where they rest. A heuristic: the margin's
+        own variation between refreshes is not bounded.
 
     Attributes
     ----------
@@ -89,7 +94,8 @@ class MonitoredKernels:
 
     def __init__(self, network: Any, *, every: int = 10, fraction: float = 0.5,
                  N: int | None = None, lam: float = 1.0, mu: float = 1.0,
-                 exact: Any = None, scheme: str = "upwind2", margin_every: int = 1) -> None:
+                 exact: Any = None, scheme: str = "upwind2", margin_every: int = 1,
+                 margin_travel: float | None = None) -> None:
         from hyperno.discretize.loop._controllers import ExactKernels
 
         self.network = network
@@ -102,6 +108,8 @@ class MonitoredKernels:
         self.exact = exact or ExactKernels.for_grid(self.lam, self.mu, self.N)
         self.scheme = scheme
         self.margin_every = check_int("margin_every", margin_every, low=1)
+        self.margin_travel = (None if margin_travel is None
+                              else check_positive("margin_travel", margin_travel))
         self.record = MonitorRecord()
         self._reset_state()
 
@@ -110,6 +118,7 @@ class MonitoredKernels:
         self._checks = 0
         self._last: tuple[NDArray, float, float, float] | None = None  # (p, err, margin, L)
         self._fallback = False
+        self._p_margin: NDArray | None = None
 
     def _margin(self, c: NDArray, r: float, k: tuple[NDArray, NDArray]) -> float:
         from hyperno.symbolic import Plant2x2
@@ -144,8 +153,13 @@ class MonitoredKernels:
         k = self.exact.gains(c, r)
         e = np.concatenate(kh) - np.concatenate(k)
         err = gain_norm(e[:self.N + 1], e[self.N + 1:])
-        if self._last is None or (regular and self._checks % self.margin_every == 0):
+        moved = False
+        if regular and self.margin_travel is not None and self._p_margin is not None:
+            scale = float(np.linalg.norm(self._p_margin)) + 1e-300
+            moved = float(np.linalg.norm(p - self._p_margin)) > self.margin_travel * scale
+        if self._last is None or (regular and (self._checks % self.margin_every == 0 or moved)):
             margin = self._margin(c, r, k)
+            self._p_margin = p
         else:
             margin = self._last[2]
         if regular:
