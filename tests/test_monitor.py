@@ -68,3 +68,30 @@ def test_margin_refreshes_when_the_estimates_move():
     _final_norm(moving, T=2.0)
     assert len(set(stale.record.margin)) == 1
     assert len(set(moving.record.margin)) > 3
+
+
+def test_simulate_cli_monitor_flag(tmp_path):
+    torch = pytest.importorskip("torch")
+    import contextlib
+    import io
+
+    from hyperno.cli import main
+    from hyperno.learn._deeponet import GainNetConfig
+    from hyperno.learn._train import TrainOptions, sample_paper_family, train
+
+    torch.set_num_threads(1)
+    ckpt = tmp_path / "g.pt"
+    train(config=GainNetConfig(N=N, width=16, depth=1, n_basis=6),
+          data=sample_paper_family(60, N, rng=np.random.default_rng(0)),
+          options=TrainOptions(epochs=2, batch_size=32), out=ckpt, progress=False)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = main(["simulate", "--controller", "adaptive-no", "--model", str(ckpt), "--monitor",
+                   "--N", str(N), "--T", "0.2", "--dt", "0.01"])
+    assert rc in (0, 1)
+    assert "monitor: 21 gain calls" in out.getvalue()
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["simulate", "--controller", "adaptive", "--monitor", "--N", str(N),
+                     "--T", "0.2"]) == 2
+    assert err.getvalue().count("hyperno: error") == 1 and "--monitor" in err.getvalue()

@@ -80,6 +80,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         net = no.network_provider(args.model, N=N, lam=plant.lam, mu=plant.mu,
                                   scenario=args.scenario)
         names = ["adaptive", no.NO]
+    monitor = None
+    if args.monitor:
+        if args.controller != no.NO or arz:
+            raise CLIError("--monitor watches the network of --controller adaptive-no on the 2x2 "
+                           "scenario; it does not apply here.")
+        from hyperno.verify import MonitoredKernels
+
+        monitor = MonitoredKernels(net, every=10, fraction=0.5, N=N, lam=plant.lam,
+                                   mu=plant.mu, scheme=scheme, margin_every=50,
+                                   margin_travel=0.05)
     if args.controller != "open-loop":
         # the controller's kernel solver needs at least the kernel triangles
         check_kernel_memory(N, plot=False, available=available_memory(), command="simulate")
@@ -96,7 +106,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     for name in names:
         t0 = time.perf_counter()
         ctrl = (_controller(name, sc.adaptation, provider) if name != no.NO else
-                AdaptiveBackstepping(provider=net, options=sc.adaptation, name=no.NO))
+                AdaptiveBackstepping(provider=monitor or net, options=sc.adaptation,
+                                     name=no.NO))
         try:
             with progress(f"simulating {name} (T = {T:g} s, dt = {dt:g} s, N = {N})"):
                 if arz:
@@ -139,6 +150,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
               f"distribution; gain error along its run: max relative "
               f"{errors['rel'].max():.3e} (at t = {errors['t'][np.argmax(errors['rel'])]:g} s), "
               f"max absolute {errors['abs'].max():.3e}")
+        if monitor is not None:
+            print(monitor.summary())
     if out is not None:
         with progress("writing the figures"):
             files = (_write_figures(args, sc, runs, out, _plots) if net is None else
@@ -204,6 +217,11 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     s.add_argument("--model", metavar="CKPT", default=None,
                    help="checkpoint of a trained kernel operator ('hyperno train'), for "
                         "--controller adaptive-no; its grid N and speeds must be the run's")
+    s.add_argument("--monitor", action="store_true",
+                   help="with adaptive-no (2x2): wrap the network in "
+                        "hyperno.verify.MonitoredKernels (every 10 steps the exact gains and the "
+                        "frozen stability margin at the estimates; exact gains while the "
+                        "network's error is at or above half the margin) and print its record")
     s.add_argument("--scheme", choices=list(SCHEMES), default=None,
                    help="plant scheme of the 2x2 scenario: upwind2 (second-order upwind with "
                         "RK4, the default) or upwind1 (first-order upwind with forward Euler); "
