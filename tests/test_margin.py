@@ -195,3 +195,18 @@ def test_margin_over_box_is_attained_and_labelled():
     assert "ESTIMATE" in str(b) and "upper bound on the infimum" in str(b)
     with pytest.raises(hyperno.ParameterError, match="box"):
         margin_over_box(box={"r": (2.0, 5.0)})
+
+
+def test_margin_over_a_parameter_set_matches_each_plant():
+    from hyperno.verify import margin_over_set, parameter_set
+
+    ps = parameter_set("paper-2x2")
+    m = margin_over_set(ps, N=20, samples=4, seed=0)
+    for z, d in zip(m.points, m.delta_c, strict=True):
+        if d == 0.0:
+            with pytest.raises(UnstableLoopError):
+                stability_margin(ps.plant(z), 20, discrete=False)
+        else:
+            assert stability_margin(ps.plant(z), 20, discrete=False).delta_c == pytest.approx(
+                d, rel=1e-9)
+    assert m.inf_upper == float(np.min(m.delta_c)) and "upper bound on the infimum" in str(m)

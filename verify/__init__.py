@@ -50,8 +50,10 @@ from .margin import BoxMargin as BoxMargin
 from .margin import DiscreteMargin as DiscreteMargin
 from .margin import MonitoredKernels as MonitoredKernels
 from .margin import MonitorRecord as MonitorRecord
+from .margin import SetMargin as SetMargin
 from .margin import StabilityMargin as StabilityMargin
 from .margin import UnstableLoopError as UnstableLoopError
 from .margin import margin_grid as margin_grid
 from .margin import margin_over_box as margin_over_box
+from .margin import margin_over_set as margin_over_set
 from .margin import stability_margin as stability_margin

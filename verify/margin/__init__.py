@@ -4,8 +4,10 @@ a trained gain network (``hyperno certify``) and a run-time monitor."""
 
 from ._box import PAPER_BOX as PAPER_BOX
 from ._box import BoxMargin as BoxMargin
+from ._box import SetMargin as SetMargin
 from ._box import margin_grid as margin_grid
 from ._box import margin_over_box as margin_over_box
+from ._box import margin_over_set as margin_over_set
 from ._margin import DiscreteMargin as DiscreteMargin
 from ._margin import StabilityMargin as StabilityMargin
 from ._margin import UnstableLoopError as UnstableLoopError

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.optimize as so
@@ -182,4 +183,64 @@ def margin_grid(r_values: NDArray, sigma1_values: NDArray, *, N: int = 20,
     for i, s1 in enumerate(sigma1_values):
         for j, r in enumerate(r_values):
             out[i, j] = paper_point_margin(np.array([s1, *mid, r]), N, scheme)[0]
+    return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class SetMargin:
+    r"""The margin sampled over a :class:`~hyperno.verify.ParameterSet` (a scenario's projection
+    box in the Chebyshev parametrization of ``hyperno bounds``).
+
+    Attributes
+    ----------
+    name : str
+    points : ndarray, shape (n, n_vars)
+        The sampled Chebyshev variables (last: r).
+    delta_c : ndarray, shape (n,)
+        Their margins (0 where the exact-gain loop is not stable).
+    worst : ndarray, shape (n_vars,)
+    inf_upper : float
+        Smallest sampled margin: attained, an upper bound on the infimum over the set.
+    unstable : int
+        Sampled plants whose exact-gain loop on this grid is not stable.
+    certified : bool
+    N : int
+    """
+
+    name: str
+    points: NDArray[np.float64]
+    delta_c: NDArray[np.float64]
+    worst: NDArray[np.float64]
+    inf_upper: float
+    unstable: int
+    certified: bool
+    N: int
+
+    def __str__(self) -> str:
+        return (f"SetMargin({self.name}, N={self.N}, {len(self.delta_c)} sampled plants): "
+                f"inf delta_c <= {self.inf_upper:.4g} (attained; an upper bound on the "
+                f"infimum, no lower bound claimed); {self.unstable} sampled loops NOT stable; "
+                f"median delta_c {float(np.median(self.delta_c)):.4g}; "
+                + ("every margin certified" if self.certified else "NOT every margin certified"))
+
+
+def margin_over_set(pset: Any, *, N: int = 20, samples: int = 32, seed: int = 0,
+                    scheme: str = "upwind2") -> SetMargin:
+    """:math:`\\delta_c` at ``samples`` plants of ``pset``'s Chebyshev subset (its own sampler:
+    random polynomials scaled into the set, and extreme constants / ramps), at ``N``."""
+    samples = check_int("samples", samples, low=1)
+    z = pset.sample(np.random.default_rng(seed), samples)
+    vals, certs = [], []
+    for row in z:
+        try:
+            d, _, c = complex_radius(pset.plant(row), N, scheme=scheme)
+        except UnstableLoopError:
+            d, c = 0.0, True
+        vals.append(d)
+        certs.append(c)
+    V = np.array(vals)
+    k = int(np.argmin(V))
+    out = SetMargin(name=pset.name, points=z, delta_c=V, worst=z[k], inf_upper=float(V[k]),
+                    unstable=int(np.sum(V == 0.0)), certified=all(certs), N=N)
+    logger.debug("%s", out)
     return out
