@@ -210,3 +210,13 @@ def test_margin_over_a_parameter_set_matches_each_plant():
             assert stability_margin(ps.plant(z), 20, discrete=False).delta_c == pytest.approx(
                 d, rel=1e-9)
     assert m.inf_upper == float(np.min(m.delta_c)) and "upper bound on the infimum" in str(m)
+
+
+def test_common_lmi_of_one_loop_is_its_margin():
+    pytest.importorskip("cvxpy")
+    from hyperno.verify.margin._common import common_margin
+
+    cm = common_margin([PAPER], 20)
+    assert cm.status == "optimal"
+    assert cm.delta_common == pytest.approx(stability_margin(PAPER, 20, discrete=False).delta_c,
+                                            rel=1e-3)
