@@ -22,7 +22,6 @@ first layer, the readout's head into its trunk), the form with fewer multiply-ad
 from __future__ import annotations
 
 import copy
-import math
 
 import casadi as ca
 import numpy as np
@@ -30,6 +29,8 @@ import torch
 from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError
+from hyperno.symbolic import MLPSpec, mlp_gain_function
+from hyperno.symbolic._network import ACTIVATIONS
 
 from ._deeponet import GainDeepONet, KernelOperator
 
@@ -39,28 +40,6 @@ OUTPUT_NAMES: tuple[str, ...] = ("Ku", "Km")
 
 class ExportError(HypernoError, ValueError):
     """A model that cannot be written as a CasADi graph (another preset or activation)."""
-
-
-def _affine(h: ca.MX, A: NDArray[np.float64], b: NDArray[np.float64]) -> ca.MX:
-    """``A @ h + b`` as a sum of columns ``A[:, j] * h[j]`` (vectorizable loops in the C)."""
-    parts = ca.vertsplit(h)
-    acc = ca.MX(ca.DM(b))
-    for j, hj in enumerate(parts):
-        acc = acc + ca.DM(A[:, j]) * hj
-    return acc
-
-
-def _activate(h: ca.MX, name: str) -> ca.MX:
-    if name == "relu":
-        return ca.fmax(h, 0.0)
-    if name == "tanh":
-        return ca.tanh(h)
-    if name == "silu":  # x sigmoid(x), as torch.nn.SiLU
-        return h / (1.0 + ca.exp(-h))
-    if name == "gelu":  # the exact (erf) GELU, torch.nn.GELU's default
-        return 0.5 * h * (1.0 + ca.erf(h / math.sqrt(2.0)))
-    raise ExportError(f"activation = {name!r} cannot be exported; allowed: relu, tanh, silu, "
-                      "gelu.")
 
 
 def _f64(t: torch.Tensor) -> NDArray[np.float64]:
@@ -148,18 +127,27 @@ def network_gain_function(model: KernelOperator, *, name: str = "hyperno_net_gai
     ExportError
         Another preset (the ``paper`` preset's conv branch has no export).
     """
+    return mlp_gain_function(gain_spec(model), model.config.N + 1, name=name)
+
+
+def gain_spec(model: KernelOperator) -> MLPSpec:
+    """The gain network of a ``gain``-preset ``model`` as an :class:`~hyperno.symbolic.MLPSpec`
+    (float64: the input normalization, the chosen affine forms, the activation), what
+    :func:`network_gain_function` writes as C.
+
+    Raises
+    ------
+    ExportError
+        Another preset, or an activation the export does not write.
+    """
     maps, act = _affine_maps(model)
-    cfg = model.config
-    n1 = cfg.N + 1
-    ins = [ca.MX.sym(s, n1) for s in INPUT_NAMES[:4]] + [ca.MX.sym("r")]
+    name = model.config.activation
+    if name not in ACTIVATIONS:
+        raise ExportError(f"activation = {name!r} cannot be exported; allowed: "
+                          f"{', '.join(ACTIVATIONS)}.")
     mean = np.concatenate([_f64(model.c_mean).ravel(), _f64(model.r_stats)[:1]])
     std = np.concatenate([_f64(model.c_std).ravel(), _f64(model.r_stats)[1:2]])
-    h = (ca.vertcat(*ins) - ca.DM(mean)) / ca.DM(std)
-    for (A, b), a in zip(maps, act, strict=True):
-        h = _affine(h, A, b)
-        if a:
-            h = _activate(h, cfg.activation)
-    return ca.Function(name, ins, [h[:n1], h[n1:]], list(INPUT_NAMES), list(OUTPUT_NAMES))
+    return MLPSpec(mean=mean, std=std, maps=tuple(maps), act=tuple(act), activation=name)
 
 
 def torch_gains64(model: KernelOperator, c: NDArray[np.float64], r: NDArray[np.float64]

@@ -33,13 +33,15 @@ import torch
 from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError, ParameterError, check_choice, check_positive
+from hyperno.symbolic import MLPSpec
 
 from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
+from ._export import ExportError
 
 log = logging.getLogger(__name__)
 
 ON_OOD: tuple[str, ...] = ("count", "warn", "raise")
-BACKENDS: tuple[str, ...] = ("torch", "numpy")
+BACKENDS: tuple[str, ...] = ("torch", "numpy", "float64")
 
 
 class OutOfDistributionError(HypernoError, ValueError):
@@ -70,9 +72,11 @@ class NetworkKernels:
         counts as out of distribution.
     on_ood : {"warn", "count", "raise"}
         Count and warn once (default), only count, or raise :class:`OutOfDistributionError`.
-    backend : {"torch", "numpy"}
+    backend : {"torch", "numpy", "float64"}
         Evaluate with torch, or with numpy on the same float32 weights (``gain`` preset only;
-        fewer per-call overheads at batch 1). Both compute in float32, the trained arithmetic.
+        fewer per-call overheads at batch 1): both compute in float32, the trained arithmetic.
+        ``"float64"`` (``gain`` preset): numpy in float64 on the same weights
+        (:meth:`gain_network`), the arithmetic of the C export and of the compiled closed loop.
     name : str
         Label (for example the checkpoint path).
 
@@ -113,7 +117,14 @@ class NetworkKernels:
         r_mean, r_std, r_min, r_max = st["r_stats"]
         self._r_lo = r_min - margin * (r_max - r_min)
         self._r_hi = r_max + margin * (r_max - r_min)
+        self._spec = None
         self._build(model)
+        if backend == "float64":
+            self._spec = self.gain_network()
+            if self._spec is None:
+                raise ParameterError("backend = 'float64' supports the 'gain' preset; this model "
+                                     f"is {cfg.preset!r}.", name="backend", value=backend,
+                                     allowed="'torch' for this model")
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, N: int | None = None, **kwargs: object
@@ -199,8 +210,27 @@ class NetworkKernels:
                          rn.reshape(-1, 1, 1, 1).expand(-1, 1, n1, n1)], dim=1)
         return m.fc(m.conv(img))
 
+    def gain_network(self) -> MLPSpec | None:
+        """The network as an :class:`~hyperno.symbolic.MLPSpec` (float64 numpy: normalization,
+        affine maps, activation) for the ``gain`` preset, else None.
+
+        ``simulate(..., backend="compiled")`` builds it into the generated adaptive step (the
+        arithmetic of ``hyperno codegen --model``), reporting each evaluation there back through
+        :meth:`record_calls`."""
+        if self._spec is None and isinstance(self.model, GainDeepONet):
+            from ._export import gain_spec
+
+            try:
+                self._spec = gain_spec(self.model)
+            except ExportError:
+                return None
+        return self._spec
+
     @torch.no_grad()
     def _evaluate(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        if self.backend == "float64":
+            x = np.concatenate([c.ravel(), [r]])
+            return self._spec.evaluate(x)  # type: ignore[union-attr]
         if self.backend == "numpy":
             h = self._x_np
             h[:-1] = c.ravel()
@@ -234,20 +264,38 @@ class NetworkKernels:
                                  f"(4, {self.N + 1}).", name="c", value=c.shape,
                                  allowed=f"shape (4, {self.N + 1})")
         r = float(r)
-        self.calls += 1
-        if self.is_out_of_distribution(c, r):
-            self.ood_count += 1
-            msg = (f"input outside the training statistics of {self.name} (call {self.calls}, "
-                   f"{self.ood_count} so far; margin {self.margin}): its gains are extrapolated.")
-            if self.on_ood == "raise":
-                raise OutOfDistributionError(msg)
-            if self.on_ood == "warn" and not self._warned:
-                self._warned = True
-                warnings.warn(msg, OutOfDistributionWarning, stacklevel=2)
-                log.warning(msg)
+        self.record_calls(c[None], np.array([r]), stacklevel=3)
         out = self._evaluate(c, r)
         n1 = self._n1
         return out[:n1], out[n1:]
+
+    def record_calls(self, c: NDArray[np.float64], r: NDArray[np.float64], *,
+                     stacklevel: int = 2) -> None:
+        """Count evaluations at inputs ``c`` (B, 4, N+1), ``r`` (B,) made elsewhere (the
+        compiled loop), with the out-of-distribution rule of :meth:`gains`: count, warn once,
+        or raise :class:`OutOfDistributionError` at the first such input."""
+        c = np.asarray(c, dtype=np.float64).reshape(-1, 4, self.N + 1)
+        r = np.asarray(r, dtype=np.float64).reshape(-1)
+        ood = ((c < self._lo) | (c > self._hi)).any(axis=(1, 2))
+        ood |= ~((self._r_lo <= r) & (r <= self._r_hi))
+        bad = np.flatnonzero(ood)
+        if not bad.size:
+            self.calls += r.size
+            return
+        first = self.calls + int(bad[0]) + 1  # the call number of the first one
+        if self.on_ood == "raise":  # the calls up to it
+            self.calls, self.ood_count = first, self.ood_count + 1
+        else:
+            self.calls += r.size
+            self.ood_count += bad.size
+        msg = (f"input outside the training statistics of {self.name} (call {first}, "
+               f"{self.ood_count} so far; margin {self.margin}): its gains are extrapolated.")
+        if self.on_ood == "raise":
+            raise OutOfDistributionError(msg)
+        if self.on_ood == "warn" and not self._warned:
+            self._warned = True
+            warnings.warn(msg, OutOfDistributionWarning, stacklevel=stacklevel)
+            log.warning(msg)
 
     def gains_batch(self, c: NDArray[np.float64], r: NDArray[np.float64]
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -9,6 +9,7 @@ from ._arz import veh_per_km as veh_per_km
 from ._codegen import CacheDirError as CacheDirError
 from ._codegen import CompiledLibrary as CompiledLibrary
 from ._codegen import CompilerError as CompilerError
+from ._codegen import compile_c as compile_c
 from ._codegen import compile_functions as compile_functions
 from ._codegen import default_cache_dir as default_cache_dir
 from ._codegen import fallback_cache_dir as fallback_cache_dir
@@ -23,6 +24,9 @@ from ._kernel_equations import kernel_equations as kernel_equations
 from ._kernel_equations import kernel_rate_equations as kernel_rate_equations
 from ._kernel_equations import kernel_rate_rhs as kernel_rate_rhs
 from ._kernel_equations import kernel_rhs as kernel_rhs
+from ._network import MLPSpec as MLPSpec
+from ._network import mlp_expression as mlp_expression
+from ._network import mlp_gain_function as mlp_gain_function
 from ._plant import Coefficient as Coefficient
 from ._plant import ParameterRates as ParameterRates
 from ._plant import Plant2x2 as Plant2x2

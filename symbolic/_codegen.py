@@ -307,25 +307,9 @@ def compile_functions(
     A cached library is loaded only if its size and SHA-256 match the record written beside it
     (:func:`record_path`); otherwise one warning says what is wrong and it is rebuilt.
     """
-    cc = find_compiler(compiler)
-    cache = usable_cache_dir(Path(cache_dir) if cache_dir is not None else default_cache_dir())
     with tempfile.TemporaryDirectory(prefix="hyperno-cg-") as tmp:
         src = generate_c(functions, name, Path(tmp), with_header=False)
-        source = src.read_bytes()
-        h = hashlib.sha256(source)
-        h.update(cc.encode())
-        h.update(" ".join(flags).encode())
-        if "-march=native" in flags:
-            h.update(_cpu_fingerprint().encode())
-        key = h.hexdigest()[:20]
-        lib = cache / f"{name}_{key}.so"
-        compiled = False
-        problem = library_problem(lib) if lib.exists() else None
-        if problem is not None:
-            log.warning("cached library %s %s; rebuilding it", lib, problem)
-        if problem is not None or not lib.exists():
-            _build(cc, flags, src, lib, name, len(source))
-            compiled = True
+        lib, key, compiled, n_bytes = _cached_build(src, name, cache_dir, flags, compiler)
     try:
         loaded = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
     except RuntimeError as exc:  # CasADi's DllLibrary message: its cause is on the last line
@@ -335,7 +319,50 @@ def compile_functions(
             f"to rebuild it, or set HYPERNO_CACHE_DIR to a folder on a file system that allows "
             f"executables, {NUMPY_REMEDY}."
         ) from exc
-    return loaded, CompiledLibrary(path=lib, key=key, source_bytes=len(source), compiled=compiled)
+    return loaded, CompiledLibrary(path=lib, key=key, source_bytes=n_bytes, compiled=compiled)
+
+
+def _cached_build(src: Path, name: str, cache_dir: Path | str | None, flags: tuple[str, ...],
+                  compiler: str | None) -> tuple[Path, str, bool, int]:
+    """``src`` compiled into the cache, keyed by the source, compiler and flags (and CPU for
+    ``-march=native``), unless a matching library is there: ``(library, key, compiled,
+    source bytes)``."""
+    cc = find_compiler(compiler)
+    cache = usable_cache_dir(Path(cache_dir) if cache_dir is not None else default_cache_dir())
+    source = src.read_bytes()
+    h = hashlib.sha256(source)
+    h.update(cc.encode())
+    h.update(" ".join(flags).encode())
+    if "-march=native" in flags:
+        h.update(_cpu_fingerprint().encode())
+    key = h.hexdigest()[:20]
+    lib = cache / f"{name}_{key}.so"
+    compiled = False
+    problem = library_problem(lib) if lib.exists() else None
+    if problem is not None:
+        log.warning("cached library %s %s; rebuilding it", lib, problem)
+    if problem is not None or not lib.exists():
+        _build(cc, flags, src, lib, name, len(source))
+        compiled = True
+    return lib, key, compiled, len(source)
+
+
+def compile_c(source: str, name: str, *, cache_dir: Path | str | None = None,
+              flags: tuple[str, ...] = DEFAULT_FLAGS, compiler: str | None = None
+              ) -> CompiledLibrary:
+    """Compile hand-written C ``source`` into a shared library in the cache (as
+    :func:`compile_functions`: hash-keyed, checksummed, built atomically), for ``ctypes``.
+
+    Raises
+    ------
+    CompilerError, CacheDirError
+        As :func:`compile_functions`.
+    """
+    with tempfile.TemporaryDirectory(prefix="hyperno-cg-") as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source, encoding="ascii")
+        lib, key, compiled, n_bytes = _cached_build(src, name, cache_dir, flags, compiler)
+    return CompiledLibrary(path=lib, key=key, source_bytes=n_bytes, compiled=compiled)
 
 
 def _build(cc: str, flags: tuple[str, ...], src: Path, lib: Path, name: str,

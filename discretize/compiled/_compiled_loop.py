@@ -16,8 +16,13 @@ The clip counts are counts of threshold events and so can differ on long runs: a
 one path puts exactly on its bound and the other 1e-14 inside it is held by the projection in
 one and counted as a crossing in the other (paper-2x2, N = 20: equal counts up to t = 2 s,
 74 against 84 crossings at t = 10 s, with every sample still equal to 6e-13).
-A kernel provider other than :class:`ExactKernels` on the run's grid is called from Python once
-per kernel update, with the rest of the step still in C.
+A provider that offers its gain network (``provider.gain_network()``, an
+:class:`~hyperno.symbolic.MLPSpec`: :class:`hyperno.learn.NetworkKernels` of the ``gain``
+preset) has the network written into the step too (:func:`network_spec`; the arithmetic of
+``hyperno codegen --model``, float64 on the trained weights), and is told of its evaluations
+after each chunk (``provider.record_calls``: its call and out-of-distribution counts, warning or
+error, at most a chunk late). Any other kernel provider is called from Python once per kernel
+update, with the rest of the step still in C.
 """
 
 from __future__ import annotations
@@ -32,7 +37,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hyperno._validation import ParameterError, check_choice
-from hyperno.symbolic import Coefficient, Plant2x2, compile_functions, default_cache_dir
+from hyperno.symbolic import (
+    Coefficient,
+    MLPSpec,
+    Plant2x2,
+    compile_functions,
+    default_cache_dir,
+    mlp_gain_function,
+)
+from hyperno.symbolic._network import WEIGHTS
 
 from ..kernels._compiled import _Buffered, build_kernel_functions
 from ..kernels._goursat import GoursatScheme
@@ -57,7 +70,15 @@ from ._casadi_step import (
 CHUNKS: tuple[int, ...] = (256, 64, 16, 4, 1)
 """Steps per call of the compiled loop Functions (a run uses the largest that fit)."""
 
-KINDS: tuple[str, ...] = ("plant-input", "plant-gains", "adaptive-exact", "adaptive-gains")
+KINDS: tuple[str, ...] = ("plant-input", "plant-gains", "adaptive-exact", "adaptive-network",
+                          "adaptive-gains")
+
+NETWORK_WEIGHTS = "constant"
+"""How the compiled loop writes a provider's gain network into its step: ``"constant"`` (the
+weights in the C, one library per network) or ``"input"`` (read from the parameter vector, one
+library per architecture); ``benchmarks/network_loop.py`` measures both."""
+
+_NETWORKS: dict[str, MLPSpec] = {}  # the networks by MLPSpec.key(), for the cached builders
 
 
 COMPILED_CONTROLLERS: tuple[type[Controller], ...] = (OpenLoop, Backstepping,
@@ -110,16 +131,20 @@ def _layouts(kind: str, n: int) -> tuple[_Layout, _Layout, int, int]:
     Y = _Layout(("u_post", "m_post", "uh_post", "mh_post", "ch", "rh", "U", "V1", "norm", "fin",
                  "crossings", "violations", "Ku", "Km"),
                 (n, n, n, n, 4 * n, 1, 1, 1, 1, 1, 1, 1, n, n))
-    n_s = 2 if kind == "adaptive-exact" else 2 + 2 * n  # (kernel flag, h) [+ gains]
+    n_s = 2 + (2 * n if kind == "adaptive-gains" else 0)  # (kernel flag, h) [+ gains]
     return X, Y, n_s, StepLayout(N=n - 1).n_params
 
 
-def _loop_step(lam: float, mu: float, N: int, scheme: str, kind: str, form: str
-               ) -> ca.Function:
-    """One step over the packed state: ``(X, S, P, dt) -> (X_next, Y)``."""
+def _loop_step(lam: float, mu: float, N: int, scheme: str, kind: str, form: str,
+               net: str | None = None, weights: str = "constant") -> ca.Function:
+    """One step over the packed state: ``(X, S, P, dt) -> (X_next, Y)``; ``net`` the key of
+    the network (:data:`_NETWORKS`) of kind ``"adaptive-network"``, its weights appended to
+    ``P`` for ``weights="input"``."""
     n = N + 1
     LX, LY, n_s, n_p = _layouts(kind, n)
-    X, P, dt = ca.MX.sym("X", LX.size), ca.MX.sym("P", n_p), ca.MX.sym("dt")
+    spec = _NETWORKS[net] if net is not None else None
+    n_w = spec.n_weights if spec is not None and weights == "input" else 0
+    X, P, dt = ca.MX.sym("X", LX.size), ca.MX.sym("P", n_p + n_w), ca.MX.sym("dt")
     S = ca.MX.sym("S", n_s)
     x = LX.split(X)
     if kind.startswith("plant"):
@@ -134,17 +159,23 @@ def _loop_step(lam: float, mu: float, N: int, scheme: str, kind: str, form: str
         return ca.Function("loop_" + kind.replace("-", "_"), [X, S, P, dt], [ca.vertcat(u, m), Y])
     step = adaptive_step_function(lam, mu, N, scheme=scheme)
     flag, h = S[0], S[1]
-    if kind == "adaptive-exact":
-        _, gain = build_kernel_functions(GoursatScheme(lam, mu, N, form))  # type: ignore[arg-type]
+    if kind in ("adaptive-exact", "adaptive-network"):
         ch = [x["ch"][i * n:(i + 1) * n] for i in range(4)]
-        kernel = ca.Function("gain_of_state", [X], gain.call([*ch, x["rh"]]))
-        new = kernel.call([X])
+        if spec is None:
+            _, gain = build_kernel_functions(GoursatScheme(lam, mu, N, form))  # type: ignore[arg-type]
+            args = [*ch, x["rh"]]
+        else:
+            gain = mlp_gain_function(spec, n, weights=weights)
+            args = [*ch, x["rh"]] + ([P[n_p:]] if n_w else [])
+        ins = [X, P] if n_w else [X]
+        kernel = ca.Function("gain_of_state", ins, gain.call(args))
+        new = kernel.call(ins)
         both = ca.if_else(flag, ca.vertcat(*new), ca.vertcat(x["Ku"], x["Km"]), True)
         Ku, Km = both[:n], both[n:]
     else:
         Ku, Km = S[2:2 + n], S[2 + n:]
     out = dict(zip(ADAPTIVE_OUTPUTS, step.call([*(x[k] for k in ADAPTIVE_STATE), Ku, Km, h, dt,
-                                                 P]), strict=True))
+                                                 P[:n_p]]), strict=True))
     X_next = ca.vertcat(*(out[k] for k in ADAPTIVE_STATE), Ku, Km,
                         x["crossings"] + out["crossings"], x["violations"] + out["violations"])
     Y = ca.vertcat(out["u_post"], out["m_post"], out["uh_post"], out["mh_post"], x["ch"],
@@ -167,26 +198,56 @@ def _chunked(step: ca.Function, K: int, name: str) -> ca.Function:
 
 @functools.lru_cache(maxsize=16)
 def _loop_functions(lam: float, mu: float, N: int, scheme: str, kind: str, form: str,
-                    cache_dir: str) -> dict[int, _Chunk]:
-    step = _loop_step(lam, mu, N, scheme, kind, form)
+                    cache_dir: str, net: str | None = None, weights: str = "constant"
+                    ) -> dict[int, _Chunk]:
+    step = _loop_step(lam, mu, N, scheme, kind, form, net, weights)
     name = f"hyperno_loop_{kind.replace('-', '_')}_N{N}"
+    if net is not None:
+        name += f"_{weights}"
     funcs = [_chunked(step, K, name) for K in CHUNKS]
     loaded, _ = compile_functions(funcs, name, cache_dir=cache_dir)
     return {K: _Chunk(loaded[f.name()]) for K, f in zip(CHUNKS, funcs, strict=True)}
 
 
 def loop_functions(lam: float, mu: float, N: int, *, scheme: str = "upwind2",
-                   kind: str = "adaptive-exact", kernel_form: str = "corrected"
+                   kind: str = "adaptive-exact", kernel_form: str = "corrected",
+                   network: MLPSpec | None = None, weights: str | None = None
                    ) -> dict[int, _Chunk]:
     """The compiled loop Functions of one kind, by steps per call (:data:`CHUNKS`).
 
     Each is called as ``(X0, S, P, dt) -> (X, Y)``: packed state before the first step and after the
     last, per-step inputs ``S`` (a column per step) and the per-step records ``Y``.
     Built once per process and grid (compiled once per cache directory).
+    Kind ``"adaptive-network"`` takes the gain ``network`` (:class:`~hyperno.symbolic.MLPSpec`),
+    written into the step with its ``weights`` as constants or, for ``"input"``, read from the
+    end of ``P`` (:meth:`~hyperno.symbolic.MLPSpec.weight_vector`); default
+    :data:`NETWORK_WEIGHTS`.
     """
     check_choice("kind", kind, KINDS)
+    weights = check_choice("weights", weights or NETWORK_WEIGHTS, WEIGHTS)
+    if (kind == "adaptive-network") != (network is not None):
+        raise ParameterError("kind 'adaptive-network' takes a network and only it does.",
+                             name="network", value=type(network).__name__,
+                             allowed="an MLPSpec with kind = 'adaptive-network', else None")
+    key = None
+    if network is not None:
+        key = network.key() if weights == "constant" else repr(network.shape_key())
+        _NETWORKS.setdefault(key, network)
     return _loop_functions(float(lam), float(mu), int(N), scheme, kind, kernel_form,
-                           str(default_cache_dir()))
+                           str(default_cache_dir()), key, weights)
+
+
+def network_spec(provider: object, N: int) -> MLPSpec | None:
+    """The gain network of ``provider`` if it offers one for ``N`` intervals (duck-typed: a
+    ``gain_network()`` method returning an :class:`~hyperno.symbolic.MLPSpec` that maps the
+    estimates ``(c1..c4, r)`` to ``(Ku, Km)``, as :class:`hyperno.learn.NetworkKernels` of the
+    ``gain`` preset), else None."""
+    get = getattr(provider, "gain_network", None)
+    spec = get() if callable(get) else None
+    n = N + 1
+    if isinstance(spec, MLPSpec) and spec.n_in == 4 * n + 1 and spec.n_out == 2 * n:
+        return spec
+    return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -314,7 +375,9 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     The open loop and backstepping run the plant step; the adaptive controller runs the full
     adaptive step (identifier transport, exact local flow with projection, the
     :math:`\\hat r` law and its clip) with, for the exact kernels on the run's grid, the kernel
-    scheme composed into the same C function, :data:`CHUNKS` steps per call. Any other
+    scheme composed into the same C function, :data:`CHUNKS` steps per call, and likewise for
+    a provider's gain network (:func:`network_spec`; evaluated in float64, so against a float32
+    provider in the numpy loop the gains differ by float32 rounding). Any other
     :class:`KernelProvider` is called from Python at each kernel update.
 
     Parameters
@@ -422,9 +485,12 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     Ku0, Km0 = provider.gains(id_initial["ch"], id_initial["rh"])  # type: ignore[union-attr]
     tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
     form = _exact_form(provider, lam, mu, N, controller.options)
-    kind = "adaptive-exact" if form is not None else "adaptive-gains"
+    net = network_spec(provider, N) if form is None else None
+    kind = ("adaptive-exact" if form is not None else
+            "adaptive-network" if net is not None else "adaptive-gains")
     t0 = time.perf_counter()
-    funcs = loop_functions(lam, mu, N, scheme=scheme, kind=kind, kernel_form=form or "corrected")
+    funcs = loop_functions(lam, mu, N, scheme=scheme, kind=kind, kernel_form=form or "corrected",
+                           network=net)
     tm["build"] = tm.get("build", 0.0) + time.perf_counter() - t0
     LX, LY, n_s, _ = _layouts(kind, n)
     xs, ys = LX.slices(), LY.slices()
@@ -432,6 +498,8 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
                          np.asarray(Ku0, float), np.asarray(Km0, float),
                          [clips0.crossings, clips0.violations]])
     P = adaptive_parameters(c, r, ident)
+    if net is not None and NETWORK_WEIGHTS == "input":
+        P = np.concatenate([P, net.weight_vector()])
     every = controller.kernel_every
 
     def step_inputs(a: int, K: int) -> NDArray[np.float64]:
@@ -445,10 +513,17 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
         return np.isfinite(Y[ys["Ku"]]).all(axis=0) & np.isfinite(Y[ys["Km"]]).all(axis=0)
 
     def check(Y: NDArray[np.float64], start: int) -> bool:
-        return _first_failure(Y[ys["norm"]][0], Y[ys["fin"]][0], limit, n_steps,
-                              gains_ok(Y), start=start) is None
+        fail = _first_failure(Y[ys["norm"]][0], Y[ys["fin"]][0], limit, n_steps, gains_ok(Y),
+                              start=start)
+        if net is not None:  # the network's evaluations in this chunk, to the provider
+            k = start + np.arange(Y.shape[1])
+            upd = np.flatnonzero((k % every == 0) & (k > 0) & (k <= (fail[0] if fail else k[-1])))
+            if upd.size and callable(getattr(provider, "record_calls", None)):
+                provider.record_calls(Y[ys["ch"]][:, upd].T.reshape(-1, 4, n),  # type: ignore[union-attr]
+                                      Y[ys["rh"]][0, upd])
+        return fail is None
 
-    if kind == "adaptive-exact":
+    if kind != "adaptive-gains":
         X, Y = _run(funcs, X0, n_total, step_inputs, P, dt, check, tm)
     else:
         X, Y = _run_with_provider(funcs[1], X0, n_total, step_inputs, P, dt, check, tm,

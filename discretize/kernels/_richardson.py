@@ -81,8 +81,9 @@ from hyperno._validation import ParameterError, check_int
 from hyperno.symbolic import Plant2x2
 
 from ._compiled import OutputPool
+from ._fused_extrapolation import fused_extrapolation
 from ._goursat import GridError, characteristic_classes
-from ._solver import Backend, KernelSolution, solve_kernels, triangle_view
+from ._solver import Backend, KernelSolution, _solver, triangle_view
 
 
 def extrapolated_order(M: int) -> int:
@@ -250,7 +251,7 @@ def class_errors(D: NDArray[np.float64], M: int,
 
 
 def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
-                       M: int = 1) -> NDArray[np.float64]:
+                       M: int = 1, *, fused: bool = True) -> NDArray[np.float64]:
     r"""Richardson extrapolation of one kernel from grids ``N`` and ``N/2`` on the whole ``N``
     grid, with ``M`` characteristic classes (see the module docstring).
 
@@ -263,6 +264,9 @@ def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
     M : int
         :func:`._goursat.characteristic_classes` of the plant (1: error
         :math:`a h^2 + b h^3`, no classes).
+    fused : bool
+        For ``M <= 2``, one pass of compiled C (:mod:`._fused_extrapolation`, the same
+        operations) instead of the numpy passes below, if a compiler is available.
 
     Returns
     -------
@@ -275,10 +279,12 @@ def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
         raise ParameterError(f"K_fine must be (N+1, N+1) with N even and K_half (N/2+1, N/2+1); "
                              f"got {K_fine.shape} and {K_half.shape}.", name="K_half",
                              value=K_half.shape, allowed=f"shape ({m}, {m})")
-    check_int("M", M, low=1)
-    if m < 3 * M:  # too few classes' lines in the rows (see below): no classes
-        M = 1
+    M = _classes_used(N, check_int("M", M, low=1))
     F = rows_by_k(K_fine)
+    if fused and M <= 2:
+        raw = _pooled_flat(N)
+        if fused_extrapolation(F, rows_by_k(K_half), M, raw[N:].reshape(N + 1, N + 1)):
+            return triangle_view(raw, N)
     D = rows_by_k(K_half) - F[::2, ::2]  # 3 a h^2 + 8 e_c' h^3 - e_c h^3 at coarse class c'
     if M == 1:
         D *= -1.0 / 3.0
@@ -320,6 +326,11 @@ def extrapolate_kernel(K_fine: NDArray[np.float64], K_half: NDArray[np.float64],
     r = np.arange(m - 1)
     out[2 * r + 1, 2 * r + 1] = F[2 * r + 1, 2 * r + 1] + 0.5 * (GoL[r, r] + GoR[r + 1, r])
     return triangle_view(raw, N)
+
+
+def _classes_used(N: int, M: int) -> int:
+    """``M``, or 1 where the rows of ``N/2`` are too short for two lines of each class."""
+    return 1 if N // 2 + 1 < 3 * M else M
 
 
 _POOLS: dict[int, OutputPool] = {}
@@ -430,19 +441,40 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     grids = [N, N // 2]
     if error_estimate and N % 4 == 0 and N // 4 >= 2:
         grids.append(N // 4)
-    sols = [solve_kernels(plant, n, kernel_form=kernel_form, backend=backend,  # type: ignore[arg-type]
-                          cache_dir=cache_dir) for n in grids]
-    fine = sols[0]
     M = characteristic_classes(plant.lam, plant.mu)
+    # The coefficients are sampled once, on grid N: grids N/2 and N/4 take every second and
+    # fourth sample (the same points, x_{2a} = a / (N/2) exactly). The fused pass (M <= 2,
+    # compiled backend) overwrites the fine kernels in place: their buffers are this call's
+    # own, from the pool.
+    solvers = [_solver(plant, n, kernel_form, backend, cache_dir) for n in grids]
+    c = plant.sample(solvers[0].x)
+    own: list[NDArray[np.float64]] | None = None
+    if extrapolate and backend == "compiled" and _classes_used(N, M) <= 2:
+        pool = _POOLS.get(N) or _POOLS.setdefault(N, OutputPool(N))
+        own = pool.take(2)
+    sols = []
+    for g, solver in enumerate(solvers):
+        cg = c if g == 0 else np.ascontiguousarray(c[:, ::2**g])
+        Ku, Km = solver.triangle(cg, plant.r, out=own if g == 0 else None)
+        sols.append(KernelSolution(x=solver.x, Ku=Ku, Km=Km, plant=plant,
+                                   kernel_form=kernel_form, backend=backend))
+    fine = sols[0]
     order = extrapolated_order(M)
     out: dict[str, NDArray[np.float64]] = {}
     est: dict[str, float] = {}
     fields: dict[str, NDArray[np.float64] | None] = {}
     observed: list[float] = []
-    for name in KERNELS:
+    for idx, name in enumerate(KERNELS):
         K = [getattr(s, name) for s in sols]
         if extrapolate:
-            full = extrapolate_kernel(K[0], K[1], M)
+            full = None
+            if own is not None:
+                raw = own[idx]
+                if fused_extrapolation(rows_by_k(K[0]), rows_by_k(K[1]), _classes_used(N, M),
+                                       raw[N:].reshape(N + 1, N + 1)):
+                    full = triangle_view(raw, N)
+            if full is None:
+                full = extrapolate_kernel(K[0], K[1], M)
             out[name] = full
             if error_estimate:
                 E_half = extrapolate_kernel(K[1], K[2], M)
