@@ -481,11 +481,16 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     id_initial = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in st.items()}
     react0 = c[[0, 2]] * u_init + c[[1, 3]] * m_init
     clips0 = ident.local_flow(st, u_init, m_init, 0.5 * dt, react0)
-    t0 = time.perf_counter()
-    Ku0, Km0 = provider.gains(id_initial["ch"], id_initial["rh"])  # type: ignore[union-attr]
-    tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
     form = _exact_form(provider, lam, mu, N, controller.options)
     net = network_spec(provider, N) if form is None else None
+    t0 = time.perf_counter()
+    if net is not None:  # the first gains in the arithmetic of the generated step too
+        g = net.evaluate(np.concatenate([id_initial["ch"].ravel(), [id_initial["rh"]]]))
+        Ku0, Km0 = g[:n], g[n:]
+        _record_calls(provider, id_initial["ch"][None], np.array([id_initial["rh"]]))
+    else:
+        Ku0, Km0 = provider.gains(id_initial["ch"], id_initial["rh"])  # type: ignore[union-attr]
+    tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
     kind = ("adaptive-exact" if form is not None else
             "adaptive-network" if net is not None else "adaptive-gains")
     t0 = time.perf_counter()
@@ -518,9 +523,9 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
         if net is not None:  # the network's evaluations in this chunk, to the provider
             k = start + np.arange(Y.shape[1])
             upd = np.flatnonzero((k % every == 0) & (k > 0) & (k <= (fail[0] if fail else k[-1])))
-            if upd.size and callable(getattr(provider, "record_calls", None)):
-                provider.record_calls(Y[ys["ch"]][:, upd].T.reshape(-1, 4, n),  # type: ignore[union-attr]
-                                      Y[ys["rh"]][0, upd])
+            if upd.size:
+                _record_calls(provider, Y[ys["ch"]][:, upd].T.reshape(-1, 4, n),
+                              Y[ys["rh"]][0, upd])
         return fail is None
 
     if kind != "adaptive-gains":
@@ -560,6 +565,14 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     controller.clips = clips  # as after a numpy run
     result = rec.result(x, controller.name, p.label(sch.name), clips, dt)
     return finish(result, fail, Y[ys["norm"]][0])
+
+
+def _record_calls(provider: object, c: NDArray[np.float64], r: NDArray[np.float64]) -> None:
+    """Tell ``provider`` of the evaluations of its network at ``c`` (B, 4, n), ``r`` (B,) made
+    in the generated step, if it keeps count (``record_calls``)."""
+    record = getattr(provider, "record_calls", None)
+    if callable(record):
+        record(c, r)
 
 
 def _run_with_provider(f1: _Chunk, X0: NDArray[np.float64], n_total: int,

@@ -1,0 +1,101 @@
+"""The full kernel triangle at N = 1000 against the plain-numpy march, and its memory roofline
+(issue 21, section 3).
+
+``python benchmarks/triangle_roofline.py`` times, interleaved in one run (best of ``--reps``):
+
+* the compiled full triangle ``KernelSolver.triangle`` (pooled output, as ``solve_kernels``) and
+  into reused buffers, the compiled gains only (the same march, storing only the last row), and
+  the plain-numpy march (``march_numpy``, the same scheme);
+* numpy's own memory bandwidth on the triangle's output size: ``fill`` (write only) and
+  ``copyto`` (read + write) of two arrays of the solver's output layout.
+
+The solver must write ``2 (N + (N+1)^2)`` float64 (16 MB at N = 1000, more than this VM's
+cache); what it reads besides is a few rows and the coefficients (kB), which stay in cache. So
+the triangle cannot be faster than writing its output once, and ``triangle - gain`` (what the
+stores of the whole triangle add to the march) against the ``fill`` time says how close the
+solver is to that limit. ``--smoke``: N = 100.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+from datetime import date
+
+import numpy as np
+from kernels import cpu_name, interleaved  # the sibling benchmark script
+
+from hyperno import paper_2x2_plant
+from hyperno.discretize import KernelSolver, march_numpy
+
+TARGET = 15.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--smoke", action="store_true")
+    ap.add_argument("--N", type=int, default=1000)
+    ap.add_argument("--reps", type=int, default=15)
+    args = ap.parse_args()
+    N, reps = (100, 3) if args.smoke else (args.N, args.reps)
+    plant = paper_2x2_plant()
+    solver = KernelSolver(1.0, 1.0, N)
+    x = solver.x
+    c = plant.sample(x)
+    r = plant.r
+    out = solver.output_buffers()
+    solver.triangle(c, r)  # compile / load
+    n_out = 2 * out[0].size
+    bytes_out = 8 * n_out
+    a, b = [np.ones_like(o) for o in out], [np.empty_like(o) for o in out]
+
+    def fill() -> None:
+        for o in b:
+            o.fill(1.0)
+
+    def copy() -> None:
+        for s, d in zip(a, b, strict=True):
+            np.copyto(d, s)
+
+    names = ["triangle", "triangle, reused buffers", "gains only", "numpy march", "numpy fill",
+             "numpy copyto"]
+    fns = [lambda: solver.triangle(c, r), lambda: solver.triangle(c, r, out=out),
+           lambda: solver.gain(c, r), lambda: march_numpy(solver.scheme, c, r, None, 0.0),
+           fill, copy]
+    t = {nm: best for nm, (best, _) in zip(names, interleaved(fns, reps), strict=True)}
+    load = os.getloadavg()[0]
+    print(f"# full triangle and roofline, N = {N}, {date.today()}, {cpu_name()}, "
+          f"{platform.python_version()}, load {load:.1f}" + (" (smoke)" if args.smoke else ""))
+    print("| what | ms | note |")
+    print("|---|---|---|")
+    ratio = t["numpy march"] / t["triangle"]
+    verdict = "met" if ratio >= TARGET else "not met"
+    for nm in names:
+        note = ""
+        if nm == "triangle":
+            note = f"numpy march / triangle = {ratio:.1f}x (target >= {TARGET:g}x: {verdict})"
+        elif nm == "numpy fill":
+            note = (f"write bandwidth {bytes_out / t[nm] / 1e9:.1f} GB/s on {bytes_out / 1e6:.1f} "
+                    "MB (the triangle's output)")
+        elif nm == "numpy copyto":
+            note = f"copy bandwidth {2 * bytes_out / t[nm] / 1e9:.1f} GB/s (read + write)"
+        elif nm == "gains only":
+            note = "the march without the triangle's stores"
+        print(f"| {nm} | {t[nm] * 1e3:.2f} | {note} |")
+    stores = t["triangle, reused buffers"] - t["gains only"]
+    read_kb = 8 * 6 * (N + 1) / 1e3
+    print(f"\nbytes written per solve {bytes_out / 1e6:.1f} MB, read ~{read_kb:.0f} kB "
+          f"(coefficients and live rows). Roofline: the output written once at numpy's fill "
+          f"bandwidth takes {t['numpy fill'] * 1e3:.2f} ms; the stores add "
+          f"{stores * 1e3:.2f} ms to the march ({bytes_out / max(stores, 1e-9) / 1e9:.1f} GB/s), "
+          f"{stores / t['numpy fill']:.2f}x the fill time; the march alone is "
+          f"{t['gains only'] * 1e3:.2f} ms. Triangle / fill = "
+          f"{t['triangle, reused buffers'] / t['numpy fill']:.2f}x; the best a solver that "
+          f"overlaps the march with the stores could reach is max(march, fill) = "
+          f"{max(t['gains only'], t['numpy fill']) * 1e3:.2f} ms, i.e. numpy march / that = "
+          f"{t['numpy march'] / max(t['gains only'], t['numpy fill']):.1f}x.")
+
+
+if __name__ == "__main__":
+    main()
