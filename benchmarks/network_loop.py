@@ -5,7 +5,8 @@
 * per adaptive step, at N = 20, 100, 400, the compiled step with the exact kernel scheme against
   the compiled step with a ``gain``-preset network (width 64, depth 3, trained briefly on the
   paper family: the timing does not depend on its accuracy), the network's weights written as
-  constants and read from the parameter vector: a chunk of 256 steps from a mid-transient
+  constants and read from the parameter vector (the latter at N = 20 only,
+  :data:`INPUT_MAX_N`): a chunk of 256 steps from a mid-transient
   state, with the kernel update at every step and without one; the difference is the kernel's
   share;
 * the whole run ``simulate(..., backend="compiled")`` at N = 20 (T = 4 s, r estimated) with the
@@ -38,6 +39,10 @@ from hyperno.learn._provider import NetworkKernels
 from hyperno.learn._train import TrainOptions, sample_paper_family, train
 
 TARGET = 0.6
+INPUT_MAX_N = 20
+"""Largest grid at which the weights-as-input variant is built: its C reads every weight
+column as a slice of the input (13 MB of library at N = 20, 2.6x slower there), so it is
+measured where it is cheapest to build only."""
 FIELDS = ("u", "m", "U", "u_hat", "m_hat", "c_hat", "r_hat", "Ku1", "Km1", "V1")
 
 
@@ -73,10 +78,11 @@ def per_step(N: int, net, repeat: int) -> dict[str, float]:
     spec = NetworkKernels(net).gain_network()
     variants = {"exact": (loop_functions(1.0, 1.0, N), P0),
                 "net-const": (loop_functions(1.0, 1.0, N, kind="adaptive-network", network=spec,
-                                             weights="constant"), P0),
-                "net-input": (loop_functions(1.0, 1.0, N, kind="adaptive-network", network=spec,
-                                             weights="input"),
-                              np.concatenate([P0, spec.weight_vector()]))}
+                                             weights="constant"), P0)}
+    if N <= INPUT_MAX_N:
+        variants["net-input"] = (loop_functions(1.0, 1.0, N, kind="adaptive-network",
+                                                network=spec, weights="input"),
+                                 np.concatenate([P0, spec.weight_vector()]))
     K = CHUNKS[0]
     dt = np.array([0.005])
     calls, names = [], []
@@ -153,8 +159,9 @@ def main() -> None:
             k = t[f"{v}-k"] - t[f"{v}-0"]
             return f"{t[f'{v}-k']:.1f} | {k:.1f} ({k / t[f'{v}-k']:.0%})"
 
-        print(f"| {N} | {cell('exact')} | {cell('net-const')} | {t['net-input-k']:.1f} | "
-              f"{t['net-input-k'] - t['net-input-0']:.1f} | "
+        inp = (f"{t['net-input-k']:.1f} | {t['net-input-k'] - t['net-input-0']:.1f}"
+               if "net-input-k" in t else "- | -")
+        print(f"| {N} | {cell('exact')} | {cell('net-const')} | {inp} | "
               f"{t['net-const-k'] / t['exact-k']:.2f}x |")
 
 

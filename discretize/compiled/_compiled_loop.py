@@ -175,7 +175,7 @@ def _loop_step(lam: float, mu: float, N: int, scheme: str, kind: str, form: str,
     else:
         Ku, Km = S[2:2 + n], S[2 + n:]
     out = dict(zip(ADAPTIVE_OUTPUTS, step.call([*(x[k] for k in ADAPTIVE_STATE), Ku, Km, h, dt,
-                                                 P[:n_p]]), strict=True))
+                                                 P[:n_p] if n_w else P]), strict=True))
     X_next = ca.vertcat(*(out[k] for k in ADAPTIVE_STATE), Ku, Km,
                         x["crossings"] + out["crossings"], x["violations"] + out["violations"])
     Y = ca.vertcat(out["u_post"], out["m_post"], out["uh_post"], out["mh_post"], x["ch"],
