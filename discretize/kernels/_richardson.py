@@ -51,10 +51,12 @@ are no classes (``M = 1``, the plain two-grid formula); the Beam-Warming interpo
 foot then adds a smooth :math:`h^3` term and the extrapolation is third order (3.0 measured for
 lam/mu = 2/3).
 
-**Cost.** The ``N/2`` solve is 1/4 of the work (measured 0.2-0.6 of a plain solve, per-call
-overhead at small ``N``); the extrapolation itself is a handful of numpy passes over the
-coarse and the fine arrays (about 7 fine-array passes per kernel, ~0.5-1 ms per kernel at
-``N = 400``): see ``benchmarks/RESULTS.md``.
+**Cost.** The ``N/2`` solve is 1/4 of the work (measured 0.35-0.4 of a plain solve at
+``N = 400``, per-call overhead), on the coefficients sampled once on grid ``N``. For at most two
+classes (``lam = mu``, or a fractional ratio) the extrapolation is one pass of compiled C
+(:mod:`._fused_extrapolation`) that overwrites the fine kernels in place; for more classes it is
+a handful of numpy passes over the coarse and the fine arrays (about 7 fine-array passes per
+kernel). Measured figures: ``benchmarks/RESULTS.md``.
 
 **Error estimate of the extrapolated kernels.** With ``error_estimate=True`` and
 ``extrapolate=True`` a third grid ``N/4`` (1/16 of the cost) gives :math:`E_{N/2}` at the points
