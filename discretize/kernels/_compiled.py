@@ -382,8 +382,17 @@ class OutputPool:
     def take(self, count: int) -> list[NDArray[np.float64]]:
         """``count`` buffers of shape ``(N + (N+1)^2,)``, each starting with ``N`` NaN."""
         out = []
-        for _ in range(count):
-            if self._free:
+        # the most recently freed buffers, in the order they were freed: a result dropped as a
+        # whole (Ku, then Km) gives the next solve the same buffers in the same places, so the
+        # compiled functions need not bind their outputs again (binding is ~50 calls)
+        free = self._free[-count:] if count <= len(self._free) else []
+        if free:
+            del self._free[-count:]
+        for k in range(count):
+            if free:
+                raw = free[k]
+                raw[:self.N] = np.nan
+            elif self._free:
                 raw = self._free.pop()
                 raw[:self.N] = np.nan
             else:

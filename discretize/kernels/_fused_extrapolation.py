@@ -9,7 +9,9 @@ kernel, 2.8x a plain solve at ``N = 400``). Every one of those steps is local al
 the coarse rows once: it forms the corrections of coarse row ``a + 1`` from ``D`` of that row
 alone, and writes fine rows ``2a`` and ``2a + 1`` from the corrections of coarse rows ``a`` and
 ``a + 1``. It reads each kernel once and writes the result once, with the same operations in the
-same order as the numpy path (``tests/test_richardson.py`` compares the two).
+same order as the numpy path (``tests/test_fused_extrapolation.py`` compares the two bit for
+bit). In place (``out`` the fine kernel's own storage, as :func:`._richardson.richardson_solution`
+calls it) it touches only the triangle: the NaN past each row's end are already there.
 """
 
 from __future__ import annotations
@@ -76,13 +78,14 @@ static void fine_row(int a, int n, const double *c0, const double *c1, double *R
 }
 
 /* F: fine rows (n x n, row i position k = i - j, NaN past k = i); H: coarse rows (m x m);
-   out: n x n like F; work: 5 m + 2 n doubles. */
+   out: n x n like F, or F itself (in place); work: 5 m + 2 n doubles. */
 void hyperno_extrapolate(int N, int M, const double *F, const double *H, double *out,
                          double *work) {
     const int n = N + 1, m = N / 2 + 1;
     double *d = work, e3[4];
     double *c0a = work + m, *c1a = work + 2 * m, *c0b = work + 3 * m, *c1b = work + 4 * m;
     double *Ra = work + 5 * m, *Rb = work + 5 * m + n;
+    const int in_place = out == F;  /* then past each row's end F's NaN stay: not rewritten */
     if (M == 2) e_row3(N, F, H, d, e3);
     corr_row(N, M, F, H, 0, e3, d, c0a, c1a);
     fine_row(0, n, c0a, c1a, Ra);
@@ -91,7 +94,7 @@ void hyperno_extrapolate(int N, int M, const double *F, const double *H, double 
         const double *f = F + (long)i * n;
         double *o = out + (long)i * n;
         for (int k = 0; k <= i; k++) o[k] = f[k] + Ra[k];
-        for (int k = i + 1; k < n; k++) o[k] = NAN;
+        if (!in_place) for (int k = i + 1; k < n; k++) o[k] = NAN;
         if (a == m - 1) break;
         corr_row(N, M, F, H, a + 1, e3, d, c0b, c1b);
         fine_row(a + 1, n, c0b, c1b, Rb);
@@ -99,7 +102,7 @@ void hyperno_extrapolate(int N, int M, const double *F, const double *H, double 
         o += n;
         for (int k = 0; k <= i; k++) o[k] = 0.5 * (Ra[k] + Rb[k]) + f[k];
         o[i + 1] = f[i + 1] + 0.5 * (c1a[a] + c1b[a + 1]);
-        for (int k = i + 2; k < n; k++) o[k] = NAN;
+        if (!in_place) for (int k = i + 2; k < n; k++) o[k] = NAN;
         double *t = c0a; c0a = c0b; c0b = t;
         t = c1a; c1a = c1b; c1b = t;
         t = Ra; Ra = Rb; Rb = t;

@@ -447,13 +447,14 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     # The coefficients are sampled once, on grid N: grids N/2 and N/4 take every second and
     # fourth sample (the same points, x_{2a} = a / (N/2) exactly). The fused pass (M <= 2,
     # compiled backend) overwrites the fine kernels in place: their buffers are this call's
-    # own, from the pool.
+    # own, from the compiled solver's pool (the buffers a plain solve uses too, so that
+    # alternating plain and extrapolated solves do not rebind its outputs every call).
     solvers = [_solver(plant, n, kernel_form, backend, cache_dir) for n in grids]
     c = plant.sample(solvers[0].x)
     own: list[NDArray[np.float64]] | None = None
     if extrapolate and backend == "compiled" and _classes_used(N, M) <= 2:
-        pool = _POOLS.get(N) or _POOLS.setdefault(N, OutputPool(N))
-        own = pool.take(2)
+        pool = solvers[0]._functions(False).pool
+        own = pool.take(2) if pool is not None else solvers[0].output_buffers()
     sols = []
     for g, solver in enumerate(solvers):
         cg = c if g == 0 else np.ascontiguousarray(c[:, ::2**g])
