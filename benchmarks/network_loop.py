@@ -9,6 +9,8 @@
   :data:`INPUT_MAX_N`): a chunk of 256 steps from a mid-transient
   state, with the kernel update at every step and without one; the difference is the kernel's
   share;
+* the kernel alone, per call, outside the loop (the exact solver's compiled gains and the
+  network's C), at the same grids;
 * the whole run ``simulate(..., backend="compiled")`` at N = 20 (T = 4 s, r estimated) with the
   exact kernels and with the network (a model trained for the run, as in
   ``tests/test_provider.py``), in CPU time, and its largest difference from the numpy backend
@@ -104,6 +106,29 @@ def per_step(N: int, net, repeat: int) -> dict[str, float]:
     return {nm: 1e6 * v / K for nm, v in zip(names, t, strict=True)}
 
 
+def kernel_alone(N: int, net, repeat: int) -> tuple[float, float]:
+    """us per call of the kernel alone, outside the loop: the exact solver's compiled gains
+    (``KernelSolver.gain``) and the network's C (``hyperno codegen --model``'s Function, through
+    the same buffered call)."""
+    from hyperno import KernelSolver
+    from hyperno.discretize.kernels._compiled import _Buffered
+    from hyperno.learn._export import network_gain_function
+    from hyperno.symbolic import compile_functions
+
+    plant = paper_2x2_plant()
+    x = np.arange(N + 1) / N
+    c, r = plant.sample(x), plant.r
+    solver = KernelSolver(1.0, 1.0, N)
+    f = network_gain_function(net, name=f"bench_net_N{N}")
+    g = _Buffered(compile_functions([f], f"bench_net_N{N}")[0][f.name()])
+    outs = [np.empty(N + 1), np.empty(N + 1)]
+    g.bind(outs)
+    args = [np.ascontiguousarray(c[k]) for k in range(4)] + [np.array([r])]
+    solver.gain(c, r)
+    t = interleaved([lambda: solver.gain(c, r), lambda: g(args)], repeat * 20)
+    return 1e6 * t[0], 1e6 * t[1]
+
+
 def whole_run(T: float, repeat: int, epochs: int) -> dict:
     N = 20
     x = np.arange(N + 1) / N
@@ -133,10 +158,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--smoke", action="store_true")
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 100, 400])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 100, 400],
+                    help="grids of the per-step table (the loop compiled at each)")
+    ap.add_argument("--kernel-sizes", type=int, nargs="+", default=[20, 100, 400],
+                    help="grids of the kernel-alone table")
     args = ap.parse_args()
     torch.set_num_threads(1)
     sizes, T, epochs = ([20], 0.5, 5) if args.smoke else (args.sizes, 4.0, 25)
+    ksizes = [20] if args.smoke else args.kernel_sizes
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"# network in the compiled adaptive step, {date.today()}, "
           f"{platform.processor() or platform.machine()}, load {load:.1f}"
@@ -147,12 +176,19 @@ def main() -> None:
     print(f"\nwhole run, N = 20, T = {T:g} s: exact compiled {r['exact']:.1f} us/step, network "
           f"compiled {r['net']:.1f} us/step, ratio {ratio:.2f}x (target <= {TARGET}: {verdict}); "
           f"max diff from the numpy backend (float64 network) {r['diff']:.1e}; "
-          f"{r['ood']} out-of-distribution calls\n")
+          f"{r['ood']} out-of-distribution calls")
+    nets = {N: model(N, 40 if args.smoke else 100, 1) for N in sorted({*sizes, *ksizes})}
+    print("\n| N | exact compiled gains us/call | network C us/call | network / exact |")
+    print("|---|---|---|---|")
+    for N in ksizes:
+        e, g = kernel_alone(N, nets[N], args.repeat)
+        print(f"| {N} | {e:.1f} | {g:.1f} | {g / e:.2f}x |")
+    print("\nper adaptive step (a 256-step chunk):\n")
     print("| N | exact: step us | exact: kernel us (share) | net const: step us | net const: "
           "kernel us (share) | net input: step us | net input: kernel us | net const / exact |")
     print("|---|---|---|---|---|---|---|---|")
     for N in sizes:
-        net = model(N, 40 if args.smoke else 100, 1)
+        net = nets[N]
         t = per_step(N, net, args.repeat)
 
         def cell(v: str, t: dict = t) -> str:

@@ -83,19 +83,18 @@ def main() -> None:
         elif nm == "gains only":
             note = "the march without the triangle's stores"
         print(f"| {nm} | {t[nm] * 1e3:.2f} | {note} |")
-    stores = t["triangle, reused buffers"] - t["gains only"]
+    tri = t["triangle, reused buffers"]
+    stores = tri - t["gains only"]
     read_kb = 8 * 6 * (N + 1) / 1e3
     print(f"\nbytes written per solve {bytes_out / 1e6:.1f} MB, read ~{read_kb:.0f} kB "
-          f"(coefficients and live rows). Roofline: the output written once at numpy's fill "
-          f"bandwidth takes {t['numpy fill'] * 1e3:.2f} ms; the stores add "
-          f"{stores * 1e3:.2f} ms to the march ({bytes_out / max(stores, 1e-9) / 1e9:.1f} GB/s), "
-          f"{stores / t['numpy fill']:.2f}x the fill time; the march alone is "
-          f"{t['gains only'] * 1e3:.2f} ms. Triangle / fill = "
-          f"{t['triangle, reused buffers'] / t['numpy fill']:.2f}x; the best a solver that "
-          f"overlaps the march with the stores could reach is max(march, fill) = "
-          f"{max(t['gains only'], t['numpy fill']) * 1e3:.2f} ms, i.e. numpy march / that = "
-          f"{t['numpy march'] / max(t['gains only'], t['numpy fill']):.1f}x.")
-
+          f"(coefficients and live rows). Roofline: writing the output once at numpy's fill "
+          f"bandwidth takes {t['numpy fill'] * 1e3:.2f} ms, so the triangle ({tri * 1e3:.2f} ms "
+          f"into reused buffers) is {tri / t['numpy fill']:.1f}x the memory limit; the march "
+          f"alone (gains only) takes {t['gains only'] * 1e3:.2f} ms "
+          f"({t['gains only'] / tri:.0%} of the triangle; the stores add "
+          f"{max(stores, 0.0) * 1e3:.2f} ms). The solver is bound by the march, not by memory: "
+          f"at the memory limit it would be {t['numpy march'] / t['numpy fill']:.0f}x the numpy "
+          f"march.")
 
 if __name__ == "__main__":
     main()
