@@ -69,7 +69,16 @@ from hyperno._executor import run_tasks
 from hyperno._validation import ParameterError, check_int
 
 from ._data import DatasetError, KernelData
-from ._sampling import GENERATORS, ArzSet, Generator, PaperSet, TheoremSet, make_generator
+from ._sampling import (
+    DIRECT_SETS,
+    GENERATORS,
+    ArzSet,
+    FamilySet,
+    Generator,
+    PaperSet,
+    TheoremSet,
+    make_generator,
+)
 
 logger = logging.getLogger("hyperno.learn")
 
@@ -77,8 +86,9 @@ FORMAT = "hyperno-kernel-dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 SHARD_PATTERN = "shard-{:05d}.npz"
-DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1}
-"""Draws per shard: one trajectory per shard for set (a), 256 functions for set (b)."""
+DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1, "family": 256}
+"""Draws per shard: one trajectory per shard for set (a), 256 functions for set (b) and for
+the direct family draws."""
 TRAJECTORY_SETS = (PaperSet, ArzSet)
 
 
@@ -95,8 +105,9 @@ class DatasetSpec:
 
     Parameters
     ----------
-    generator : TheoremSet, PaperSet or ArzSet
-        Set (b), set (a) or set (a) for ARZ, with their parameters.
+    generator : TheoremSet, PaperSet, ArzSet or FamilySet
+        Set (b), set (a), set (a) for ARZ or direct draws of the paper's family, with their
+        parameters.
     n : int
         Number of draws (>= 1): independent functions for set (b), trajectories for set (a).
     N : int
@@ -126,8 +137,8 @@ class DatasetSpec:
         from hyperno.discretize import check_grid_size
         from hyperno.symbolic import Plant2x2, check_kernel_form
 
-        if not isinstance(self.generator, TheoremSet | PaperSet | ArzSet):
-            raise TypeError(f"generator must be a TheoremSet, PaperSet or ArzSet; got "
+        if not isinstance(self.generator, TheoremSet | PaperSet | ArzSet | FamilySet):
+            raise TypeError(f"generator must be a TheoremSet, PaperSet, ArzSet or FamilySet; got "
                             f"{type(self.generator).__name__}.")
         lam, mu = self.generator.speeds(self.lam, self.mu)
         object.__setattr__(self, "lam", lam)
@@ -252,7 +263,7 @@ def _make_shard(spec: DatasetSpec, index: int) -> dict[str, NDArray]:
         cols.update(t=[], truth=[], t_stop=[])
     for g in spec.draws(index):
         rng = draw_rng(spec.seed, g)
-        if isinstance(gen, TheoremSet):
+        if isinstance(gen, DIRECT_SETS):
             c, r = gen.sample(rng, x)
             cols["c"].append(c[None])
             cols["r"].append(np.array([r]))

@@ -11,6 +11,8 @@ dataset module calls the exact :class:`~hyperno.discretize.KernelSolver` on what
   :math:`(\hat c, \hat r)` recorded along the trajectory.
 - :class:`ArzSet` (set (a) for ARZ, Section 5.2): random :math:`\tau`, one exact adaptive ARZ
   loop per draw.
+- :class:`FamilySet`: direct draws of the paper's family, :math:`(\sigma, r)` uniform in the
+  paper's box widened by a margin, the coefficients of ``paper_2x2_plant(sigma, r)``.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from hyperno._validation import (
 
 logger = logging.getLogger("hyperno.learn")
 
-GENERATORS: tuple[str, ...] = ("theorem", "paper", "arz")
+GENERATORS: tuple[str, ...] = ("theorem", "paper", "arz", "family")
 ON_BLOWUP: tuple[str, ...] = ("keep", "error")
 """What a trajectory set does with a draw whose loop blows up (``on_blowup``)."""
 
@@ -138,6 +140,13 @@ def chebyshev_sup(a: NDArray[np.float64]) -> float:
     return float(np.max(np.abs(cheb.chebval(t, a))))
 
 
+PAPER_SIGMA_RANGES: tuple[tuple[float, float], ...] = ((3.5, 4.5), (0.8, 1.0), (20.0, 21.0),
+                                                       (10.0, 11.0))
+"""The paper's intervals of :math:`\\sigma_1..\\sigma_4` (Section 5.1)."""
+PAPER_R_RANGE: tuple[float, float] = (2.0, 5.0)
+"""The paper's interval of the true :math:`r`."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class PaperSet:
     r"""Set (a): the paper's way (Section 5.1 B), one exact adaptive closed loop per draw.
@@ -157,10 +166,9 @@ class PaperSet:
     ``dt = 0.005``, ``record_every = 2`` gives 1001 per draw).
     """
 
-    sigma_ranges: tuple[tuple[float, float], ...] = ((3.5, 4.5), (0.8, 1.0), (20.0, 21.0),
-                                                     (10.0, 11.0))
+    sigma_ranges: tuple[tuple[float, float], ...] = PAPER_SIGMA_RANGES
     """Intervals of :math:`\\sigma_1..\\sigma_4` (uniform)."""
-    r_range: tuple[float, float] = (2.0, 5.0)
+    r_range: tuple[float, float] = PAPER_R_RANGE
     """Interval of the true :math:`r` (uniform)."""
     T: float = 10.0
     """Horizon of each closed loop (s)."""
@@ -383,8 +391,86 @@ class ArzSet:
                 "t_stop": np.full(n_t, t_stop)}
 
 
-Generator = TheoremSet | PaperSet | ArzSet
-GENERATOR_CLASSES: dict[str, type] = {"theorem": TheoremSet, "paper": PaperSet, "arz": ArzSet}
+@dataclass(frozen=True, kw_only=True)
+class FamilySet:
+    r"""Direct draws of the paper's family: the inputs the best gain model was trained on.
+
+    A draw samples each of :math:`\sigma_1..\sigma_4, r` uniformly from its interval widened by
+    ``margin`` times its width on both sides,
+
+    .. math::
+
+        \sigma_i \sim U(a_i - m (b_i - a_i), \; b_i + m (b_i - a_i)),
+
+    and samples the coefficients of ``paper_2x2_plant(sigma, r)`` on the grid (1/s). With
+    ``margin = 0`` these are uniform draws of the paper's box itself (the test set of the
+    accuracy target); ``margin = 0.1`` (the default) is the training set that met it: a model
+    trained on the box itself has its worst errors at the box's faces, where its training draws
+    are one-sided (``benchmarks/accuracy.py ablation``, ``docs/datasets.md``).
+    """
+
+    sigma_ranges: tuple[tuple[float, float], ...] = PAPER_SIGMA_RANGES
+    """Intervals of :math:`\\sigma_1..\\sigma_4` before widening (the paper's)."""
+    r_range: tuple[float, float] = PAPER_R_RANGE
+    """Interval of :math:`r` before widening (the paper's)."""
+    margin: float = 0.1
+    """Widening of every interval on both sides, a fraction of its width, in [0, 1]."""
+
+    name = "family"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sigma_ranges",
+                           check_sequence("sigma_ranges", self.sigma_ranges, 4, check_interval))
+        object.__setattr__(self, "r_range", check_interval("r_range", self.r_range))
+        m = self.margin
+        if isinstance(m, bool) or not isinstance(m, int | float) or not 0.0 <= float(m) <= 1.0:
+            raise ParameterError(name="margin", value=m, allowed="a number in [0, 1]")
+        object.__setattr__(self, "margin", float(m))
+
+    def params(self) -> dict:
+        """The fields as a JSON-ready dict."""
+        out = {k: _jsonable(v) for k, v in dataclasses.asdict(self).items()}
+        out["family"] = ("paper_2x2_plant(sigma, r): c1 = cos(s1 arccos x), c2 = cos(s2 arccos x)"
+                         ", c3 = sin(1 - s3 x) + 1, c4 = cos(s4 x)")
+        return out
+
+    def box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(lo, hi)``, each (5,): the widened intervals of ``(sigma1..sigma4, r)``."""
+        lo = np.array([a for a, _ in self.sigma_ranges] + [self.r_range[0]], dtype=np.float64)
+        hi = np.array([b for _, b in self.sigma_ranges] + [self.r_range[1]], dtype=np.float64)
+        w = hi - lo
+        return lo - self.margin * w, hi + self.margin * w
+
+    @property
+    def bounds(self) -> dict:
+        """Bounds of the sampled coefficients: :math:`|c_i| \\le 2` (c3) or 1, and the widened
+        :math:`r` interval's largest modulus."""
+        lo, hi = self.box()
+        return {"c_bounds": [1.0, 1.0, 2.0, 1.0], "r_bound": float(max(abs(lo[4]), abs(hi[4])))}
+
+    def speeds(self, lam: float | None, mu: float | None) -> tuple[float, float]:
+        """``(lam, mu)``: as given, 1 by default (ERRATA item 7)."""
+        return (1.0 if lam is None else lam), (1.0 if mu is None else mu)
+
+    def draw(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The ``(sigma1..sigma4, r)`` of one draw, shape (5,)."""
+        lo, hi = self.box()
+        return lo + (hi - lo) * rng.random(5)
+
+    def sample(self, rng: np.random.Generator, x: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], float]:
+        """One draw: ``c`` of shape (4, N+1) sampled on ``x`` (1/s) and ``r``."""
+        from hyperno import paper_2x2_plant
+
+        d = self.draw(rng)
+        return paper_2x2_plant(tuple(d[:4]), float(d[4])).sample(x), float(d[4])
+
+
+Generator = TheoremSet | PaperSet | ArzSet | FamilySet
+GENERATOR_CLASSES: dict[str, type] = {"theorem": TheoremSet, "paper": PaperSet, "arz": ArzSet,
+                                      "family": FamilySet}
+DIRECT_SETS = (TheoremSet, FamilySet)
+"""Sets of independent draws (one sample per draw), as opposed to trajectories."""
 
 
 def make_generator(name: str, **params: Any) -> Generator:

@@ -24,9 +24,12 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                    dest="set_name",
                    help="paper: adaptive-loop trajectories of random (sigma, r) (set (a)); "
                         "theorem: smooth random functions in the theorem's bounds (set (b)); "
-                        "arz: adaptive ARZ loops of random tau ~ U(50, 70) s")
+                        "arz: adaptive ARZ loops of random tau ~ U(50, 70) s; family: direct "
+                        "draws of the paper's (sigma, r) box widened by --margin (the set of "
+                        "the best gain model)")
     d.add_argument("--n", type=_int_at_least(1), required=True,
-                   help="number of draws: trajectories (paper) or functions (theorem)")
+                   help="number of draws: trajectories (paper, arz) or functions (theorem, "
+                        "family)")
     d.add_argument("--N", type=_int_at_least(2), required=True, help="grid intervals")
     d.add_argument("--out", required=True, metavar="DIR", help="dataset directory")
     d.add_argument("--seed", type=_int_at_least(0), default=0, help="root seed (default 0)")
@@ -59,31 +62,35 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                    help="bound on |r| (default 6)")
     h.add_argument("--degree", type=_int_at_least(0), default=None,
                    help="Chebyshev degree (default 12)")
+    f = d.add_argument_group("set family")
+    f.add_argument("--margin", type=float, default=None,
+                   help="widen each interval of the paper's box by this fraction of its width "
+                        "on both sides, in [0, 1] (default 0.1; 0: the box itself)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.set_defaults(func=run_dataset)
     return d
 
 
 def _generator(args: argparse.Namespace) -> Any:
-    from hyperno.learn import ArzSet, PaperSet, TheoremSet
+    from hyperno.learn import ArzSet, FamilySet, PaperSet, TheoremSet
 
-    paper = {"T": args.T, "dt": args.dt, "record_every": args.record_every}
-    theorem = {"r_bound": args.r_bound, "degree": args.degree,
-               "c_bounds": None if args.c_bound is None else (args.c_bound,) * 4}
-    if args.set_name in ("paper", "arz"):
-        wrong = [k for k, v in theorem.items() if v is not None]
-        kw = {k: v for k, v in paper.items() if v is not None}
-        cls = PaperSet if args.set_name == "paper" else ArzSet
-    else:
-        wrong = [k for k, v in paper.items() if v is not None]
-        kw = {k: v for k, v in theorem.items() if v is not None}
-        cls = TheoremSet
+    groups = {
+        "paper": {"T": args.T, "dt": args.dt, "record_every": args.record_every},
+        "theorem": {"r_bound": args.r_bound, "degree": args.degree,
+                    "c_bounds": None if args.c_bound is None else (args.c_bound,) * 4},
+        "family": {"margin": args.margin},
+    }
+    own = "paper" if args.set_name == "arz" else args.set_name
+    kw = {k: v for k, v in groups[own].items() if v is not None}
+    wrong = [k for g, opts in groups.items() if g != own for k, v in opts.items()
+             if v is not None]
     if args.set_name == "arz":  # the ARZ model fixes its own speeds
         wrong += [k for k in ("lam", "mu") if getattr(args, k) is not None]
     if wrong:
         raise CLIError(f"--{wrong[0].replace('_', '-').replace('c-bounds', 'c-bound')} does "
                        f"not apply to --set {args.set_name}.")
-    return cls(**kw)
+    cls = {"paper": PaperSet, "arz": ArzSet, "theorem": TheoremSet, "family": FamilySet}
+    return cls[args.set_name](**kw)
 
 
 def run_dataset(args: argparse.Namespace) -> int:
