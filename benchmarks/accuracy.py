@@ -33,10 +33,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hyperno.learn import DatasetSpec, PaperSet, TheoremSet, generate_dataset, load_dataset
-from hyperno.learn._deeponet import make_config
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._train import Trainer, TrainOptions, gain_errors, sample_paper_family
+from hyperno.learn import (
+    DatasetSpec,
+    NetworkKernels,
+    PaperSet,
+    TheoremSet,
+    Trainer,
+    TrainOptions,
+    gain_errors,
+    generate_dataset,
+    load_dataset,
+    make_config,
+    sample_paper_family,
+)
 
 log = logging.getLogger("accuracy")
 

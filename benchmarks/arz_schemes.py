@@ -31,8 +31,7 @@ from datetime import date
 import numpy as np
 
 from hyperno import SCENARIOS
-from hyperno.discretize.loop._arz_fv import relative_deviation
-from hyperno.discretize.plants._arz_schemes import ARZ_SCHEMES, arz_fv_step
+from hyperno.discretize import ARZ_SCHEMES, arz_fv_step, relative_deviation
 from hyperno.symbolic import ARZ
 
 DT_PER_100_CELLS = {"rusanov": 0.2, "muscl": 0.1}

@@ -19,9 +19,14 @@ from datetime import date
 import numpy as np
 
 from hyperno import SCENARIOS, AdaptiveBackstepping, simulate
-from hyperno.discretize import PassiveIdentifier, adaptive_parameters, simulate_compiled
-from hyperno.discretize.compiled._compiled_loop import CHUNKS, loop_functions
-from hyperno.discretize.plants._transport import get_scheme
+from hyperno.discretize import (
+    CHUNKS,
+    PassiveIdentifier,
+    adaptive_parameters,
+    get_scheme,
+    loop_functions,
+    simulate_compiled,
+)
 
 TARGET_US = 40.0
 FIELDS = ("u", "m", "U", "u_hat", "m_hat", "c_hat", "r_hat", "Ku1", "Km1", "V1")

@@ -22,9 +22,16 @@ import numpy as np
 import torch
 
 from hyperno import KernelSolver, paper_2x2_plant
-from hyperno.learn._deeponet import build_model, fit_statistics, make_config
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._train import TrainOptions, gain_errors, sample_paper_family, train
+from hyperno.learn import (
+    NetworkKernels,
+    TrainOptions,
+    build_model,
+    fit_statistics,
+    gain_errors,
+    make_config,
+    sample_paper_family,
+    train,
+)
 
 
 def per_call_us(f, reps: int, blocks: int = 7) -> float:

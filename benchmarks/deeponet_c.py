@@ -2,11 +2,12 @@
 torch at batch 1, for several ways of writing the products, and accuracy against width.
 
 Part 1 (forms): one ``gain`` model shape at N = 100 written four ways as a CasADi graph --
-column sums with the weights as constants (what ``hyperno.learn._export`` does), the same with
-the weights as dense inputs, and ``mtimes`` with constant or input weights (CasADi's
-``casadi_mtimes_dense``) -- each generated, compiled with gcc -O3 -march=native and timed by a
-C harness (the best of 201 short blocks of calls: on a shared machine the minimum
-is the block that no other process preempted). The time does not depend on the weights' values.
+column sums with the weights as constants (what ``hyperno.learn.network_gain_function``
+does), the same with the weights as dense inputs, and ``mtimes`` with constant or input
+weights (CasADi's ``casadi_mtimes_dense``) -- each generated, compiled with gcc -O3
+-march=native and timed by a C harness (the best of 201 short blocks of calls: on a shared
+machine the minimum is the block that no other process preempted). The time does not depend
+on the weights' values.
 
 Part 2 (width): ``gain`` models of several widths (and one with a compressed input, the
 ``input_modes`` projection) trained on independent draws of the paper family at N = 100, split
@@ -31,19 +32,23 @@ import casadi as ca
 import numpy as np
 import torch
 
-from hyperno.learn._deeponet import build_model, fit_statistics, make_config
-from hyperno.learn._export import (
+from hyperno.learn import (
     INPUT_NAMES,
+    NetworkKernels,
+    TrainOptions,
     _activate,
     _affine_maps,
     _f64,
+    build_model,
+    fit_statistics,
+    gain_errors,
+    make_config,
     multiply_adds,
     network_gain_function,
+    sample_paper_family,
+    train,
 )
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._train import TrainOptions, gain_errors, sample_paper_family, train
-from hyperno.symbolic import generate_c
-from hyperno.symbolic._codegen import DEFAULT_FLAGS, find_compiler
+from hyperno.symbolic import DEFAULT_FLAGS, find_compiler, generate_c
 
 HARNESS = r"""
 #include <stdio.h>

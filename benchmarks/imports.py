@@ -5,7 +5,7 @@
 time (the sum of the ``cumulative`` entries of the top-level imports that an empty interpreter
 does not make), the wall time of the whole process, and which of torch, scipy, matplotlib and
 control it imported.
-The CLI target runs ``hyperno.cli._main.main(['--help'])``, as the ``hyperno`` script does.
+The CLI target runs ``hyperno.cli.main(['--help'])``, as the ``hyperno`` script does.
 
 ``--rev REV`` (repeatable) measures git revisions instead of the installed tree: each is
 exported (``git archive``) into a temporary folder laid out as the installed package (the rooms
@@ -28,7 +28,7 @@ TARGETS: dict[str, str] = {
     "import hyperno": "import hyperno",
     "import hyperno.symbolic": "import hyperno.symbolic",
     "import hyperno.discretize": "import hyperno.discretize",
-    "hyperno --help": ("import sys, contextlib, io\nfrom hyperno.cli._main import main\n"
+    "hyperno --help": ("import sys, contextlib, io\nfrom hyperno.cli import main\n"
                        "with contextlib.redirect_stdout(io.StringIO()):\n"
                        "    try:\n        main(['--help'])\n    except SystemExit:\n"
                        "        pass"),

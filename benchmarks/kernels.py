@@ -18,8 +18,13 @@ from datetime import date
 import numpy as np
 
 from hyperno import paper_2x2_plant
-from hyperno.discretize import CompiledKernelFunctions, GoursatScheme, KernelSolver, march_numpy
-from hyperno.discretize.kernels._goursat import flat_buffers
+from hyperno.discretize import (
+    CompiledKernelFunctions,
+    GoursatScheme,
+    KernelSolver,
+    flat_buffers,
+    march_numpy,
+)
 
 TARGETS = {"tri_1000_ms": 5.0, "tri_100_us": 100.0, "compile_1000_s": 20.0}
 

@@ -15,7 +15,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from hyperno.cli._main import main as hyperno
+from hyperno.cli import main as hyperno
 
 
 def main() -> int:

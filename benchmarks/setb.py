@@ -31,10 +31,15 @@ import torch
 from deeponet import per_call_us  # benchmarks/ is on the path when run as a script
 
 from hyperno import KernelSolver
-from hyperno.learn._deeponet import make_config
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._scaled import CoarsePrior, sample_theorem_set
-from hyperno.learn._train import Trainer, TrainOptions, gain_errors
+from hyperno.learn import (
+    CoarsePrior,
+    NetworkKernels,
+    Trainer,
+    TrainOptions,
+    gain_errors,
+    make_config,
+    sample_theorem_set,
+)
 
 N = 20
 

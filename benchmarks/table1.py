@@ -53,16 +53,20 @@ from deeponet_c import best_call_us, c_time_us
 from kernels import cpu_name
 
 from hyperno import KernelSolver, paper_2x2_plant
-from hyperno.discretize.plants._transport import trapezoid
-from hyperno.learn._deeponet import build_model, fit_statistics, make_config, triangle_index
-from hyperno.learn._export import multiply_adds, network_gain_function
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._train import (
+from hyperno.discretize import trapezoid
+from hyperno.learn import (
+    NetworkKernels,
     TrainOptions,
+    build_model,
+    fit_statistics,
     gain_errors,
+    make_config,
+    multiply_adds,
+    network_gain_function,
     resolve_device,
     sample_paper_family,
     train,
+    triangle_index,
 )
 
 SIZES = (20, 100, 200, 1000, 2000)

@@ -12,11 +12,11 @@ sinusoidal initial state) it runs, on the same plant, initial state and scheme:
 and prints the total time of the controller's kernel/gain calls over the run (the column
 comparable to the paper's: it is the only part in which the two controllers differ) and of the
 whole loop (plant, identifier, update laws, kernels), the MSE % of rho and v against the reference
-loop (:func:`hyperno.cli._simulate_no.loop_mse_percent`:
+loop (:func:`hyperno.discretize.loop_mse_percent`:
 100 sum (q - q_ref)^2 / sum q_ref^2 over all
 cells and steps, and the stricter variant relative to the reference loop's deviation from
 equilibrium), the network's out-of-distribution count and its relative gain error against the
-exact gains at its own estimates along the run (:func:`hyperno.cli._simulate_no.gain_errors_along`).
+exact gains at its own estimates along the run (:func:`hyperno.discretize.gain_errors_along`).
 
     python benchmarks/table2.py --train                   # build the ARZ dataset (10 runs of
                                                           # tau ~ U[50, 70] s, 30,010 pairs),
@@ -37,11 +37,19 @@ import numpy as np
 import torch
 
 from hyperno import SCENARIOS, AdaptiveBackstepping, ExactKernels, OpenLoop, simulate_arz
-from hyperno import _simulate_no as no
-from hyperno.learn import ArzSet, DatasetSpec, generate_dataset, load_dataset
-from hyperno.learn._deeponet import make_config
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._train import TrainOptions, train
+from hyperno.cli import main as hyperno_cli
+from hyperno.discretize import gain_errors_along, loop_mse_percent
+from hyperno.learn import (
+    ArzSet,
+    DatasetSpec,
+    NetworkKernels,
+    TrainOptions,
+    generate_dataset,
+    load_checkpoint,
+    load_dataset,
+    make_config,
+    train,
+)
 
 SEED_TABLE = {"exact": (1.51, 0.0, 0.0), "network": (0.043, 0.021, 0.011)}
 """The seed's Table 2: average computation time (s), MSE % of rho and of v."""
@@ -145,8 +153,12 @@ def main() -> None:
     sc = dataclasses.replace(base, arz=dataclasses.replace(base.arz, tau=args.tau), T=args.T,
                              N=args.N)
     plant = sc.arz.to_plant2x2()
-    model = no.network_provider(str(ckpt), N=args.N, lam=plant.lam, mu=plant.mu,
-                                scenario="paper-arz").model  # checks the grid and the speeds
+    # checks the grid and the speeds
+    model = NetworkKernels.from_checkpoint(ckpt, N=args.N).model
+    grid = load_checkpoint(ckpt).grid
+    if not np.allclose([grid["lam"], grid["mu"]], [plant.lam, plant.mu], rtol=1e-9, atol=0):
+        raise SystemExit(f"{ckpt} was trained for lam, mu = {grid['lam']}, {grid['mu']}; "
+                         f"paper-arz has {plant.lam}, {plant.mu}")
     exact = ExactKernels.for_grid(plant.lam, plant.mu, args.N, backend="compiled")
     exact_np = ExactKernels.for_grid(plant.lam, plant.mu, args.N, backend="numpy")
 
@@ -173,7 +185,7 @@ def main() -> None:
     ref = runs[rows[0][0]][0]
     n_calls = ref.t.size
     net_run = runs["network (torch, batch 1)"][0]
-    err = no.gain_errors_along(net_run.loop, net, exact)
+    err = gain_errors_along(net_run.loop, net, exact)
     ood = (net.ood_count, net.calls, net_np.ood_count)
     provs = {name: prov for name, prov in rows if prov is not None}
     replay = replay_seconds(provs, {name: runs[name][0] for name in provs},
@@ -189,7 +201,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for name, _ in rows:
         res, tm = runs[name]
-        m = no.loop_mse_percent(res, ref, sc.arz)
+        m = loop_mse_percent(res, ref, sc.arz)
         seed = (SEED_TABLE["exact"] if name.startswith("exact kernels, compiled") else
                 SEED_TABLE["network"] if name.startswith("network (torch") else None)
         k = tm.get("kernel", 0.0)
@@ -215,11 +227,10 @@ def main() -> None:
           f"replayed (the seed: {SEED_TABLE['exact'][0] / SEED_TABLE['network'][0]:.0f}x)")
     for key, val in facts.items():
         print(f"{key}: {val}")
-    if args.figures:
-        out = Path(args.figures)
-        files = no.write_figures("paper-arz", sc, {"adaptive": ref, no.NO: net_run}, net, exact,
-                                 err, out)
-        print("wrote " + ", ".join(str(f) for f in files))
+    if args.figures:  # the same loops through the command line's comparison figures
+        hyperno_cli(["simulate", "--scenario", "paper-arz", "--controller", "adaptive-no",
+                     "--model", str(ckpt), "--T", f"{args.T:g}", "--N", str(args.N),
+                     "--plot", args.figures])
     if tmp is not None:
         tmp.cleanup()
 

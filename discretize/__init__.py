@@ -7,13 +7,16 @@ from ._simulate import simulate as simulate
 from .compiled._casadi_step import adaptive_parameters as adaptive_parameters
 from .compiled._casadi_step import adaptive_step_function as adaptive_step_function
 from .compiled._casadi_step import plant_step_function as plant_step_function
+from .compiled._compiled_loop import CHUNKS as CHUNKS
 from .compiled._compiled_loop import CompiledLoopError as CompiledLoopError
+from .compiled._compiled_loop import loop_functions as loop_functions
 from .compiled._compiled_loop import simulate_compiled as simulate_compiled
 from .kernels._compiled import CompiledKernelFunctions as CompiledKernelFunctions
 from .kernels._compiled import build_kernel_functions as build_kernel_functions
 from .kernels._goursat import GoursatScheme as GoursatScheme
 from .kernels._goursat import GridError as GridError
 from .kernels._goursat import check_grid_size as check_grid_size
+from .kernels._goursat import flat_buffers as flat_buffers
 from .kernels._goursat import lagrange_weights as lagrange_weights
 from .kernels._goursat import march_numpy as march_numpy
 from .kernels._richardson import KernelErrorEstimate as KernelErrorEstimate
@@ -38,7 +41,10 @@ from .linear._linear_loop import numpy_rhs as numpy_rhs
 from .loop._adaptive import AdaptiveBackstepping as AdaptiveBackstepping
 from .loop._arz_fv import ARZResult as ARZResult
 from .loop._arz_fv import arz_adaptation as arz_adaptation
+from .loop._arz_fv import relative_deviation as relative_deviation
 from .loop._arz_fv import simulate_arz as simulate_arz
+from .loop._compare import gain_errors_along as gain_errors_along
+from .loop._compare import loop_mse_percent as loop_mse_percent
 from .loop._controllers import Backstepping as Backstepping
 from .loop._controllers import ExactKernels as ExactKernels
 from .loop._controllers import HeldPolicy as HeldPolicy
@@ -68,3 +74,5 @@ from .plants._plant_2x2 import PlantState as PlantState
 from .plants._transport import SCHEMES as SCHEMES
 from .plants._transport import CFLError as CFLError
 from .plants._transport import TransportScheme as TransportScheme
+from .plants._transport import get_scheme as get_scheme
+from .plants._transport import trapezoid as trapezoid

@@ -12,6 +12,11 @@ from ._dataset import DatasetSpec as DatasetSpec
 from ._dataset import generate_dataset as generate_dataset
 from ._dataset import load_dataset as load_dataset
 from ._dataset import read_manifest as read_manifest
+from ._pretrained import PretrainedError as PretrainedError
+from ._pretrained import evaluate_pretrained as evaluate_pretrained
+from ._pretrained import pretrained as pretrained
+from ._pretrained import pretrained_info as pretrained_info
+from ._pretrained import write_pretrained as write_pretrained
 from ._sampling import ArzSet as ArzSet
 from ._sampling import FamilySet as FamilySet
 from ._sampling import PaperSet as PaperSet
@@ -22,12 +27,16 @@ _LAZY = {
     # _deeponet: the presets
     "GainNetConfig": "_deeponet", "PaperNetConfig": "_deeponet", "ModelConfigError": "_deeponet",
     "KernelOperator": "_deeponet", "build_model": "_deeponet", "make_config": "_deeponet",
+    "fit_statistics": "_deeponet", "triangle_index": "_deeponet",
     # _scaled: the set-(b) preset (log-norm and shape over a coarse exact prior)
-    "ScaledNetConfig": "_scaled", "sample_theorem_set": "_scaled",
+    "ScaledNetConfig": "_scaled", "sample_theorem_set": "_scaled", "CoarsePrior": "_scaled",
     # _train: training and checkpoints
     "Trainer": "_train", "TrainOptions": "_train", "TrainingError": "_train", "train": "_train",
     "Checkpoint": "_train", "CheckpointError": "_train", "load_checkpoint": "_train",
-    "load_model": "_train", "gain_errors": "_train",
+    "load_model": "_train", "gain_errors": "_train", "sample_paper_family": "_train",
+    "resolve_device": "_train",
+    # _export: the gain network as C
+    "network_gain_function": "_export", "multiply_adds": "_export",
     # _provider: the network in the loop
     "NetworkKernels": "_provider", "OutOfDistributionError": "_provider",
     "OutOfDistributionWarning": "_provider",

@@ -6,6 +6,7 @@ from ._arz import kmh as kmh
 from ._arz import paper_arz as paper_arz
 from ._arz import to_veh_per_km as to_veh_per_km
 from ._arz import veh_per_km as veh_per_km
+from ._codegen import DEFAULT_FLAGS as DEFAULT_FLAGS
 from ._codegen import CacheDirError as CacheDirError
 from ._codegen import CompiledLibrary as CompiledLibrary
 from ._codegen import CompilerError as CompilerError

@@ -649,10 +649,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     from ._bounds import add_subcommand as add_bounds
     from ._dataset import add_subcommand as add_dataset
+    from ._reproduce import add_subcommand as add_reproduce
     from ._rl import add_subcommand as add_rl
     from ._train import add_subcommand as add_train
 
-    for add in (add_dataset, add_train, add_bounds, add_rl):
+    for add in (add_dataset, add_train, add_bounds, add_rl, add_reproduce):
         sp = add(sub)
         sp.formatter_class = _HelpFormatter
         sp.add_argument("-v", "--debug", action="store_true", default=argparse.SUPPRESS,
