@@ -36,10 +36,9 @@ from hyperno.learn import (
     INPUT_NAMES,
     NetworkKernels,
     TrainOptions,
-    _activate,
-    _affine_maps,
-    _f64,
+    affine_maps,
     build_model,
+    casadi_activation,
     fit_statistics,
     gain_errors,
     make_config,
@@ -49,6 +48,10 @@ from hyperno.learn import (
     train,
 )
 from hyperno.symbolic import DEFAULT_FLAGS, find_compiler, generate_c
+
+
+def _f64(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().double().numpy()
 
 HARNESS = r"""
 #include <stdio.h>
@@ -109,7 +112,7 @@ def variant(model, form: str) -> ca.Function:
     """The model's gain map with the products written as ``form`` (see the module doc)."""
     if form == "columns, constant weights":
         return network_gain_function(model, name="net")
-    maps, act = _affine_maps(model)
+    maps, act = affine_maps(model)
     n1 = model.config.N + 1
     ins = [ca.MX.sym(s, n1) for s in INPUT_NAMES[:4]] + [ca.MX.sym("r")]
     mean = np.concatenate([_f64(model.c_mean).ravel(), _f64(model.r_stats)[:1]])
@@ -130,7 +133,7 @@ def variant(model, form: str) -> ca.Function:
                     acc = acc + Am[:, j] * hj
                 h = acc
         if a:
-            h = _activate(h, model.config.activation)
+            h = casadi_activation(h, model.config.activation)
     return ca.Function("net", ins + extra, [h[:n1], h[n1:]])
 
 

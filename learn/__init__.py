@@ -36,7 +36,8 @@ _LAZY = {
     "load_model": "_train", "gain_errors": "_train", "sample_paper_family": "_train",
     "resolve_device": "_train",
     # _export: the gain network as C
-    "network_gain_function": "_export", "multiply_adds": "_export",
+    "network_gain_function": "_export", "multiply_adds": "_export", "affine_maps": "_export",
+    "casadi_activation": "_export", "INPUT_NAMES": "_export",
     # _provider: the network in the loop
     "NetworkKernels": "_provider", "OutOfDistributionError": "_provider",
     "OutOfDistributionWarning": "_provider",

@@ -50,7 +50,9 @@ def _affine(h: ca.MX, A: NDArray[np.float64], b: NDArray[np.float64]) -> ca.MX:
     return acc
 
 
-def _activate(h: ca.MX, name: str) -> ca.MX:
+def casadi_activation(h: ca.MX, name: str) -> ca.MX:
+    """The hidden-layer nonlinearity ``name`` (relu, tanh, silu, gelu) on a CasADi expression,
+    as torch computes it."""
     if name == "relu":
         return ca.fmax(h, 0.0)
     if name == "tanh":
@@ -69,11 +71,11 @@ def _f64(t: torch.Tensor) -> NDArray[np.float64]:
 
 def multiply_adds(model: KernelOperator) -> int:
     """Multiply-adds of one evaluation of :func:`network_gain_function` (the chosen forms)."""
-    return sum(a.size for a, _ in _affine_maps(model)[0])
+    return sum(a.size for a, _ in affine_maps(model)[0])
 
 
-def _affine_maps(model: KernelOperator
-                 ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64]]], list[bool]]:
+def affine_maps(model: KernelOperator
+                ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64]]], list[bool]]:
     """The model's affine maps in evaluation order, float64, and after which an activation
     follows. The input normalization is not among them (it is applied before)."""
     if not isinstance(model, GainDeepONet):
@@ -148,7 +150,7 @@ def network_gain_function(model: KernelOperator, *, name: str = "hyperno_net_gai
     ExportError
         Another preset (the ``paper`` preset's conv branch has no export).
     """
-    maps, act = _affine_maps(model)
+    maps, act = affine_maps(model)
     cfg = model.config
     n1 = cfg.N + 1
     ins = [ca.MX.sym(s, n1) for s in INPUT_NAMES[:4]] + [ca.MX.sym("r")]
@@ -158,7 +160,7 @@ def network_gain_function(model: KernelOperator, *, name: str = "hyperno_net_gai
     for (A, b), a in zip(maps, act, strict=True):
         h = _affine(h, A, b)
         if a:
-            h = _activate(h, cfg.activation)
+            h = casadi_activation(h, cfg.activation)
     return ca.Function(name, ins, [h[:n1], h[n1:]], list(INPUT_NAMES), list(OUTPUT_NAMES))
 
 
@@ -171,3 +173,7 @@ def torch_gains64(model: KernelOperator, c: NDArray[np.float64], r: NDArray[np.f
         g = m64.gains(torch.as_tensor(np.asarray(c), dtype=torch.float64),
                       torch.as_tensor(np.asarray(r), dtype=torch.float64))
     return g.numpy()
+
+
+_activate = casadi_activation  # the former private names
+_affine_maps = affine_maps

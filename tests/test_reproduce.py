@@ -102,8 +102,8 @@ def test_a_killed_run_resumes_at_the_item_it_was_in(tmp_path) -> None:
     from pathlib import Path
 
     out = tmp_path / "k"
-    cmd = [str(Path(sys.executable).with_name("hyperno")), "reproduce", "--quick", "--only", "fig3,fig4",
-           "--out", str(out)]
+    cmd = [str(Path(sys.executable).with_name("hyperno")), "reproduce", "--quick", "--only",
+           "fig3,fig4", "--out", str(out)]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     first = p.stdout.readline()
     p.kill()
