@@ -239,14 +239,16 @@ def make_table1(ctx: Context) -> Done:
     acc = {"draws": n_test, "seed": ctx.options.seed + 1, "median": float(np.median(e)),
            "p99": float(np.quantile(e, 0.99)), "max": float(e.max())}
     md = ["| dx | N | exact, numpy triangle (s) | exact, compiled triangle (s) | exact, "
-          "compiled gains (s) | network gains, batch 1 (s) | compiled gains / network | "
-          "seed: solver (s), NO (s), speed-up, error |", "|---|---|---|---|---|---|---|---|"]
+          "compiled gains (s) | network gains, batch 1 (s) | numpy triangle / network | "
+          "compiled gains / network | seed: solver (s), NO (s), speed-up, error |",
+          "|---|---|---|---|---|---|---|---|---|"]
     seed_by_dx = {round(r[0], 6): r for r in SEED_TABLE1}
     for r in rows:
         s = seed_by_dx.get(round(r["dx"], 6))
         md.append(f"| {r['dx']:g} | {r['N']} | {r['numpy_triangle_s']:.3g} | "
                   f"{r['compiled_triangle_s']:.3g} | {r['compiled_gain_s']:.3g} | "
                   f"{r['network_s']:.3g} ({r['network_note']}) | "
+                  f"{r['numpy_triangle_s'] / r['network_s']:.3g}x | "
                   f"{r['compiled_gain_s'] / r['network_s']:.2f}x | "
                   + (f"{s[1]:g}, {s[2]:g}, {s[3]}, {s[4]:g}" if s else "-") + " |")
     md.append("")
@@ -281,7 +283,7 @@ def _table1_row(ctx: Context, N: int, net20: Any, budget: float) -> dict[str, An
             cfg = make_config("gain", **{**_gain_shape(net20), "N": N, "n_basis": N + 1})
         draws = _family_draws(ctx, N, 16, seed=ctx.options.seed)
         net = NetworkKernels(build_model(cfg, fit_statistics(cfg, draws)), on_ood="count")
-        row["network_note"] = "untrained, same shape (timing only)"
+        row["network_note"] = "untrained, same shape: timing only"
     row["network_s"] = _timed(lambda: net.gains(c, TEST_R), budget)
     return row
 
@@ -358,6 +360,7 @@ def make_table2(ctx: Context) -> Done:
     T = sc.T
     runs = {"exact": run(exact, T), "network": run(net, T), "open": run(None, T)}
     ref = runs["exact"][0]
+    ood = {"count": int(net.ood_count), "calls": int(net.calls)}  # the run's own calls
     err = gain_errors_along(runs["network"][0].loop, net, exact)
     replay = {}
     for name, prov in (("exact", exact), ("network", net)):
@@ -378,7 +381,6 @@ def make_table2(ctx: Context) -> Done:
                       "mse_rho_dev": m["rho_dev"], "mse_v_dev": m["v_dev"],
                       "final_deviation": float(res.deviation(sc.arz)[-1])}
     n_calls = int(ref.t.size)
-    ood = {"count": int(net.ood_count), "calls": int(net.calls)}
     md = ["| controller | kernel/gain calls over 300 s, CPU replayed (s) | per call (us) | "
           "whole loop CPU (s) | MSE % rho | MSE % v | MSE % of the deviation, rho / v | "
           "seed: time (s), MSE % rho, v |", "|---|---|---|---|---|---|---|---|"]
@@ -787,11 +789,12 @@ def make_fig10(ctx: Context) -> Done:
     dx = float(xu[1] - xu[0])
     for key, style, lab in (("exact", "C7-", "exact kernels"), ("network", "r--", "network")):
         e = np.sqrt(dx) * np.linalg.norm(d[f"chat3_{key}"] - d["c3_true"][None, :], axis=1)
-        axs[2].semilogy(d[f"tloop_{key}"], np.maximum(e, 1e-16), style, label=lab)
+        axs[2].plot(d[f"tloop_{key}"], e, style, label=lab)
     axs[2].set_xlabel("t (s)")
     axs[2].set_ylabel(r"$\|\hat c(\cdot, t) - c\|_{L^2}$")
     axs[2].set_title("estimate error of both loops", fontsize=10)
-    axs[2].grid(True, which="both", alpha=0.3)
+    axs[2].ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    axs[2].grid(True, alpha=0.3)
     axs[2].legend(fontsize=8)
     fig.suptitle("ARZ parameter estimate (the paper's Fig. 10)")
     fig.tight_layout()
