@@ -28,7 +28,9 @@ TARGETS: dict[str, str] = {
     "import hyperno": "import hyperno",
     "import hyperno.symbolic": "import hyperno.symbolic",
     "import hyperno.discretize": "import hyperno.discretize",
-    "hyperno --help": ("import sys, contextlib, io\nfrom hyperno.cli import main\n"
+    "hyperno --help": ("import sys, contextlib, io\ntry:\n    from hyperno.cli import main\n"
+                       "except ImportError:  # a revision before the CLI package\n"
+                       "    from hyperno._cli import main\n"
                        "with contextlib.redirect_stdout(io.StringIO()):\n"
                        "    try:\n        main(['--help'])\n    except SystemExit:\n"
                        "        pass"),

@@ -155,8 +155,9 @@ def resolve_model(spec: str) -> Path:
     if (FOLDER / f"{spec}.json").is_file():
         return pretrained_path(spec)
     names = sorted(catalog())
-    raise ParameterError(f"--model {spec}: no such checkpoint file, and no shipped model of "
-                         f"that name (shipped: {', '.join(names) if names else 'none'}).",
+    raise ParameterError(f"--model {spec} does not exist as a checkpoint file, and no shipped "
+                         f"model has that name (shipped: {', '.join(names) if names else 'none'})"
+                         ".",
                          name="model", value=spec,
                          allowed="a checkpoint file or " + (", ".join(names) or "a shipped name"))
 

@@ -89,7 +89,7 @@ def test_simulate_accepts_a_shipped_name(capsys: pytest.CaptureFixture) -> None:
     assert main(["simulate", "--scenario", "paper-2x2", "--controller", "adaptive-no",
                  "--model", "no-such-model", "--N", "20", "--T", "0.2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "no shipped model of that name" in err[0], err
+    assert len(err) == 1 and "no shipped model has that name" in err[0], err
 
 
 def _claim(name: str, n: int | None, seed: int | None = None) -> None:

@@ -25,12 +25,13 @@ from hyperno.discretize.loop._compare import NORM_FLOOR as NORM_FLOOR
 from hyperno.discretize.loop._compare import gain_errors_along as gain_errors_along
 from hyperno.discretize.loop._compare import loop_mse_percent as loop_mse_percent
 
+from ._common import CLIError
+
 NO = "adaptive-no"
 
 
 def check_model_options(args: argparse.Namespace) -> None:
     """Refuse ``--model`` without ``adaptive-no`` and ``adaptive-no`` without ``--model``."""
-    from ._main import CLIError
 
     if args.model is not None and args.controller != NO:
         raise CLIError(f"--model {args.model} is for --controller {NO} (the network's gains in "
@@ -52,7 +53,6 @@ def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str)
     from hyperno.learn._provider import NetworkKernels
     from hyperno.learn._train import load_checkpoint
 
-    from ._main import CLIError
 
     # a file, or a shipped model's name (its checksum checked; its version pinned by it)
     file = resolve_model(path)
