@@ -59,6 +59,13 @@ SEED_TABLE2 = {"exact": (1.51, 0.0, 0.0), "network": (0.043, 0.021, 0.011)}
 """The seed's Table 2: computation time (s), MSE % of rho and of v."""
 
 
+PPO_BUDGET: dict[str, Any] = {"timesteps": 200_000}
+"""``PPOConfig`` fields of the ``--retrain`` PPO run (one seed, trained at omega_0 = 2)."""
+PPO_SECONDS = 1200.0
+"""Wall-clock cap of that run (s): at about 1,000 steps/s alone (benchmarks/RESULTS.md), 200 k
+steps take 3-4 min on a quiet machine; the cap keeps a loaded one inside the hour."""
+
+
 class ReproduceError(HypernoError, ValueError):
     """A reproduce run cannot start or go on (a bad ``--out``, a damaged cache it cannot
     replace)."""
@@ -333,7 +340,7 @@ def make_table2(ctx: Context) -> Done:
     import torch
 
     from hyperno import AdaptiveBackstepping, ExactKernels, OpenLoop, simulate_arz
-    from hyperno.cli._simulate_no import gain_errors_along, loop_mse_percent
+    from hyperno.discretize import gain_errors_along, loop_mse_percent
     from hyperno.learn import pretrained
 
     torch.set_num_threads(1)
@@ -709,8 +716,9 @@ def _ppo_runs(ctx: Context, *, T: float, N: int) -> dict[float, Any] | None:
         log.warning("PPO not trained: %s (pip install 'hyperno[rl]')", exc)
         return None
     out = ctx.out / ".cache" / "ppo"
-    cfg = PPOConfig(timesteps=200_000)
-    train_seed(out, 0, cfg, resume=(out / "seed0" / "state.json").is_file(), max_seconds=1200.0)
+    cfg = PPOConfig(**PPO_BUDGET)
+    train_seed(out, 0, cfg, resume=(out / "seed0" / "state.json").is_file(),
+               max_seconds=PPO_SECONDS)
     opts = Hyperbolic2x2Options(N=cfg.N, T=T, scheme=cfg.scheme)
     return {w: rollout_ppo(out / "seed0" / "model.zip", opts, w, seed=0) for w in (2.0, 10.0)}
 

@@ -112,3 +112,20 @@ def test_a_killed_run_resumes_at_the_item_it_was_in(tmp_path) -> None:
     assert not (out / "report.md").exists()
     done = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     assert "[1/2] fig3: cached" in done and "[2/2] fig4: done" in done, done
+
+
+@pytest.mark.slow
+def test_retrain_trains_ppo_for_fig7(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--retrain`` trains PPO (a tiny budget here) and Fig. 7 shows its rollouts."""
+    pytest.importorskip("stable_baselines3")
+    import hyperno._reproduce as rp
+
+    monkeypatch.setattr(rp, "PPO_BUDGET", {"timesteps": 256, "n_steps": 128, "batch_size": 32,
+                                           "T": 0.5})
+    out = tmp_path / "p"
+    rc, text = _run(["--quick", "--retrain", "--only", "fig7", "--out", str(out)])
+    assert rc == 0, text
+    rec = json.loads((out / ".cache" / "fig7.json").read_text())["result"]
+    assert rec["ppo"] == "trained"
+    for w in ("omega2", "omega10"):
+        assert rec[w]["ppo_final_norm"] is not None or rec[w]["ppo_blowup"] is not None
