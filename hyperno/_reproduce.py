@@ -271,8 +271,7 @@ def make_table1(ctx: Context) -> Done:
 def _table1_row(ctx: Context, N: int, net20: Any, budget: float) -> dict[str, Any]:
     """One grid of Table 1: seconds per call of each solver and of the network."""
     from hyperno import KernelSolver, paper_2x2_plant
-    from hyperno.learn._deeponet import build_model, fit_statistics, make_config
-    from hyperno.learn._provider import NetworkKernels
+    from hyperno.learn import NetworkKernels, build_model, fit_statistics, make_config
 
     solver = KernelSolver(1.0, 1.0, N)
     slow = KernelSolver(1.0, 1.0, N, backend="numpy")
@@ -1001,7 +1000,18 @@ def reproduce(out: str | os.PathLike, *, only: list[str] | None = None, quick: b
         results[name] = write_record(root, name, keys[name], done, dt)["result"]
         status[name] = "made"
         say(f"{head}: done in {dt:.1f} s")
-    report = write_report(root, order, results, status, options)
+    # the report covers every item: those outside --only from their cache, if it is current
+    for name in ITEMS:
+        if name in keys:
+            continue
+        keys[name] = item_key(ITEMS[name], options, code, keys)
+        rec, _ = read_record(root, name, keys[name])
+        if rec is not None:
+            results[name] = rec["result"]
+            status[name] = "cached (from an earlier run)"
+        else:
+            status[name] = "not made (outside --only, and not in the cache for these inputs)"
+    report = write_report(root, list(ITEMS), results, status, options)
     say(f"report: {report}")
     return report
 
@@ -1042,8 +1052,9 @@ DIFFERENCES = {
     "table1": "The seed's rows are mislabelled (dx = 0.01 listed as cheaper than 0.05, ERRATA 8), "
               "so ours are not tuned to them. Our exact baseline is compiled C (CasADi), not "
               "an interpreted solver: against it the network gains little at small N; the "
-              "seed's speed-ups match our plain-numpy solver. Our error is a relative L2 error "
-              "of the gains K(1, .), the seed's an average absolute error.",
+              "seed's speed-ups are of the order of ours against our plain-numpy solver. Our "
+              "error is a relative L2 error of the gains K(1, .), the seed's an average "
+              "absolute error.",
     "table2": "The seed's MSE % (0.021 % / 0.011 %) is above what the open loop (U = 0) scores "
               "against the exact loop under the obvious definition (ERRATA 13), so its "
               "normalization is not the obvious one; we give both ours and the stricter one "
@@ -1080,7 +1091,9 @@ def write_report(out: Path, order: list[str], results: dict, status: dict,
               f"{options.seed} (models, runs), {options.seed + 1} (fresh test draws)",
               "- shipped models: " + ", ".join(
                   f"{n} ({'present' if have_model(n) else 'not available in this build'})"
-                  for n in (GAIN_MODEL, ARZ_MODEL, LOOP_MODEL)), ""]
+                  for n in (GAIN_MODEL, ARZ_MODEL, LOOP_MODEL)),
+              "- the ERRATA items named below: `docs/errata.md` of the repository (each printing "
+              "error of the paper, its correction and the check that catches it)", ""]
     lines.append("Items (made now, or found in the cache under the same inputs):")
     lines.append("")
     for name in order:

@@ -18,7 +18,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
         description="Regenerate the paper's Table 1, Table 2 and figures into --out, with "
                     "report.md (ours beside the printed numbers, machine, versions, seeds, and "
                     "where we differ and why) and report.html. Each item is cached under a "
-                    "hash of its inputs: a killed run resumes, --only remakes parts. Items: "
+                    "hash of its inputs: a killed run resumes, --only makes a part (the rest "
+                    "of the report comes from the cache). Items: "
                     + ", ".join(ITEMS) + ".")
     r.add_argument("--out", required=True, metavar="DIR", help="output directory")
     r.add_argument("--quick", action="store_true",
