@@ -33,7 +33,9 @@ def test_catalog_lists_the_shipped_models_with_their_metadata() -> None:
         meta = pretrained_info(name)
         assert all(k in meta for k in REQUIRED)
         assert (FOLDER / meta["file"]).is_file()
-        assert meta["train_command"] and all("hyperno " in c for c in meta["train_command"])
+        assert meta["train_command"] and all(isinstance(c, str) for c in meta["train_command"])
+    for name in SHIPPED:  # ours regenerate by the command line alone
+        assert all(c.startswith("hyperno ") for c in pretrained_info(name)["train_command"])
     total = sum(p.stat().st_size for p in FOLDER.iterdir())
     assert total <= 5 * 2**20, total
 
