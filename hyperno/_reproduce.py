@@ -1124,7 +1124,8 @@ def _item_body(out: Path, name: str, res: dict) -> list[str]:
         lines.append(f"![{name}]({f.relative_to(out).as_posix()})")
     facts = {k: v for k, v in res.items() if k not in ("markdown", "rows")}
     if facts and name != "certificate":
-        lines += ["", "Measured: " + "; ".join(f"{k} = {_fmt(v)}" for k, v in facts.items())]
+        lines += ["", "Measured: " + "; ".join(f"{k} = {_fmt(v)}" for k, v in facts.items()),
+                  ""]
     return lines
 
 
