@@ -129,3 +129,18 @@ def test_retrain_trains_ppo_for_fig7(tmp_path, monkeypatch: pytest.MonkeyPatch) 
     assert rec["ppo"] == "trained"
     for w in ("omega2", "omega10"):
         assert rec[w]["ppo_final_norm"] is not None or rec[w]["ppo_blowup"] is not None
+
+
+def test_items_whose_model_is_not_shipped_are_reported_not_failed(
+        tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without the ARZ model, Table 2 and the figures that read it say so; the run succeeds."""
+    import hyperno._reproduce as rp
+
+    monkeypatch.setattr(rp, "have_model", lambda name: name == rp.GAIN_MODEL)
+    out = tmp_path / "m"
+    rc, text = _run(["--quick", "--only", "fig9,certificate", "--out", str(out)])
+    assert rc == 0, text
+    assert "table2: not available in this build (shipped model paper-arz-gain" in text, text
+    assert "fig9: not available in this build" in text, text
+    report = (out / "report.md").read_text()
+    assert "paper-arz-gain (not available in this build)" in report
