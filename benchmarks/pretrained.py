@@ -6,7 +6,7 @@
         --scenario paper-2x2 --description TEXT --claim median=1e-4 --claim max=1e-3 \\
         --test-set '{"set": "family", "generator": {"margin": 0}, "N": 20, "n": 4000, "seed": 1}' \\
         --train-command 'hyperno dataset ...' --train-command 'hyperno train ...'
-    python benchmarks/pretrained.py measure --smoke          # seconds: 50 draws per model
+    python benchmarks/pretrained.py measure --smoke          # seconds: 50 draws or 1 run each
 
 ``ship`` writes ``learn/pretrained/NAME.pt`` (the checkpoint without its optimizer state) and
 ``NAME.json`` (:func:`hyperno.learn.write_pretrained`), then measures the model on its test set
@@ -70,7 +70,9 @@ def main() -> None:
     torch.set_num_threads(1)
     if args.cmd == "measure":
         for name in [args.name] if args.name else pretrained():
-            measure(name, 50 if args.smoke else args.n)
+            trajectories = pretrained_info(name)["accuracy"].get("test_set", {}).get("set") in (
+                "paper", "arz")
+            measure(name, (1 if trajectories else 50) if args.smoke else args.n)
         return
     manifest = read_manifest(args.data)
     claim = {k: float(v) for k, v in (c.split("=", 1) for c in args.claim)}
