@@ -2,11 +2,12 @@
 torch at batch 1, for several ways of writing the products, and accuracy against width.
 
 Part 1 (forms): one ``gain`` model shape at N = 100 written four ways as a CasADi graph --
-column sums with the weights as constants (what ``hyperno.learn._export`` does), the same with
-the weights as dense inputs, and ``mtimes`` with constant or input weights (CasADi's
-``casadi_mtimes_dense``) -- each generated, compiled with gcc -O3 -march=native and timed by a
-C harness (the best of 201 short blocks of calls: on a shared machine the minimum
-is the block that no other process preempted). The time does not depend on the weights' values.
+column sums with the weights as constants (what ``hyperno.learn.network_gain_function``
+does), the same with the weights as dense inputs, and ``mtimes`` with constant or input
+weights (CasADi's ``casadi_mtimes_dense``) -- each generated, compiled with gcc -O3
+-march=native and timed by a C harness (the best of 201 short blocks of calls: on a shared
+machine the minimum is the block that no other process preempted). The time does not depend
+on the weights' values.
 
 Part 2 (width): ``gain`` models of several widths (and one with a compressed input, the
 ``input_modes`` projection) trained on independent draws of the paper family at N = 100, split
@@ -31,19 +32,26 @@ import casadi as ca
 import numpy as np
 import torch
 
-from hyperno.learn import build_model, fit_statistics, make_config
-from hyperno.learn._export import (
+from hyperno.learn import (
     INPUT_NAMES,
-    _activate,
-    _affine_maps,
-    _f64,
+    NetworkKernels,
+    TrainOptions,
+    affine_maps,
+    build_model,
+    casadi_activation,
+    fit_statistics,
+    gain_errors,
+    make_config,
     multiply_adds,
     network_gain_function,
+    sample_paper_family,
+    train,
 )
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._train import TrainOptions, gain_errors, sample_paper_family, train
-from hyperno.symbolic import generate_c
-from hyperno.symbolic._codegen import DEFAULT_FLAGS, find_compiler
+from hyperno.symbolic import DEFAULT_FLAGS, find_compiler, generate_c
+
+
+def _f64(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().double().numpy()
 
 HARNESS = r"""
 #include <stdio.h>
@@ -104,7 +112,7 @@ def variant(model, form: str) -> ca.Function:
     """The model's gain map with the products written as ``form`` (see the module doc)."""
     if form == "columns, constant weights":
         return network_gain_function(model, name="net")
-    maps, act = _affine_maps(model)
+    maps, act = affine_maps(model)
     n1 = model.config.N + 1
     ins = [ca.MX.sym(s, n1) for s in INPUT_NAMES[:4]] + [ca.MX.sym("r")]
     mean = np.concatenate([_f64(model.c_mean).ravel(), _f64(model.r_stats)[:1]])
@@ -125,7 +133,7 @@ def variant(model, form: str) -> ca.Function:
                     acc = acc + Am[:, j] * hj
                 h = acc
         if a:
-            h = _activate(h, model.config.activation)
+            h = casadi_activation(h, model.config.activation)
     return ca.Function("net", ins + extra, [h[:n1], h[n1:]])
 
 

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError
 from hyperno.symbolic import MLPSpec, mlp_gain_function
-from hyperno.symbolic._network import ACTIVATIONS
+from hyperno.symbolic._network import ACTIVATIONS, activate
 
 from ._deeponet import GainDeepONet, KernelOperator
 
@@ -42,17 +42,26 @@ class ExportError(HypernoError, ValueError):
     """A model that cannot be written as a CasADi graph (another preset or activation)."""
 
 
+def casadi_activation(h: ca.MX, name: str) -> ca.MX:
+    """The hidden-layer nonlinearity ``name`` (relu, tanh, silu, gelu) on a CasADi expression,
+    as torch computes it (:func:`hyperno.symbolic._network.activate`)."""
+    if name not in ACTIVATIONS:
+        raise ExportError(f"activation = {name!r} cannot be exported; allowed: "
+                          f"{', '.join(ACTIVATIONS)}.")
+    return activate(h, name)
+
+
 def _f64(t: torch.Tensor) -> NDArray[np.float64]:
     return t.detach().cpu().double().numpy()
 
 
 def multiply_adds(model: KernelOperator) -> int:
     """Multiply-adds of one evaluation of :func:`network_gain_function` (the chosen forms)."""
-    return sum(a.size for a, _ in _affine_maps(model)[0])
+    return sum(a.size for a, _ in affine_maps(model)[0])
 
 
-def _affine_maps(model: KernelOperator
-                 ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64]]], list[bool]]:
+def affine_maps(model: KernelOperator
+                ) -> tuple[list[tuple[NDArray[np.float64], NDArray[np.float64]]], list[bool]]:
     """The model's affine maps in evaluation order, float64, and after which an activation
     follows. The input normalization is not among them (it is applied before)."""
     if not isinstance(model, GainDeepONet):
@@ -140,7 +149,7 @@ def gain_spec(model: KernelOperator) -> MLPSpec:
     ExportError
         Another preset, or an activation the export does not write.
     """
-    maps, act = _affine_maps(model)
+    maps, act = affine_maps(model)
     name = model.config.activation
     if name not in ACTIVATIONS:
         raise ExportError(f"activation = {name!r} cannot be exported; allowed: "
@@ -159,3 +168,7 @@ def torch_gains64(model: KernelOperator, c: NDArray[np.float64], r: NDArray[np.f
         g = m64.gains(torch.as_tensor(np.asarray(c), dtype=torch.float64),
                       torch.as_tensor(np.asarray(r), dtype=torch.float64))
     return g.numpy()
+
+
+_activate = casadi_activation  # the former private names
+_affine_maps = affine_maps
