@@ -32,7 +32,7 @@ SOURCE = r"""
 #include <math.h>
 
 /* corrections -(a h^2 + e_c h^3) of coarse row a, classes 0 (c0) and 1 (c1), positions b <= a;
-   e3: E_1 of row 3 (for rows 0-2); d: scratch */
+   e3: E_1 of row 3 (for rows 0-2); d: scratch of 2 m */
 static void corr_row(int N, int M, const double *F, const double *H, int a, const double *e3,
                      double *d, double *c0, double *c1) {
     const int n = N + 1, m = N / 2 + 1;
@@ -42,19 +42,26 @@ static void corr_row(int N, int M, const double *F, const double *H, int a, cons
         for (int b = 0; b <= a; b++) { double v = d[b] * (-1.0 / 3.0); c0[b] = v; c1[b] = v; }
         return;
     }
-    for (int b = 0; b <= a; b++) {
-        double e;
-        if (a < 3) e = e3[b];
-        else {
-            if (b == 0) e = d[0] - 1.5 * d[1] + 0.5 * d[3];
-            else if (b == a) e = d[a] - 1.5 * d[a - 1] + 0.5 * d[a - 3];
-            else e = d[b] + (-0.5 * (d[b - 1] + d[b + 1]));
-            e *= (b & 1) ? (1.0 / 8.0) : (-1.0 / 8.0);
-        }
-        double A = (b & 1) ? d[b] - 8.0 * e : d[b];
-        A *= -1.0 / 3.0;
+    double *e = d + m;  /* E_1 of this row */
+    if (a < 3) {
+        for (int b = 0; b <= a; b++) e[b] = e3[b];
+    } else {
+        e[0] = (d[0] - 1.5 * d[1] + 0.5 * d[3]) * (-1.0 / 8.0);
+        for (int b = 1; b < a; b++) e[b] = d[b] + (-0.5 * (d[b - 1] + d[b + 1]));
+        e[a] = d[a] - 1.5 * d[a - 1] + 0.5 * d[a - 3];
+        for (int b = 2; b < a; b += 2) e[b] *= -1.0 / 8.0;
+        for (int b = 1; b < a; b += 2) e[b] *= 1.0 / 8.0;
+        e[a] *= (a & 1) ? (1.0 / 8.0) : (-1.0 / 8.0);
+    }
+    for (int b = 0; b <= a; b += 2) {
+        double A = d[b] * (-1.0 / 3.0);
         c0[b] = A;
-        c1[b] = A - e;
+        c1[b] = A - e[b];
+    }
+    for (int b = 1; b <= a; b += 2) {
+        double A = (d[b] - 8.0 * e[b]) * (-1.0 / 3.0);
+        c0[b] = A;
+        c1[b] = A - e[b];
     }
 }
 
@@ -78,13 +85,13 @@ static void fine_row(int a, int n, const double *c0, const double *c1, double *R
 }
 
 /* F: fine rows (n x n, row i position k = i - j, NaN past k = i); H: coarse rows (m x m);
-   out: n x n like F, or F itself (in place); work: 5 m + 2 n doubles. */
+   out: n x n like F, or F itself (in place); work: 6 m + 2 n doubles. */
 void hyperno_extrapolate(int N, int M, const double *F, const double *H, double *out,
                          double *work) {
     const int n = N + 1, m = N / 2 + 1;
     double *d = work, e3[4];
-    double *c0a = work + m, *c1a = work + 2 * m, *c0b = work + 3 * m, *c1b = work + 4 * m;
-    double *Ra = work + 5 * m, *Rb = work + 5 * m + n;
+    double *c0a = work + 2 * m, *c1a = work + 3 * m, *c0b = work + 4 * m, *c1b = work + 5 * m;
+    double *Ra = work + 6 * m, *Rb = work + 6 * m + n;
     const int in_place = out == F;  /* then past each row's end F's NaN stay: not rewritten */
     if (M == 2) e_row3(N, F, H, d, e3);
     corr_row(N, M, F, H, 0, e3, d, c0a, c1a);
@@ -144,6 +151,6 @@ def fused_extrapolation(F: NDArray[np.float64], H: NDArray[np.float64], M: int,
     H = np.ascontiguousarray(H, dtype=np.float64)
     if not out.flags.c_contiguous or out.dtype != np.float64:
         raise ValueError("out must be C-contiguous float64")
-    work = np.empty(5 * m + 2 * (N + 1))
+    work = np.empty(6 * m + 2 * (N + 1))
     f(N, M, F.ctypes.data, H.ctypes.data, out.ctypes.data, work.ctypes.data)
     return True
