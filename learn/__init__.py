@@ -13,6 +13,7 @@ from ._dataset import generate_dataset as generate_dataset
 from ._dataset import load_dataset as load_dataset
 from ._dataset import read_manifest as read_manifest
 from ._sampling import ArzSet as ArzSet
+from ._sampling import LoopSet as LoopSet
 from ._sampling import PaperSet as PaperSet
 from ._sampling import TheoremSet as TheoremSet
 

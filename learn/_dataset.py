@@ -69,7 +69,14 @@ from hyperno._executor import run_tasks
 from hyperno._validation import ParameterError, check_int
 
 from ._data import DatasetError, KernelData
-from ._sampling import GENERATORS, ArzSet, Generator, PaperSet, TheoremSet, make_generator
+from ._sampling import (
+    GENERATORS,
+    ArzSet,
+    Generator,
+    PaperSet,
+    TheoremSet,
+    make_generator,
+)
 
 logger = logging.getLogger("hyperno.learn")
 
@@ -77,8 +84,9 @@ FORMAT = "hyperno-kernel-dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 SHARD_PATTERN = "shard-{:05d}.npz"
-DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1}
-"""Draws per shard: one trajectory per shard for set (a), 256 functions for set (b)."""
+DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1, "loop": 16}
+"""Draws per shard: one trajectory per shard for set (a), 16 for the loop set (many short
+compiled runs), 256 functions for set (b)."""
 TRAJECTORY_SETS = (PaperSet, ArzSet)
 
 
@@ -95,8 +103,9 @@ class DatasetSpec:
 
     Parameters
     ----------
-    generator : TheoremSet, PaperSet or ArzSet
-        Set (b), set (a) or set (a) for ARZ, with their parameters.
+    generator : TheoremSet, PaperSet, LoopSet or ArzSet
+        Set (b), set (a), the loop set (a subclass of PaperSet) or set (a) for ARZ, with their
+        parameters.
     n : int
         Number of draws (>= 1): independent functions for set (b), trajectories for set (a).
     N : int
@@ -127,7 +136,7 @@ class DatasetSpec:
         from hyperno.symbolic import Plant2x2, check_kernel_form
 
         if not isinstance(self.generator, TheoremSet | PaperSet | ArzSet):
-            raise TypeError(f"generator must be a TheoremSet, PaperSet or ArzSet; got "
+            raise TypeError(f"generator must be a TheoremSet, PaperSet, LoopSet or ArzSet; got "
                             f"{type(self.generator).__name__}.")
         lam, mu = self.generator.speeds(self.lam, self.mu)
         object.__setattr__(self, "lam", lam)

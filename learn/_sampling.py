@@ -9,6 +9,9 @@ dataset module calls the exact :class:`~hyperno.discretize.KernelSolver` on what
 - :class:`PaperSet` (set (a)): the paper's Section 5.1 recipe, random
   :math:`(\sigma_1..\sigma_4, r)`, one exact adaptive closed loop per draw, the estimates
   :math:`(\hat c, \hat r)` recorded along the trajectory.
+- :class:`LoopSet` (the loop set, issue 18): exact adaptive runs of random plants of the family
+  from random initial states with random update gains, for a network valid where the loop
+  uses it.
 - :class:`ArzSet` (set (a) for ARZ, Section 5.2): random :math:`\tau`, one exact adaptive ARZ
   loop per draw.
 """
@@ -30,12 +33,13 @@ from hyperno._validation import (
     check_int,
     check_interval,
     check_positive,
+    check_real,
     check_sequence,
 )
 
 logger = logging.getLogger("hyperno.learn")
 
-GENERATORS: tuple[str, ...] = ("theorem", "paper", "arz")
+GENERATORS: tuple[str, ...] = ("theorem", "paper", "arz", "loop")
 ON_BLOWUP: tuple[str, ...] = ("keep", "error")
 """What a trajectory set does with a draw whose loop blows up (``on_blowup``)."""
 
@@ -240,39 +244,195 @@ class PaperSet:
         ``(sigma1..sigma4, r)`` repeated, ``t_stop`` (n_t,) the time the loop ended: ``T``, or
         earlier if it blew up (see ``on_blowup``).
         """
-        from hyperno import (
-            SCENARIOS,
-            AdaptiveBackstepping,
-            ExactKernels,
-            SimulationBlowUp,
-            paper_2x2_plant,
-        )
+        from hyperno import SCENARIOS, AdaptiveBackstepping, ExactKernels, paper_2x2_plant
         from hyperno import simulate as run
 
         sigma, r = self.draw(rng)
         sc = SCENARIOS["paper-2x2"]()
         plant = paper_2x2_plant(sigma, r, lam=lam, mu=mu)
         ctrl = AdaptiveBackstepping(provider=ExactKernels(solver), options=sc.adaptation)
-        try:
-            res = run(plant, ctrl, T=self.T, dt=self.dt, N=N, u0=sc.u0, m0=sc.m0,
-                      scheme=self.scheme, record_every=self.record_every)
-            t_stop = self.T
-        except SimulationBlowUp as exc:
-            what = (f"the exact adaptive loop of sigma = {sigma}, r = {r} (N = {N}) blew up: "
-                    f"{exc}")
-            if self.on_blowup == "error" or exc.result is None:
-                from ._data import DatasetError
+        return _adaptive_trajectory(
+            self, lambda: run(plant, ctrl, T=self.T, dt=self.dt, N=N, u0=sc.u0, m0=sc.m0,
+                              scheme=self.scheme, record_every=self.record_every),
+            f"the exact adaptive loop of sigma = {sigma}, r = {r} (N = {N})", [*sigma, r])
 
-                raise DatasetError(what) from None
-            res = exc.result
-            t_stop = float(res.t[-1])
-            logger.warning("%s; keeping the %d estimates recorded up to t = %.4g s", what,
-                           res.t.size, t_stop)
-        n_t = res.t.size
-        truth = np.tile(np.array([*sigma, r]), (n_t, 1))
-        return {"t": np.asarray(res.t, dtype=np.float64), "c": np.asarray(res.c_hat),
-                "r": np.asarray(res.r_hat, dtype=np.float64), "truth": truth,
-                "t_stop": np.full(n_t, t_stop)}
+
+def _adaptive_trajectory(gen: Any, run: Any, what: str, truth: list[float]
+                         ) -> dict[str, NDArray[np.float64]]:
+    """Run ``run()`` (a 2x2 adaptive :func:`hyperno.simulate`), apply ``gen.on_blowup`` to a
+    blow-up, and return the trajectory dict of :meth:`PaperSet.trajectory` with ``truth``
+    repeated on every sample."""
+    from hyperno import SimulationBlowUp
+
+    try:
+        res = run()
+        t_stop = gen.T
+    except SimulationBlowUp as exc:
+        what = f"{what} blew up: {exc}"
+        if gen.on_blowup == "error" or exc.result is None:
+            from ._data import DatasetError
+
+            raise DatasetError(what) from None
+        res = exc.result
+        t_stop = float(res.t[-1])
+        logger.warning("%s; keeping the %d estimates recorded up to t = %.4g s", what,
+                       res.t.size, t_stop)
+    n_t = res.t.size
+    return {"t": np.asarray(res.t, dtype=np.float64), "c": np.asarray(res.c_hat),
+            "r": np.asarray(res.r_hat, dtype=np.float64),
+            "truth": np.tile(np.asarray(truth, dtype=np.float64), (n_t, 1)),
+            "t_stop": np.full(n_t, t_stop)}
+
+
+INITIAL_FAMILIES: tuple[str, ...] = ("sine", "smooth")
+"""The initial-state families of :class:`LoopSet` (their codes in ``truth`` are the indices)."""
+
+LOOP_TRUTH: tuple[str, ...] = ("sigma1", "sigma2", "sigma3", "sigma4", "r", "family", "omega0",
+                               "amp_u", "amp_m", "gain_scale")
+"""The columns of a :class:`LoopSet` draw's ``truth`` row."""
+
+
+def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+
+def random_smooth(rng: np.random.Generator, x: NDArray[np.float64], *, modes: int,
+                  decay: float) -> NDArray[np.float64]:
+    r"""A random smooth function on ``x`` with sup norm 1 over ``[0, 1]``:
+
+    .. math::
+
+        f(x) = \sum_{k=0}^{K} a_k \cos(k \pi x) + b_k \sin(k \pi x), \qquad
+        a_k, b_k \sim \mathcal N(0, (1 + k)^{-2p}),
+
+    normalized by its maximum over 1,001 points of ``[0, 1]`` (so a grid's samples are at most
+    1 in magnitude); ``K`` = ``modes``, ``p`` = ``decay``."""
+    k = np.arange(modes + 1)
+    std = (1.0 + k) ** (-decay)
+    a, b = rng.standard_normal(modes + 1) * std, rng.standard_normal(modes + 1) * std
+
+    def f(s: NDArray[np.float64]) -> NDArray[np.float64]:
+        arg = np.pi * np.outer(s, k)
+        return np.cos(arg) @ a + np.sin(arg) @ b
+
+    sup = float(np.max(np.abs(f(np.linspace(0.0, 1.0, 1001)))))
+    return f(x) / sup
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoopSet(PaperSet):
+    r"""The loop set: many exact adaptive runs of random plants from random initial states, the
+    estimates :math:`(\hat c(t), \hat r(t))` recorded along each run (issue 18).
+
+    The adaptive controller feeds the kernel operator its estimates, so a network used in the
+    loop must be accurate on the estimates the loop produces, from initial states and plants
+    it has not seen. A draw samples
+
+    - a plant of the paper's family, :math:`\sigma_i` and :math:`r` uniform in
+      ``sigma_ranges`` and ``r_range`` (as :class:`PaperSet`);
+    - an initial state of family ``"sine"`` with probability ``sine_fraction``:
+      :math:`u_0 = a_u \sin(\omega_0 \pi x)`, :math:`\omega_0 \sim U(\text{omega\_range})`,
+      :math:`m_0 = a_m x` (the paper's RL comparison uses :math:`a_u = a_m = 1`); else of
+      family ``"smooth"``: :math:`u_0 = a_u f_u`, :math:`m_0 = a_m f_m` with :func:`random_smooth`
+      functions of ``smooth_modes`` modes; :math:`a_u, a_m` log-uniform in ``amp_range``;
+    - update gains :math:`\gamma_i = g\, j_i`, :math:`g` log-uniform in ``gain_range`` and
+      :math:`j_i` log-uniform in ``[1/gain_jitter, gain_jitter]``, the other adaptation options
+      (projection box, identifier gain, weight) the ``paper-2x2`` scenario's;
+
+    runs the exact adaptive loop with the compiled backend (``simulate(...,
+    backend="compiled")``) and records the estimates every ``record_every`` steps. The gains
+    are the exact solver's, as for every set. ``truth`` rows hold :data:`LOOP_TRUTH`
+    (``family`` is the index in :data:`INITIAL_FAMILIES`, ``omega0`` is 0 for ``"smooth"``),
+    so held-out splits by initial-state family, frequency band or plant can be made
+    afterwards (:func:`hyperno.learn.holdout_split`).
+    """
+
+    T: float = 20.0
+    """Horizon of each run (s): the ``paper-2x2`` scenario's."""
+    record_every: int = 40
+    """Record every this many steps (0.2 s at ``dt = 0.005``: 101 samples per run)."""
+    sine_fraction: float = 0.6
+    """Probability of the ``"sine"`` initial-state family."""
+    omega_range: tuple[float, float] = (1.0, 12.0)
+    """Interval of :math:`\\omega_0` of the ``"sine"`` family (uniform)."""
+    amp_range: tuple[float, float] = (0.3, 3.0)
+    """Interval of the amplitudes :math:`a_u, a_m` (log-uniform)."""
+    smooth_modes: int = 8
+    """Highest mode of the ``"smooth"`` family."""
+    smooth_decay: float = 1.0
+    """Decay exponent of the ``"smooth"`` family's mode amplitudes."""
+    gain_range: tuple[float, float] = (10.0, 40.0)
+    """Interval of the common update gain :math:`g` (log-uniform; the scenario has 20)."""
+    gain_jitter: float = 1.5
+    """Per-gain factor range ``[1/gain_jitter, gain_jitter]`` (log-uniform; >= 1)."""
+
+    name = "loop"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_real("sine_fraction", self.sine_fraction, low=0.0, high=1.0)
+        for name in ("omega_range", "amp_range", "gain_range"):
+            lo, hi = check_interval(name, getattr(self, name))
+            check_positive(f"{name}[0]", lo)
+            object.__setattr__(self, name, (lo, hi))
+        object.__setattr__(self, "smooth_modes", check_int("smooth_modes", self.smooth_modes,
+                                                           low=1))
+        check_positive("smooth_decay", self.smooth_decay, allow_zero=True)
+        check_real("gain_jitter", self.gain_jitter, low=1.0)
+
+    def params(self) -> dict:
+        """The fields as a JSON-ready dict, with the scenario's fixed choices spelled out."""
+        out = super().params()
+        out["initial_state"] = ("sine: u0 = a_u sin(omega0 pi x), m0 = a_m x; smooth: random "
+                                "cosine/sine series (see LoopSet)")
+        out["adaptation"]["gains"] = (f"random: g * j_i, g log-uniform in {list(self.gain_range)}"
+                                      f", j_i in [1/{self.gain_jitter:g}, {self.gain_jitter:g}]")
+        out["truth_columns"] = list(LOOP_TRUTH)
+        out["backend"] = "compiled"
+        return out
+
+    def describe_truth(self, row: NDArray[np.float64]) -> dict:
+        """The true plant, initial state and gains of a draw from one ``truth`` row."""
+        d = dict(zip(LOOP_TRUTH, (float(v) for v in row), strict=True))
+        return {"sigma": [d["sigma1"], d["sigma2"], d["sigma3"], d["sigma4"]], "r": d["r"],
+                "family": INITIAL_FAMILIES[int(d["family"])], "omega0": d["omega0"],
+                "amp_u": d["amp_u"], "amp_m": d["amp_m"], "gain_scale": d["gain_scale"]}
+
+    def initial_state(self, rng: np.random.Generator, x: NDArray[np.float64]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float, float,
+                                 float]:
+        """``(u0, m0, family, omega0, a_u, a_m)`` of one draw, sampled on ``x``."""
+        a_u, a_m = (_log_uniform(rng, *self.amp_range) for _ in range(2))
+        if rng.uniform() < self.sine_fraction:
+            omega = float(rng.uniform(*self.omega_range))
+            return a_u * np.sin(omega * np.pi * x), a_m * x, 0, omega, a_u, a_m
+        fu = random_smooth(rng, x, modes=self.smooth_modes, decay=self.smooth_decay)
+        fm = random_smooth(rng, x, modes=self.smooth_modes, decay=self.smooth_decay)
+        return a_u * fu, a_m * fm, 1, 0.0, a_u, a_m
+
+    def trajectory(self, rng: np.random.Generator, *, lam: float, mu: float, N: int,
+                   solver: object) -> dict[str, NDArray[np.float64]]:
+        """Run one draw's exact adaptive loop (compiled); the keys of
+        :meth:`PaperSet.trajectory`, with ``truth`` of shape (n_t, 10) (:data:`LOOP_TRUTH`)."""
+        from hyperno import SCENARIOS, AdaptiveBackstepping, ExactKernels, paper_2x2_plant
+        from hyperno import simulate as run
+
+        sigma, r = self.draw(rng)
+        x = np.arange(N + 1) / N
+        u0, m0, family, omega, a_u, a_m = self.initial_state(rng, x)
+        g = _log_uniform(rng, *self.gain_range)
+        gains = tuple(g * _log_uniform(rng, 1.0 / self.gain_jitter, self.gain_jitter)
+                      if self.gain_jitter > 1.0 else g for _ in range(5))
+        opts = dataclasses.replace(SCENARIOS["paper-2x2"]().adaptation, gains=gains)
+        plant = paper_2x2_plant(sigma, r, lam=lam, mu=mu)
+        ctrl = AdaptiveBackstepping(provider=ExactKernels(solver), options=opts)
+        what = (f"the exact adaptive loop of sigma = {sigma}, r = {r}, {INITIAL_FAMILIES[family]}"
+                f" initial state (omega0 = {omega:.3g}), gains {g:.3g} (N = {N})")
+        return _adaptive_trajectory(
+            self, lambda: run(plant, ctrl, T=self.T, dt=self.dt, N=N, u0=u0, m0=m0,
+                              scheme=self.scheme, record_every=self.record_every,
+                              backend="compiled"),
+            what, [*sigma, r, family, omega, a_u, a_m, float(np.exp(np.mean(np.log(gains))))])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -383,8 +543,9 @@ class ArzSet:
                 "t_stop": np.full(n_t, t_stop)}
 
 
-Generator = TheoremSet | PaperSet | ArzSet
-GENERATOR_CLASSES: dict[str, type] = {"theorem": TheoremSet, "paper": PaperSet, "arz": ArzSet}
+Generator = TheoremSet | PaperSet | ArzSet | LoopSet
+GENERATOR_CLASSES: dict[str, type] = {"theorem": TheoremSet, "paper": PaperSet, "arz": ArzSet,
+                                     "loop": LoopSet}
 
 
 def make_generator(name: str, **params: Any) -> Generator:

@@ -24,7 +24,10 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                    dest="set_name",
                    help="paper: adaptive-loop trajectories of random (sigma, r) (set (a)); "
                         "theorem: smooth random functions in the theorem's bounds (set (b)); "
-                        "arz: adaptive ARZ loops of random tau ~ U(50, 70) s")
+                        "arz: adaptive ARZ loops of random tau ~ U(50, 70) s; "
+                        "loop: exact adaptive runs (compiled) of random family plants from random "
+                        "initial states (sin(omega0 pi x) and smooth series) with random update "
+                        "gains, for a network used in the adaptive loop")
     d.add_argument("--n", type=_int_at_least(1), required=True,
                    help="number of draws: trajectories (paper) or functions (theorem)")
     d.add_argument("--N", type=_int_at_least(2), required=True, help="grid intervals")
@@ -44,14 +47,24 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                    help="transport speed of m (default 1; the ARZ set fixes its own)")
     d.add_argument("--kernel-form", choices=list(KERNEL_FORMS), default="corrected",
                    help="the kernel equations: corrected (ERRATA item 1) or as printed")
-    g = d.add_argument_group("sets paper and arz")
+    g = d.add_argument_group("sets paper, loop and arz")
     g.add_argument("--T", type=_positive_float, default=None,
-                   help="horizon (s), default 10 (paper), 300 (arz)")
+                   help="horizon (s), default 10 (paper), 20 (loop), 300 (arz)")
     g.add_argument("--dt", type=_positive_float, default=None,
                    help="time step (s), default 0.005 (paper), 0.1 (arz)")
     g.add_argument("--record-every", type=_int_at_least(1), default=None,
                    help="record every this many steps (default 2 (paper): 1001 samples per "
-                        "run; 1 (arz): 3001)")
+                        "run; 40 (loop): 101; 1 (arz): 3001)")
+    lp = d.add_argument_group("set loop")
+    lp.add_argument("--omega-range", type=_positive_float, nargs=2, metavar=("LO", "HI"),
+                    default=None, help="omega0 of u0 = a sin(omega0 pi x) (default 1 12)")
+    lp.add_argument("--amp-range", type=_positive_float, nargs=2, metavar=("LO", "HI"),
+                    default=None, help="amplitudes of u0 and m0, log-uniform (default 0.3 3)")
+    lp.add_argument("--gain-range", type=_positive_float, nargs=2, metavar=("LO", "HI"),
+                    default=None, help="common update gain, log-uniform (default 10 40)")
+    lp.add_argument("--sine-fraction", type=float, default=None,
+                    help="probability of the sine initial-state family (default 0.6; the "
+                         "rest are random smooth series)")
     h = d.add_argument_group("set theorem")
     h.add_argument("--c-bound", type=_positive_float, default=None,
                    help="bound on |c_i| for all four (default 3)")
@@ -65,19 +78,26 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _generator(args: argparse.Namespace) -> Any:
-    from hyperno.learn import ArzSet, PaperSet, TheoremSet
+    from hyperno.learn import ArzSet, LoopSet, PaperSet, TheoremSet
 
     paper = {"T": args.T, "dt": args.dt, "record_every": args.record_every}
     theorem = {"r_bound": args.r_bound, "degree": args.degree,
                "c_bounds": None if args.c_bound is None else (args.c_bound,) * 4}
-    if args.set_name in ("paper", "arz"):
+    loop = {"omega_range": args.omega_range, "amp_range": args.amp_range,
+            "gain_range": args.gain_range, "sine_fraction": args.sine_fraction}
+    if args.set_name in ("paper", "arz", "loop"):
         wrong = [k for k, v in theorem.items() if v is not None]
         kw = {k: v for k, v in paper.items() if v is not None}
-        cls = PaperSet if args.set_name == "paper" else ArzSet
+        cls = {"paper": PaperSet, "arz": ArzSet, "loop": LoopSet}[args.set_name]
     else:
         wrong = [k for k, v in paper.items() if v is not None]
         kw = {k: v for k, v in theorem.items() if v is not None}
         cls = TheoremSet
+    if args.set_name == "loop":
+        kw.update({k: tuple(v) if isinstance(v, list) else v for k, v in loop.items()
+                   if v is not None})
+    else:
+        wrong += [k for k, v in loop.items() if v is not None]
     if args.set_name == "arz":  # the ARZ model fixes its own speeds
         wrong += [k for k in ("lam", "mu") if getattr(args, k) is not None]
     if wrong:
