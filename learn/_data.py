@@ -108,3 +108,81 @@ class KernelData:
         test_groups = rng.choice(groups, size=n_test, replace=False)
         is_test = np.isin(self.group, test_groups)
         return self.subset(~is_test), self.subset(is_test)
+
+
+def holdout_split(data: KernelData, *, omega_band: tuple[float, float] | None = (5.0, 7.0),
+                  r_band: tuple[float, float] | None = None, test_fraction: float = 0.1,
+                  seed: int = 0) -> dict[str, KernelData]:
+    """Split a loop set (:class:`~hyperno.learn.LoopSet`) into training and two held-out parts.
+
+    Parameters
+    ----------
+    data : KernelData
+        A loaded loop set: ``meta["truth"]`` maps each group (trajectory) to its plant,
+        initial-state family and ``omega0`` (:func:`~hyperno.learn.load_dataset`).
+    omega_band : (float, float), optional
+        Trajectories of the ``"sine"`` family with ``omega0`` in this closed interval form
+        ``"test_family"``: an initial-state family the training never sees.
+    r_band : (float, float), optional
+        Trajectories whose true ``r`` lies in this interval join ``"test_family"`` too
+        (plants of a band the training never sees).
+    test_fraction : float
+        Fraction in ``(0, 1)`` of the remaining trajectories held out as ``"test_trajectories"``
+        (new runs, from new random plants, of the training's families).
+    seed : int
+        Seed of the choice of ``"test_trajectories"``.
+
+    Returns
+    -------
+    dict
+        ``"train"``, ``"test_trajectories"``, ``"test_family"``: whole trajectories only, no
+        trajectory in two parts. Each part's ``meta`` holds the split (``"holdout"``) and a
+        ``content_hash`` derived from the dataset's and the split's, so a checkpoint trained on
+        ``"train"`` records what it saw.
+    """
+    import hashlib
+    import json
+
+    from hyperno._validation import check_interval, check_real
+
+    truth = data.meta.get("truth")
+    if not isinstance(truth, dict) or not truth or "family" not in next(iter(truth.values())):
+        raise DatasetError("holdout_split needs a loop set (hyperno dataset --set loop): its "
+                           "meta['truth'] gives each trajectory's initial-state family.")
+    check_real("test_fraction", test_fraction, low=0, high=1, low_open=True, high_open=True)
+    band = None if omega_band is None else check_interval("omega_band", omega_band)
+    rb = None if r_band is None else check_interval("r_band", r_band)
+    groups = np.array(sorted(truth))
+
+    def held(g: int) -> bool:
+        d = truth[g]
+        in_omega = (band is not None and d["family"] == "sine"
+                    and band[0] <= d["omega0"] <= band[1])
+        return bool(in_omega or (rb is not None and rb[0] <= d["r"] <= rb[1]))
+
+    fam = np.array([held(int(g)) for g in groups], dtype=bool)
+    rest = groups[~fam]
+    n_test = max(1, int(round(test_fraction * rest.size)))
+    if rest.size < 2 or not fam.any():
+        raise DatasetError(f"holdout_split: {int(fam.sum())} trajectories in the held-out family "
+                           f"and {rest.size} others; each part needs at least one (more draws, "
+                           "or another band).")
+    traj = np.random.default_rng(seed).choice(rest, size=min(n_test, rest.size - 1),
+                                              replace=False)
+    spec = {"omega_band": None if band is None else list(band),
+            "r_band": None if rb is None else list(rb), "test_fraction": float(test_fraction),
+            "seed": int(seed)}
+    base = str(data.meta.get("content_hash", ""))
+    out = {}
+    for name, sel in (("test_family", np.isin(data.group, groups[fam])),
+                      ("test_trajectories", np.isin(data.group, traj))):
+        out[name] = sel
+    out["train"] = ~(out["test_family"] | out["test_trajectories"])
+    parts = {}
+    for name, sel in out.items():
+        part = data.subset(sel)
+        h = hashlib.sha256(json.dumps({"data": base, "split": spec, "part": name},
+                                      sort_keys=True).encode()).hexdigest()
+        part.meta.update(holdout={**spec, "part": name}, content_hash=f"split:{h}")
+        parts[name] = part
+    return parts

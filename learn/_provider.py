@@ -19,7 +19,11 @@ distribution* when some :math:`\hat c_k(x_i)` leaves
 that grid point, widened by ``margin`` :math:`\delta` times the channel's whole training range
 :math:`R_k`), or :math:`\hat r` leaves its widened training range. Such calls are counted
 (``ood_count``); by default a warning is issued once, or, with ``on_ood="raise"``, an
-:class:`OutOfDistributionError` stops the run.
+:class:`OutOfDistributionError` stops the run, or, with ``on_ood="fallback"``, that call returns
+the exact gains instead (counted in ``fallback_count``). A model is for one projection box (the
+training set's): with ``box`` given, an input outside the box (some :math:`|\hat c_k(x_i)|`
+above its bound, or :math:`|\hat r|` above its bound) is out of distribution too, whatever the
+statistics' margin.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
 
 log = logging.getLogger(__name__)
 
-ON_OOD: tuple[str, ...] = ("count", "warn", "raise")
+ON_OOD: tuple[str, ...] = ("count", "warn", "raise", "fallback")
 BACKENDS: tuple[str, ...] = ("torch", "numpy")
 
 
@@ -68,8 +72,20 @@ class NetworkKernels:
     margin : float
         Widening of the training ranges, as a fraction of each channel's range, before an input
         counts as out of distribution.
-    on_ood : {"warn", "count", "raise"}
-        Count and warn once (default), only count, or raise :class:`OutOfDistributionError`.
+    on_ood : {"warn", "count", "raise", "fallback"}
+        Count and warn once (default), only count, raise :class:`OutOfDistributionError`, or
+        return the exact gains for that call (``fallback``, counted in ``fallback_count``).
+    box : (c_bounds, r_bound), optional
+        The projection box of the training set (``c_bounds`` four bounds on
+        :math:`|\\hat c_k|`, ``r_bound`` on :math:`|\\hat r|`): inputs outside it are out of
+        distribution (a relative tolerance of 1e-9 allows for round-off on the bound).
+    fallback : KernelProvider, optional
+        The exact gains of ``on_ood="fallback"`` (anything with ``gains(c, r)``); default the
+        compiled :class:`~hyperno.discretize.KernelSolver` of ``lam, mu`` on the model's grid,
+        built on first use.
+    lam, mu : float
+        Transport speeds of the default fallback solver (the training set's; 1 by default,
+        :meth:`from_checkpoint` takes the checkpoint's).
     backend : {"torch", "numpy"}
         Evaluate with torch, or with numpy on the same float32 weights (``gain`` preset only;
         fewer per-call overheads at batch 1). Both compute in float32, the trained arithmetic.
@@ -78,12 +94,15 @@ class NetworkKernels:
 
     Attributes
     ----------
-    calls, ood_count : int
-        Evaluations so far, and how many of them had an out-of-distribution input.
+    calls, ood_count, fallback_count : int
+        Evaluations so far, how many of them had an out-of-distribution input, and how many of
+        those returned the exact gains (``on_ood="fallback"``).
     """
 
     def __init__(self, model: KernelOperator, *, margin: float = 0.1, on_ood: str = "warn",
-                 backend: str = "torch", name: str = "network") -> None:
+                 backend: str = "torch", name: str = "network",
+                 box: tuple[tuple[float, float, float, float], float] | None = None,
+                 fallback: object | None = None, lam: float = 1.0, mu: float = 1.0) -> None:
         if not isinstance(model, KernelOperator):
             raise TypeError(f"model must be a KernelOperator; got {type(model).__name__}.")
         check_positive("margin", margin, allow_zero=True)
@@ -105,7 +124,24 @@ class NetworkKernels:
         self.backend = backend
         self.calls = 0
         self.ood_count = 0
+        self.fallback_count = 0
         self._warned = False
+        self.box = None
+        if box is not None:
+            from hyperno._validation import check_sequence
+
+            try:
+                c_b, r_b = box
+            except (TypeError, ValueError):
+                raise ParameterError(name="box", value=box,
+                                     allowed="a pair (c_bounds (4 values), r_bound)") from None
+            c_b = np.array(check_sequence("box c_bounds", c_b, 4, check_positive))
+            self.box = (c_b * (1 + 1e-9), check_positive("box r_bound", r_b) * (1 + 1e-9))
+        if fallback is not None and not callable(getattr(fallback, "gains", None)):
+            raise TypeError(f"fallback must have a gains(c, r) method; got "
+                            f"{type(fallback).__name__}.")
+        self._fallback = fallback
+        self._speeds = (check_positive("lam", lam), check_positive("mu", mu))
         st = model.statistics()
         rng_c = st["c_max"].max(axis=1) - st["c_min"].min(axis=1)  # (4,)
         self._lo = st["c_min"] - margin * rng_c[:, None]
@@ -122,6 +158,8 @@ class NetworkKernels:
         from ._train import load_checkpoint
 
         ck = load_checkpoint(path, N=N)
+        kwargs.setdefault("lam", float(ck.grid["lam"]))
+        kwargs.setdefault("mu", float(ck.grid["mu"]))
         return cls(ck.model, name=str(path), **kwargs)  # type: ignore[arg-type]
 
     # -- the cached evaluation ------------------------------------------------------------------
@@ -220,9 +258,20 @@ class NetworkKernels:
 
     # -- the KernelProvider protocol ------------------------------------------------------------
     def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:
-        """Whether ``(c, r)`` lies outside the widened training ranges (see the module doc)."""
+        """Whether ``(c, r)`` lies outside the widened training ranges or, if the provider has
+        one, outside the ``box`` (see the module doc)."""
+        if self.box is not None and ((np.abs(c) > self.box[0][:, None]).any()
+                                     or abs(r) > self.box[1]):
+            return True
         return bool((c < self._lo).any() or (c > self._hi).any()
                     or not (self._r_lo <= r <= self._r_hi))
+
+    def _exact(self) -> object:
+        if self._fallback is None:
+            from hyperno.discretize import ExactKernels, KernelSolver
+
+            self._fallback = ExactKernels(KernelSolver(*self._speeds, self.N))
+        return self._fallback
 
     def gains(self, c: NDArray[np.float64], r: float
               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -241,6 +290,10 @@ class NetworkKernels:
                    f"{self.ood_count} so far; margin {self.margin}): its gains are extrapolated.")
             if self.on_ood == "raise":
                 raise OutOfDistributionError(msg)
+            if self.on_ood == "fallback":
+                self.fallback_count += 1
+                Ku, Km = self._exact().gains(c, r)  # type: ignore[attr-defined]
+                return np.asarray(Ku, dtype=np.float64), np.asarray(Km, dtype=np.float64)
             if self.on_ood == "warn" and not self._warned:
                 self._warned = True
                 warnings.warn(msg, OutOfDistributionWarning, stacklevel=2)
@@ -260,4 +313,5 @@ class NetworkKernels:
 
     def __repr__(self) -> str:
         return (f"NetworkKernels({self.name!r}, N={self.N}, preset={self.model.config.preset!r}, "
-                f"calls={self.calls}, ood_count={self.ood_count})")
+                f"calls={self.calls}, ood_count={self.ood_count}, "
+                f"fallback_count={self.fallback_count})")

@@ -166,3 +166,49 @@ def test_bad_model_input(ckpt: Path, tmp_path: Path, capsys) -> None:
     torch.save(ck, old)
     assert main([*base, "--N", str(N), "--controller", "adaptive-no", "--model", str(old)]) == 2
     _one_line_error(capsys, str(old), "hyperno 0.0.1")
+
+
+def test_simulate_adaptive_no_blowup_plots_the_partial_run(ckpt: Path, tmp_path: Path, capsys,
+                                                           monkeypatch) -> None:
+    """A network loop that blows up (its gains scaled by -40: the boundary feedback then
+    amplifies) stops at the blow-up limit; the CLI still writes the three figures of the
+    partial run against the exact loop and exits 1 (it crashed on the broadcast of the two
+    runs' different lengths before)."""
+    from hyperno.learn._provider import NetworkKernels
+
+    gains = NetworkKernels.gains
+
+    def amplified(self, c, r):
+        ku, km = gains(self, c, r)
+        return -40.0 * ku, -40.0 * km
+
+    monkeypatch.setattr(NetworkKernels, "gains", amplified)
+    out = tmp_path / "figs"
+    rc = main(["simulate", "--scenario", "paper-2x2", "--controller", "adaptive-no",
+               "--model", str(ckpt), "--N", str(N), "--T", "1", "--plot", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 1, cap.out + cap.err
+    m = re.search(r"adaptive-no: \|\|\(u, m\)\|\| \S+ at t = 0 -> (\S+) at t = (\S+) s", cap.out)
+    assert m and float(m[2]) < 1.0 and float(m[1]) > 1e3, cap.out  # it stopped early, growing
+    assert "blew up" in cap.err
+    names = sorted(f.name for f in out.iterdir())
+    assert names == [f"paper-2x2_adaptive-no_{k}.png" for k in ("estimates", "kernels", "states")]
+
+
+def test_compare_figure_uses_the_common_times() -> None:
+    """The difference panels of a partial run cover the times both runs reached."""
+    import dataclasses
+
+    from hyperno import simulate
+    from hyperno.cli._simulate_no import common_samples, states_2x2_compare_figure
+
+    sc = SCENARIOS["paper-2x2"]()
+    full = simulate(sc.plant, AdaptiveBackstepping(options=sc.adaptation), T=0.5, dt=sc.dt, N=N,
+                    u0=sc.u0, m0=sc.m0, record_every=10)
+    part = dataclasses.replace(full, t=full.t[:4], u=full.u[:4], m=full.m[:4], U=full.U[:4])
+    assert common_samples(full, part) == common_samples(part, full) == 4
+    fig = states_2x2_compare_figure(full, part, title="t")
+    assert "blew up at t = 0.15 s" in fig._suptitle.get_text()
+    shifted = dataclasses.replace(part, t=part.t + 1e-3)
+    with pytest.raises(ValueError, match="same times"):
+        common_samples(full, shifted)

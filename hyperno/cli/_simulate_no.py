@@ -174,15 +174,38 @@ def kernels_figure(loop: Any, net: Any, exact: Any, errors: dict, *, title: str)
     return fig
 
 
+def common_samples(exact: Any, net: Any) -> int:
+    """How many leading recorded samples the two runs share: all of them, or fewer when one
+    run stopped at the blow-up limit (a partial run). Both record at the same times, so the
+    first ``n`` samples of each are at the same ``t``; a mismatch is a ``ValueError``."""
+    n = min(exact.t.size, net.t.size)
+    if not np.allclose(exact.t[:n], net.t[:n], rtol=0.0, atol=1e-9):
+        raise ValueError("the exact and network runs were not recorded at the same times.")
+    return n
+
+
+def _stopped(exact: Any, net: Any) -> str:
+    """A title suffix naming the run that stopped early (blow-up), or ''."""
+    te, tn = float(exact.t[-1]), float(net.t[-1])
+    if tn < te:
+        return f" (the network's loop blew up at t = {tn:g} s; differences up to then)"
+    if te < tn:
+        return f" (the exact loop blew up at t = {te:g} s; differences up to then)"
+    return ""
+
+
 def states_2x2_compare_figure(exact: Any, net: Any, *, title: str) -> Any:
     """u, m of the network's loop and their differences from the exact-kernel loop, and both
-    norms."""
+    norms; after a blow-up of either run, the differences cover the times both reached."""
     plt = _plt()
+    n = common_samples(exact, net)
+    title += _stopped(exact, net)
     fig, axs = plt.subplots(2, 3, figsize=(16, 8.4))
     _heat(axs[0, 0], net.x, net.t, net.u, "u(x, t), network gains", label="u")
     _heat(axs[0, 1], net.x, net.t, net.m, "m(x, t), network gains", label="m")
-    _heat(axs[1, 0], net.x, net.t, net.u - exact.u, r"$u_{NO} - u_{exact}$", label="error")
-    _heat(axs[1, 1], net.x, net.t, net.m - exact.m, r"$m_{NO} - m_{exact}$", label="error")
+    t = net.t[:n]
+    _heat(axs[1, 0], net.x, t, net.u[:n] - exact.u[:n], r"$u_{NO} - u_{exact}$", label="error")
+    _heat(axs[1, 1], net.x, t, net.m[:n] - exact.m[:n], r"$m_{NO} - m_{exact}$", label="error")
     ax = axs[0, 2]
     ax.semilogy(exact.t, exact.norm() + 1e-300, "k", label="exact kernels")
     ax.semilogy(net.t, net.norm() + 1e-300, "C1--", label="network")
@@ -192,8 +215,8 @@ def states_2x2_compare_figure(exact: Any, net: Any, *, title: str) -> Any:
     ax.legend()
     ax = axs[1, 2]
     dx = float(net.x[1] - net.x[0])
-    diff = np.sqrt(_l2(net.u - exact.u, dx) ** 2 + _l2(net.m - exact.m, dx) ** 2)
-    ax.semilogy(net.t, _positive(diff), "C3")
+    diff = np.sqrt(_l2(net.u[:n] - exact.u[:n], dx) ** 2 + _l2(net.m[:n] - exact.m[:n], dx) ** 2)
+    ax.semilogy(t, _positive(diff), "C3")
     ax.set_xlabel("t (s)")
     ax.set_title(r"$\|(u, m)_{NO} - (u, m)_{exact}\|_{L^2}$")
     ax.grid(True, which="both", alpha=0.3)
@@ -206,14 +229,18 @@ def states_arz_compare_figure(exact: Any, net: Any, arz: Any, *, title: str) -> 
     """rho, v of the network's ARZ loop, their differences from the exact-kernel loop, and both
     deviations from equilibrium."""
     plt = _plt()
+    n = common_samples(exact, net)
+    title += _stopped(exact, net)
+    t = net.t[:n]
+    d_rho, d_v = net.rho[:n] - exact.rho[:n], net.v[:n] - exact.v[:n]
     fig, axs = plt.subplots(2, 3, figsize=(16, 8.4))
     _heat(axs[0, 0], net.x, net.t, 1000 * net.rho, r"$\rho(x, t)$ (veh/km), network gains",
           "x (m)", "viridis", label="veh/km")
     _heat(axs[0, 1], net.x, net.t, net.v, "v(x, t) (m/s), network gains", "x (m)", "viridis",
           label="m/s")
-    _heat(axs[1, 0], net.x, net.t, 1000 * (net.rho - exact.rho),
+    _heat(axs[1, 0], net.x, t, 1000 * d_rho,
           r"$\rho_{NO} - \rho_{exact}$ (veh/km)", "x (m)", label="veh/km")
-    _heat(axs[1, 1], net.x, net.t, net.v - exact.v, r"$v_{NO} - v_{exact}$ (m/s)", "x (m)",
+    _heat(axs[1, 1], net.x, t, d_v, r"$v_{NO} - v_{exact}$ (m/s)", "x (m)",
           label="m/s")
     ax = axs[0, 2]
     ax.semilogy(exact.t, exact.deviation(arz) + 1e-300, "k", label="exact kernels")
@@ -223,10 +250,9 @@ def states_arz_compare_figure(exact: Any, net: Any, arz: Any, *, title: str) -> 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax = axs[1, 2]
-    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.rho - exact.rho) ** 2, axis=1))
-                                 / arz.rho_star),
+    ax.semilogy(t, _positive(np.sqrt(np.mean(d_rho ** 2, axis=1)) / arz.rho_star),
                 "C3", label=r"rms$_x(\rho_{NO} - \rho_{exact}) / \rho^*$")
-    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.v - exact.v) ** 2, axis=1)) / arz.v_star),
+    ax.semilogy(t, _positive(np.sqrt(np.mean(d_v ** 2, axis=1)) / arz.v_star),
                 "C0", label=r"rms$_x(v_{NO} - v_{exact}) / v^*$")
     ax.set_xlabel("t (s)")
     ax.set_title("difference of the two closed loops")

@@ -1,0 +1,289 @@
+"""A gain network valid where the adaptive loop uses it (issue 18): trained on the loop set,
+measured on held-out trajectories of a new initial-state family and new plants, then run in the
+adaptive loop.
+
+The data is a loop set (``hyperno dataset --set loop``: exact compiled adaptive runs of random
+plants of the paper's family from random initial states with random update gains, the estimates
+recorded along each run), split by :func:`hyperno.learn.holdout_split` into
+
+- ``train``: what the model sees (whole trajectories);
+- ``test_trajectories``: other runs (each of a new random plant) of the training's families;
+- ``test_family``: every run of the sine family with omega0 in the held-out band (default
+  [5, 7]): an initial-state family the training never sees, from new plants too.
+
+The error is the relative L2 gain error ||K_hat(1, .) - K(1, .)|| / max(||K(1, .)||, f)
+(both kernels, Euclidean norm of the grid values) with f = 1e-2 times the median gain norm of the
+training split (the Trainer's floor; the zero estimates at t = 0 have zero gains).
+
+    # one variant of the ablation (each change alone, same epochs), results to OUT/NAME.json
+    python benchmarks/loop_model.py train --data DIR --variant base --epochs 30 --out OUT
+    python benchmarks/loop_model.py report --out OUT          # the ablation table
+    # the network in the adaptive loop of paper-2x2 at omega0 = 2 and 10, and the figure
+    python benchmarks/loop_model.py loop --model OUT/final.pt --out OUT
+    python benchmarks/loop_model.py --smoke                   # tiny end-to-end run (~1 min)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+N = 20
+VARIANTS: dict[str, dict] = {
+    # the baseline: the gain preset as documented (MLP 128 x 3, SiLU, POD trunk), mean loss
+    "base": {"preset": "gain", "config": {"width": 128, "depth": 3}, "options": {}},
+    # each change alone
+    "wide": {"preset": "gain", "config": {"width": 256, "depth": 4}, "options": {}},
+    "lp": {"preset": "gain", "config": {"width": 128, "depth": 3},
+           "options": {"loss": "relative_lp", "loss_power": 4.0}},
+    "pca": {"preset": "gain", "config": {"width": 128, "depth": 3, "input_modes": 40},
+            "options": {}},
+    "scaled": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": 10},
+               "options": {}},
+    # the combination (chosen from the ablation) trained for the final model
+    "final": {"preset": "gain", "config": {"width": 256, "depth": 4},
+              "options": {"loss": "relative_lp", "loss_power": 4.0}},
+}
+
+
+def _errors(model, part, floor: float) -> dict:
+    from hyperno.learn._train import gain_errors
+
+    e = gain_errors(model, part, floor=floor)
+    return {"median": float(np.median(e)), "p99": float(np.quantile(e, 0.99)),
+            "max": float(e.max()), "samples": int(e.size),
+            "trajectories": int(np.unique(part.group).size)}
+
+
+def call_cost_us(model) -> float:
+    """Median time of one ``NetworkKernels.gains`` call (torch, batch 1, one thread)."""
+    from deeponet import per_call_us  # benchmarks/ is on the path when run as a script
+
+    from hyperno.learn import NetworkKernels
+
+    net = NetworkKernels(model, on_ood="count")
+    c = np.zeros((4, N + 1))
+    c[2] = 1.0
+    return per_call_us(lambda: net.gains(c, 2.0), reps=500)
+
+
+def cmd_train(args: argparse.Namespace) -> dict:
+    import torch
+
+    from hyperno.learn import holdout_split, load_dataset
+    from hyperno.learn._deeponet import make_config
+    from hyperno.learn._train import Trainer, TrainOptions
+
+    torch.set_num_threads(1)
+    v = VARIANTS[args.variant]
+    data = load_dataset(args.data)
+    parts = holdout_split(data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0)
+    config = make_config(v["preset"], N=data.N, **v["config"])
+    opts = {"epochs": args.epochs, "batch_size": 512, "lr": 2e-3, "lr_final": 1e-6,
+            "test_fraction": 0.02, "seed": 0, **v["options"]}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / f"{args.variant}.pt"
+    t0 = time.perf_counter()
+    if ckpt.exists() and args.resume:
+        trainer = Trainer.resume(ckpt, data=parts["train"], progress=False)
+    else:
+        trainer = Trainer(config=config, data=parts["train"], options=TrainOptions(**opts),
+                          progress=False)
+    every = max(1, trainer.steps_per_epoch)
+    while trainer.step < trainer.total_steps:  # checkpoint every epoch: resumable
+        trainer.fit(every, checkpoint=ckpt)
+        h = trainer.history
+        print(f"{args.variant} epoch {h['epoch'][-1]}: train {h['train'][-1]:.3e} test "
+              f"{h['test'][-1]:.3e} ({h['seconds'][-1]:.0f} s)", flush=True)
+    wall = time.perf_counter() - t0
+    model = trainer.model.eval()
+    floor = trainer.floor
+    res = {"variant": args.variant, "preset": v["preset"], "config": v["config"],
+           "options": opts, "epochs": args.epochs, "train_seconds": trainer._seconds,
+           "wall_seconds": wall, "floor": floor, "omega_band": list(args.omega_band),
+           "train_samples": len(parts["train"]),
+           "dataset": data.meta["content_hash"],
+           "test_trajectories": _errors(model, parts["test_trajectories"], floor),
+           "test_family": _errors(model, parts["test_family"], floor),
+           "train": _errors(model, parts["train"].subset(np.arange(0, len(parts["train"]), 7)),
+                            floor),
+           "params": int(sum(p.numel() for p in model.parameters())),
+           "checkpoint_bytes": ckpt.stat().st_size}
+    res["call_us"] = call_cost_us(model)
+    (out / f"{args.variant}.json").write_text(json.dumps(res, indent=1) + "\n")
+    print(json.dumps(res, indent=1))
+    return res
+
+
+def cmd_report(args: argparse.Namespace) -> None:
+    rows = ["| variant | change | epochs | train min | family median | family max | "
+            "trajectories median | trajectories max | call (us) |", "|" + "---|" * 9]
+    for name in VARIANTS:
+        p = Path(args.out) / f"{name}.json"
+        if not p.exists():
+            continue
+        r = json.loads(p.read_text())
+        change = ", ".join(f"{k}={v}" for k, v in {**r["config"], **{
+            k: r["options"][k] for k in ("loss", "loss_power") if k in r["options"]}}.items())
+        f, t = r["test_family"], r["test_trajectories"]
+        rows.append(f"| {name} | {r['preset']}: {change} | {r['epochs']} | "
+                    f"{r['train_seconds'] / 60:.1f} | {f['median']:.2e} | {f['max']:.2e} | "
+                    f"{t['median']:.2e} | {t['max']:.2e} | {r['call_us']:.0f} |")
+    print("\n".join(rows))
+
+
+def run_loops(model_path: str, omegas: tuple[float, ...], T: float, on_ood: str) -> dict:
+    """Exact and network adaptive loops on paper-2x2 (N = 20) from u0 = sin(omega0 pi x),
+    m0 = x; returns the runs and their numbers."""
+    import torch
+
+    from hyperno import SCENARIOS, AdaptiveBackstepping, ExactKernels, SimulationBlowUp
+    from hyperno import simulate as run
+    from hyperno.discretize import KernelSolver
+    from hyperno.learn import NetworkKernels
+
+    torch.set_num_threads(1)
+    sc = SCENARIOS["paper-2x2"]()
+    solver = KernelSolver(1.0, 1.0, N, "corrected")
+    box = (sc.adaptation.c_bounds, sc.adaptation.r_bound)
+    out: dict = {}
+    for omega in omegas:
+        def u0(x, w=omega):
+            return np.sin(w * np.pi * x)
+
+        kw = dict(T=T, dt=sc.dt, N=N, u0=u0, m0=lambda x: x, record_every=10)
+        runs, nums = {}, {}
+        for name in ("exact", "network"):
+            net = None
+            if name == "exact":
+                ctrl = AdaptiveBackstepping(provider=ExactKernels(solver), options=sc.adaptation)
+                backend = "compiled"
+            else:
+                net = NetworkKernels.from_checkpoint(model_path, N=N, on_ood=on_ood, box=box)
+                ctrl = AdaptiveBackstepping(provider=net, options=sc.adaptation,
+                                            name="adaptive-no")
+                backend = "compiled"
+            t0 = time.perf_counter()
+            try:
+                res = run(sc.plant, ctrl, backend=backend, **kw)
+                blew = None
+            except SimulationBlowUp as exc:
+                res, blew = exc.result, float(exc.result.t[-1])
+            wall = time.perf_counter() - t0
+            nrm = res.norm()
+            nums[name] = {"final_norm": float(nrm[-1]), "peak_norm": float(nrm.max()),
+                          "t_end": float(res.t[-1]), "blew_up_at": blew, "seconds": wall}
+            if net is not None:
+                rel = []
+                for c, r, ku, km in zip(res.c_hat, res.r_hat, res.Ku1, res.Km1, strict=True):
+                    eu, em = solver.gain(c, float(r))
+                    ref = np.concatenate([eu, em])
+                    rel.append(np.linalg.norm(np.concatenate([ku, km]) - ref)
+                               / max(np.linalg.norm(ref), 1e-12))
+                rel = np.array(rel[1:])  # t = 0: zero estimates, zero exact gains
+                nums[name].update(calls=net.calls, ood=net.ood_count,
+                                  fallback=net.fallback_count,
+                                  gain_err_median=float(np.median(rel)),
+                                  gain_err_max=float(rel.max()))
+            runs[name] = res
+        nums["ratio"] = nums["network"]["final_norm"] / nums["exact"]["final_norm"]
+        out[omega] = {"runs": runs, "numbers": nums}
+    return out
+
+
+def loop_figure(results: dict, path: Path) -> Path:
+    from hyperno._plots import _plt, _save
+
+    plt = _plt()
+    fig, axs = plt.subplots(1, len(results), figsize=(6.2 * len(results), 4.2), squeeze=False)
+    for ax, (omega, r) in zip(axs[0], results.items(), strict=True):
+        for name, style in (("exact", "k-"), ("network", "C1--")):
+            res = r["runs"][name]
+            n = r["numbers"][name]
+            lab = (f"exact kernels (final {n['final_norm']:.2e})" if name == "exact" else
+                   f"network (final {n['final_norm']:.2e}, OOD {n['ood']} of {n['calls']})")
+            ax.semilogy(res.t, res.norm(), style, label=lab)
+        ax.set_title(rf"paper-2x2, N = {N}, $u_0 = \sin({omega:g}\pi x)$, $m_0 = x$")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(r"$\|(u, m)\|_{L^2}$")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("adaptive loop: exact kernels against the loop-set network")
+    fig.tight_layout()
+    return _save(fig, str(path))
+
+
+def cmd_loop(args: argparse.Namespace) -> dict:
+    results = run_loops(args.model, tuple(args.omega), args.T, args.on_ood)
+    nums = {str(k): v["numbers"] for k, v in results.items()}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"loop_{args.on_ood}.json").write_text(json.dumps(nums, indent=1) + "\n")
+    print(json.dumps(nums, indent=1))
+    if args.figure:
+        print("wrote", loop_figure(results, Path(args.figure)))
+    return nums
+
+
+def smoke() -> None:
+    """Tiny end-to-end: a 24-run loop set at T = 4 s, 2 epochs, the loop at T = 2 s."""
+    import tempfile
+
+    from hyperno.cli import main as cli
+
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "loop"
+        assert cli(["dataset", "--set", "loop", "--n", "24", "--N", str(N), "--T", "4",
+                    "--out", str(data), "--workers", "1", "--no-progress"]) == 0
+        ns = argparse.Namespace(data=str(data), variant="base", epochs=2, out=tmp,
+                                omega_band=[4.0, 8.0], resume=False)
+        cmd_train(ns)
+        cmd_report(argparse.Namespace(out=tmp))
+        cmd_loop(argparse.Namespace(model=str(Path(tmp) / "base.pt"), omega=[2.0], T=2.0,
+                                    on_ood="fallback", out=tmp, figure=None))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="tiny end-to-end run")
+    sub = ap.add_subparsers(dest="cmd")
+    t = sub.add_parser("train", help="train one variant, held-out errors to OUT/VARIANT.json")
+    t.add_argument("--data", required=True)
+    t.add_argument("--variant", choices=list(VARIANTS), required=True)
+    t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--out", required=True)
+    t.add_argument("--omega-band", type=float, nargs=2, default=[5.0, 7.0])
+    t.add_argument("--resume", action="store_true", help="continue OUT/VARIANT.pt")
+    r = sub.add_parser("report", help="the ablation table from OUT/*.json")
+    r.add_argument("--out", required=True)
+    lp = sub.add_parser("loop", help="exact and network adaptive loops at omega0 = 2 and 10")
+    lp.add_argument("--model", required=True)
+    lp.add_argument("--omega", type=float, nargs="+", default=[2.0, 10.0])
+    lp.add_argument("--T", type=float, default=20.0)
+    lp.add_argument("--on-ood", default="count", choices=["count", "fallback"])
+    lp.add_argument("--out", required=True)
+    lp.add_argument("--figure", default=None)
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.path.insert(0, str(Path(__file__).parent))
+    if args.smoke:
+        smoke()
+    elif args.cmd == "train":
+        cmd_train(args)
+    elif args.cmd == "report":
+        cmd_report(args)
+    elif args.cmd == "loop":
+        cmd_loop(args)
+    else:
+        ap.print_help()
+
+
+if __name__ == "__main__":
+    main()
