@@ -13,7 +13,9 @@ recorded along each run), split by :func:`hyperno.learn.holdout_split` into
 
 The error is the relative L2 gain error ||K_hat(1, .) - K(1, .)|| / max(||K(1, .)||, f)
 (both kernels, Euclidean norm of the grid values) with f = 1e-2 times the median gain norm of the
-training split (the Trainer's floor; the zero estimates at t = 0 have zero gains).
+training split (the Trainer's floor). The first sample of every run (t = 0: zero estimates,
+whose gains are exactly zero) is left out of training and of the errors: its relative error is
+undefined, and in the loop it is one step (its absolute error is reported by ``loop``).
 
     # one variant of the ablation (each change alone, same epochs), results to OUT/NAME.json
     python benchmarks/loop_model.py train --data DIR --variant base --epochs 30 --out OUT
@@ -44,6 +46,8 @@ VARIANTS: dict[str, dict] = {
            "options": {"loss": "relative_lp", "loss_power": 4.0}},
     "pca": {"preset": "gain", "config": {"width": 128, "depth": 3, "input_modes": 40},
             "options": {}},
+    "split": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": None},
+              "options": {}},
     "scaled": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": 10},
                "options": {}},
     # the combination (chosen from the ablation) trained for the final model
@@ -76,6 +80,7 @@ def call_cost_us(model) -> float:
 def cmd_train(args: argparse.Namespace) -> dict:
     import torch
 
+    from hyperno.learn import drop_zero_gains as drop_zero
     from hyperno.learn import holdout_split, load_dataset
     from hyperno.learn._deeponet import make_config
     from hyperno.learn._train import Trainer, TrainOptions
@@ -83,7 +88,10 @@ def cmd_train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(1)
     v = VARIANTS[args.variant]
     data = load_dataset(args.data)
-    parts = holdout_split(data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0)
+    parts = {k: drop_zero(p) for k, p in holdout_split(
+        data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0).items()}
+    if args.stride > 1:  # every stride-th sample of each training run (0.2 s * stride apart)
+        parts["train"] = parts["train"].subset(np.arange(0, len(parts["train"]), args.stride))
     config = make_config(v["preset"], N=data.N, **v["config"])
     opts = {"epochs": args.epochs, "batch_size": 512, "lr": 2e-3, "lr_final": 1e-6,
             "test_fraction": 0.02, "seed": 0, **v["options"]}
@@ -105,13 +113,19 @@ def cmd_train(args: argparse.Namespace) -> dict:
     wall = time.perf_counter() - t0
     model = trainer.model.eval()
     floor = trainer.floor
+    blew = {g for g, v in data.meta["truth"].items() if v["blew_up"]}
+    conv = {k: parts[k].subset(~np.isin(parts[k].group, list(blew)))
+            for k in ("test_trajectories", "test_family")}
     res = {"variant": args.variant, "preset": v["preset"], "config": v["config"],
-           "options": opts, "epochs": args.epochs, "train_seconds": trainer._seconds,
+           "options": opts, "epochs": args.epochs, "stride": args.stride,
+           "train_seconds": trainer._seconds,
            "wall_seconds": wall, "floor": floor, "omega_band": list(args.omega_band),
            "train_samples": len(parts["train"]),
            "dataset": data.meta["content_hash"],
            "test_trajectories": _errors(model, parts["test_trajectories"], floor),
            "test_family": _errors(model, parts["test_family"], floor),
+           "test_trajectories_converging": _errors(model, conv["test_trajectories"], floor),
+           "test_family_converging": _errors(model, conv["test_family"], floor),
            "train": _errors(model, parts["train"].subset(np.arange(0, len(parts["train"]), 7)),
                             floor),
            "params": int(sum(p.numel() for p in model.parameters())),
@@ -243,7 +257,7 @@ def smoke() -> None:
         assert cli(["dataset", "--set", "loop", "--n", "24", "--N", str(N), "--T", "4",
                     "--out", str(data), "--workers", "1", "--no-progress"]) == 0
         ns = argparse.Namespace(data=str(data), variant="base", epochs=2, out=tmp,
-                                omega_band=[4.0, 8.0], resume=False)
+                                omega_band=[4.0, 8.0], resume=False, stride=1)
         cmd_train(ns)
         cmd_report(argparse.Namespace(out=tmp))
         cmd_loop(argparse.Namespace(model=str(Path(tmp) / "base.pt"), omega=[2.0], T=2.0,
@@ -261,6 +275,8 @@ def main() -> None:
     t.add_argument("--out", required=True)
     t.add_argument("--omega-band", type=float, nargs=2, default=[5.0, 7.0])
     t.add_argument("--resume", action="store_true", help="continue OUT/VARIANT.pt")
+    t.add_argument("--stride", type=int, default=1,
+                   help="train on every STRIDE-th sample of the training runs (default 1)")
     r = sub.add_parser("report", help="the ablation table from OUT/*.json")
     r.add_argument("--out", required=True)
     lp = sub.add_parser("loop", help="exact and network adaptive loops at omega0 = 2 and 10")

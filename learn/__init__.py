@@ -8,6 +8,7 @@ from hyperno._lazy import lazy_attributes
 
 from ._data import DatasetError as DatasetError
 from ._data import KernelData as KernelData
+from ._data import drop_zero_gains as drop_zero_gains
 from ._data import holdout_split as holdout_split
 from ._dataset import DatasetSpec as DatasetSpec
 from ._dataset import generate_dataset as generate_dataset

@@ -16,6 +16,8 @@ from hyperno._validation import HypernoError
 MODEL_PRESETS: tuple[str, ...] = ("gain", "paper", "scaled")
 """The DeepONet presets (:mod:`hyperno.learn._deeponet`, ``scaled`` in
 :mod:`hyperno.learn._scaled`); here, free of torch, for the CLI."""
+LOSSES: tuple[str, ...] = ("relative_l2", "relative_l2_squared", "relative_lp")
+"""The batch losses of :class:`hyperno.learn.TrainOptions`; here, free of torch, for the CLI."""
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
 """The torch devices training runs on (:mod:`hyperno.learn._train`)."""
 
@@ -186,3 +188,10 @@ def holdout_split(data: KernelData, *, omega_band: tuple[float, float] | None = 
         part.meta.update(holdout={**spec, "part": name}, content_hash=f"split:{h}")
         parts[name] = part
     return parts
+
+
+def drop_zero_gains(data: KernelData) -> KernelData:
+    """``data`` without its samples whose gains are exactly zero (in a trajectory set, the zero
+    estimates at t = 0 of each run): their relative error is undefined."""
+    nrm = np.abs(data.Ku1).sum(axis=1) + np.abs(data.Km1).sum(axis=1)
+    return data.subset(nrm > 0)

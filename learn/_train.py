@@ -49,7 +49,7 @@ from hyperno._validation import (
     check_real,
 )
 
-from ._data import DEVICES, KernelData
+from ._data import DEVICES, LOSSES, KernelData
 from ._deeponet import (
     KernelOperator,
     ModelConfig,
@@ -65,7 +65,6 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = "hyperno-deeponet"
 CHECKPOINT_VERSION = 1
-LOSSES: tuple[str, ...] = ("relative_l2", "relative_l2_squared", "relative_lp")
 SCHEDULES: tuple[str, ...] = ("cosine", "exponential")
 
 

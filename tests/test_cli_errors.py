@@ -83,7 +83,7 @@ def test_choices_are_the_librarys_tuples() -> None:
     from hyperno.discretize import BACKENDS, SCHEMES
     from hyperno.learn._deeponet import PRESETS as MODEL_PRESETS
     from hyperno.learn._sampling import GENERATORS
-    from hyperno.learn._train import DEVICES
+    from hyperno.learn._train import DEVICES, LOSSES
     from hyperno.symbolic import KERNEL_FORMS
     from hyperno.verify import PARAMETER_SETS
 
@@ -94,6 +94,7 @@ def test_choices_are_the_librarys_tuples() -> None:
         ("simulate", "--scheme"): tuple(SCHEMES), ("simulate", "--backend"): BACKENDS,
         ("dataset", "--set"): GENERATORS, ("dataset", "--kernel-form"): KERNEL_FORMS,
         ("train", "--preset"): MODEL_PRESETS, ("train", "--device"): DEVICES,
+        ("train", "--loss"): LOSSES,
         ("bounds", "--scenario"): tuple(PARAMETER_SETS),
     }
     for (command, option), want in expected.items():

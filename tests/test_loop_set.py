@@ -128,6 +128,28 @@ def test_tiny_model_on_the_split(loop_data) -> None:
     assert np.all(np.isfinite(e_fam)) and np.median(e_train) < np.median(e_fam)
 
 
+@slow
+def test_train_cli_holds_out_the_family(loop_data, tmp_path, capsys) -> None:
+    """``hyperno train --holdout-omega`` trains on the split's training part (its checkpoint
+    records the split's hash, not the whole set's) and prints both held-out errors."""
+    pytest.importorskip("torch")
+    import re
+
+    from hyperno.cli._main import main
+    from hyperno.learn._train import load_checkpoint
+
+    out = tmp_path / "m.pt"
+    assert main(["train", "--data", loop_data.meta["path"], "--holdout-omega", *map(str, BAND),
+                 "--epochs", "2", "--loss", "relative_lp", "--out", str(out),
+                 "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    for part in ("test trajectories", "test family"):
+        assert re.search(rf"held-out {part} \(\d+ runs\): relative gain error median \S+, "
+                         r"max \S+", printed), printed
+    ck = load_checkpoint(out)
+    assert ck.dataset_hash.startswith("split:") and ck.options.loss == "relative_lp"
+
+
 def _wide_box_estimates(c_scale: float) -> tuple[np.ndarray, np.ndarray]:
     """Estimates of an exact adaptive run whose projection box is ``c_scale`` times the
     scenario's."""

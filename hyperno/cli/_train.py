@@ -10,7 +10,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from hyperno.learn._data import DEVICES, MODEL_PRESETS
+from hyperno.learn._data import DEVICES, LOSSES, MODEL_PRESETS
 
 from ._main import _int_at_least
 
@@ -49,6 +49,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--overwrite", action="store_true",
                    help="train a new model even if --out exists (without it, an existing "
                         "--out is refused unless --resume is given)")
+    t.add_argument("--loss", choices=LOSSES, default="relative_l2",
+                   help="batch loss: the mean relative L2 error (default), its square, or the "
+                        "L^4 mean of the batch's errors (relative_lp: weights the worst samples)")
+    t.add_argument("--holdout-omega", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                   help="loop sets (--set loop): train on the trajectories outside the held-out "
+                        "parts of hyperno.learn.holdout_split (the sine family with omega0 in "
+                        "[LO, HI], and 10 %% of the other runs), without the zero-gain first "
+                        "sample of each run, and print the held-out errors")
     t.add_argument("--plot", metavar="PNG", help="loss figure (default: CKPT with .loss.png)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=run_train)
@@ -88,6 +96,11 @@ def run_train(args: argparse.Namespace) -> int:
         raise CLIError(f"--out {args.out} exists; pass --resume to continue training it, or "
                        "--overwrite to train a new model over it.")
     data = load_dataset(data_dir)
+    held = None
+    if args.holdout_omega is not None:
+        parts = {k: learn.drop_zero_gains(v) for k, v in learn.holdout_split(
+            data, omega_band=tuple(args.holdout_omega), test_fraction=0.1, seed=0).items()}
+        data, held = parts["train"], parts
     if args.resume:
         trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
                                  progress=not args.no_progress)
@@ -105,7 +118,7 @@ def run_train(args: argparse.Namespace) -> int:
     else:
         config = make_config(args.preset or "gain", N=data.N)
         options = TrainOptions(epochs=args.epochs or 100, batch_size=args.batch_size,
-                               lr=args.lr, seed=args.seed)
+                               lr=args.lr, seed=args.seed, loss=args.loss)
         trainer = Trainer(config=config, data=data, options=options, device=args.device,
                           progress=not args.no_progress)
     # a checkpoint after every epoch: a killed run resumes with --resume
@@ -115,4 +128,13 @@ def run_train(args: argparse.Namespace) -> int:
     print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
           f"{h['seconds'][-1] if h['seconds'] else 0.0:.1f} s; test relative L2 "
           f"{h['test'][-1] if h['test'] else float('nan'):.3e}; wrote {out} and {plot}")
+    if held is not None:
+        import numpy as np
+
+        from hyperno.learn._train import gain_errors
+
+        for name in ("test_trajectories", "test_family"):
+            e = gain_errors(trainer.model, held[name], floor=trainer.floor)
+            print(f"held-out {name.replace('_', ' ')} ({np.unique(held[name].group).size} "
+                  f"runs): relative gain error median {np.median(e):.3e}, max {e.max():.3e}")
     return 0
