@@ -246,6 +246,73 @@ def cmd_loop(args: argparse.Namespace) -> dict:
     return nums
 
 
+def cmd_ship(args: argparse.Namespace) -> Path:
+    """Write ``learn/pretrained/NAME.pt`` (the checkpoint without its optimizer state) and
+    ``NAME.json`` (the shipped-model metadata: name, file, sha256, N, preset, description,
+    scenario, dataset spec, train_command, accuracy, created)."""
+    import datetime
+    import hashlib
+
+    import torch
+
+    from hyperno.learn import read_manifest
+    from hyperno.learn._train import _read, save_checkpoint
+
+    folder = Path(__file__).resolve().parent.parent / "learn" / "pretrained"
+    folder.mkdir(parents=True, exist_ok=True)
+    state = dict(_read(args.model))
+    state.pop("optimizer", None)
+    pt = save_checkpoint(state, folder / f"{args.name}.pt")
+    cfg = json.loads(state["config"])
+    grid = json.loads(state["grid"])
+    accuracy = json.loads(Path(args.result).read_text())
+    if args.loop_result:
+        accuracy["in_loop"] = json.loads(Path(args.loop_result).read_text())
+    meta = {"name": args.name, "file": pt.name,
+            "sha256": hashlib.sha256(pt.read_bytes()).hexdigest(), "N": int(grid["N"]),
+            "preset": cfg["preset"], "description": args.description, "scenario": "paper-2x2",
+            "dataset": read_manifest(args.data)["spec"], "dataset_hash": state["dataset_hash"],
+            "train_command": args.train_command, "accuracy": accuracy,
+            "created": datetime.datetime.now(datetime.timezone.utc).strftime(
+                "%Y-%m-%dT%H:%M:%SZ"),
+            "package_version": state["package_version"], "torch_version": torch.__version__,
+            "config": cfg, "options": json.loads(state["options"])}
+    path = folder / f"{args.name}.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(meta, indent=1) + "\n")
+    tmp.replace(path)
+    print(f"wrote {pt} ({pt.stat().st_size} bytes) and {path}")
+    return path
+
+
+def cmd_evaluate(args: argparse.Namespace) -> dict:
+    """Held-out errors of a checkpoint on the split of ``--data`` (as ``train`` reports)."""
+    import torch
+
+    from hyperno.learn import drop_zero_gains, holdout_split, load_dataset
+    from hyperno.learn._train import load_checkpoint
+
+    torch.set_num_threads(1)
+    data = load_dataset(args.data)
+    parts = {k: drop_zero_gains(p) for k, p in holdout_split(
+        data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0).items()}
+    ck = load_checkpoint(args.model)
+    nrm = np.linalg.norm(np.concatenate([parts["train"].Ku1, parts["train"].Km1], 1), axis=1)
+    floor = 1e-2 * float(np.median(nrm))
+    blew = {g for g, v in data.meta["truth"].items() if v["blew_up"]}
+    res = {"floor": floor, "omega_band": list(args.omega_band),
+           "dataset": data.meta["content_hash"], "checkpoint_dataset": ck.dataset_hash,
+           "train_seconds": ck.history.get("seconds", [0.0])[-1] if ck.history else None}
+    for k in ("test_trajectories", "test_family"):
+        res[k] = _errors(ck.model, parts[k], floor)
+        conv = parts[k].subset(~np.isin(parts[k].group, list(blew)))
+        res[f"{k}_converging"] = _errors(ck.model, conv, floor)
+    res["call_us"] = call_cost_us(ck.model)
+    Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
+    print(json.dumps(res, indent=1))
+    return res
+
+
 def smoke() -> None:
     """Tiny end-to-end: a 24-run loop set at T = 4 s, 2 epochs, the loop at T = 2 s."""
     import tempfile
@@ -286,6 +353,19 @@ def main() -> None:
     lp.add_argument("--on-ood", default="count", choices=["count", "fallback"])
     lp.add_argument("--out", required=True)
     lp.add_argument("--figure", default=None)
+    e = sub.add_parser("evaluate", help="held-out errors of a checkpoint, to a JSON file")
+    e.add_argument("--data", required=True)
+    e.add_argument("--model", required=True)
+    e.add_argument("--omega-band", type=float, nargs=2, default=[5.0, 7.0])
+    e.add_argument("--out", required=True, help="JSON file to write")
+    s = sub.add_parser("ship", help="write learn/pretrained/NAME.pt and NAME.json")
+    s.add_argument("--model", required=True)
+    s.add_argument("--data", required=True)
+    s.add_argument("--name", default="paper-2x2-loop")
+    s.add_argument("--result", required=True, help="JSON of 'evaluate' (the accuracy)")
+    s.add_argument("--loop-result", default=None, help="JSON of 'loop' (in-loop numbers)")
+    s.add_argument("--description", required=True)
+    s.add_argument("--train-command", nargs="+", required=True)
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.path.insert(0, str(Path(__file__).parent))
@@ -297,6 +377,10 @@ def main() -> None:
         cmd_report(args)
     elif args.cmd == "loop":
         cmd_loop(args)
+    elif args.cmd == "evaluate":
+        cmd_evaluate(args)
+    elif args.cmd == "ship":
+        cmd_ship(args)
     else:
         ap.print_help()
 

@@ -62,6 +62,63 @@ _ACT_NP = {
 }
 
 
+@torch.no_grad()
+def _scaled_fast_path(model: KernelOperator) -> tuple | None:
+    """The cached evaluation of a ``scaled`` model without a coarse prior, or None.
+
+    Its branch input is the normalized samples, ``r`` and (``growth_features``) the normalized
+    integrals of each coefficient, which are linear in the normalized samples: they fold into
+    the first layer (in float64, then float32), so a call is the input normalization, the MLP
+    and two linear heads, as for the ``gain`` preset. The shape head (POD coefficients times the
+    basis, the shape statistics) folds into one matrix, the log-norm head into one vector.
+    """
+    from ._scaled import ScaledGainNet
+
+    if not isinstance(model, ScaledGainNet) or model.prior is not None:
+        return None
+    cfg = model.config
+    n1 = cfg.N + 1
+    layers = [m for m in model.body if isinstance(m, torch.nn.Linear)]
+    W1, b1 = layers[0].weight.double(), layers[0].bias.double()
+    n_in = 4 * n1 + 1
+    if cfg.growth_features:
+        # g = c @ growth per channel: (B, 4, 2); c = cn * c_std + c_mean
+        G = model.growth.double()  # (N+1, 2)
+        c_std, c_mean = model.c_std.double(), model.c_mean.double()  # (4, N+1)
+        L = torch.zeros(8, n_in, dtype=torch.float64)  # d g_flat / d cn_flat
+        for k in range(4):
+            for q in range(2):
+                L[2 * k + q, k * n1:(k + 1) * n1] = c_std[k] * G[:, q]
+        g0 = torch.einsum("kp,pq->kq", c_mean, G).flatten()
+        gs, gm = model.g_std.double(), model.g_mean.double()
+        Wg = W1[:, n_in:n_in + 8] / gs  # acts on (g - g_mean) / g_std
+        W1 = W1[:, :n_in] + Wg @ L
+        b1 = b1 + Wg @ (g0 - gm)
+    mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).float().numpy().copy()
+    std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).float().numpy().copy()
+    first = [(W1.T.float().contiguous(), b1.float())]
+    rest = [(lay.weight.T.float().contiguous(), lay.bias.float()) for lay in layers[1:]]
+    act = {"relu": torch.relu, "tanh": torch.tanh, "silu": torch.nn.functional.silu,
+           "gelu": torch.nn.functional.gelu}[cfg.activation]
+    p = cfg.n_basis
+    A = model.head.weight.double()  # (2p, width)
+    a = model.head.bias.double()
+    basis = model.basis.double()  # (2, p, N+1)
+    ys, ym = model.y_std.double(), model.y_mean.double()  # (2, N+1)
+    bias = model.bias.double()  # (2, 1)
+    blocks, offs = [], []
+    for k in range(2):
+        Bk = basis[k] * ys[k]  # (p, N+1)
+        blocks.append(A[k * p:(k + 1) * p].T @ Bk)
+        offs.append(a[k * p:(k + 1) * p] @ Bk + ym[k] + ys[k] * bias[k])
+    e_mean, e_std = model.ell_stats.double()
+    blocks.append(model.head_ell.weight.double().T * e_std)  # the log-norm: one more column
+    offs.append(model.head_ell.bias.double() * e_std + e_mean)
+    M = torch.cat(blocks, dim=1).float().contiguous()
+    m0 = torch.cat(offs).float()
+    return mean, std, first + rest, act, (M, m0)
+
+
 class NetworkKernels:
     """Gains :math:`K(1, \\xi_j)` from a trained network, for :func:`hyperno.simulate`.
 
@@ -166,8 +223,12 @@ class NetworkKernels:
     @torch.no_grad()
     def _build(self, model: KernelOperator) -> None:
         self._n1 = self.N + 1
+        self._scaled = _scaled_fast_path(model)
         self._generic = not isinstance(model, GainDeepONet | PaperDeepONet)
-        if self._generic:  # no linear readout to cache (the 'scaled' preset): model.gains
+        if self._generic:  # no linear readout to cache (the 'scaled' preset): model.gains,
+            if self._scaled is not None:  # or, without a coarse prior, the folded layers
+                self._x = np.zeros(4 * self._n1 + 1, dtype=np.float32)
+                self._xt = torch.from_numpy(self._x).unsqueeze(0)
             return
         W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
         n1 = self.N + 1
@@ -249,12 +310,30 @@ class NetworkKernels:
                 h = act(h @ w + b)
             M, m0 = self._readout_np
             return (h @ M + m0).astype(np.float64)
+        if self._scaled is not None:
+            return self._evaluate_scaled(c, r)
         if self._generic:
             ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
             rt = torch.tensor([r], dtype=torch.float32)
             return self.model.gains(ct, rt)[0].flatten().double().numpy()
         M, m0 = self._readout
         return torch.addmm(m0, self._branch_torch(c, r), M)[0].double().numpy()
+
+    def _evaluate_scaled(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        """The ``scaled`` preset without a prior: normalized inputs, the MLP (growth features
+        folded into its first layer), then :math:`e^{\\ell} S / \\|S\\|` with the log-norm
+        and the shape both linear in the last hidden layer."""
+        mean, std, layers, act, (M, m0) = self._scaled
+        x = self._x
+        x[:-1] = c.ravel()
+        x[-1] = r
+        np.divide(np.subtract(x, mean, out=x), std, out=x)
+        h = self._xt
+        for w, b in layers:
+            h = act(torch.addmm(b, h, w))
+        y = torch.addmm(m0, h, M)[0].numpy().astype(np.float64)  # (shape, log-norm)
+        shape = y[:-1]
+        return np.exp(y[-1]) * shape / max(float(np.linalg.norm(shape)), 1e-30)
 
     # -- the KernelProvider protocol ------------------------------------------------------------
     def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:

@@ -245,3 +245,39 @@ def test_holdout_split_on_a_synthetic_set() -> None:
         holdout_split(dataclasses.replace(d, meta={}))
     with pytest.raises(ValueError, match="held-out family"):
         holdout_split(d, omega_band=(20.0, 30.0))
+
+
+@pytest.mark.parametrize("growth", [True, False])
+def test_scaled_without_prior_fast_path_is_the_model(growth: bool) -> None:
+    """The provider's folded evaluation of a ``scaled`` model without a coarse prior (growth
+    features in the first layer, shape and log-norm heads in one matrix) against the model's
+    own forward, on perturbed weights (so every head matters)."""
+    torch = pytest.importorskip("torch")
+    from hyperno.learn import NetworkKernels
+    from hyperno.learn._deeponet import build_model, fit_statistics, make_config
+    from hyperno.learn._train import sample_paper_family
+
+    torch.set_num_threads(1)
+    data = sample_paper_family(60, N, rng=np.random.default_rng(0))
+    cfg = make_config("scaled", N=N, width=32, depth=2, coarse_N=None, growth_features=growth)
+    m = build_model(cfg, fit_statistics(cfg, data))
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g))
+    m.eval()
+    net = NetworkKernels(m, on_ood="count")
+    assert net._scaled is not None
+    with torch.no_grad():
+        ref = m.gains(torch.as_tensor(data.c, dtype=torch.float32),
+                      torch.as_tensor(data.r, dtype=torch.float32)).double().numpy()
+    for k in range(len(data)):
+        gu, gm = net.gains(data.c[k], data.r[k])
+        scale = np.abs(ref[k]).max()
+        assert np.abs(gu - ref[k, 0]).max() <= 1e-4 * scale
+        assert np.abs(gm - ref[k, 1]).max() <= 1e-4 * scale
+    # with a coarse prior there is no fast path (the prior is a solve per call)
+    prior = build_model(make_config("scaled", N=N, width=8, depth=1, coarse_N=10),
+                        fit_statistics(make_config("scaled", N=N, width=8, depth=1,
+                                                   coarse_N=10), data))
+    assert NetworkKernels(prior, on_ood="count")._scaled is None
