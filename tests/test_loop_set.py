@@ -148,6 +148,17 @@ def test_train_cli_holds_out_the_family(loop_data, tmp_path, capsys) -> None:
                          r"max \S+", printed), printed
     ck = load_checkpoint(out)
     assert ck.dataset_hash.startswith("split:") and ck.options.loss == "relative_lp"
+    # the scaled preset without its coarse prior, a given size
+    out2 = tmp_path / "s.pt"
+    assert main(["train", "--data", loop_data.meta["path"], "--holdout-omega", *map(str, BAND),
+                 "--epochs", "1", "--preset", "scaled", "--no-prior", "--width", "16",
+                 "--depth", "1", "--out", str(out2), "--no-progress"]) == 0
+    cfg = load_checkpoint(out2).config
+    assert cfg.coarse_N is None and (cfg.width, cfg.depth) == (16, 1)
+    capsys.readouterr()
+    assert main(["train", "--data", loop_data.meta["path"], "--no-prior", "--out",
+                 str(tmp_path / "x.pt")]) == 2
+    assert "--no-prior applies to --preset scaled only" in capsys.readouterr().err
 
 
 def _wide_box_estimates(c_scale: float) -> tuple[np.ndarray, np.ndarray]:

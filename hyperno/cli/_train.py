@@ -36,6 +36,21 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                         "checkpoint's)")
     t.add_argument("--batch-size", type=_int_at_least(1), default=256, help="samples per step")
     t.add_argument("--lr", type=float, default=1e-3, help="initial learning rate")
+    t.add_argument("--lr-final", type=float, default=None,
+                   help="learning rate at the last step of the cosine schedule (default 1e-5)")
+    t.add_argument("--test-fraction", type=float, default=None,
+                   help="fraction of the draws/trajectories held out for the test curve "
+                        "(default 0.2)")
+    m = t.add_argument_group("model size (presets gain and scaled)")
+    m.add_argument("--width", type=_int_at_least(1), default=None,
+                   help="hidden width of the branch MLP (default: gain 128, scaled 256)")
+    m.add_argument("--depth", type=_int_at_least(1), default=None,
+                   help="hidden layers of the branch MLP (default: gain 3, scaled 4)")
+    m.add_argument("--n-basis", type=_int_at_least(1), default=None,
+                   help="trunk functions per kernel, at most N + 1 (default min(32, N + 1))")
+    m.add_argument("--no-prior", action="store_true",
+                   help="scaled preset: no coarse exact prior (log-norm and shape from the "
+                        "network alone; in the loop it costs what the gain preset costs)")
     t.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the split, the initial weights and the batches")
     t.add_argument("--device", choices=DEVICES, default="cpu", help="torch device")
@@ -87,6 +102,10 @@ def run_train(args: argparse.Namespace) -> int:
     if load_dataset is None:
         raise DatasetError("this hyperno has no dataset reader (hyperno.learn.load_dataset); "
                            "install a version with 'hyperno dataset'.")
+    if args.resume and any(v is not None for v in (args.width, args.depth, args.n_basis,
+                                                    args.lr_final, args.test_fraction)):
+        raise CLIError("--resume keeps the checkpoint's model and schedule; leave out --width, "
+                       "--depth, --n-basis, --lr-final and --test-fraction.")
     if args.resume and args.overwrite:
         raise CLIError("--resume and --overwrite exclude each other.")
     if args.resume and not Path(args.out).is_file():
@@ -116,9 +135,20 @@ def run_train(args: argparse.Namespace) -> int:
               f"{out} has finished its {total // trainer.steps_per_epoch} epochs; nothing to "
               "train (give a larger --epochs to extend the schedule)")
     else:
-        config = make_config(args.preset or "gain", N=data.N)
+        size = {k: v for k, v in (("width", args.width), ("depth", args.depth),
+                                  ("n_basis", args.n_basis)) if v is not None}
+        if size and (args.preset or "gain") == "paper":
+            raise CLIError(f"--{next(iter(size)).replace('_', '-')} does not apply to --preset "
+                           "paper (its size is the seed's).")
+        if args.no_prior:
+            if args.preset != "scaled":
+                raise CLIError("--no-prior applies to --preset scaled only.")
+            size["coarse_N"] = None
+        config = make_config(args.preset or "gain", N=data.N, **size)
+        extra = {k: v for k, v in (("lr_final", args.lr_final),
+                                   ("test_fraction", args.test_fraction)) if v is not None}
         options = TrainOptions(epochs=args.epochs or 100, batch_size=args.batch_size,
-                               lr=args.lr, seed=args.seed, loss=args.loss)
+                               lr=args.lr, seed=args.seed, loss=args.loss, **extra)
         trainer = Trainer(config=config, data=data, options=options, device=args.device,
                           progress=not args.no_progress)
     # a checkpoint after every epoch: a killed run resumes with --resume
