@@ -50,9 +50,11 @@ VARIANTS: dict[str, dict] = {
               "options": {}},
     "scaled": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": 10},
                "options": {}},
-    # the combination (chosen from the ablation) trained for the final model
-    "final": {"preset": "gain", "config": {"width": 256, "depth": 4},
-              "options": {"loss": "relative_lp", "loss_power": 4.0}},
+    # on top of the split (the best single change): the worst-sample loss, a wider branch
+    "split-lp": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": None},
+                 "options": {"loss": "relative_lp", "loss_power": 4.0}},
+    "split-wide": {"preset": "scaled", "config": {"width": 256, "depth": 4, "coarse_N": None},
+                   "options": {}},
 }
 
 
