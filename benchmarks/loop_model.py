@@ -83,8 +83,7 @@ def cmd_train(args: argparse.Namespace) -> dict:
     import torch
 
     from hyperno.learn import drop_zero_gains as drop_zero
-    from hyperno.learn import holdout_split, load_dataset
-    from hyperno.learn._deeponet import make_config
+    from hyperno.learn import holdout_split, load_dataset, make_config
     from hyperno.learn._train import Trainer, TrainOptions
 
     torch.set_num_threads(1)
@@ -315,6 +314,41 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
     return res
 
 
+def cmd_cost(args: argparse.Namespace) -> dict:
+    """Per-call cost of every checkpoint given and of the exact compiled gains, in one process,
+    interleaved over ``--rounds`` rounds (median of the rounds): the ratios are the reliable
+    part on a shared machine."""
+    import torch
+
+    from hyperno.discretize import KernelSolver
+    from hyperno.learn._train import load_model
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from deeponet import per_call_us
+
+    torch.set_num_threads(1)
+    models = {Path(p).stem: load_model(p) for p in args.models}
+    solver = KernelSolver(1.0, 1.0, N)
+    c = np.zeros((4, N + 1))
+    c[2] = 1.0
+    times: dict[str, list[float]] = {k: [] for k in (*models, "exact")}
+    from hyperno.learn import NetworkKernels
+
+    nets = {k: NetworkKernels(m, on_ood="count") for k, m in models.items()}
+    for _ in range(args.rounds):
+        for k, net in nets.items():
+            times[k].append(per_call_us(lambda n=net: n.gains(c, 2.0), reps=500))
+        times["exact"].append(per_call_us(lambda: solver.gain(c, 2.0), reps=500))
+    out = {k: float(np.median(v)) for k, v in times.items()}
+    print("| model | us per call (torch, batch 1) | / exact |")
+    print("|---|---|---|")
+    for k, v in out.items():
+        print(f"| {k} | {v:.1f} | {v / out['exact']:.2f} |")
+    if args.out:
+        Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
 def smoke() -> None:
     """Tiny end-to-end: a 24-run loop set at T = 4 s, 2 epochs, the loop at T = 2 s."""
     import tempfile
@@ -368,6 +402,10 @@ def main() -> None:
     s.add_argument("--loop-result", default=None, help="JSON of 'loop' (in-loop numbers)")
     s.add_argument("--description", required=True)
     s.add_argument("--train-command", nargs="+", required=True)
+    co = sub.add_parser("cost", help="per-call cost of checkpoints beside the exact gains")
+    co.add_argument("models", nargs="+")
+    co.add_argument("--rounds", type=int, default=5)
+    co.add_argument("--out", default=None)
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.path.insert(0, str(Path(__file__).parent))
@@ -383,6 +421,8 @@ def main() -> None:
         cmd_evaluate(args)
     elif args.cmd == "ship":
         cmd_ship(args)
+    elif args.cmd == "cost":
+        cmd_cost(args)
     else:
         ap.print_help()
 

@@ -264,8 +264,7 @@ def test_scaled_without_prior_fast_path_is_the_model(growth: bool) -> None:
     features in the first layer, shape and log-norm heads in one matrix) against the model's
     own forward, on perturbed weights (so every head matters)."""
     torch = pytest.importorskip("torch")
-    from hyperno.learn import NetworkKernels
-    from hyperno.learn._deeponet import build_model, fit_statistics, make_config
+    from hyperno.learn import NetworkKernels, build_model, fit_statistics, make_config
     from hyperno.learn._train import sample_paper_family
 
     torch.set_num_threads(1)
