@@ -193,7 +193,9 @@ def run_loops(model_path: str, omegas: tuple[float, ...], T: float, on_ood: str)
                 res, blew = exc.result, float(exc.result.t[-1])
             wall = time.perf_counter() - t0
             nrm = res.norm()
+            half = int(np.argmin(np.abs(res.t - 0.5 * T)))
             nums[name] = {"final_norm": float(nrm[-1]), "peak_norm": float(nrm.max()),
+                          "norm_at_half_T": float(nrm[half]),
                           "t_end": float(res.t[-1]), "blew_up_at": blew, "seconds": wall}
             if net is not None:
                 rel = []
@@ -209,6 +211,8 @@ def run_loops(model_path: str, omegas: tuple[float, ...], T: float, on_ood: str)
                                   gain_err_max=float(rel.max()))
             runs[name] = res
         nums["ratio"] = nums["network"]["final_norm"] / nums["exact"]["final_norm"]
+        nums["ratio_at_half_T"] = (nums["network"]["norm_at_half_T"]
+                                   / nums["exact"]["norm_at_half_T"])
         out[omega] = {"runs": runs, "numbers": nums}
     return out
 
@@ -304,10 +308,18 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
     res = {"floor": floor, "omega_band": list(args.omega_band),
            "dataset": data.meta["content_hash"], "checkpoint_dataset": ck.dataset_hash,
            "train_seconds": ck.history.get("seconds", [0.0])[-1] if ck.history else None}
+    step = data.meta["generator"]["dt"] * data.meta["generator"]["record_every"]
     for k in ("test_trajectories", "test_family"):
         res[k] = _errors(ck.model, parts[k], floor)
         conv = parts[k].subset(~np.isin(parts[k].group, list(blew)))
         res[f"{k}_converging"] = _errors(ck.model, conv, floor)
+        # the time of each sample: its place in its run (the t = 0 sample was dropped)
+        t = np.zeros(len(parts[k]))
+        for g in np.unique(parts[k].group):
+            idx = np.flatnonzero(parts[k].group == g)
+            t[idx] = step * (1 + np.arange(idx.size))
+        for t0 in (2.0, 5.0):
+            res[f"{k}_after_{t0:g}s"] = _errors(ck.model, parts[k].subset(t >= t0), floor)
     res["call_us"] = call_cost_us(ck.model)
     Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
     print(json.dumps(res, indent=1))

@@ -291,3 +291,47 @@ def test_scaled_without_prior_fast_path_is_the_model(growth: bool) -> None:
                         fit_statistics(make_config("scaled", N=N, width=8, depth=1,
                                                    coarse_N=10), data))
     assert NetworkKernels(prior, on_ood="count")._scaled is None
+
+
+def test_the_shipped_loop_model() -> None:
+    """``learn/pretrained/paper-2x2-loop``: the metadata the pretrained loader reads, the
+    checksum, and the accuracy on a run it never saw (a held-out-band initial state
+    sin(6 pi x) of a new plant), against the exact gains of that run's estimates."""
+    torch = pytest.importorskip("torch")
+    import hashlib
+    import json
+    from pathlib import Path
+
+    import hyperno.learn as learn
+    from hyperno.learn import NetworkKernels
+    from hyperno.learn._train import load_checkpoint
+
+    torch.set_num_threads(1)
+    folder = Path(learn.__file__).parent / "pretrained"
+    meta = json.loads((folder / "paper-2x2-loop.json").read_text())
+    for key in ("name", "file", "sha256", "N", "preset", "description", "scenario", "dataset",
+                "train_command", "accuracy", "created"):
+        assert key in meta
+    pt = folder / meta["file"]
+    assert meta["name"] == "paper-2x2-loop" and pt.stat().st_size < 2**20
+    assert hashlib.sha256(pt.read_bytes()).hexdigest() == meta["sha256"]
+    assert meta["dataset"]["set"] == "loop" and all("hyperno " in c for c in meta["train_command"])
+    ck = load_checkpoint(pt, N=N, check_version=False)
+    assert ck.config.preset == meta["preset"] == "scaled" and ck.config.coarse_N is None
+    sc = SCENARIOS["paper-2x2"]()
+    a = sc.adaptation
+    net = NetworkKernels(ck.model, on_ood="count", box=(a.c_bounds, a.r_bound))
+    x = np.arange(N + 1) / N
+    plant = paper_2x2_plant((4.3, 0.82, 20.7, 10.6), 3.1)
+    res = simulate(plant, AdaptiveBackstepping(options=a), T=8.0, dt=sc.dt, N=N,
+                   u0=np.sin(6 * np.pi * x), m0=x, record_every=20)
+    solver = KernelSolver(1.0, 1.0, N)
+    err = []
+    for c, r in zip(res.c_hat[res.t >= 2.0], res.r_hat[res.t >= 2.0], strict=True):
+        ku, km = net.gains(c, float(r))
+        eu, em = solver.gain(c, float(r))
+        ref = np.concatenate([eu, em])
+        err.append(np.linalg.norm(np.concatenate([ku, km]) - ref) / np.linalg.norm(ref))
+    assert net.ood_count == 0
+    # measured on 254 held-out-band runs: median 1.4e-3 and max 4.2e-2 after t = 2 s
+    assert np.median(err) < 5e-3 and max(err) < 0.1, (np.median(err), max(err))
