@@ -212,3 +212,26 @@ def test_compare_figure_uses_the_common_times() -> None:
     shifted = dataclasses.replace(part, t=part.t + 1e-3)
     with pytest.raises(ValueError, match="same times"):
         common_samples(full, shifted)
+
+
+def test_simulate_adaptive_no_fallback_counts_the_exact_steps(ckpt: Path, capsys,
+                                                              monkeypatch) -> None:
+    """``--on-ood fallback``: every out-of-distribution evaluation uses the exact gains, and the
+    CLI says how many; with every input flagged, the network's loop is the exact loop."""
+    from hyperno.learn._provider import NetworkKernels
+
+    monkeypatch.setattr(NetworkKernels, "is_out_of_distribution", lambda self, c, r: True)
+    assert main(["simulate", "--scenario", "paper-2x2", "--controller", "adaptive-no",
+                 "--model", str(ckpt), "--N", str(N), "--T", "1", "--on-ood",
+                 "fallback"]) == 0
+    printed = capsys.readouterr().out
+    m = re.search(r"(\d+) of (\d+) gain evaluations out of distribution \((\d+) of them used "
+                  r"the exact gains instead\); gain error along its run: max relative (\S+)",
+                  printed)
+    assert m, printed
+    assert int(m[1]) == int(m[2]) == int(m[3]) == 201
+    assert float(m[4]) == 0.0  # the exact gains at every step
+    norms = dict(re.findall(r"(\S+): \|\|\(u, m\)\|\| \S+ at t = 0 -> (\S+) at t = 1 s", printed))
+    assert norms["adaptive"] == norms["adaptive-no"]
+    assert main(["simulate", "--scenario", "paper-2x2", "--on-ood", "fallback"]) == 2
+    assert "--on-ood fallback is for --controller adaptive-no" in capsys.readouterr().err

@@ -78,7 +78,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     provider = net = None
     if args.controller == no.NO:  # the network's loop beside the exact-kernel adaptive loop
         net = no.network_provider(args.model, N=N, lam=plant.lam, mu=plant.mu,
-                                  scenario=args.scenario)
+                                  scenario=args.scenario, on_ood=args.on_ood)
         names = ["adaptive", no.NO]
     if args.controller != "open-loop":
         # the controller's kernel solver needs at least the kernel triangles
@@ -135,8 +135,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if net is not None:
         res = runs[no.NO]
         errors = no.gain_errors_along(res.loop if arz else res, net, provider)
+        used = (f" ({net.fallback_count} of them used the exact gains instead)"
+                if args.on_ood == "fallback" else "")
         print(f"network {args.model}: {net.ood_count} of {net.calls} gain evaluations out of "
-              f"distribution; gain error along its run: max relative "
+              f"distribution{used}; gain error along its run: max relative "
               f"{errors['rel'].max():.3e} (at t = {errors['t'][np.argmax(errors['rel'])]:g} s), "
               f"max absolute {errors['abs'].max():.3e}")
     if out is not None:
@@ -184,6 +186,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     from hyperno import SCENARIOS
     from hyperno.discretize import BACKENDS, LOOP_BACKENDS, SCHEMES
 
+    from ._simulate_no import ON_OOD_CLI
+
     scenarios = {name: f() for name, f in SCENARIOS.items()}
 
     def per_scenario(attr: str, unit: str = "") -> str:
@@ -204,6 +208,11 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     s.add_argument("--model", metavar="CKPT", default=None,
                    help="checkpoint of a trained kernel operator ('hyperno train'), for "
                         "--controller adaptive-no; its grid N and speeds must be the run's")
+    s.add_argument("--on-ood", choices=list(ON_OOD_CLI), default="count",
+                   help="--controller adaptive-no: what a gain evaluation whose estimates are "
+                        "out of the network's training distribution does: count (use the "
+                        "network's gains anyway, the default) or fallback (use the exact gains "
+                        "for that step; the count of such steps is printed)")
     s.add_argument("--scheme", choices=list(SCHEMES), default=None,
                    help="plant scheme of the 2x2 scenario: upwind2 (second-order upwind with "
                         "RK4, the default) or upwind1 (first-order upwind with forward Euler); "

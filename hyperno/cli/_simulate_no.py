@@ -25,6 +25,9 @@ from hyperno._plots import _arz_note, _heat, _l2, _plt, _save
 from ._common import CLIError
 
 NO = "adaptive-no"
+ON_OOD_CLI: tuple[str, ...] = ("count", "fallback")
+"""The choices of ``simulate --on-ood`` (of :data:`hyperno.learn._provider.ON_OOD`, those that
+let the run go on)."""
 NORM_FLOOR = 1e-2
 """The relative gain error divides by ``max(||K||, NORM_FLOOR * median ||K||)`` (median over
 the run), as the training loss does: the zero estimates at t = 0 have zero exact gains."""
@@ -36,12 +39,15 @@ def check_model_options(args: argparse.Namespace) -> None:
     if args.model is not None and args.controller != NO:
         raise CLIError(f"--model {args.model} is for --controller {NO} (the network's gains in "
                        f"the adaptive loop); --controller {args.controller} does not use it.")
+    if getattr(args, "on_ood", "count") != "count" and args.controller != NO:
+        raise CLIError(f"--on-ood {args.on_ood} is for --controller {NO}.")
     if args.controller == NO and args.model is None:
         raise CLIError(f"--controller {NO} needs --model CKPT, a checkpoint written by "
                        "'hyperno train'.")
 
 
-def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str) -> Any:
+def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str,
+                     on_ood: str = "count") -> Any:
     """The checkpoint's :class:`NetworkKernels` (counting out-of-distribution inputs), after
     checking that it was trained on this run's grid and transport speeds. torch runs on one
     thread: a batch-1 evaluation gains nothing from more, and on shared cores extra threads
@@ -62,7 +68,8 @@ def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str)
             raise CLIError(f"--model {path} was trained for {name} = {g[name]:g}; scenario "
                            f"{scenario} has {name} = {want:g} (a model of another plant).")
     torch.set_num_threads(1)
-    return NetworkKernels(ck.model, on_ood="count", name=str(path))
+    return NetworkKernels(ck.model, on_ood=on_ood, name=str(path), lam=float(g["lam"]),
+                          mu=float(g["mu"]))
 
 
 def gain_errors_along(loop: Any, net: Any, exact: Any) -> dict[str, NDArray[np.float64]]:
