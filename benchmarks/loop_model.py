@@ -361,6 +361,44 @@ def cmd_cost(args: argparse.Namespace) -> dict:
     return out
 
 
+def cmd_ood(args: argparse.Namespace) -> dict:
+    """How many held-out samples the model's out-of-distribution check flags (with the
+    paper-2x2 box), and how many estimates of exact adaptive runs whose projection box is twice
+    as wide (omega0 = 2 and 10, T = 20 s)."""
+    import dataclasses
+
+    import torch
+
+    from hyperno import SCENARIOS, AdaptiveBackstepping, paper_2x2_plant, simulate
+    from hyperno.learn import NetworkKernels, holdout_split, load_dataset
+    from hyperno.learn._train import load_checkpoint
+
+    torch.set_num_threads(1)
+    a = SCENARIOS["paper-2x2"]().adaptation
+    net = NetworkKernels(load_checkpoint(args.model, check_version=False).model,
+                         on_ood="count", box=(a.c_bounds, a.r_bound))
+    out: dict = {}
+    parts = holdout_split(load_dataset(args.data), omega_band=tuple(args.omega_band),
+                          test_fraction=0.1, seed=0)
+    for k in ("test_family", "test_trajectories"):
+        p = parts[k]
+        out[k] = [sum(net.is_out_of_distribution(p.c[i], float(p.r[i])) for i in range(len(p))),
+                  len(p)]
+    wide = dataclasses.replace(a, c_bounds=tuple(2 * b for b in a.c_bounds),
+                               r_bound=2 * a.r_bound)
+    x = np.arange(N + 1) / N
+    for w in (2.0, 10.0):
+        res = simulate(paper_2x2_plant(), AdaptiveBackstepping(options=wide), T=20.0, dt=0.005,
+                       N=N, u0=np.sin(w * np.pi * x), m0=x, record_every=10, backend="compiled")
+        out[f"box x2, omega0 = {w:g}"] = [
+            sum(net.is_out_of_distribution(c, float(r)) for c, r in zip(res.c_hat, res.r_hat,
+                                                                        strict=True)),
+            int(res.t.size)]
+    for k, (n, tot) in out.items():
+        print(f"{k}: {n} of {tot} flagged out of distribution")
+    return out
+
+
 def smoke() -> None:
     """Tiny end-to-end: a 24-run loop set at T = 4 s, 2 epochs, the loop at T = 2 s."""
     import tempfile
@@ -418,6 +456,11 @@ def main() -> None:
     co.add_argument("models", nargs="+")
     co.add_argument("--rounds", type=int, default=5)
     co.add_argument("--out", default=None)
+    o = sub.add_parser("ood", help="the out-of-distribution check on held-out and wider-box "
+                                   "estimates")
+    o.add_argument("--data", required=True)
+    o.add_argument("--model", required=True)
+    o.add_argument("--omega-band", type=float, nargs=2, default=[5.0, 7.0])
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.path.insert(0, str(Path(__file__).parent))
@@ -435,6 +478,8 @@ def main() -> None:
         cmd_ship(args)
     elif args.cmd == "cost":
         cmd_cost(args)
+    elif args.cmd == "ood":
+        cmd_ood(args)
     else:
         ap.print_help()
 
