@@ -35,14 +35,17 @@ import torch
 
 from hyperno.learn import (
     DatasetSpec,
+    NetworkKernels,
     PaperSet,
     TheoremSet,
+    Trainer,
+    TrainOptions,
+    gain_errors,
     generate_dataset,
     load_dataset,
     make_config,
+    sample_paper_family,
 )
-from hyperno.learn._provider import NetworkKernels
-from hyperno.learn._train import Trainer, TrainOptions, gain_errors, sample_paper_family
 
 log = logging.getLogger("accuracy")
 
