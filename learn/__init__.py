@@ -8,6 +8,8 @@ from hyperno._lazy import lazy_attributes
 
 from ._data import DatasetError as DatasetError
 from ._data import KernelData as KernelData
+from ._data import drop_zero_gains as drop_zero_gains
+from ._data import holdout_split as holdout_split
 from ._dataset import DatasetSpec as DatasetSpec
 from ._dataset import generate_dataset as generate_dataset
 from ._dataset import load_dataset as load_dataset
@@ -19,6 +21,7 @@ from ._pretrained import pretrained_info as pretrained_info
 from ._pretrained import write_pretrained as write_pretrained
 from ._sampling import ArzSet as ArzSet
 from ._sampling import FamilySet as FamilySet
+from ._sampling import LoopSet as LoopSet
 from ._sampling import PaperSet as PaperSet
 from ._sampling import TheoremSet as TheoremSet
 

@@ -19,7 +19,11 @@ distribution* when some :math:`\hat c_k(x_i)` leaves
 that grid point, widened by ``margin`` :math:`\delta` times the channel's whole training range
 :math:`R_k`), or :math:`\hat r` leaves its widened training range. Such calls are counted
 (``ood_count``); by default a warning is issued once, or, with ``on_ood="raise"``, an
-:class:`OutOfDistributionError` stops the run.
+:class:`OutOfDistributionError` stops the run, or, with ``on_ood="fallback"``, that call returns
+the exact gains instead (counted in ``fallback_count``). A model is for one projection box (the
+training set's): with ``box`` given, an input outside the box (some :math:`|\hat c_k(x_i)|`
+above its bound, or :math:`|\hat r|` above its bound) is out of distribution too, whatever the
+statistics' margin.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
 
 log = logging.getLogger(__name__)
 
-ON_OOD: tuple[str, ...] = ("count", "warn", "raise")
+ON_OOD: tuple[str, ...] = ("count", "warn", "raise", "fallback")
 BACKENDS: tuple[str, ...] = ("torch", "numpy")
 
 
@@ -58,6 +62,63 @@ _ACT_NP = {
 }
 
 
+@torch.no_grad()
+def _scaled_fast_path(model: KernelOperator) -> tuple | None:
+    """The cached evaluation of a ``scaled`` model without a coarse prior, or None.
+
+    Its branch input is the normalized samples, ``r`` and (``growth_features``) the normalized
+    integrals of each coefficient, which are linear in the normalized samples: they fold into
+    the first layer (in float64, then float32), so a call is the input normalization, the MLP
+    and two linear heads, as for the ``gain`` preset. The shape head (POD coefficients times the
+    basis, the shape statistics) folds into one matrix, the log-norm head into one vector.
+    """
+    from ._scaled import ScaledGainNet
+
+    if not isinstance(model, ScaledGainNet) or model.prior is not None:
+        return None
+    cfg = model.config
+    n1 = cfg.N + 1
+    layers = [m for m in model.body if isinstance(m, torch.nn.Linear)]
+    W1, b1 = layers[0].weight.double(), layers[0].bias.double()
+    n_in = 4 * n1 + 1
+    if cfg.growth_features:
+        # g = c @ growth per channel: (B, 4, 2); c = cn * c_std + c_mean
+        G = model.growth.double()  # (N+1, 2)
+        c_std, c_mean = model.c_std.double(), model.c_mean.double()  # (4, N+1)
+        L = torch.zeros(8, n_in, dtype=torch.float64)  # d g_flat / d cn_flat
+        for k in range(4):
+            for q in range(2):
+                L[2 * k + q, k * n1:(k + 1) * n1] = c_std[k] * G[:, q]
+        g0 = torch.einsum("kp,pq->kq", c_mean, G).flatten()
+        gs, gm = model.g_std.double(), model.g_mean.double()
+        Wg = W1[:, n_in:n_in + 8] / gs  # acts on (g - g_mean) / g_std
+        W1 = W1[:, :n_in] + Wg @ L
+        b1 = b1 + Wg @ (g0 - gm)
+    mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).float().numpy().copy()
+    std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).float().numpy().copy()
+    first = [(W1.T.float().contiguous(), b1.float())]
+    rest = [(lay.weight.T.float().contiguous(), lay.bias.float()) for lay in layers[1:]]
+    act = {"relu": torch.relu, "tanh": torch.tanh, "silu": torch.nn.functional.silu,
+           "gelu": torch.nn.functional.gelu}[cfg.activation]
+    p = cfg.n_basis
+    A = model.head.weight.double()  # (2p, width)
+    a = model.head.bias.double()
+    basis = model.basis.double()  # (2, p, N+1)
+    ys, ym = model.y_std.double(), model.y_mean.double()  # (2, N+1)
+    bias = model.bias.double()  # (2, 1)
+    blocks, offs = [], []
+    for k in range(2):
+        Bk = basis[k] * ys[k]  # (p, N+1)
+        blocks.append(A[k * p:(k + 1) * p].T @ Bk)
+        offs.append(a[k * p:(k + 1) * p] @ Bk + ym[k] + ys[k] * bias[k])
+    e_mean, e_std = model.ell_stats.double()
+    blocks.append(model.head_ell.weight.double().T * e_std)  # the log-norm: one more column
+    offs.append(model.head_ell.bias.double() * e_std + e_mean)
+    M = torch.cat(blocks, dim=1).float().contiguous()
+    m0 = torch.cat(offs).float()
+    return mean, std, first + rest, act, (M, m0)
+
+
 class NetworkKernels:
     """Gains :math:`K(1, \\xi_j)` from a trained network, for :func:`hyperno.simulate`.
 
@@ -68,8 +129,20 @@ class NetworkKernels:
     margin : float
         Widening of the training ranges, as a fraction of each channel's range, before an input
         counts as out of distribution.
-    on_ood : {"warn", "count", "raise"}
-        Count and warn once (default), only count, or raise :class:`OutOfDistributionError`.
+    on_ood : {"warn", "count", "raise", "fallback"}
+        Count and warn once (default), only count, raise :class:`OutOfDistributionError`, or
+        return the exact gains for that call (``fallback``, counted in ``fallback_count``).
+    box : (c_bounds, r_bound), optional
+        The projection box of the training set (``c_bounds`` four bounds on
+        :math:`|\\hat c_k|`, ``r_bound`` on :math:`|\\hat r|`): inputs outside it are out of
+        distribution (a relative tolerance of 1e-9 allows for round-off on the bound).
+    fallback : KernelProvider, optional
+        The exact gains of ``on_ood="fallback"`` (anything with ``gains(c, r)``); default the
+        compiled :class:`~hyperno.discretize.KernelSolver` of ``lam, mu`` on the model's grid,
+        built on first use.
+    lam, mu : float
+        Transport speeds of the default fallback solver (the training set's; 1 by default,
+        :meth:`from_checkpoint` takes the checkpoint's).
     backend : {"torch", "numpy"}
         Evaluate with torch, or with numpy on the same float32 weights (``gain`` preset only;
         fewer per-call overheads at batch 1). Both compute in float32, the trained arithmetic.
@@ -78,12 +151,15 @@ class NetworkKernels:
 
     Attributes
     ----------
-    calls, ood_count : int
-        Evaluations so far, and how many of them had an out-of-distribution input.
+    calls, ood_count, fallback_count : int
+        Evaluations so far, how many of them had an out-of-distribution input, and how many of
+        those returned the exact gains (``on_ood="fallback"``).
     """
 
     def __init__(self, model: KernelOperator, *, margin: float = 0.1, on_ood: str = "warn",
-                 backend: str = "torch", name: str = "network") -> None:
+                 backend: str = "torch", name: str = "network",
+                 box: tuple[tuple[float, float, float, float], float] | None = None,
+                 fallback: object | None = None, lam: float = 1.0, mu: float = 1.0) -> None:
         if not isinstance(model, KernelOperator):
             raise TypeError(f"model must be a KernelOperator; got {type(model).__name__}.")
         check_positive("margin", margin, allow_zero=True)
@@ -105,7 +181,24 @@ class NetworkKernels:
         self.backend = backend
         self.calls = 0
         self.ood_count = 0
+        self.fallback_count = 0
         self._warned = False
+        self.box = None
+        if box is not None:
+            from hyperno._validation import check_sequence
+
+            try:
+                c_b, r_b = box
+            except (TypeError, ValueError):
+                raise ParameterError(name="box", value=box,
+                                     allowed="a pair (c_bounds (4 values), r_bound)") from None
+            c_b = np.array(check_sequence("box c_bounds", c_b, 4, check_positive))
+            self.box = (c_b * (1 + 1e-9), check_positive("box r_bound", r_b) * (1 + 1e-9))
+        if fallback is not None and not callable(getattr(fallback, "gains", None)):
+            raise TypeError(f"fallback must have a gains(c, r) method; got "
+                            f"{type(fallback).__name__}.")
+        self._fallback = fallback
+        self._speeds = (check_positive("lam", lam), check_positive("mu", mu))
         st = model.statistics()
         rng_c = st["c_max"].max(axis=1) - st["c_min"].min(axis=1)  # (4,)
         self._lo = st["c_min"] - margin * rng_c[:, None]
@@ -122,14 +215,20 @@ class NetworkKernels:
         from ._train import load_checkpoint
 
         ck = load_checkpoint(path, N=N)
+        kwargs.setdefault("lam", float(ck.grid["lam"]))
+        kwargs.setdefault("mu", float(ck.grid["mu"]))
         return cls(ck.model, name=str(path), **kwargs)  # type: ignore[arg-type]
 
     # -- the cached evaluation ------------------------------------------------------------------
     @torch.no_grad()
     def _build(self, model: KernelOperator) -> None:
         self._n1 = self.N + 1
+        self._scaled = _scaled_fast_path(model)
         self._generic = not isinstance(model, GainDeepONet | PaperDeepONet)
-        if self._generic:  # no linear readout to cache (the 'scaled' preset): model.gains
+        if self._generic:  # no linear readout to cache (the 'scaled' preset): model.gains,
+            if self._scaled is not None:  # or, without a coarse prior, the folded layers
+                self._x = np.zeros(4 * self._n1 + 1, dtype=np.float32)
+                self._xt = torch.from_numpy(self._x).unsqueeze(0)
             return
         W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
         n1 = self.N + 1
@@ -211,6 +310,8 @@ class NetworkKernels:
                 h = act(h @ w + b)
             M, m0 = self._readout_np
             return (h @ M + m0).astype(np.float64)
+        if self._scaled is not None:
+            return self._evaluate_scaled(c, r)
         if self._generic:
             ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
             rt = torch.tensor([r], dtype=torch.float32)
@@ -218,11 +319,38 @@ class NetworkKernels:
         M, m0 = self._readout
         return torch.addmm(m0, self._branch_torch(c, r), M)[0].double().numpy()
 
+    def _evaluate_scaled(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        """The ``scaled`` preset without a prior: normalized inputs, the MLP (growth features
+        folded into its first layer), then :math:`e^{\\ell} S / \\|S\\|` with the log-norm
+        and the shape both linear in the last hidden layer."""
+        mean, std, layers, act, (M, m0) = self._scaled
+        x = self._x
+        x[:-1] = c.ravel()
+        x[-1] = r
+        np.divide(np.subtract(x, mean, out=x), std, out=x)
+        h = self._xt
+        for w, b in layers:
+            h = act(torch.addmm(b, h, w))
+        y = torch.addmm(m0, h, M)[0].numpy().astype(np.float64)  # (shape, log-norm)
+        shape = y[:-1]
+        return np.exp(y[-1]) * shape / max(float(np.linalg.norm(shape)), 1e-30)
+
     # -- the KernelProvider protocol ------------------------------------------------------------
     def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:
-        """Whether ``(c, r)`` lies outside the widened training ranges (see the module doc)."""
+        """Whether ``(c, r)`` lies outside the widened training ranges or, if the provider has
+        one, outside the ``box`` (see the module doc)."""
+        if self.box is not None and ((np.abs(c) > self.box[0][:, None]).any()
+                                     or abs(r) > self.box[1]):
+            return True
         return bool((c < self._lo).any() or (c > self._hi).any()
                     or not (self._r_lo <= r <= self._r_hi))
+
+    def _exact(self) -> object:
+        if self._fallback is None:
+            from hyperno.discretize import ExactKernels, KernelSolver
+
+            self._fallback = ExactKernels(KernelSolver(*self._speeds, self.N))
+        return self._fallback
 
     def gains(self, c: NDArray[np.float64], r: float
               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -241,6 +369,10 @@ class NetworkKernels:
                    f"{self.ood_count} so far; margin {self.margin}): its gains are extrapolated.")
             if self.on_ood == "raise":
                 raise OutOfDistributionError(msg)
+            if self.on_ood == "fallback":
+                self.fallback_count += 1
+                Ku, Km = self._exact().gains(c, r)  # type: ignore[attr-defined]
+                return np.asarray(Ku, dtype=np.float64), np.asarray(Km, dtype=np.float64)
             if self.on_ood == "warn" and not self._warned:
                 self._warned = True
                 warnings.warn(msg, OutOfDistributionWarning, stacklevel=2)
@@ -260,4 +392,5 @@ class NetworkKernels:
 
     def __repr__(self) -> str:
         return (f"NetworkKernels({self.name!r}, N={self.N}, preset={self.model.config.preset!r}, "
-                f"calls={self.calls}, ood_count={self.ood_count})")
+                f"calls={self.calls}, ood_count={self.ood_count}, "
+                f"fallback_count={self.fallback_count})")
