@@ -86,9 +86,9 @@ FORMAT = "hyperno-kernel-dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 SHARD_PATTERN = "shard-{:05d}.npz"
-DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1, "family": 256}
-"""Draws per shard: one trajectory per shard for set (a), 256 functions for set (b) and for
-the direct family draws."""
+DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1, "family": 256, "loop": 16}
+"""Draws per shard: one trajectory per shard for set (a), 16 for the loop set (many short
+compiled runs), 256 functions for set (b) and for the direct family draws."""
 TRAJECTORY_SETS = (PaperSet, ArzSet)
 
 
@@ -105,8 +105,9 @@ class DatasetSpec:
 
     Parameters
     ----------
-    generator : TheoremSet, PaperSet, ArzSet or FamilySet
-        Set (b), set (a), set (a) for ARZ or direct draws of the paper's family, with their
+    generator : TheoremSet, PaperSet, ArzSet, FamilySet or LoopSet
+        Set (b), set (a), set (a) for ARZ, direct draws of the paper's family or the loop
+        set (a subclass of PaperSet), with their
         parameters.
     n : int
         Number of draws (>= 1): independent functions for set (b), trajectories for set (a).
@@ -138,7 +139,8 @@ class DatasetSpec:
         from hyperno.symbolic import Plant2x2, check_kernel_form
 
         if not isinstance(self.generator, TheoremSet | PaperSet | ArzSet | FamilySet):
-            raise TypeError(f"generator must be a TheoremSet, PaperSet, ArzSet or FamilySet; got "
+            raise TypeError(f"generator must be a TheoremSet, PaperSet, ArzSet, FamilySet or "
+                            f"LoopSet; got "
                             f"{type(self.generator).__name__}.")
         lam, mu = self.generator.speeds(self.lam, self.mu)
         object.__setattr__(self, "lam", lam)

@@ -74,6 +74,8 @@ def test_network_spec_is_the_exported_function(gain_model) -> None:
     spec = network_spec(prov, N)
     assert spec is not None and network_spec(prov, N + 1) is None
     assert network_spec(object(), N) is None
+    # exact gains for out-of-distribution inputs: not the network alone, so no spec (call-out)
+    assert network_spec(NetworkKernels(gain_model, on_ood="fallback"), N) is None
     rng = np.random.default_rng(3)
     c = paper_2x2_plant().sample(X) + 0.1 * rng.normal(size=(4, N + 1))
     f = network_gain_function(gain_model)

@@ -28,6 +28,9 @@ from hyperno.discretize.loop._compare import loop_mse_percent as loop_mse_percen
 from ._common import CLIError
 
 NO = "adaptive-no"
+ON_OOD_CLI: tuple[str, ...] = ("count", "fallback")
+"""The choices of ``simulate --on-ood`` (of :data:`hyperno.learn._provider.ON_OOD`, those that
+let the run go on)."""
 
 
 def check_model_options(args: argparse.Namespace) -> None:
@@ -36,13 +39,16 @@ def check_model_options(args: argparse.Namespace) -> None:
     if args.model is not None and args.controller != NO:
         raise CLIError(f"--model {args.model} is for --controller {NO} (the network's gains in "
                        f"the adaptive loop); --controller {args.controller} does not use it.")
+    if getattr(args, "on_ood", "count") != "count" and args.controller != NO:
+        raise CLIError(f"--on-ood {args.on_ood} is for --controller {NO}.")
     if args.controller == NO and args.model is None:
         raise CLIError(f"--controller {NO} needs --model CKPT, a checkpoint written by "
                        "'hyperno train' or the name of a shipped model "
                        "(hyperno.learn.pretrained()).")
 
 
-def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str) -> Any:
+def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str,
+                     on_ood: str = "count") -> Any:
     """The checkpoint's :class:`NetworkKernels` (counting out-of-distribution inputs), after
     checking that it was trained on this run's grid and transport speeds. torch runs on one
     thread: a batch-1 evaluation gains nothing from more, and on shared cores extra threads
@@ -68,7 +74,8 @@ def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str)
             raise CLIError(f"--model {path} was trained for {name} = {g[name]:g}; scenario "
                            f"{scenario} has {name} = {want:g} (a model of another plant).")
     torch.set_num_threads(1)
-    return NetworkKernels(ck.model, on_ood="count", name=path if shipped else str(file))
+    return NetworkKernels(ck.model, on_ood=on_ood, name=path if shipped else str(file),
+                          lam=float(g["lam"]), mu=float(g["mu"]))
 
 
 def _tri_masked(K: NDArray[np.float64]) -> Any:
@@ -146,15 +153,38 @@ def kernels_figure(loop: Any, net: Any, exact: Any, errors: dict, *, title: str)
     return fig
 
 
+def common_samples(exact: Any, net: Any) -> int:
+    """How many leading recorded samples the two runs share: all of them, or fewer when one
+    run stopped at the blow-up limit (a partial run). Both record at the same times, so the
+    first ``n`` samples of each are at the same ``t``; a mismatch is a ``ValueError``."""
+    n = min(exact.t.size, net.t.size)
+    if not np.allclose(exact.t[:n], net.t[:n], rtol=0.0, atol=1e-9):
+        raise ValueError("the exact and network runs were not recorded at the same times.")
+    return n
+
+
+def _stopped(exact: Any, net: Any) -> str:
+    """A title suffix naming the run that stopped early (blow-up), or ''."""
+    te, tn = float(exact.t[-1]), float(net.t[-1])
+    if tn < te:
+        return f" (the network's loop blew up at t = {tn:g} s; differences up to then)"
+    if te < tn:
+        return f" (the exact loop blew up at t = {te:g} s; differences up to then)"
+    return ""
+
+
 def states_2x2_compare_figure(exact: Any, net: Any, *, title: str) -> Any:
     """u, m of the network's loop and their differences from the exact-kernel loop, and both
-    norms."""
+    norms; after a blow-up of either run, the differences cover the times both reached."""
     plt = _plt()
+    n = common_samples(exact, net)
+    title += _stopped(exact, net)
     fig, axs = plt.subplots(2, 3, figsize=(16, 8.4))
     _heat(axs[0, 0], net.x, net.t, net.u, "u(x, t), network gains", label="u")
     _heat(axs[0, 1], net.x, net.t, net.m, "m(x, t), network gains", label="m")
-    _heat(axs[1, 0], net.x, net.t, net.u - exact.u, r"$u_{NO} - u_{exact}$", label="error")
-    _heat(axs[1, 1], net.x, net.t, net.m - exact.m, r"$m_{NO} - m_{exact}$", label="error")
+    t = net.t[:n]
+    _heat(axs[1, 0], net.x, t, net.u[:n] - exact.u[:n], r"$u_{NO} - u_{exact}$", label="error")
+    _heat(axs[1, 1], net.x, t, net.m[:n] - exact.m[:n], r"$m_{NO} - m_{exact}$", label="error")
     ax = axs[0, 2]
     ax.semilogy(exact.t, exact.norm() + 1e-300, "k", label="exact kernels")
     ax.semilogy(net.t, net.norm() + 1e-300, "C1--", label="network")
@@ -164,8 +194,8 @@ def states_2x2_compare_figure(exact: Any, net: Any, *, title: str) -> Any:
     ax.legend()
     ax = axs[1, 2]
     dx = float(net.x[1] - net.x[0])
-    diff = np.sqrt(_l2(net.u - exact.u, dx) ** 2 + _l2(net.m - exact.m, dx) ** 2)
-    ax.semilogy(net.t, _positive(diff), "C3")
+    diff = np.sqrt(_l2(net.u[:n] - exact.u[:n], dx) ** 2 + _l2(net.m[:n] - exact.m[:n], dx) ** 2)
+    ax.semilogy(t, _positive(diff), "C3")
     ax.set_xlabel("t (s)")
     ax.set_title(r"$\|(u, m)_{NO} - (u, m)_{exact}\|_{L^2}$")
     ax.grid(True, which="both", alpha=0.3)
@@ -178,14 +208,18 @@ def states_arz_compare_figure(exact: Any, net: Any, arz: Any, *, title: str) -> 
     """rho, v of the network's ARZ loop, their differences from the exact-kernel loop, and both
     deviations from equilibrium."""
     plt = _plt()
+    n = common_samples(exact, net)
+    title += _stopped(exact, net)
+    t = net.t[:n]
+    d_rho, d_v = net.rho[:n] - exact.rho[:n], net.v[:n] - exact.v[:n]
     fig, axs = plt.subplots(2, 3, figsize=(16, 8.4))
     _heat(axs[0, 0], net.x, net.t, 1000 * net.rho, r"$\rho(x, t)$ (veh/km), network gains",
           "x (m)", "viridis", label="veh/km")
     _heat(axs[0, 1], net.x, net.t, net.v, "v(x, t) (m/s), network gains", "x (m)", "viridis",
           label="m/s")
-    _heat(axs[1, 0], net.x, net.t, 1000 * (net.rho - exact.rho),
+    _heat(axs[1, 0], net.x, t, 1000 * d_rho,
           r"$\rho_{NO} - \rho_{exact}$ (veh/km)", "x (m)", label="veh/km")
-    _heat(axs[1, 1], net.x, net.t, net.v - exact.v, r"$v_{NO} - v_{exact}$ (m/s)", "x (m)",
+    _heat(axs[1, 1], net.x, t, d_v, r"$v_{NO} - v_{exact}$ (m/s)", "x (m)",
           label="m/s")
     ax = axs[0, 2]
     ax.semilogy(exact.t, exact.deviation(arz) + 1e-300, "k", label="exact kernels")
@@ -195,10 +229,9 @@ def states_arz_compare_figure(exact: Any, net: Any, arz: Any, *, title: str) -> 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax = axs[1, 2]
-    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.rho - exact.rho) ** 2, axis=1))
-                                 / arz.rho_star),
+    ax.semilogy(t, _positive(np.sqrt(np.mean(d_rho ** 2, axis=1)) / arz.rho_star),
                 "C3", label=r"rms$_x(\rho_{NO} - \rho_{exact}) / \rho^*$")
-    ax.semilogy(net.t, _positive(np.sqrt(np.mean((net.v - exact.v) ** 2, axis=1)) / arz.v_star),
+    ax.semilogy(t, _positive(np.sqrt(np.mean(d_v ** 2, axis=1)) / arz.v_star),
                 "C0", label=r"rms$_x(v_{NO} - v_{exact}) / v^*$")
     ax.set_xlabel("t (s)")
     ax.set_title("difference of the two closed loops")

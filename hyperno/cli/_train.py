@@ -10,7 +10,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from hyperno.learn._data import DEVICES, MODEL_PRESETS
+from hyperno.learn._data import DEVICES, LOSSES, MODEL_PRESETS
 
 from ._common import CLIError, _int_at_least
 
@@ -48,6 +48,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="hidden layers of the branch MLP (default: gain 3, scaled 4)")
     m.add_argument("--n-basis", type=_int_at_least(1), default=None,
                    help="trunk functions per kernel, at most N + 1 (default min(32, N + 1))")
+    m.add_argument("--no-prior", action="store_true",
+                   help="scaled preset: no coarse exact prior (log-norm and shape from the "
+                        "network alone; in the loop it costs what the gain preset costs)")
     t.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the split, the initial weights and the batches")
     t.add_argument("--device", choices=DEVICES, default="cpu", help="torch device")
@@ -61,6 +64,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--overwrite", action="store_true",
                    help="train a new model even if --out exists (without it, an existing "
                         "--out is refused unless --resume is given)")
+    t.add_argument("--loss", choices=LOSSES, default="relative_l2",
+                   help="batch loss: the mean relative L2 error (default), its square, or the "
+                        "L^4 mean of the batch's errors (relative_lp: weights the worst samples)")
+    t.add_argument("--holdout-omega", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                   help="loop sets (--set loop): train on the trajectories outside the held-out "
+                        "parts of hyperno.learn.holdout_split (the sine family with omega0 in "
+                        "[LO, HI], and 10 %% of the other runs), without the zero-gain first "
+                        "sample of each run, and print the held-out errors")
     t.add_argument("--plot", metavar="PNG", help="loss figure (default: CKPT with .loss.png)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=run_train)
@@ -103,6 +114,11 @@ def run_train(args: argparse.Namespace) -> int:
         raise CLIError(f"--out {args.out} exists; pass --resume to continue training it, or "
                        "--overwrite to train a new model over it.")
     data = load_dataset(data_dir)
+    held = None
+    if args.holdout_omega is not None:
+        parts = {k: learn.drop_zero_gains(v) for k, v in learn.holdout_split(
+            data, omega_band=tuple(args.holdout_omega), test_fraction=0.1, seed=0).items()}
+        data, held = parts["train"], parts
     if args.resume:
         trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
                                  progress=not args.no_progress)
@@ -123,11 +139,15 @@ def run_train(args: argparse.Namespace) -> int:
         if size and (args.preset or "gain") == "paper":
             raise CLIError(f"--{next(iter(size)).replace('_', '-')} does not apply to --preset "
                            "paper (its size is the seed's).")
+        if args.no_prior:
+            if args.preset != "scaled":
+                raise CLIError("--no-prior applies to --preset scaled only.")
+            size["coarse_N"] = None
         config = make_config(args.preset or "gain", N=data.N, **size)
         extra = {k: v for k, v in (("lr_final", args.lr_final),
                                    ("test_fraction", args.test_fraction)) if v is not None}
         options = TrainOptions(epochs=args.epochs or 100, batch_size=args.batch_size,
-                               lr=args.lr, seed=args.seed, **extra)
+                               lr=args.lr, seed=args.seed, loss=args.loss, **extra)
         trainer = Trainer(config=config, data=data, options=options, device=args.device,
                           progress=not args.no_progress)
     # a checkpoint after every epoch: a killed run resumes with --resume
@@ -137,4 +157,13 @@ def run_train(args: argparse.Namespace) -> int:
     print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
           f"{h['seconds'][-1] if h['seconds'] else 0.0:.1f} s; test relative L2 "
           f"{h['test'][-1] if h['test'] else float('nan'):.3e}; wrote {out} and {plot}")
+    if held is not None:
+        import numpy as np
+
+        from hyperno.learn._train import gain_errors
+
+        for name in ("test_trajectories", "test_family"):
+            e = gain_errors(trainer.model, held[name], floor=trainer.floor)
+            print(f"held-out {name.replace('_', ' ')} ({np.unique(held[name].group).size} "
+                  f"runs): relative gain error median {np.median(e):.3e}, max {e.max():.3e}")
     return 0
