@@ -21,7 +21,7 @@ CERTIFY_SCENARIOS = ("paper-2x2",)
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``certify`` on ``subparsers``; returns its parser."""
-    from ._common import _int_at_least, _positive_float
+    from .._common import _int_at_least, _positive_float
 
     c = subparsers.add_parser(
         "certify", help="certify a trained gain network against the loop's stability margin",
@@ -70,8 +70,8 @@ def run_certify(args: argparse.Namespace) -> int:
     from hyperno.verify import PAPER_BOX, UnstableLoopError, stability_margin
     from hyperno.verify.margin._certify import CertifyError, certify_network, read_epsilon0
 
-    from ._common import CLIError
-    from ._outputs import check_output_file
+    from .._common import CLIError
+    from .._outputs import check_output_file
 
     torch.set_num_threads(1)
     if args.scenario not in CERTIFY_SCENARIOS:

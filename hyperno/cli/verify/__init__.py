@@ -1,0 +1,1 @@
+"""Subcommands that certify: ``hyperno certify`` (``_certify``)."""
