@@ -45,3 +45,15 @@ from ._spectrum import SpectrumTable as SpectrumTable
 from ._spectrum import paper_spectra as paper_spectra
 from ._spectrum import spectrum_row as spectrum_row
 from ._spectrum import spectrum_sweep as spectrum_sweep
+from .margin import PAPER_BOX as PAPER_BOX
+from .margin import BoxMargin as BoxMargin
+from .margin import DiscreteMargin as DiscreteMargin
+from .margin import MonitoredKernels as MonitoredKernels
+from .margin import MonitorRecord as MonitorRecord
+from .margin import SetMargin as SetMargin
+from .margin import StabilityMargin as StabilityMargin
+from .margin import UnstableLoopError as UnstableLoopError
+from .margin import margin_grid as margin_grid
+from .margin import margin_over_box as margin_over_box
+from .margin import margin_over_set as margin_over_set
+from .margin import stability_margin as stability_margin

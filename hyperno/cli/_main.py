@@ -26,8 +26,10 @@ from ._common import (
     _logging_to_stderr,
     _report,
 )
+from .verify import _certify
 
-SUBCOMMANDS = (_kernel, _simulate, _codegen, _dataset, _train, _bounds, _rl, _reproduce)
+SUBCOMMANDS = (_kernel, _simulate, _codegen, _dataset, _train, _bounds, _rl, _reproduce,
+               _certify)
 """The subcommand modules, in the order ``hyperno --help`` lists them; each has
 ``add_subcommand(subparsers) -> ArgumentParser``."""
 
