@@ -353,3 +353,40 @@ def test_paper_arz_runs_the_default_scheme_inside_its_cfl_limit() -> None:
     speed = max(abs(a.v_star), abs(a.v_star - a.gamma * a.p(a.rho_star)))
     cfl = speed * sc.dt / (a.length / sc.N)
     assert cfl <= ARZ_CFL_LIMITS[sc.fv_scheme] < speed * 0.2 / (a.length / sc.N)
+
+
+def _flux_by_hand(a: ARZ, q: np.ndarray) -> np.ndarray:
+    """The ARZ flux ``(rho v, y v)`` of ``q = (rho, y)``, with ``v = y/rho - p(rho)``."""
+    rho, y = q
+    v = y / rho - a.p(rho)
+    return np.array([rho * v, y * v])
+
+
+@pytest.mark.parametrize("gamma", [0.5, 1.0, 2.0])
+def test_rusanov_speed_is_the_spectral_radius_where_v_minus_gamma_p_dominates(gamma) -> None:
+    """Dense, slow traffic (|v - gamma p(rho)| > |v|): the flux's speed is the spectral radius
+    of the flux Jacobian, here from central differences of the flux written out by hand, and
+    the Rusanov dissipation uses that speed."""
+    a = ARZ(v_max=40.0, rho_max=veh_per_km(160.0), rho_star=veh_per_km(120.0), tau=1e18,
+            gamma=gamma, length=600.0)
+    rho = np.array([0.12, 0.14])
+    v = np.array([1.0, 0.5])  # m/s, slow
+    y = rho * (v + a.p(rho))
+    radius = []
+    for k in range(2):
+        q = np.array([rho[k], y[k]])
+        J = np.empty((2, 2))
+        for j in range(2):
+            h = np.zeros(2)
+            h[j] = 1e-6 * abs(q[j])
+            J[:, j] = (_flux_by_hand(a, q + h) - _flux_by_hand(a, q - h)) / (2 * h[j])
+        radius.append(np.abs(np.linalg.eigvals(J)).max())
+        assert abs(v[k] - gamma * a.p(rho[k])) > 2 * abs(v[k])  # the case this test is for
+    F1, F2, speed = rusanov_flux(a, rho[:1], y[:1], rho[1:], y[1:])
+    assert speed == pytest.approx(max(radius), rel=1e-6)
+    fa, fb = _flux_by_hand(a, np.array([rho[0], y[0]])), _flux_by_hand(a, np.array([rho[1],
+                                                                                     y[1]]))
+    np.testing.assert_allclose(F1, 0.5 * (fa[0] + fb[0]) - 0.5 * max(radius) * (rho[1] - rho[0]),
+                               rtol=1e-6)
+    np.testing.assert_allclose(F2, 0.5 * (fa[1] + fb[1]) - 0.5 * max(radius) * (y[1] - y[0]),
+                               rtol=1e-6)

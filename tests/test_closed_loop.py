@@ -15,7 +15,13 @@ from hyperno import (
     paper_2x2_plant,
     simulate,
 )
-from hyperno.discretize import SCHEMES, CFLError, ExactKernels, PassiveIdentifier
+from hyperno.discretize import (
+    SCHEMES,
+    CFLError,
+    ExactKernels,
+    Linear2x2Plant,
+    PassiveIdentifier,
+)
 from hyperno.discretize.loop._identifier import damped_flow, proj
 
 
@@ -83,6 +89,18 @@ def test_open_loop_blows_up_with_partial_result() -> None:
                  u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x, scheme="upwind1")
     assert exc.value.result.t[-1] > 1.0
     assert np.all(np.isfinite(exc.value.result.u))
+    # the blow-up time, from the plant stepped by hand (no driver): the first step whose norm
+    # exceeds the driver's default limit 1e6 * (1 + norm at t = 0)
+    plant = Linear2x2Plant(model=paper_2x2_plant(), N=20, scheme="upwind1")
+    state = plant.reset(lambda x: np.sin(2 * np.pi * x), lambda x: x)
+    limit = 1e6 * (1.0 + plant.size(state))
+    n = 0
+    while plant.size(state) <= limit:
+        state = plant.step(plant.actuate(state, 0.0), 0.0, 0.005)
+        n += 1
+    assert n * 0.005 < 20.0
+    assert exc.value.result.t[-1] == pytest.approx((n - 1) * 0.005, abs=1e-9)
+    assert f"at t = {n * 0.005:.4g} s" in str(exc.value)
 
 
 class Scaled:

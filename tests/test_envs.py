@@ -270,3 +270,35 @@ def test_arz_dt_is_checked_against_the_schemes_own_cfl_limit() -> None:
         with pytest.raises(EnvOptionError, match="use dt <="):
             gym.make("ARZ-v0", dt=1.2 * dt, T=60 * dt, scheme=scheme)
     gym.make("ARZ-v0", dt=0.2, scheme="rusanov")  # within Rusanov's limit
+
+
+def test_step_returns_the_observation_after_the_step() -> None:
+    # the planted bug of issue 17: step returning the observation from before the step
+    sc = SCENARIOS["paper-2x2"]()
+    res = simulate(sc.plant, OpenLoop(), T=0.1, dt=0.005, N=20,
+                   u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+    env = gym.make("Hyperbolic2x2-v0", T=0.1).unwrapped
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs, np.concatenate([res.u[0], res.m[0]]), rtol=1e-6, atol=1e-6)
+    for k in range(1, env.n_steps + 1):
+        obs = env.step(_zero())[0]
+        want = np.concatenate([res.u[k], res.m[k]])
+        np.testing.assert_allclose(obs, want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
+        assert np.array_equal(obs, env.state.ravel().astype(np.float32))
+    assert np.abs(np.concatenate([res.u[-1], res.m[-1]])
+                  - np.concatenate([res.u[-2], res.m[-2]])).max() > 1e-3  # steps change it
+
+
+def test_arz_step_returns_the_observation_after_the_step() -> None:
+    sc = SCENARIOS["paper-arz"]()
+    n = 5
+    res = simulate_arz(sc.arz, OpenLoop(), T=n * sc.dt, dt=sc.dt, N=40, rho0=sc.rho0,
+                       v0=sc.v0, fv_scheme=sc.fv_scheme)
+    env = gym.make("ARZ-v0", T=n * sc.dt, N=40).unwrapped
+    env.reset(seed=0)
+    a = env.arz
+    for k in range(1, n + 1):
+        obs = env.step(_zero())[0]
+        want = np.concatenate([res.rho[k] / a.rho_star - 1, res.v[k] / float(a.v_star) - 1])
+        np.testing.assert_allclose(obs, want.astype(np.float32), rtol=1e-5, atol=1e-7)
+    assert np.abs(res.rho[-1] - res.rho[-2]).max() / a.rho_star > 1e-6  # steps change it

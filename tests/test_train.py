@@ -313,3 +313,23 @@ def test_learning_rate_schedules(data, schedule: str) -> None:
     assert np.all(np.diff(lrs) < 0)
     want = np.sqrt(1e-2 * 1e-5) if schedule == "exponential" else 0.5 * (1e-2 + 1e-5)
     assert lrs[7] == pytest.approx(want)  # half way
+
+
+def test_normalization_statistics_come_from_the_training_split_only(data) -> None:
+    # the planted bug of issue 17: statistics fitted on the whole dataset (train + test)
+    t = Trainer(config=CFG, data=data, options=OPTS, progress=False)
+    st = t.model.statistics()
+    c_train = np.asarray(t.train_data.c, dtype=np.float64)
+    r_train = np.asarray(t.train_data.r, dtype=np.float64)
+    c_all = np.asarray(data.c, dtype=np.float64)
+    # the whole dataset's mean differs from the training split's, so the check can fail
+    assert np.max(np.abs(c_all.mean(axis=0) - c_train.mean(axis=0))) > 1e-3
+    np.testing.assert_allclose(st["c_mean"], c_train.mean(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(st["r_stats"][0], r_train.mean(), rtol=1e-6)
+    # the out-of-distribution box is the training split's: a held-out sample can lie outside
+    np.testing.assert_allclose(st["c_min"], c_train.min(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(st["c_max"], c_train.max(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(st["r_stats"][2:], [r_train.min(), r_train.max()], rtol=1e-6)
+    c_test = np.asarray(t.test_data.c, dtype=np.float64)
+    assert np.any(c_test > c_train.max(axis=0) + 1e-9) or np.any(
+        c_test < c_train.min(axis=0) - 1e-9)
