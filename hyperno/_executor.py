@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import os
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from hyperno._validation import check_int
+from hyperno._validation import ParameterError, check_int
 
 
 def run_tasks(fn: Callable[..., Any], args: Sequence[tuple], *, workers: int = 1,
@@ -63,7 +66,8 @@ def run_tasks(fn: Callable[..., Any], args: Sequence[tuple], *, workers: int = 1
 def _local(fn: Callable[..., Any], tasks: list[tuple], workers: int
            ) -> Iterator[tuple[int, Any]]:
     ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as ex:
+    with cf.ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
+                                initializer=_exit_with_parent, initargs=(os.getpid(),)) as ex:
         futures = {ex.submit(fn, *a): k for k, a in enumerate(tasks)}
         try:
             for fut in cf.as_completed(futures):
@@ -71,6 +75,28 @@ def _local(fn: Callable[..., Any], tasks: list[tuple], workers: int
         finally:
             for fut in futures:
                 fut.cancel()
+
+
+PARENT_POLL_S = 0.5
+"""How often (s) a local worker checks that the process that started it is still alive."""
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: exit as soon as the parent process ``parent`` is gone.
+
+    A pool's workers wait for tasks on a pipe; when the parent is killed (SIGKILL: no cleanup
+    runs) nothing tells them, and they (and multiprocessing's resource tracker, which waits for
+    them) would stay alive for ever. A daemon thread polls the parent id and ends the worker
+    when the worker has been handed to another parent.
+    """
+
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_POLL_S)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="hyperno-parent-watch", daemon=True).start()
 
 
 def _dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: Any
@@ -81,7 +107,14 @@ def _dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: Any
         raise ImportError("scheduler= needs Dask distributed: pip install 'hyperno[cluster]'"
                           ) from None
     own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
+    try:
+        client = Client(scheduler) if own else scheduler
+    except (OSError, TimeoutError) as exc:
+        raise ParameterError(f"the Dask scheduler {scheduler} cannot be reached ({exc}); check "
+                             "the address (tcp://HOST:PORT) and that the scheduler runs, or "
+                             "leave out --scheduler to use local processes.", name="scheduler",
+                             value=scheduler, allowed="a running Dask scheduler's address"
+                             ) from None
     try:
         futures = {client.submit(fn, *a, pure=False): k for k, a in enumerate(tasks)}
         for fut in as_completed(list(futures)):

@@ -66,6 +66,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hyperno._executor import run_tasks
+from hyperno._filelock import output_lock
 from hyperno._validation import ParameterError, check_int
 
 from ._data import DatasetError, KernelData
@@ -76,6 +77,8 @@ logger = logging.getLogger("hyperno.learn")
 FORMAT = "hyperno-kernel-dataset"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
+LOCK_FILE = ".lock"
+"""Held (``flock``) by the generation writing the directory; removed when it ends."""
 SHARD_PATTERN = "shard-{:05d}.npz"
 DEFAULT_SHARD_SIZE = {"theorem": 256, "paper": 1, "arz": 1}
 """Draws per shard: one trajectory per shard for set (a), 256 functions for set (b)."""
@@ -451,48 +454,77 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
     Notes
     -----
     Shards are computed by workers and written by this process only, so cluster workers need
-    no shared file system. One generation per directory at a time: a second concurrent run
-    would delete the first one's temporary files. Local workers are started with the
-    ``spawn`` method, so a script calling this with ``workers > 1`` needs the usual
-    ``if __name__ == "__main__":`` guard. A process makes one shard at a time (a lock guards
-    its solver), so Dask workers with several threads gain nothing over one thread each.
+    no shared file system. One generation per directory at a time: a second run into the same
+    directory while one is running is refused at once (a lock file ``.lock`` in the directory,
+    released when its holder exits, however it exits). The manifest is written with the first
+    shard, so a run that fails before any shard exists leaves no file (and no new folder).
+    Local workers are started with the ``spawn`` method, so a script calling this with
+    ``workers > 1`` needs the usual ``if __name__ == "__main__":`` guard. A process makes one
+    shard at a time (a lock guards its solver), so Dask workers with several threads gain
+    nothing over one thread each.
 
     Raises
     ------
     DatasetError
         ``out`` holds a dataset of another spec or package version, or shard files without a
-        manifest.
+        manifest, or another generation is writing into it now.
     """
-    from tqdm.auto import tqdm
-
     out = Path(out)
     if workers is not None:
         check_int("workers", workers, low=1)
-    spec_json = spec.to_json()
-    version = package_version()
     if out.exists() and not out.is_dir():
         raise DatasetError(f"--out {out} is a file, not a directory.")
     if (out / MANIFEST).exists():
-        manifest = read_manifest(out)
-        if manifest["package_version"] != version:
-            raise DatasetError(f"{out / MANIFEST} was written by hyperno "
-                               f"{manifest['package_version']}, this is {version}: resuming "
-                               "could mix samples of two versions; use another directory.")
-        if manifest["spec"] != json.loads(_canonical(spec_json)):
-            diff = sorted(k for k in set(spec_json) | set(manifest["spec"])
-                          if manifest["spec"].get(k) != json.loads(_canonical(spec_json)).get(k))
-            raise DatasetError(f"{out} already holds another dataset (differs in "
-                               f"{', '.join(diff)}); use another --out, or the same arguments "
-                               "to resume it.")
+        _check_resumable(out, spec)  # before anything is written or started
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        # one generation per directory: a second run started at the same moment is refused
+        # (its checks would pass, and both would make every shard and overwrite each other)
+        with output_lock(out / LOCK_FILE, what=str(out), error=DatasetError):
+            return _generate(out, spec, workers=workers, scheduler=scheduler,
+                             progress=progress)
+    finally:
+        # a run that failed before writing anything (a bad option found late, a scheduler
+        # that cannot be reached) leaves no folder behind
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+
+
+def _check_resumable(out: Path, spec: DatasetSpec) -> dict:
+    """The manifest of ``out`` if it is ``spec``'s, written by this version; else raise."""
+    spec_json = json.loads(_canonical(spec.to_json()))
+    version = package_version()
+    manifest = read_manifest(out)
+    if manifest["package_version"] != version:
+        raise DatasetError(f"{out / MANIFEST} was written by hyperno "
+                           f"{manifest['package_version']}, this is {version}: resuming "
+                           "could mix samples of two versions; use another directory.")
+    if manifest["spec"] != spec_json:
+        diff = sorted(k for k in set(spec_json) | set(manifest["spec"])
+                      if manifest["spec"].get(k) != spec_json.get(k))
+        raise DatasetError(f"{out} already holds another dataset (differs in "
+                           f"{', '.join(diff)}); use another --out, or the same arguments "
+                           "to resume it.")
+    return manifest
+
+
+def _generate(out: Path, spec: DatasetSpec, *, workers: int | None, scheduler: Any,
+              progress: bool) -> Path:
+    """:func:`generate_dataset` in ``out``, with its lock held."""
+    from tqdm.auto import tqdm
+
+    if (out / MANIFEST).exists():  # checked again under the lock
+        manifest = _check_resumable(out, spec)
     else:
-        if out.is_dir() and any(out.glob("shard-*.npz")):
+        if any(out.glob("shard-*.npz")):
             raise DatasetError(f"{out} holds shard files but no {MANIFEST}; it is not a "
                                "dataset this command can resume; use an empty directory.")
-        out.mkdir(parents=True, exist_ok=True)
+        # written with the first shard: a run that fails before it (a scheduler that cannot
+        # be reached, a draw that fails) leaves no manifest that would refuse a corrected rerun
         manifest = {"format": FORMAT, "format_version": FORMAT_VERSION,
-                    "package_version": version, "spec": spec_json, "spec_hash": spec.hash(),
-                    "complete": False}
-        _write_manifest(out, manifest)
+                    "package_version": package_version(), "spec": spec.to_json(),
+                    "spec_hash": spec.hash(), "complete": False}
     for tmp in out.glob("*.tmp-*"):
         tmp.unlink()  # left by a killed writer; the file it was replacing is intact or absent
 
@@ -527,6 +559,8 @@ def generate_dataset(out: str | os.PathLike, spec: DatasetSpec, *, workers: int 
         with tqdm(total=spec.n_shards, initial=len(hashes), desc=f"{spec.generator.name} shards",
                   unit="shard", disable=not progress) as bar:
             for i, arrays in tasks:
+                if not (out / MANIFEST).exists():
+                    _write_manifest(out, manifest)
                 hashes[i] = write_shard(out, spec, i, arrays)
                 sizes[i] = int(arrays["r"].size)
                 bar.update()

@@ -42,12 +42,14 @@ ON_BLOWUP: tuple[str, ...] = ("keep", "error")
 
 def _check_horizon(gen: Any) -> None:
     """Check and convert the ``T``, ``dt`` and ``record_every`` fields of a trajectory set."""
+    from hyperno.discretize.loop._driver import check_timing
+
     object.__setattr__(gen, "T", check_positive("T", gen.T))
     object.__setattr__(gen, "dt", check_positive("dt", gen.dt))
-    if gen.dt > gen.T:
-        raise ParameterError(f"dt = {gen.dt} is larger than T = {gen.T}.", name="dt",
-                             value=gen.dt, allowed=f"<= T = {gen.T:g}")
     object.__setattr__(gen, "record_every", check_int("record_every", gen.record_every, low=1))
+    # the loop's own check (T a whole number of steps dt, dt <= T), here so that a dataset
+    # spec that cannot run is refused before anything is written
+    check_timing(gen.T, gen.dt, gen.record_every, 0.0)
 
 
 def _jsonable(value: Any) -> Any:

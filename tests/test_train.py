@@ -282,9 +282,22 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
 
     assert "none does not exist" in one_line(["train", "--data", str(tmp_path / "none"),
                                               "--out", str(ck), "--no-progress"])
+    (tmp_path / "file.npz").write_text("x")
+    assert "file.npz is a file; give the dataset directory" in one_line(
+        ["train", "--data", str(tmp_path / "file.npz"), "--out", str(ck), "--no-progress"])
     # an existing checkpoint is never overwritten silently, nor resumed as another preset
     assert "--out" in (msg := one_line(argv)) and "exists; pass --resume" in msg
-    assert "is a 'gain' model" in one_line(argv[:4] + ["paper"] + argv[5:] + ["--resume"])
+    assert "--preset paper differs from the checkpoint" in one_line(
+        argv[:4] + ["paper"] + argv[5:7] + ["--resume"])
+    # every option that differs from the checkpoint is refused, all named in one line
+    msg = one_line(argv[:7] + ["--resume", "--lr", "0.5", "--batch-size", "16", "--seed", "3"])
+    assert "--batch-size 16, --lr 0.5 differ from the checkpoint" in msg
+    assert "(--batch-size 256, --lr 0.001)" in msg and "--overwrite" in msg
+    # the checkpoint's own values are accepted
+    args = _train_parser().parse_args(argv[:7] + ["--resume", "--lr", "0.001", "--seed", "3",
+                                                  "--no-progress"])
+    assert args.func(args) == 0
+    capsys.readouterr()
     assert "has already trained 4 epochs" in one_line(argv[:7] + ["--epochs", "3",
                                                                   "--resume"])
     assert "exclude each other" in one_line(argv + ["--resume", "--overwrite"])

@@ -34,18 +34,23 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--epochs", type=_int_at_least(1), default=None,
                    help="passes over the training set (default 100; with --resume: the "
                         "checkpoint's)")
-    t.add_argument("--batch-size", type=_int_at_least(1), default=256, help="samples per step")
-    t.add_argument("--lr", type=float, default=1e-3, help="initial learning rate")
-    t.add_argument("--seed", type=_int_at_least(0), default=0,
-                   help="seed of the split, the initial weights and the batches")
+    t.add_argument("--batch-size", type=_int_at_least(1), default=None,
+                   help="samples per step (default 256; with --resume: the checkpoint's)")
+    t.add_argument("--lr", type=float, default=None,
+                   help="initial learning rate (default 0.001; with --resume: the "
+                        "checkpoint's)")
+    t.add_argument("--seed", type=_int_at_least(0), default=None,
+                   help="seed of the split, the initial weights and the batches (default 0; "
+                        "with --resume: the checkpoint's)")
     t.add_argument("--device", choices=DEVICES, default="cpu", help="torch device")
     t.add_argument("--threads", type=_int_at_least(1), default=1,
                    help="torch CPU threads (shared cores spin with more)")
     t.add_argument("--resume", action="store_true",
-                   help="continue from the checkpoint at --out (same dataset); with the same "
-                        "--epochs the result equals an uninterrupted run; a larger --epochs "
-                        "stretches the learning-rate schedule, so it differs from a run of "
-                        "that length from scratch")
+                   help="continue from the checkpoint at --out (same dataset, and the "
+                        "checkpoint's --preset, --batch-size, --lr and --seed: a different "
+                        "value is refused); with the same --epochs the result equals an "
+                        "uninterrupted run; a larger --epochs stretches the learning-rate "
+                        "schedule, so it differs from a run of that length from scratch")
     t.add_argument("--overwrite", action="store_true",
                    help="train a new model even if --out exists (without it, an existing "
                         "--out is refused unless --resume is given)")
@@ -61,9 +66,10 @@ def run_train(args: argparse.Namespace) -> int:
     import torch
 
     import hyperno.learn as learn
+    from hyperno._filelock import output_lock
     from hyperno.learn._data import DatasetError
     from hyperno.learn._deeponet import make_config
-    from hyperno.learn._train import Trainer, TrainOptions
+    from hyperno.learn._train import Trainer, TrainOptions, load_checkpoint
 
     from ._main import CLIError
     from ._outputs import check_output_file, image_path
@@ -73,6 +79,9 @@ def run_train(args: argparse.Namespace) -> int:
     plot = image_path(args.plot, what="--plot") if args.plot else out.with_suffix(".loss.png")
     check_output_file(plot, what="the loss figure")
     data_dir = Path(args.data)
+    if data_dir.is_file():
+        raise DatasetError(f"--data {data_dir} is a file; give the dataset directory written "
+                           "by 'hyperno dataset' (the folder that holds manifest.json).")
     if not data_dir.exists():
         raise DatasetError(f"--data {data_dir} does not exist.")
     load_dataset = getattr(learn, "load_dataset", None)
@@ -81,38 +90,66 @@ def run_train(args: argparse.Namespace) -> int:
                            "install a version with 'hyperno dataset'.")
     if args.resume and args.overwrite:
         raise CLIError("--resume and --overwrite exclude each other.")
-    if args.resume and not Path(args.out).is_file():
-        raise CLIError(f"--resume: --out {args.out} does not exist; there is nothing to resume "
-                       "(leave out --resume to train a new model).")
-    if not args.resume and not args.overwrite and Path(args.out).exists():
-        raise CLIError(f"--out {args.out} exists; pass --resume to continue training it, or "
-                       "--overwrite to train a new model over it.")
-    data = load_dataset(data_dir)
-    if args.resume:
-        trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
-                                 progress=not args.no_progress)
-        if args.preset is not None and args.preset != trainer.config.preset:
-            raise CLIError(f"--preset {args.preset}: the checkpoint {out} is a "
-                           f"{trainer.config.preset!r} model; leave out --preset to resume it, "
-                           "or train a new one with --overwrite.")
-        done, total = trainer.step, trainer.total_steps
-        if done > total:
-            raise CLIError(f"--epochs {args.epochs}: the checkpoint {out} has already trained "
-                           f"{done // trainer.steps_per_epoch} epochs; give at least that many.")
-        print(f"resuming {out} at step {done} of {total}" if done < total else
-              f"{out} has finished its {total // trainer.steps_per_epoch} epochs; nothing to "
-              "train (give a larger --epochs to extend the schedule)")
-    else:
-        config = make_config(args.preset or "gain", N=data.N)
-        options = TrainOptions(epochs=args.epochs or 100, batch_size=args.batch_size,
-                               lr=args.lr, seed=args.seed)
-        trainer = Trainer(config=config, data=data, options=options, device=args.device,
-                          progress=not args.no_progress)
-    # a checkpoint after every epoch: a killed run resumes with --resume
-    trainer.fit(checkpoint=out, checkpoint_every=trainer.steps_per_epoch)
-    trainer.plot_losses(plot)
+    out.absolute().parent.mkdir(parents=True, exist_ok=True)
+    # the checks of --out and the training run under one lock, so that two runs started at
+    # once into the same --out cannot both pass the check and both write it
+    with output_lock(out.absolute().parent / f".{out.name}.lock", what=f"--out {out}",
+                     error=CLIError):
+        if args.resume and not out.is_file():
+            raise CLIError(f"--resume: --out {args.out} does not exist; there is nothing to "
+                           "resume (leave out --resume to train a new model).")
+        if not args.resume and not args.overwrite and out.exists():
+            raise CLIError(f"--out {args.out} exists; pass --resume to continue training it, "
+                           "or --overwrite to train a new model over it.")
+        if args.resume:
+            _check_resume_options(args, load_checkpoint(out, check_version=False))
+        data = load_dataset(data_dir)
+        if args.resume:
+            trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
+                                     progress=not args.no_progress)
+            done, total = trainer.step, trainer.total_steps
+            if done > total:
+                raise CLIError(f"--epochs {args.epochs}: the checkpoint {out} has already "
+                               f"trained {done // trainer.steps_per_epoch} epochs; give at "
+                               "least that many.")
+            print(f"resuming {out} at step {done} of {total}" if done < total else
+                  f"{out} has finished its {total // trainer.steps_per_epoch} epochs; nothing "
+                  "to train (give a larger --epochs to extend the schedule)")
+        else:
+            config = make_config(args.preset or "gain", N=data.N)
+            options = TrainOptions(epochs=args.epochs or 100,
+                                   batch_size=args.batch_size or 256,
+                                   lr=1e-3 if args.lr is None else args.lr,
+                                   seed=args.seed or 0)
+            trainer = Trainer(config=config, data=data, options=options, device=args.device,
+                              progress=not args.no_progress)
+        # a checkpoint after every epoch: a killed run resumes with --resume
+        trainer.fit(checkpoint=out, checkpoint_every=trainer.steps_per_epoch)
+        trainer.plot_losses(plot)
     h = trainer.history
     print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
           f"{h['seconds'][-1] if h['seconds'] else 0.0:.1f} s; test relative L2 "
           f"{h['test'][-1] if h['test'] else float('nan'):.3e}; wrote {out} and {plot}")
     return 0
+
+
+def _check_resume_options(args: argparse.Namespace, ck: object) -> None:
+    """Refuse, in one line, every option of ``train --resume`` that differs from the
+    checkpoint ``ck`` (a :class:`hyperno.learn._train.Checkpoint`): resuming keeps the
+    checkpoint's preset and optimization settings, so a different value would be ignored."""
+    from ._main import CLIError
+
+    o = ck.options  # type: ignore[attr-defined]
+    given = [("--preset", args.preset, ck.config.preset),  # type: ignore[attr-defined]
+             ("--batch-size", args.batch_size, o.batch_size),
+             ("--lr", args.lr, o.lr), ("--seed", args.seed, o.seed)]
+    differ = [(flag, mine, theirs) for flag, mine, theirs in given
+              if mine is not None and mine != theirs]
+    if differ:
+        said = ", ".join(f"{flag} {mine}" for flag, mine, _ in differ)
+        kept = ", ".join(f"{flag} {theirs}" for flag, _, theirs in differ)
+        verb = "differs" if len(differ) == 1 else "differ"
+        raise CLIError(f"--resume: {said} {verb} from the checkpoint {args.out} ({kept}); "
+                       "resuming keeps the checkpoint's settings, so leave "
+                       f"{'it' if len(differ) == 1 else 'them'} out (or give the checkpoint's "
+                       "values), or train a new model with --overwrite.")
