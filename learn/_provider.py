@@ -244,7 +244,6 @@ class NetworkKernels:
             if self.on_ood == "warn" and not self._warned:
                 self._warned = True
                 warnings.warn(msg, OutOfDistributionWarning, stacklevel=2)
-                log.warning(msg)
         out = self._evaluate(c, r)
         n1 = self._n1
         return out[:n1], out[n1:]

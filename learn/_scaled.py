@@ -213,7 +213,8 @@ def fit_scaled_statistics(config: ScaledNetConfig, data: KernelData
                                                           getattr(config, name), rtol=1e-12):
             raise ModelConfigError(f"the dataset has {name} = {getattr(data, name)}; the model's "
                                    f"coarse prior has {name} = {getattr(config, name)}. Pass "
-                                   f"{name}={getattr(data, name)} to the config.")
+                                   f"{name}={getattr(data, name)} to ScaledNetConfig ('hyperno "
+                                   "train --preset scaled' takes the dataset's speeds).")
     c = np.asarray(data.c, dtype=np.float64)
     r = np.asarray(data.r, dtype=np.float64)
     y = np.stack([data.Ku1, data.Km1], axis=1)

@@ -415,13 +415,23 @@ def _read(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist (or is not a file).")
+    # torch.save writes a zip archive; anything else (text, JSON, random bytes, a file cut
+    # short, whose central directory at the end is missing) is not read at all
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(f"checkpoint {path} cannot be read: it is not a torch checkpoint "
+                              "archive; the file is truncated or not a checkpoint written by "
+                              "'hyperno train'.")
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError,
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError,
             pickle.UnpicklingError) as exc:
-        raise CheckpointError(f"checkpoint {path} cannot be read ({type(exc).__name__}: "
-                              f"{str(exc).splitlines()[0] if str(exc) else ''}); the file is "
-                              "truncated or not a checkpoint.") from exc
+        # torch's own message is not repeated: it suggests weights_only=False, which would run
+        # whatever code the file holds
+        what = ("it holds objects other than tensors and plain data"
+                if isinstance(exc, pickle.UnpicklingError) else type(exc).__name__)
+        raise CheckpointError(f"checkpoint {path} cannot be read ({what}); the file is "
+                              "truncated or not a checkpoint written by 'hyperno train'."
+                              ) from exc
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint.")
     if ck.get("format_version") != CHECKPOINT_VERSION:

@@ -319,3 +319,30 @@ def test_r_hat_law_step_limit() -> None:
         else:
             with pytest.raises(ValueError, match=r"gains\[4\] \* dt <= 2"):
                 simulate(paper_2x2_plant(), ctrl, scheme=scheme, **kw)
+
+
+class WrongShape:
+    """A provider whose gains lack the last node (a plausible off-by-one)."""
+
+    def __init__(self, base: ExactKernels) -> None:
+        self.base = base
+
+    def gains(self, c, r):
+        Ku, Km = self.base.gains(c, r)
+        return Ku[:-1], Km[:-1]
+
+
+@pytest.mark.parametrize("make", [
+    lambda p: Backstepping(provider=p),
+    lambda p: AdaptiveBackstepping(provider=p,
+                                   options=AdaptationOptions(c_bounds=(3,) * 4, r_bound=6)),
+])
+def test_a_provider_with_wrongly_shaped_gains_is_named(make) -> None:
+    from hyperno import ParameterError
+
+    provider = WrongShape(ExactKernels.for_grid(1.0, 1.0, 20))
+    with pytest.raises(ParameterError, match=r"kernel provider WrongShape returned gains of "
+                       r"shapes \(20,\) and \(20,\).*each of shape \(21,\)") as exc:
+        simulate(paper_2x2_plant(), make(provider), T=0.05, dt=0.005, N=20,
+                 u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+    assert exc.value.name == "provider"

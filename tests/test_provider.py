@@ -154,13 +154,16 @@ def test_ood_counter_catches_set_b_inputs_and_passes_the_family(family_model) ->
     assert np.median(rel) > 0.1
 
 
-def test_ood_warns_once_or_raises(family_model) -> None:
+def test_ood_warns_once_or_raises(family_model, caplog) -> None:
     c, r = random_smooth_inputs(5, np.random.default_rng(3))
     p = NetworkKernels(family_model.model)
     with pytest.warns(OutOfDistributionWarning, match="outside the training statistics") as rec:
         for k in range(5):
             p.gains(c[k], r[k])
     assert len([w for w in rec if w.category is OutOfDistributionWarning]) == 1
+    # once in all: not a log record besides the warning (Python prints both when logging is
+    # not configured, the two lines of issue 17)
+    assert not [m for m in caplog.messages if "outside the training statistics" in m]
     assert p.ood_count == 5
     strict = NetworkKernels(family_model.model, on_ood="raise")
     with pytest.raises(OutOfDistributionError, match="call 1"):

@@ -187,6 +187,19 @@ def test_train_cli_preset_scaled(tmp_path, capsys) -> None:
     assert isinstance(load_checkpoint(ckpt, N=N).model, ScaledGainNet)
 
 
+def test_train_cli_preset_scaled_takes_the_datasets_speeds(tmp_path, capsys) -> None:
+    """issue 17: on a dataset of other speeds the CLI said 'Pass lam=... to the config', which
+    no option of the CLI can do; the CLI now builds the prior at the dataset's speeds."""
+    ds, ckpt = tmp_path / "ds", tmp_path / "s.pt"
+    assert main(["dataset", "--set", "theorem", "--n", "24", "--N", "10", "--out", str(ds),
+                 "--workers", "1", "--lam", "2", "--no-progress"]) == 0
+    assert main(["train", "--data", str(ds), "--preset", "scaled", "--out", str(ckpt),
+                 "--epochs", "1", "--no-progress"]) == 0
+    assert "trained 'scaled'" in capsys.readouterr().out
+    cfg = load_checkpoint(ckpt, N=10).config
+    assert (cfg.lam, cfg.mu) == (2.0, 1.0) and cfg.coarse_N is not None
+
+
 def test_trainer_minimizes_the_models_training_errors(data, monkeypatch) -> None:
     """The Trainer's loss is the model's ``training_errors`` (the log-relative error here), not
     the plain relative error, which stalls for gains over orders of magnitude."""

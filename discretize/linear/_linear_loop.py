@@ -37,6 +37,7 @@ from hyperno.symbolic import Plant2x2
 
 from .._simulate import ExactKernels, KernelProvider
 from ..kernels._goursat import check_grid_size
+from ..loop._controllers import checked_gains
 from ..plants._transport import TransportScheme, get_scheme, trapezoid
 
 if TYPE_CHECKING:
@@ -228,12 +229,8 @@ def linear_loop(plant: Plant2x2, N: int, *, scheme: str = "upwind2", loop: str =
     if loop == "backstepping":
         prov = provider or ExactKernels.for_grid(plant.lam, plant.mu, N)
         x = np.arange(N + 1) / N
-        Ku, Km = prov.gains(plant.sample(x), plant.r)
+        Ku, Km = checked_gains(prov, plant.sample(x), plant.r)
         gains = (np.asarray(Ku, dtype=float).copy(), np.asarray(Km, dtype=float).copy())
-        if gains[0].shape != (N + 1,) or gains[1].shape != (N + 1,):
-            raise ParameterError(f"the provider's gains must have shape ({N + 1},); got "
-                                 f"{gains[0].shape} and {gains[1].shape}.", name="provider",
-                                 value=provider, allowed=f"gains of shape ({N + 1},)")
         if abs(gains[1][-1]) / (2 * N) >= 1.0:
             raise ParameterError("dx Km(1, 1) / 2 >= 1: the trapezoidal control law has no "
                                  "unique solution on this grid; refine the grid.", name="N",

@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 from hyperno._validation import check_int
 
 from ..plants._transport import explicit_step
-from ._controllers import KernelProvider, feedback, resolve_provider
+from ._controllers import KernelProvider, checked_gains, feedback, resolve_provider
 from ._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
 from ._loop_api import Controller, ControllerRecord, LoopContext, Measurement
 
@@ -148,7 +148,7 @@ class AdaptiveBackstepping(Controller):
         if self._n % self.kernel_every == 0:
             t0 = _clock()
             est = self._initial if self._n == 0 else self._s
-            self._gain = self._provider.gains(est["ch"], est["rh"])
+            self._gain = checked_gains(self._provider, est["ch"], est["rh"])
             self._add("kernel", t0)
         s = self._s
         self._U = feedback(self._gain, s["uh"], s["mh"], self._dx)  # type: ignore[arg-type]

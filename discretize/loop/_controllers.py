@@ -62,6 +62,30 @@ def resolve_provider(provider: object, context: LoopContext) -> KernelProvider:
     return provider
 
 
+def checked_gains(provider: KernelProvider, c: NDArray[np.float64], r: float
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``provider.gains(c, r)``, checked to be two arrays of shape (N+1,), ``c`` of shape
+    (4, N+1); else a :class:`~hyperno.ParameterError` naming the provider, the shapes it
+    returned and the shape expected (not a numpy broadcast error later, in the control law)."""
+    out = provider.gains(c, r)
+    n = np.shape(c)[-1]
+    name = f"kernel provider {type(provider).__name__}"
+    want = f"(Ku(1, xi_j), Km(1, xi_j)), each of shape ({n},) (the grid's N + 1 = {n} nodes)"
+    try:
+        Ku, Km = out
+        got = (np.shape(Ku), np.shape(Km))
+    except (TypeError, ValueError):
+        raise ParameterError(f"the {name} returned {type(out).__name__} from gains(c, r); "
+                             f"it must return {want}.", name="provider", value=provider,
+                             allowed=f"gains(c, r) returning {want}") from None
+    if got != ((n,), (n,)):
+        raise ParameterError(f"the {name} returned gains of shapes {got[0]} and {got[1]} from "
+                             f"gains(c, r) with c of shape {np.shape(c)}; it must return {want}.",
+                             name="provider", value=provider,
+                             allowed=f"gains(c, r) returning {want}")
+    return Ku, Km
+
+
 def feedback(gain: tuple[NDArray[np.float64], NDArray[np.float64]], a: NDArray[np.float64],
              b: NDArray[np.float64], dx: float) -> float:
     r""":math:`U = \int_0^1 K^u(1, \xi) a(\xi) + K^m(1, \xi) b(\xi)\, d\xi` (trapezoidal)."""
@@ -117,7 +141,7 @@ class Backstepping(Controller):
     def reset(self, y0: Measurement, context: LoopContext) -> None:
         provider = resolve_provider(self.provider, context)
         m = context.model
-        self._gain = provider.gains(m.sample(context.x), m.r)
+        self._gain = checked_gains(provider, m.sample(context.x), m.r)
         self._dx = context.dx
         self._held = context.held
 

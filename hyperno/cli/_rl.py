@@ -90,9 +90,18 @@ def _config(args: argparse.Namespace):  # noqa: ANN202  (PPOConfig; imported laz
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``hyperno rl train``."""
+    from pathlib import Path
+
+    from ._main import CLIError
+    from ._outputs import check_output_dir
+
+    out = check_output_dir(args.out, what="--out")  # a file, or not writable: one line
+    if (out / "manifest.json").is_file() or any(Path(out).glob("shard-*.npz")):
+        raise CLIError(f"--out {out} holds a dataset (manifest.json, shard files); give PPO a "
+                       "training directory of its own (a new or empty folder).")
+    config = _config(args)
     from hyperno.rl._ppo import train_seed
 
-    config = _config(args)
     max_s = None if args.max_minutes is None else 60.0 * args.max_minutes
     for seed in args.seeds:
         summary = train_seed(args.out, seed, config, resume=args.resume, max_seconds=max_s,

@@ -116,7 +116,11 @@ def run_train(args: argparse.Namespace) -> int:
                   f"{out} has finished its {total // trainer.steps_per_epoch} epochs; nothing "
                   "to train (give a larger --epochs to extend the schedule)")
         else:
-            config = make_config(args.preset or "gain", N=data.N)
+            preset = args.preset or "gain"
+            # the scaled preset's coarse prior solves the exact kernels at the data's speeds
+            speeds = ({"lam": float(data.lam), "mu": float(data.mu)} if preset == "scaled"
+                      else {})
+            config = make_config(preset, N=data.N, **speeds)
             options = TrainOptions(epochs=args.epochs or 100,
                                    batch_size=args.batch_size or 256,
                                    lr=1e-3 if args.lr is None else args.lr,
