@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from ._main import _finite_float, _HelpFormatter, _int_at_least, _positive_float
+from ._common import _finite_float, _HelpFormatter, _int_at_least, _positive_float
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +92,7 @@ def run_train(args: argparse.Namespace) -> int:
     """Run ``hyperno rl train``."""
     from pathlib import Path
 
-    from ._main import CLIError
+    from ._common import CLIError
     from ._outputs import check_output_dir
 
     out = check_output_dir(args.out, what="--out")  # a file, or not writable: one line

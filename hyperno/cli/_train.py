@@ -12,7 +12,7 @@ from pathlib import Path
 
 from hyperno.learn._data import DEVICES, MODEL_PRESETS
 
-from ._main import _int_at_least
+from ._common import CLIError, _int_at_least
 
 log = logging.getLogger(__name__)
 
@@ -67,11 +67,10 @@ def run_train(args: argparse.Namespace) -> int:
 
     import hyperno.learn as learn
     from hyperno._filelock import output_lock
+    from hyperno.learn import make_config
     from hyperno.learn._data import DatasetError
-    from hyperno.learn._deeponet import make_config
     from hyperno.learn._train import Trainer, TrainOptions, load_checkpoint
 
-    from ._main import CLIError
     from ._outputs import check_output_file, image_path
 
     torch.set_num_threads(args.threads)
@@ -141,8 +140,6 @@ def _check_resume_options(args: argparse.Namespace, ck: object) -> None:
     """Refuse, in one line, every option of ``train --resume`` that differs from the
     checkpoint ``ck`` (a :class:`hyperno.learn._train.Checkpoint`): resuming keeps the
     checkpoint's preset and optimization settings, so a different value would be ignored."""
-    from ._main import CLIError
-
     o = ck.options  # type: ignore[attr-defined]
     given = [("--preset", args.preset, ck.config.preset),  # type: ignore[attr-defined]
              ("--batch-size", args.batch_size, o.batch_size),
