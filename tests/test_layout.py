@@ -152,9 +152,10 @@ def test_no_import_cycle() -> None:
 
 
 # what each room may import from the package (DESIGN.md): the rooms below it, and the ground
-# floor of the front door (the error types and the lazy-name helper); learn also the front door's
-# own names (``from hyperno import simulate``: resolved lazily, so no room is imported by it)
-GROUND = ("hyperno._validation", "hyperno._lazy")
+# floor of the front door (the error types, the lazy-name helper and the output lock, which
+# import nothing above them); learn also the front door's own names (``from hyperno import
+# simulate``: resolved lazily, so no room is imported by it)
+GROUND = ("hyperno._validation", "hyperno._lazy", "hyperno._filelock")
 FRONT_DOOR = "hyperno"
 ALLOWED = {
     "hyperno.symbolic": ("hyperno.symbolic", *GROUND),
