@@ -121,3 +121,50 @@ def test_a_failing_notebook_among_several_fails_alone(tmp_path: Path) -> None:
     assert isinstance(done[bad], nbclient.exceptions.CellExecutionError)
     assert "the check failed" in str(done[bad])
     assert not isinstance(done[good], Exception) and len(done[good].cells) == 2
+
+
+def _readme_execute_command() -> list[str]:
+    import re
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    m = re.search(r"`(jupytext --to ipynb --execute notebooks/\w+\.py)`", readme)
+    assert m, "the README's command that executes a notebook"
+    return m[1].split()
+
+
+def test_the_readmes_execute_command_has_what_it_needs() -> None:
+    """``jupytext --execute`` needs nbconvert (issue 17: it was missing after ``pip install -e
+    '.[dev]'``); the dev extra must bring it, and the written ``.ipynb`` is ignored by git."""
+    import subprocess
+
+    import tomllib
+
+    root = Path(__file__).resolve().parent.parent
+    assert _readme_execute_command()[:4] == ["jupytext", "--to", "ipynb", "--execute"]
+    dev = tomllib.loads((root / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]["dev"]
+    assert any(d.split(">")[0].split("=")[0].strip() == "nbconvert" for d in dev), dev
+    ignored = subprocess.run(["git", "check-ignore", "-q", "notebooks/e_errata.ipynb"],
+                             cwd=root, check=False)
+    if ignored.returncode == 128:
+        pytest.skip("not a git checkout")
+    assert ignored.returncode == 0, "notebooks/*.ipynb must be in .gitignore"
+
+
+@pytest.mark.slow
+def test_the_readmes_execute_command_runs(tmp_path) -> None:
+    """The README's command as written, in a copy of ``notebooks/`` at the small size."""
+    import shutil
+    import subprocess
+    import sys
+
+    pytest.importorskip("nbconvert")
+    cmd = _readme_execute_command()
+    exe = Path(sys.executable).parent / "jupytext"
+    shutil.copytree(Path(__file__).resolve().parent.parent / "notebooks", tmp_path / "notebooks")
+    env = {**os.environ, "HYPERNO_NOTEBOOK_SIZE": "small"}
+    env.pop("MPLBACKEND", None)
+    done = subprocess.run([str(exe) if exe.exists() else cmd[0], *cmd[1:]], cwd=tmp_path,
+                          env=env, capture_output=True, text=True, timeout=900, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / cmd[-1]).with_suffix(".ipynb").stat().st_size > 1000
