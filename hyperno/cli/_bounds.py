@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from hyperno._validation import ParameterError
-from hyperno.cli._outputs import check_output_file
+from hyperno.cli._outputs import add_overwrite, check_output_file, refuse_existing
 from hyperno.verify import (
     PARAMETER_SETS,
     LowerSearchOptions,
@@ -39,6 +39,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="the parameter set (hyperno.verify.PARAMETER_SETS)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="also write the report as JSON")
+    add_overwrite(p, "the --json file")
     p.add_argument("--samples", type=_int_at_least(1), default=64,
                    help="random plants of the set")
     p.add_argument("--starts", type=_int_at_least(1), default=3, help="IPOPT multistart count")
@@ -65,6 +66,7 @@ def run_bounds(args: argparse.Namespace) -> int:
     converge is said so in the report and in the JSON's ``converged``)."""
     if args.json is not None:
         check_output_file(args.json, what="--json")
+        refuse_existing([args.json], what="--json", overwrite=args.overwrite)
     t0 = time.perf_counter()
     try:
         pset = parameter_set(args.scenario, args.degree)

@@ -10,6 +10,7 @@ the time of one call (microseconds, best of 7 blocks).
 from __future__ import annotations
 
 import argparse
+import shlex
 from pathlib import Path
 
 from hyperno._scenarios import PAPER_R, PAPER_SIGMA
@@ -17,7 +18,7 @@ from hyperno.discretize import GoursatScheme, build_kernel_functions
 from hyperno.symbolic import KernelForm, generate_c
 
 from ._common import EXIT_OK, CLIError, _grid_size, _positive_float, add_command, progress
-from ._outputs import check_output_dir
+from ._outputs import add_overwrite, check_output_dir, refuse_existing
 
 EXAMPLE_C = r"""/* Example: evaluate the {what} K(1, xi) for the paper-2x2 plant.
  * Build:  {gcc}
@@ -89,7 +90,7 @@ def _write_library(out: Path, functions: list, name: str, fn: str, N: int, what:
     paper-2x2 plant's coefficients sampled on ``N`` intervals, and a ``Makefile``."""
     out.mkdir(parents=True, exist_ok=True)
     src = generate_c(functions, name, out, with_header=True)
-    gcc = f"gcc -O2 {out}/*.c -lm -o {out}/example"
+    gcc = build_command(out)
     s1, s2, s3, s4 = PAPER_SIGMA
     example = out / "example.c"
     example.write_text(EXAMPLE_C.format(gcc=gcc, name=name, N=N, r=PAPER_R, s1=s1, s2=s2, s3=s3,
@@ -100,13 +101,25 @@ def _write_library(out: Path, functions: list, name: str, fn: str, N: int, what:
     return [src, out / f"{name}.h", example, makefile]
 
 
+def build_command(out: Path) -> str:
+    """The shell command that builds the example in ``out`` (the path shell-quoted; the
+    ``*.c`` outside the quotes, so that the shell expands it)."""
+    q = shlex.quote(str(out))
+    return f"gcc -O2 {q}/*.c -lm -o {q}/example"
+
+
+def _library_files(out: Path, name: str) -> list[Path]:
+    """The files :func:`_write_library` writes into ``out`` for the library ``name``."""
+    return [out / f"{name}.c", out / f"{name}.h", out / "example.c", out / "Makefile"]
+
+
 def export_c(out: Path, N: int, *, lam: float = 1.0, mu: float = 1.0,
              kernel_form: KernelForm = "corrected", name: str = "hyperno_kernels") -> list[Path]:
     """Write ``name.c``, ``name.h``, ``example.c`` and a ``Makefile`` into ``out``.
 
     The library has two functions: ``name`` (the whole triangle, rows in storage order) and
     ``name_gain`` (``K(1, xi)``), both with inputs ``c1, c2, c3, c4`` (length ``N+1``) and ``r``.
-    ``gcc -O2 out/*.c -lm`` builds the example.
+    ``gcc -O2 out/*.c -lm -o out/example`` builds the example.
 
     Returns
     -------
@@ -130,8 +143,8 @@ def export_network_c(out: Path, model_path: str | Path, *, name: str = "hyperno_
 
     The library has one function, ``name_gain``, with the signature of the kernel solver's gain
     function (inputs ``c1..c4`` of length ``N+1`` and ``r``; outputs ``Ku``, ``Km``); see
-    :func:`hyperno.learn._export.network_gain_function`. ``gcc -O2 out/*.c -lm`` builds the
-    example.
+    :func:`hyperno.learn._export.network_gain_function`. ``gcc -O2 out/*.c -lm -o
+    out/example`` builds the example.
 
     Returns
     -------
@@ -168,6 +181,8 @@ def run_codegen_model(args: object) -> int:
         raise CLIError(f"{', '.join(given)} cannot be combined with --model: the network's grid "
                        f"and transport speeds are those of its checkpoint "
                        f"{args.model}.")  # type: ignore[attr-defined]
+    refuse_existing(_library_files(Path(args.out), "hyperno_net"),  # type: ignore[attr-defined]
+                    what="--out", overwrite=args.overwrite)  # type: ignore[attr-defined]
     files, ck = export_network_c(args.out, args.model)  # type: ignore[attr-defined]
     for f in files:
         print(f"wrote {f} ({f.stat().st_size} bytes)")
@@ -177,8 +192,8 @@ def run_codegen_model(args: object) -> int:
     print(f"network: preset {cfg.preset!r}, N = {cfg.N}, width {cfg.width}, depth {cfg.depth}, "
           f"{cfg.activation}; {multiply_adds(ck.model)} multiply-adds per call")
     out = Path(args.out)  # type: ignore[attr-defined]
-    print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example  "
-          f"(then '{out}/example time' prints the time of one call)")
+    print(f"build the example with: {build_command(out)}  (then "
+          f"{shlex.quote(str(out / 'example'))} time prints the time of one call)")
     return 0
 
 
@@ -192,13 +207,16 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     if args.model is not None:
         return run_codegen_model(args)
     out = check_output_dir(args.out, what="--out")
+    refuse_existing(_library_files(out, "hyperno_kernels"), what="--out",
+                    overwrite=args.overwrite)
     N, lam, mu = (200 if args.N is None else args.N, 1.0 if args.lam is None else args.lam,
                   1.0 if args.mu is None else args.mu)
     with progress(f"generating C for N = {N}"):
         files = export_c(out, N, lam=lam, mu=mu, kernel_form=args.kernel_form)
     for f in files:
         print(f"wrote {f} ({f.stat().st_size} bytes)")
-    print(f"build the example with: gcc -O2 {out}/*.c -lm -o {out}/example")
+    print(f"build the example with: {build_command(out)}  (then "
+          f"{shlex.quote(str(out / 'example'))} time prints the time of one call)")
     return EXIT_OK
 
 
@@ -215,6 +233,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="grid intervals (>= 2); default 200 (with --model: the checkpoint's)")
     c.add_argument("--out", required=True, metavar="DIR",
                    help="folder to write the C files into (created if missing)")
+    add_overwrite(c, "the C files, example and Makefile in --out")
     c.add_argument("--lam", type=_positive_float, default=None,
                    help="transport speed lambda of u (> 0), fixed in the generated code; "
                         "default 1")

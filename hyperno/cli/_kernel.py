@@ -16,15 +16,18 @@ from ._common import (
     check_kernel_memory,
     progress,
 )
+from ._outputs import add_overwrite
 
 
 def _cmd_kernel(args: argparse.Namespace) -> int:
     from hyperno import PRESETS, solve_kernels
     from hyperno.verify import kernel_pde_residual
 
-    from ._outputs import image_path
+    from ._outputs import image_path, refuse_existing
 
     plot = image_path(args.plot, what="--plot") if args.plot else None
+    if plot is not None:
+        refuse_existing([plot], what="--plot", overwrite=args.overwrite)
     check_kernel_memory(args.N, plot=plot is not None, available=available_memory())
     plant = PRESETS[args.preset]()
     if args.backend == "compiled":
@@ -86,5 +89,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     k.add_argument("--plot", metavar="FILE",
                    help="write a figure of Ku and Km to FILE (.png added if FILE has no "
                         "suffix)")
+    add_overwrite(k, "the --plot file")
 
     return k

@@ -161,3 +161,26 @@ def image_path(path: str | Path, *, what: str = "--plot", default_suffix: str = 
         raise ParameterError(f"{what} {path}: unknown image format {path.suffix!r}; use one of "
                              f"{listed}.", name=what, value=str(path), allowed=f"one of {listed}")
     return check_output_file(path, what=what)
+
+
+OVERWRITE_HELP = ("replace {what} if it exists (without --overwrite an existing one is "
+                  "refused, as by every hyperno command that writes files)")
+
+
+def add_overwrite(parser: object, what: str) -> None:
+    """Add ``--overwrite`` to ``parser`` (an :class:`argparse.ArgumentParser`); ``what`` names
+    the outputs it lets the command replace."""
+    parser.add_argument("--overwrite", action="store_true",  # type: ignore[attr-defined]
+                        help=OVERWRITE_HELP.format(what=what))
+
+
+def refuse_existing(paths: list[Path], *, what: str, overwrite: bool) -> None:
+    """The one policy for existing outputs: unless ``overwrite``, a :class:`FileExistsError`
+    (one line, exit 2) naming the first of ``paths`` that exists and ``--overwrite``."""
+    if overwrite:
+        return
+    there = [p for p in paths if p.exists()]
+    if there:
+        more = f" (and {len(there) - 1} more)" if len(there) > 1 else ""
+        raise FileExistsError(f"{what}: {there[0]}{more} exists; pass --overwrite to replace "
+                              "it, or choose another path.")

@@ -23,6 +23,7 @@ from ._common import (
     progress,
     record_every,
 )
+from ._outputs import add_overwrite
 
 
 def _controller_classes() -> dict[str, type]:
@@ -55,10 +56,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
 
     from . import _simulate_no as no
-    from ._outputs import check_output_dir
+    from ._outputs import check_output_dir, refuse_existing
 
     no.check_model_options(args)
     out = check_output_dir(args.plot, what="--plot") if args.plot else None
+    if out is not None:  # every figure of a scenario is named <scenario>_*.png
+        refuse_existing(sorted(out.glob(f"{args.scenario}_*.png")), what="--plot",
+                        overwrite=args.overwrite)
     sc = SCENARIOS[args.scenario]()
     arz = args.scenario == "paper-arz"
     T = args.T if args.T is not None else sc.T
@@ -224,5 +228,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help=f"grid intervals (2x2) or cells (ARZ); default: {per_scenario('N')}")
     s.add_argument("--plot", metavar="DIR",
                    help="write the figures into the folder DIR (created if missing)")
+    add_overwrite(s, "the scenario's figures in --plot")
 
     return s
