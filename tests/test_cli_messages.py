@@ -62,3 +62,40 @@ def test_rl_train_out_must_be_a_folder_of_its_own(tmp_path, capsys) -> None:
     assert main(["rl", "train", "--out", str(ds), "--timesteps", "64"]) == 2
     assert f"--out {ds} holds a dataset" in _one_error_line(capsys)
     assert sorted(p.name for p in ds.iterdir()) == ["manifest.json"]  # no seed0/ inside
+
+
+def _all_parsers():
+    from hyperno.cli._main import build_parser
+
+    todo, seen = [build_parser()], []
+    while todo:
+        p = todo.pop()
+        seen.append(p)
+        for a in p._actions:
+            if isinstance(getattr(a, "choices", None), dict):
+                todo.extend(a.choices.values())
+    return seen
+
+
+def test_no_help_states_its_default_twice() -> None:
+    """``dataset --help`` printed "(default 0) (default: 0)"."""
+    for p in _all_parsers():
+        for line in p.format_help().split("\n  -"):
+            flat = " ".join(line.split())
+            assert not ("(default " in flat and "(default: " in flat), (p.prog, flat)
+
+
+def test_dataset_n_names_every_set() -> None:
+    from hyperno.learn._sampling import GENERATORS
+
+    p = next(p for p in _all_parsers() if p.prog.endswith(" dataset"))
+    helptext = " ".join(next(a for a in p._actions if a.dest == "n").help.split())
+    for name in GENERATORS:
+        assert f"({name})" in helptext, (name, helptext)
+
+
+def test_kernel_says_what_residual_is_acceptable(capsys) -> None:
+    assert main(["kernel", "--N", "20", "--backend", "numpy"]) == 0
+    out = capsys.readouterr().out
+    assert "residual of the corrected kernel PDEs" in out
+    assert "acceptable: a second-order residual, about 4x smaller each time N doubles" in out

@@ -117,7 +117,8 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         if any(action.default is d for d in (None, False, argparse.SUPPRESS)) or \
-                action.required:  # "is": a default of 0 is shown
+                action.required or "(default" in (action.help or ""):
+            # "is": a default of 0 is shown; a help that states its default says it once
             return action.help
         return super()._get_help_string(action)
 

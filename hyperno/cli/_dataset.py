@@ -26,7 +26,8 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                         "theorem: smooth random functions in the theorem's bounds (set (b)); "
                         "arz: adaptive ARZ loops of random tau ~ U(50, 70) s")
     d.add_argument("--n", type=_int_at_least(1), required=True,
-                   help="number of draws: trajectories (paper) or functions (theorem)")
+                   help="number of draws: adaptive-loop trajectories (paper), functions "
+                        "(theorem) or ARZ adaptive runs, one per random tau (arz)")
     d.add_argument("--N", type=_int_at_least(2), required=True, help="grid intervals")
     d.add_argument("--out", required=True, metavar="DIR", help="dataset directory")
     d.add_argument("--seed", type=_int_at_least(0), default=0, help="root seed (default 0)")

@@ -57,6 +57,11 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
     print("residual of the corrected kernel PDEs (centred differences): "
           + (f"{res_u:.3e} (Ku), {res_m:.3e} (Km)" if args.N >= RESIDUAL_MIN_N
              else f"not checked (no interior points below N = {RESIDUAL_MIN_N})"))
+    if args.N >= RESIDUAL_MIN_N:
+        print("  acceptable: a second-order residual, about 4x smaller each time N doubles "
+              "(paper-2x2: 0.18, 0.046, 0.012 for Ku at N = 100, 200, 400); one of order 1 that "
+              "does not fall with N means the equations solved are not these (the printed form: "
+              "5.5 and 20 there, ERRATA item 1)")
     if plot is not None:
         from hyperno._plots import plot_kernels
 
