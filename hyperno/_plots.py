@@ -6,6 +6,7 @@ builds the same :class:`matplotlib.figure.Figure` without writing it (what the t
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +109,30 @@ LOG_GROWTH = 100.0
 loop) gets a symmetric log colour scale: on a linear one only its last moments would show."""
 
 
+def symlog_ticks(linthresh: float, vmax: float, most: int = 4) -> list[float]:
+    """Colour-bar ticks of a symmetric log scale: 0 and at most ``most`` powers of ten on each
+    side, none closer to 0 than 1.5 decades above ``linthresh`` (matplotlib's default puts
+    0 and +-linthresh one decade's length apart, and their labels run into each other)."""
+    lo = math.ceil(math.log10(linthresh) + 1.5)
+    hi = math.floor(math.log10(vmax))
+    decades = list(range(lo, hi + 1))
+    if len(decades) > most:
+        step = math.ceil(len(decades) / most)
+        decades = decades[::-1][::step][::-1]  # keep the largest
+    if not decades:
+        return [-vmax, 0.0, vmax]
+    return [-(10.0**k) for k in reversed(decades)] + [0.0] + [10.0**k for k in decades]
+
+
+def _power_label(v: float) -> str:
+    if v == 0:
+        return "0"
+    k = math.log10(abs(v))
+    if abs(k - round(k)) > 1e-9:
+        return f"{v:.2g}"
+    return ("$-10^{%d}$" if v < 0 else "$10^{%d}$") % round(k)
+
+
 def _heat(ax: Any, x: NDArray[np.float64], t: NDArray[np.float64], Z: NDArray[np.float64],
           title: str, xlabel: str = "x", cmap: str = "RdBu_r", label: str = "") -> Any:
     """A space-time map; a diverging ``cmap`` gets limits symmetric about zero, so that zero
@@ -130,6 +155,10 @@ def _heat(ax: Any, x: NDArray[np.float64], t: NDArray[np.float64], Z: NDArray[np
     ax.set_ylabel("t (s)")
     ax.set_title(title)
     cb = ax.figure.colorbar(im, ax=ax)
+    if "norm" in kw:
+        ticks = symlog_ticks(kw["norm"].linthresh, kw["norm"].vmax)
+        cb.set_ticks(ticks, labels=[_power_label(v) for v in ticks])
+        cb.minorticks_off()
     if label:
         cb.set_label(label)
     return im

@@ -38,7 +38,13 @@ from ..kernels._compiled import _Buffered, build_kernel_functions
 from ..kernels._goursat import GoursatScheme
 from ..kernels._solver import DET_LIMIT, KernelOverflowError
 from ..loop._adaptive import AdaptiveBackstepping
-from ..loop._controllers import Backstepping, ExactKernels, OpenLoop, resolve_provider
+from ..loop._controllers import (
+    Backstepping,
+    ExactKernels,
+    OpenLoop,
+    checked_gains,
+    resolve_provider,
+)
 from ..loop._driver import blowup_message, check_controller, check_timing
 from ..loop._failures import SimulationBlowUp
 from ..loop._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
@@ -386,7 +392,7 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
         gain = None
         if isinstance(controller, Backstepping):
             t0 = time.perf_counter()
-            Ku, Km = provider.gains(c, r)  # type: ignore[union-attr]
+            Ku, Km = checked_gains(provider, c, r)  # type: ignore[arg-type]
             tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
             gain = (np.asarray(Ku, dtype=float), np.asarray(Km, dtype=float))
             P += [gain[0], gain[1]]
@@ -419,7 +425,8 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
     react0 = c[[0, 2]] * u_init + c[[1, 3]] * m_init
     clips0 = ident.local_flow(st, u_init, m_init, 0.5 * dt, react0)
     t0 = time.perf_counter()
-    Ku0, Km0 = provider.gains(id_initial["ch"], id_initial["rh"])  # type: ignore[union-attr]
+    Ku0, Km0 = checked_gains(provider, id_initial["ch"],  # type: ignore[arg-type]
+                             id_initial["rh"])
     tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
     form = _exact_form(provider, lam, mu, N, controller.options)
     kind = "adaptive-exact" if form is not None else "adaptive-gains"
@@ -503,8 +510,8 @@ def _run_with_provider(f1: _Chunk, X0: NDArray[np.float64], n_total: int,
         S = inputs(k, 1)[:, 0]
         if S[0]:
             t0 = time.perf_counter()
-            Ku, Km = provider.gains(X[xs["ch"]].reshape(4, n),  # type: ignore[attr-defined]
-                                    float(X[xs["rh"]][0]))
+            Ku, Km = checked_gains(provider,  # type: ignore[arg-type]
+                                   X[xs["ch"]].reshape(4, n), float(X[xs["rh"]][0]))
             tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
             gain = (np.asarray(Ku, dtype=float), np.asarray(Km, dtype=float))
         t0 = time.perf_counter()

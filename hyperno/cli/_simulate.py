@@ -20,6 +20,7 @@ from ._common import (
     available_memory,
     check_kernel_memory,
     check_simulation_size,
+    log,
     progress,
     record_every,
 )
@@ -90,6 +91,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if args.backend == "compiled":
             _announce_compile(N)
         provider = ExactKernels.for_grid(plant.lam, plant.mu, N, backend=args.backend)
+    if args.loop == "compiled":
+        # built (or loaded) here, before the runs, so that their times are the simulation's
+        _build_compiled_loops(plant, N, scheme, names, exact=provider is not None)
     print(f"scenario {args.scenario}: "
           + (f"ARZ finite-volume scheme {sc.fv_scheme}" if arz else
              f"2x2 plant scheme {scheme}, {args.loop} loop")
@@ -156,6 +160,61 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                 "stepping is unstable at this dt and N; try a smaller --dt or a larger --N.")
         return EXIT_BLOWUP
     return EXIT_OK
+
+
+LOOP_KINDS = {"open-loop": "plant-input", "backstepping": "plant-gains",
+              "adaptive": "adaptive-exact"}
+"""The compiled loop library each controller of ``simulate --loop compiled`` runs (with the
+exact kernels: the network's loop, adaptive-no, calls its provider from Python)."""
+
+# Wall time of building one compiled closed loop (CasADi graph, C generation, gcc) for the
+# adaptive controller with the exact kernels composed in, measured with an empty cache by
+# benchmarks/compiled_loop.py on the shared 2-core VM under load from parallel work (load 8-9):
+# 56 s at N = 20 and 403 s at N = 80; the C grows as N^2 (the kernel scheme's triangle), so
+# a + c N^2 through both points. The plant-only loops (open loop, backstepping) are small.
+LOOP_COMPILE_S = (33.0, 0.0578)
+PLANT_LOOP_COMPILE_S = 5.0
+
+
+def loop_compile_seconds(N: int, kind: str) -> float:
+    """Rough wall time (s) of building the compiled loop ``kind`` for grid ``N`` (see
+    :data:`LOOP_COMPILE_S`; a loaded machine takes longer, an idle one less)."""
+    if kind.startswith("plant"):
+        return PLANT_LOOP_COMPILE_S
+    a, c = LOOP_COMPILE_S
+    return a + c * N**2
+
+
+def _build_compiled_loops(plant, N: int, scheme: str, names: list[str], *, exact: bool) -> None:
+    """Build or load the compiled loops the runs ``names`` need, saying beforehand how long a
+    build takes when a library is not in the cache, and reporting the time apart."""
+    from hyperno.discretize.compiled._compiled_loop import loop_functions
+    from hyperno.symbolic import default_cache_dir
+
+    kinds = sorted({LOOP_KINDS[n] for n in names if n in LOOP_KINDS
+                    and (exact or LOOP_KINDS[n] == "plant-input")})
+    cache = default_cache_dir()
+
+    def cached(kind: str) -> bool:
+        try:
+            return any(cache.glob(f"hyperno_loop_{kind.replace('-', '_')}_N{N}_*.so"))
+        except OSError:
+            return False
+
+    missing = [k for k in kinds if not cached(k)]
+    if missing:
+        est = sum(loop_compile_seconds(N, k) for k in missing)
+        when = f"about {est / 60:.0f} minutes" if est >= 90 else f"about {est:.0f} s"
+        log.info("compiling the C closed loop for N = %d (%s): %s on a 2-core machine, "
+                 "first time for this grid only (cached afterwards); --loop numpy needs no "
+                 "compile", N, ", ".join(missing), when)
+    t0 = time.perf_counter()
+    with progress(f"building the C closed loop for N = {N}" if missing
+                  else f"loading the C closed loop for N = {N}"):
+        for kind in kinds:
+            loop_functions(plant.lam, plant.mu, N, scheme=scheme, kind=kind)
+    log.info("the C closed loop for N = %d: %s in %.1f s (not counted in the run times below)",
+             N, "built" if missing else "loaded from the cache", time.perf_counter() - t0)
 
 
 def _write_figures(args: argparse.Namespace, sc, runs: dict, out: Path, _plots) -> list[Path]:

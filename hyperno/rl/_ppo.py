@@ -562,7 +562,9 @@ def plot_comparison(runs: list[Run], path: str | Path, *, seed: int | None = Non
     omegas = sorted({r.omega0 for r in runs})
     ppo_seeds = sorted({r.seed for r in runs if r.controller == "ppo"})
     seed = ppo_seeds[0] if seed is None and ppo_seeds else seed
-    fig, axs = plt.subplots(len(omegas), 3, figsize=(13, 3.4 * len(omegas)), squeeze=False)
+    # two-line titles (what, then omega0 and the blow-up) so that adjacent panels' titles
+    # keep apart; 15 x 4.6 inches per row at 110 dpi: 1650 px wide
+    fig, axs = plt.subplots(len(omegas), 3, figsize=(15, 4.6 * len(omegas)), squeeze=False)
     for i, w in enumerate(omegas):
         for j, (name, s) in enumerate((("adaptive", None), ("ppo", seed))):
             run = next((r for r in runs if r.controller == name and r.omega0 == w
@@ -573,8 +575,9 @@ def plot_comparison(runs: list[Run], path: str | Path, *, seed: int | None = Non
             res = run.result
             label = "adaptive (exact kernels)" if name == "adaptive" else f"PPO (seed {s})"
             extra = f", blew up at {run.blowup_t:.2f} s" if run.blowup_t is not None else ""
-            _heat(axs[i, j], res.x, res.t, res.u, rf"u(x, t): {label}, $\omega_0$ = {w:g}{extra}",
-                  label="u")
+            _heat(axs[i, j], res.x, res.t, res.u, f"u(x, t), {label}\n"
+                  rf"$\omega_0$ = {w:g}{extra}", label="u")
+            axs[i, j].title.set_fontsize(10)
         ax = axs[i, 2]
         for r in runs:
             if r.omega0 != w:
@@ -584,11 +587,11 @@ def plot_comparison(runs: list[Run], path: str | Path, *, seed: int | None = Non
             ax.semilogy(r.result.t, r.result.norm(), style, label=lab, lw=1.2)
         ax.set_xlabel("t (s)")
         ax.set_ylabel(r"$\|(u, m)\|_{L^2}$")
-        ax.set_title(rf"norms, $\omega_0$ = {w:g}")
+        ax.set_title(f"norms\n" rf"$\omega_0$ = {w:g}", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _save(fig, path, dpi=70)
+    fig.tight_layout(w_pad=2.0, h_pad=1.5)
+    return _save(fig, path, dpi=110)
 
 
 def plot_training(out: str | Path, seeds: list[int] | tuple[int, ...], path: str | Path
