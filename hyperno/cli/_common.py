@@ -288,9 +288,9 @@ class _SameCompileNotice(logging.Filter):
     """Drops the library's own ``compiling hyperno_kernels_N<N> ...`` message once, after the
     command line has announced that compilation (with its time estimate) itself."""
 
-    def __init__(self, N: int) -> None:
+    def __init__(self, N: int, library: str = "hyperno_kernels") -> None:
         super().__init__()
-        self.library = f"hyperno_kernels_N{N}"
+        self.library = f"{library}_N{N}"
         self.pending = True
 
     def filter(self, record: logging.LogRecord) -> bool:

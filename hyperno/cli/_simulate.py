@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ._common import (
+    CODEGEN_LOGGER,
     EXIT_BLOWUP,
     EXIT_OK,
     CLIError,
@@ -16,6 +18,7 @@ from ._common import (
     _grid_size,
     _positive_float,
     _report,
+    _SameCompileNotice,
     add_command,
     available_memory,
     check_kernel_memory,
@@ -91,14 +94,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if args.backend == "compiled":
             _announce_compile(N)
         provider = ExactKernels.for_grid(plant.lam, plant.mu, N, backend=args.backend)
+    built = None
     if args.loop == "compiled":
         # built (or loaded) here, before the runs, so that their times are the simulation's
-        _build_compiled_loops(plant, N, scheme, names, exact=provider is not None)
+        built = _build_compiled_loops(plant, N, scheme, names, exact=provider is not None)
     print(f"scenario {args.scenario}: "
           + (f"ARZ finite-volume scheme {sc.fv_scheme}" if arz else
              f"2x2 plant scheme {scheme}, {args.loop} loop")
           + f", dt = {dt:g} s, N = {N}, T = {T:g} s"
           + ("" if args.controller == "open-loop" else f", {args.backend} kernel solver"))
+    if built is not None:
+        print(built)
     runs = {}
     blew_up: list[str] = []
     for name in names:
@@ -168,11 +174,13 @@ LOOP_KINDS = {"open-loop": "plant-input", "backstepping": "plant-gains",
 exact kernels: the network's loop, adaptive-no, calls its provider from Python)."""
 
 # Wall time of building one compiled closed loop (CasADi graph, C generation, gcc) for the
-# adaptive controller with the exact kernels composed in, measured with an empty cache by
-# benchmarks/compiled_loop.py on the shared 2-core VM under load from parallel work (load 8-9):
-# 56 s at N = 20 and 403 s at N = 80; the C grows as N^2 (the kernel scheme's triangle), so
-# a + c N^2 through both points. The plant-only loops (open loop, backstepping) are small.
-LOOP_COMPILE_S = (33.0, 0.0578)
+# adaptive controller with the exact kernels composed in, measured with an empty cache on the
+# shared 2-core VM under load from parallel work (load 8-9): 11.6 s at N = 10 (this command),
+# 56 s at N = 20 and 245 s at N = 80 (benchmarks/compiled_loop.py, its first compiled call).
+# The C grows as N^2 (the kernel scheme's triangle): a + c N^2 through N = 10 and 80 (it gives
+# 23 s at N = 20, where the load was heavier). The plant-only loops (open loop, backstepping)
+# take a few seconds.
+LOOP_COMPILE_S = (7.9, 0.037)
 PLANT_LOOP_COMPILE_S = 5.0
 
 
@@ -185,9 +193,9 @@ def loop_compile_seconds(N: int, kind: str) -> float:
     return a + c * N**2
 
 
-def _build_compiled_loops(plant, N: int, scheme: str, names: list[str], *, exact: bool) -> None:
+def _build_compiled_loops(plant, N: int, scheme: str, names: list[str], *, exact: bool) -> str:
     """Build or load the compiled loops the runs ``names`` need, saying beforehand how long a
-    build takes when a library is not in the cache, and reporting the time apart."""
+    build takes when a library is not in the cache; return the line that reports its time."""
     from hyperno.discretize.compiled._compiled_loop import loop_functions
     from hyperno.symbolic import default_cache_dir
 
@@ -208,13 +216,16 @@ def _build_compiled_loops(plant, N: int, scheme: str, names: list[str], *, exact
         log.info("compiling the C closed loop for N = %d (%s): %s on a 2-core machine, "
                  "first time for this grid only (cached afterwards); --loop numpy needs no "
                  "compile", N, ", ".join(missing), when)
+        for kind in missing:  # the library's own notice of the same build is left out
+            logging.getLogger(CODEGEN_LOGGER).addFilter(
+                _SameCompileNotice(N, f"hyperno_loop_{kind.replace('-', '_')}"))
     t0 = time.perf_counter()
     with progress(f"building the C closed loop for N = {N}" if missing
                   else f"loading the C closed loop for N = {N}"):
         for kind in kinds:
             loop_functions(plant.lam, plant.mu, N, scheme=scheme, kind=kind)
-    log.info("the C closed loop for N = %d: %s in %.1f s (not counted in the run times below)",
-             N, "built" if missing else "loaded from the cache", time.perf_counter() - t0)
+    return (f"compiled loop for N = {N}: {'built' if missing else 'loaded from the cache'} in "
+            f"{time.perf_counter() - t0:.1f} s (apart from the run times below)")
 
 
 def _write_figures(args: argparse.Namespace, sc, runs: dict, out: Path, _plots) -> list[Path]:
