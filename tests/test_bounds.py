@@ -541,3 +541,54 @@ def test_majorant_march_and_inverse_majorant_reject_bad_input() -> None:
         majorant_march(1.0, 1.0, (0.0, 0.0, 0.0, 0.0), 0.0, bad, S)
     with pytest.raises(ParameterSetError, match="N = 30 must be divisible by 4"):
         inverse_majorant(ParameterSet(**SMALL), 30)
+
+
+def _true_L_sup(s: ParameterSet, zs) -> float:
+    """sup |L| over the plants ``zs`` of ``s``, from their inverse kernels at N = 128."""
+    top = 0.0
+    for z in zs:
+        Lu, Lm = inverse_kernels(solve_kernels(s.plant(z), 128, backend="numpy"))
+        top = max(top, float(np.nanmax(np.abs(Lu))), float(np.nanmax(np.abs(Lm))))
+    return top
+
+
+def test_each_L_upper_estimate_is_its_formula_and_above_the_truth(small_bounds) -> None:
+    """Each upper estimate of L-bar on its own, not only their minimum (issue 17: the Gronwall
+    entry without its factor exp(K-bar_m) went unnoticed, another one always being smaller)."""
+    from hyperno.verify._bounds import _majorant_resolvent
+    from hyperno.verify._majorants import inverse_majorant
+
+    s, b = small_bounds
+    gu, gm = gronwall_kernel_bound(s)
+    up = b.L.uppers
+    # Gronwall: |L| <= K-bar exp(K-bar_m), both from the Gronwall bound of the kernels
+    assert up["Gronwall"] == pytest.approx(max(gu, gm) * math.exp(gm), rel=1e-12)
+    assert up["Gronwall"] == pytest.approx(b.K.uppers["Gronwall"] * math.exp(gm), rel=1e-12)
+    Mu, Mm = _majorant_resolvent(majorant_kernels(s, 64, "numpy"), s)
+    assert up["majorant resolvent"] == pytest.approx(max(np.nanmax(Mu), np.nanmax(Mm)))
+    assert up["inverse-kernel majorant"] == pytest.approx(inverse_majorant(s, 64, "numpy").sup)
+    truth = _true_L_sup(s, [b.maximizer, *s.sample(np.random.default_rng(2), 6)])
+    assert truth > 0.5 * b.L.lower
+    for name, value in up.items():
+        assert value >= truth, (name, value, truth)
+    assert b.L.upper == min(up.values()) and b.Gamma.upper == pytest.approx(1 + b.L.upper)
+
+
+def test_the_gronwall_L_bound_where_it_is_the_only_one(monkeypatch) -> None:
+    """With the two majorant estimates unavailable (as when they are not grid-converged), the
+    upper L-bar is the Gronwall bound: its formula, and above the true sup |L| of the set."""
+    from hyperno.verify import _bounds
+
+    def unavailable(*args, **kwargs):
+        raise RuntimeError("not grid-converged (planted by the test)")
+
+    monkeypatch.setattr(_bounds, "inverse_majorant", unavailable)
+    monkeypatch.setattr(_bounds, "_majorant_resolvent", lambda maj, pset: (None, None))
+    s = ParameterSet(**SMALL)
+    b = kernel_bounds(s, LowerSearchOptions(samples=8, starts=1, N_sample=24, N_nlp=16,
+                                            N_check=64, max_iter=40, backend="numpy"))
+    gu, gm = gronwall_kernel_bound(s)
+    assert b.L.upper_method == "Gronwall"
+    assert b.L.upper == pytest.approx(max(gu, gm) * math.exp(gm), rel=1e-12)
+    assert math.isinf(b.L.uppers["majorant resolvent"])
+    assert b.L.upper >= _true_L_sup(s, [b.maximizer, *s.sample(np.random.default_rng(3), 6)])
