@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from hyperno._validation import HypernoError
 
-from . import _bounds, _codegen, _dataset, _kernel, _rl, _simulate, _train
+from . import _bounds, _codegen, _dataset, _kernel, _reproduce, _rl, _simulate, _train
 from ._common import (
     EXIT_ERROR,
     EXIT_INTERNAL,
@@ -27,7 +27,7 @@ from ._common import (
     _report,
 )
 
-SUBCOMMANDS = (_kernel, _simulate, _codegen, _dataset, _train, _bounds, _rl)
+SUBCOMMANDS = (_kernel, _simulate, _codegen, _dataset, _train, _bounds, _rl, _reproduce)
 """The subcommand modules, in the order ``hyperno --help`` lists them; each has
 ``add_subcommand(subparsers) -> ArgumentParser``."""
 

@@ -39,6 +39,18 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--lr", type=float, default=None,
                    help="initial learning rate (default 0.001; with --resume: the "
                         "checkpoint's)")
+    t.add_argument("--lr-final", type=float, default=None,
+                   help="learning rate at the last step of the cosine schedule (default 1e-5)")
+    t.add_argument("--test-fraction", type=float, default=None,
+                   help="fraction of the draws/trajectories held out for the test curve "
+                        "(default 0.2)")
+    m = t.add_argument_group("model size (presets gain and scaled)")
+    m.add_argument("--width", type=_int_at_least(1), default=None,
+                   help="hidden width of the branch MLP (default: gain 128, scaled 256)")
+    m.add_argument("--depth", type=_int_at_least(1), default=None,
+                   help="hidden layers of the branch MLP (default: gain 3, scaled 4)")
+    m.add_argument("--n-basis", type=_int_at_least(1), default=None,
+                   help="trunk functions per kernel, at most N + 1 (default min(32, N + 1))")
     t.add_argument("--seed", type=_int_at_least(0), default=None,
                    help="seed of the split, the initial weights and the batches (default 0; "
                         "with --resume: the checkpoint's)")
@@ -47,10 +59,11 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="torch CPU threads (shared cores spin with more)")
     t.add_argument("--resume", action="store_true",
                    help="continue from the checkpoint at --out (same dataset, and the "
-                        "checkpoint's --preset, --batch-size, --lr and --seed: a different "
-                        "value is refused); with the same --epochs the result equals an "
-                        "uninterrupted run; a larger --epochs stretches the learning-rate "
-                        "schedule, so it differs from a run of that length from scratch")
+                        "checkpoint's --preset, --batch-size, --lr, --lr-final, "
+                        "--test-fraction, --seed and model size: a different value is "
+                        "refused); with the same --epochs the result equals an uninterrupted "
+                        "run; a larger --epochs stretches the learning-rate schedule, so it "
+                        "differs from a run of that length from scratch")
     t.add_argument("--overwrite", action="store_true",
                    help="train a new model even if --out exists (without it, an existing "
                         "--out is refused unless --resume is given)")
@@ -116,14 +129,21 @@ def run_train(args: argparse.Namespace) -> int:
                   "to train (give a larger --epochs to extend the schedule)")
         else:
             preset = args.preset or "gain"
+            size = {k: v for k, v in (("width", args.width), ("depth", args.depth),
+                                      ("n_basis", args.n_basis)) if v is not None}
+            if size and preset == "paper":
+                raise CLIError(f"--{next(iter(size)).replace('_', '-')} does not apply to "
+                               "--preset paper (its size is the seed's).")
             # the scaled preset's coarse prior solves the exact kernels at the data's speeds
             speeds = ({"lam": float(data.lam), "mu": float(data.mu)} if preset == "scaled"
                       else {})
-            config = make_config(preset, N=data.N, **speeds)
+            config = make_config(preset, N=data.N, **size, **speeds)
+            extra = {k: v for k, v in (("lr_final", args.lr_final),
+                                       ("test_fraction", args.test_fraction)) if v is not None}
             options = TrainOptions(epochs=args.epochs or 100,
                                    batch_size=args.batch_size or 256,
                                    lr=1e-3 if args.lr is None else args.lr,
-                                   seed=args.seed or 0)
+                                   seed=args.seed or 0, **extra)
             trainer = Trainer(config=config, data=data, options=options, device=args.device,
                               progress=not args.no_progress)
         # a checkpoint after every epoch: a killed run resumes with --resume
@@ -140,10 +160,14 @@ def _check_resume_options(args: argparse.Namespace, ck: object) -> None:
     """Refuse, in one line, every option of ``train --resume`` that differs from the
     checkpoint ``ck`` (a :class:`hyperno.learn._train.Checkpoint`): resuming keeps the
     checkpoint's preset and optimization settings, so a different value would be ignored."""
-    o = ck.options  # type: ignore[attr-defined]
-    given = [("--preset", args.preset, ck.config.preset),  # type: ignore[attr-defined]
+    o, cfg = ck.options, ck.config  # type: ignore[attr-defined]
+    given = [("--preset", args.preset, cfg.preset),
              ("--batch-size", args.batch_size, o.batch_size),
-             ("--lr", args.lr, o.lr), ("--seed", args.seed, o.seed)]
+             ("--lr", args.lr, o.lr), ("--lr-final", args.lr_final, o.lr_final),
+             ("--test-fraction", args.test_fraction, o.test_fraction),
+             ("--seed", args.seed, o.seed)]
+    given += [(f"--{k.replace('_', '-')}", getattr(args, k), getattr(cfg, k, None))
+              for k in ("width", "depth", "n_basis")]
     differ = [(flag, mine, theirs) for flag, mine, theirs in given
               if mine is not None and mine != theirs]
     if differ:
