@@ -293,6 +293,8 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
     msg = one_line(argv[:7] + ["--resume", "--lr", "0.5", "--batch-size", "16", "--seed", "3"])
     assert "--batch-size 16, --lr 0.5 differ from the checkpoint" in msg
     assert "(--batch-size 256, --lr 0.001)" in msg and "--overwrite" in msg
+    assert "--width 7 differs from the checkpoint" in one_line(
+        argv[:7] + ["--resume", "--width", "7"])
     # the checkpoint's own values are accepted
     args = _train_parser().parse_args(argv[:7] + ["--resume", "--lr", "0.001", "--seed", "3",
                                                   "--no-progress"])
