@@ -10,7 +10,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from hyperno.learn._data import DEVICES, MODEL_PRESETS
+from hyperno.learn._data import DEVICES, LOSSES, MODEL_PRESETS
 
 from ._common import CLIError, _int_at_least
 
@@ -51,6 +51,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="hidden layers of the branch MLP (default: gain 3, scaled 4)")
     m.add_argument("--n-basis", type=_int_at_least(1), default=None,
                    help="trunk functions per kernel, at most N + 1 (default min(32, N + 1))")
+    m.add_argument("--no-prior", action="store_true",
+                   help="scaled preset: no coarse exact prior (log-norm and shape from the "
+                        "network alone; in the loop it costs what the gain preset costs)")
     t.add_argument("--seed", type=_int_at_least(0), default=None,
                    help="seed of the split, the initial weights and the batches (default 0; "
                         "with --resume: the checkpoint's)")
@@ -67,6 +70,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--overwrite", action="store_true",
                    help="train a new model even if --out exists (without it, an existing "
                         "--out is refused unless --resume is given)")
+    t.add_argument("--loss", choices=LOSSES, default=None,
+                   help="batch loss: the mean relative L2 error (default), its square, or the "
+                        "L^4 mean of the batch's errors (relative_lp: weights the worst samples)")
+    t.add_argument("--holdout-omega", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                   help="loop sets (--set loop): train on the trajectories outside the held-out "
+                        "parts of hyperno.learn.holdout_split (the sine family with omega0 in "
+                        "[LO, HI], and 10 %% of the other runs), without the zero-gain first "
+                        "sample of each run, and print the held-out errors")
     t.add_argument("--plot", metavar="PNG", help="loss figure (default: CKPT with .loss.png)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=run_train)
@@ -116,6 +127,11 @@ def run_train(args: argparse.Namespace) -> int:
         if args.resume:
             _check_resume_options(args, load_checkpoint(out, check_version=False))
         data = load_dataset(data_dir)
+        held = None
+        if args.holdout_omega is not None:
+            parts = {k: learn.drop_zero_gains(v) for k, v in learn.holdout_split(
+                data, omega_band=tuple(args.holdout_omega), test_fraction=0.1, seed=0).items()}
+            data, held = parts["train"], parts
         if args.resume:
             trainer = Trainer.resume(out, data=data, epochs=args.epochs, device=args.device,
                                      progress=not args.no_progress)
@@ -134,6 +150,10 @@ def run_train(args: argparse.Namespace) -> int:
             if size and preset == "paper":
                 raise CLIError(f"--{next(iter(size)).replace('_', '-')} does not apply to "
                                "--preset paper (its size is the seed's).")
+            if args.no_prior:
+                if preset != "scaled":
+                    raise CLIError("--no-prior applies to --preset scaled only.")
+                size["coarse_N"] = None
             # the scaled preset's coarse prior solves the exact kernels at the data's speeds
             speeds = ({"lam": float(data.lam), "mu": float(data.mu)} if preset == "scaled"
                       else {})
@@ -143,7 +163,8 @@ def run_train(args: argparse.Namespace) -> int:
             options = TrainOptions(epochs=args.epochs or 100,
                                    batch_size=args.batch_size or 256,
                                    lr=1e-3 if args.lr is None else args.lr,
-                                   seed=args.seed or 0, **extra)
+                                   seed=args.seed or 0, loss=args.loss or "relative_l2",
+                                   **extra)
             trainer = Trainer(config=config, data=data, options=options, device=args.device,
                               progress=not args.no_progress)
         # a checkpoint after every epoch: a killed run resumes with --resume
@@ -153,6 +174,15 @@ def run_train(args: argparse.Namespace) -> int:
     print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
           f"{h['seconds'][-1] if h['seconds'] else 0.0:.1f} s; test relative L2 "
           f"{h['test'][-1] if h['test'] else float('nan'):.3e}; wrote {out} and {plot}")
+    if held is not None:
+        import numpy as np
+
+        from hyperno.learn._train import gain_errors
+
+        for name in ("test_trajectories", "test_family"):
+            e = gain_errors(trainer.model, held[name], floor=trainer.floor)
+            print(f"held-out {name.replace('_', ' ')} ({np.unique(held[name].group).size} "
+                  f"runs): relative gain error median {np.median(e):.3e}, max {e.max():.3e}")
     return 0
 
 
@@ -165,9 +195,11 @@ def _check_resume_options(args: argparse.Namespace, ck: object) -> None:
              ("--batch-size", args.batch_size, o.batch_size),
              ("--lr", args.lr, o.lr), ("--lr-final", args.lr_final, o.lr_final),
              ("--test-fraction", args.test_fraction, o.test_fraction),
-             ("--seed", args.seed, o.seed)]
+             ("--seed", args.seed, o.seed), ("--loss", args.loss, o.loss)]
     given += [(f"--{k.replace('_', '-')}", getattr(args, k), getattr(cfg, k, None))
               for k in ("width", "depth", "n_basis")]
+    if args.no_prior and getattr(cfg, "coarse_N", None) is not None:
+        given.append(("--no-prior", True, False))
     differ = [(flag, mine, theirs) for flag, mine, theirs in given
               if mine is not None and mine != theirs]
     if differ:
