@@ -32,8 +32,9 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
                         "loop")
     d.add_argument("--n", type=_int_at_least(1), required=True,
                    help="number of draws: adaptive-loop trajectories (paper), functions "
-                        "(theorem), draws of the paper's box (family) or ARZ adaptive runs, "
-                        "one per random tau (arz)")
+                        "(theorem), draws of the paper's box (family), ARZ adaptive runs, one "
+                        "per random tau (arz), or adaptive runs of random plants and initial "
+                        "states (loop)")
     d.add_argument("--N", type=_int_at_least(2), required=True, help="grid intervals")
     d.add_argument("--out", required=True, metavar="DIR", help="dataset directory")
     d.add_argument("--seed", type=_int_at_least(0), default=0, help="root seed (default 0)")
