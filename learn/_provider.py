@@ -440,7 +440,6 @@ class NetworkKernels:
         if self.on_ood == "warn" and not self._warned:
             self._warned = True
             warnings.warn(msg, OutOfDistributionWarning, stacklevel=stacklevel)
-            log.warning(msg)
 
     def gains_batch(self, c: NDArray[np.float64], r: NDArray[np.float64]
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

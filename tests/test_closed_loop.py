@@ -15,7 +15,13 @@ from hyperno import (
     paper_2x2_plant,
     simulate,
 )
-from hyperno.discretize import SCHEMES, CFLError, ExactKernels, PassiveIdentifier
+from hyperno.discretize import (
+    SCHEMES,
+    CFLError,
+    ExactKernels,
+    Linear2x2Plant,
+    PassiveIdentifier,
+)
 from hyperno.discretize.loop._identifier import damped_flow, proj
 
 
@@ -83,6 +89,18 @@ def test_open_loop_blows_up_with_partial_result() -> None:
                  u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x, scheme="upwind1")
     assert exc.value.result.t[-1] > 1.0
     assert np.all(np.isfinite(exc.value.result.u))
+    # the blow-up time, from the plant stepped by hand (no driver): the first step whose norm
+    # exceeds the driver's default limit 1e6 * (1 + norm at t = 0)
+    plant = Linear2x2Plant(model=paper_2x2_plant(), N=20, scheme="upwind1")
+    state = plant.reset(lambda x: np.sin(2 * np.pi * x), lambda x: x)
+    limit = 1e6 * (1.0 + plant.size(state))
+    n = 0
+    while plant.size(state) <= limit:
+        state = plant.step(plant.actuate(state, 0.0), 0.0, 0.005)
+        n += 1
+    assert n * 0.005 < 20.0
+    assert exc.value.result.t[-1] == pytest.approx((n - 1) * 0.005, abs=1e-9)
+    assert f"at t = {n * 0.005:.4g} s" in str(exc.value)
 
 
 class Scaled:
@@ -301,3 +319,30 @@ def test_r_hat_law_step_limit() -> None:
         else:
             with pytest.raises(ValueError, match=r"gains\[4\] \* dt <= 2"):
                 simulate(paper_2x2_plant(), ctrl, scheme=scheme, **kw)
+
+
+class WrongShape:
+    """A provider whose gains lack the last node (a plausible off-by-one)."""
+
+    def __init__(self, base: ExactKernels) -> None:
+        self.base = base
+
+    def gains(self, c, r):
+        Ku, Km = self.base.gains(c, r)
+        return Ku[:-1], Km[:-1]
+
+
+@pytest.mark.parametrize("make", [
+    lambda p: Backstepping(provider=p),
+    lambda p: AdaptiveBackstepping(provider=p,
+                                   options=AdaptationOptions(c_bounds=(3,) * 4, r_bound=6)),
+])
+def test_a_provider_with_wrongly_shaped_gains_is_named(make) -> None:
+    from hyperno import ParameterError
+
+    provider = WrongShape(ExactKernels.for_grid(1.0, 1.0, 20))
+    with pytest.raises(ParameterError, match=r"kernel provider WrongShape returned gains of "
+                       r"shapes \(20,\) and \(20,\).*each of shape \(21,\)") as exc:
+        simulate(paper_2x2_plant(), make(provider), T=0.05, dt=0.005, N=20,
+                 u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x)
+    assert exc.value.name == "provider"

@@ -282,9 +282,24 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
 
     assert "none does not exist" in one_line(["train", "--data", str(tmp_path / "none"),
                                               "--out", str(ck), "--no-progress"])
+    (tmp_path / "file.npz").write_text("x")
+    assert "file.npz is a file; give the dataset directory" in one_line(
+        ["train", "--data", str(tmp_path / "file.npz"), "--out", str(ck), "--no-progress"])
     # an existing checkpoint is never overwritten silently, nor resumed as another preset
     assert "--out" in (msg := one_line(argv)) and "exists; pass --resume" in msg
-    assert "is a 'gain' model" in one_line(argv[:4] + ["paper"] + argv[5:] + ["--resume"])
+    assert "--preset paper differs from the checkpoint" in one_line(
+        argv[:4] + ["paper"] + argv[5:7] + ["--resume"])
+    # every option that differs from the checkpoint is refused, all named in one line
+    msg = one_line(argv[:7] + ["--resume", "--lr", "0.5", "--batch-size", "16", "--seed", "3"])
+    assert "--batch-size 16, --lr 0.5 differ from the checkpoint" in msg
+    assert "(--batch-size 256, --lr 0.001)" in msg and "--overwrite" in msg
+    assert "--width 7 differs from the checkpoint" in one_line(
+        argv[:7] + ["--resume", "--width", "7"])
+    # the checkpoint's own values are accepted
+    args = _train_parser().parse_args(argv[:7] + ["--resume", "--lr", "0.001", "--seed", "3",
+                                                  "--no-progress"])
+    assert args.func(args) == 0
+    capsys.readouterr()
     assert "has already trained 4 epochs" in one_line(argv[:7] + ["--epochs", "3",
                                                                   "--resume"])
     assert "exclude each other" in one_line(argv + ["--resume", "--overwrite"])
@@ -313,3 +328,23 @@ def test_learning_rate_schedules(data, schedule: str) -> None:
     assert np.all(np.diff(lrs) < 0)
     want = np.sqrt(1e-2 * 1e-5) if schedule == "exponential" else 0.5 * (1e-2 + 1e-5)
     assert lrs[7] == pytest.approx(want)  # half way
+
+
+def test_normalization_statistics_come_from_the_training_split_only(data) -> None:
+    # the planted bug of issue 17: statistics fitted on the whole dataset (train + test)
+    t = Trainer(config=CFG, data=data, options=OPTS, progress=False)
+    st = t.model.statistics()
+    c_train = np.asarray(t.train_data.c, dtype=np.float64)
+    r_train = np.asarray(t.train_data.r, dtype=np.float64)
+    c_all = np.asarray(data.c, dtype=np.float64)
+    # the whole dataset's mean differs from the training split's, so the check can fail
+    assert np.max(np.abs(c_all.mean(axis=0) - c_train.mean(axis=0))) > 1e-3
+    np.testing.assert_allclose(st["c_mean"], c_train.mean(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(st["r_stats"][0], r_train.mean(), rtol=1e-6)
+    # the out-of-distribution box is the training split's: a held-out sample can lie outside
+    np.testing.assert_allclose(st["c_min"], c_train.min(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(st["c_max"], c_train.max(axis=0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(st["r_stats"][2:], [r_train.min(), r_train.max()], rtol=1e-6)
+    c_test = np.asarray(t.test_data.c, dtype=np.float64)
+    assert np.any(c_test > c_train.max(axis=0) + 1e-9) or np.any(
+        c_test < c_train.min(axis=0) - 1e-9)

@@ -51,7 +51,13 @@ from ..kernels._compiled import _Buffered, build_kernel_functions
 from ..kernels._goursat import GoursatScheme
 from ..kernels._solver import DET_LIMIT, KernelOverflowError
 from ..loop._adaptive import AdaptiveBackstepping
-from ..loop._controllers import Backstepping, ExactKernels, OpenLoop, resolve_provider
+from ..loop._controllers import (
+    Backstepping,
+    ExactKernels,
+    OpenLoop,
+    checked_gains,
+    resolve_provider,
+)
 from ..loop._driver import blowup_message, check_controller, check_timing
 from ..loop._failures import SimulationBlowUp
 from ..loop._identifier import AdaptationOptions, ClipCount, PassiveIdentifier
@@ -449,7 +455,7 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
         gain = None
         if isinstance(controller, Backstepping):
             t0 = time.perf_counter()
-            Ku, Km = provider.gains(c, r)  # type: ignore[union-attr]
+            Ku, Km = checked_gains(provider, c, r)  # type: ignore[arg-type]
             tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
             gain = (np.asarray(Ku, dtype=float), np.asarray(Km, dtype=float))
             P += [gain[0], gain[1]]
@@ -489,7 +495,8 @@ def simulate_compiled(plant: Plant2x2, controller: Controller, *, T: float, dt: 
         Ku0, Km0 = g[:n], g[n:]
         _record_calls(provider, id_initial["ch"][None], np.array([id_initial["rh"]]))
     else:
-        Ku0, Km0 = provider.gains(id_initial["ch"], id_initial["rh"])  # type: ignore[union-attr]
+        Ku0, Km0 = checked_gains(provider, id_initial["ch"],  # type: ignore[arg-type]
+                                 id_initial["rh"])
     tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
     kind = ("adaptive-exact" if form is not None else
             "adaptive-network" if net is not None else "adaptive-gains")
@@ -591,8 +598,8 @@ def _run_with_provider(f1: _Chunk, X0: NDArray[np.float64], n_total: int,
         S = inputs(k, 1)[:, 0]
         if S[0]:
             t0 = time.perf_counter()
-            Ku, Km = provider.gains(X[xs["ch"]].reshape(4, n),  # type: ignore[attr-defined]
-                                    float(X[xs["rh"]][0]))
+            Ku, Km = checked_gains(provider,  # type: ignore[arg-type]
+                                   X[xs["ch"]].reshape(4, n), float(X[xs["rh"]][0]))
             tm["kernel"] = tm.get("kernel", 0.0) + time.perf_counter() - t0
             gain = (np.asarray(Ku, dtype=float), np.asarray(Km, dtype=float))
         t0 = time.perf_counter()

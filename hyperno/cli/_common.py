@@ -117,7 +117,8 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         if any(action.default is d for d in (None, False, argparse.SUPPRESS)) or \
-                action.required:  # "is": a default of 0 is shown
+                action.required or "(default" in (action.help or ""):
+            # "is": a default of 0 is shown; a help that states its default says it once
             return action.help
         return super()._get_help_string(action)
 
@@ -287,9 +288,9 @@ class _SameCompileNotice(logging.Filter):
     """Drops the library's own ``compiling hyperno_kernels_N<N> ...`` message once, after the
     command line has announced that compilation (with its time estimate) itself."""
 
-    def __init__(self, N: int) -> None:
+    def __init__(self, N: int, library: str = "hyperno_kernels") -> None:
         super().__init__()
-        self.library = f"hyperno_kernels_N{N}"
+        self.library = f"{library}_N{N}"
         self.pending = True
 
     def filter(self, record: logging.LogRecord) -> bool:

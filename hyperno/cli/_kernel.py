@@ -16,15 +16,18 @@ from ._common import (
     check_kernel_memory,
     progress,
 )
+from ._outputs import add_overwrite
 
 
 def _cmd_kernel(args: argparse.Namespace) -> int:
     from hyperno import PRESETS, solve_kernels
     from hyperno.verify import kernel_pde_residual
 
-    from ._outputs import image_path
+    from ._outputs import image_path, refuse_existing
 
     plot = image_path(args.plot, what="--plot") if args.plot else None
+    if plot is not None:
+        refuse_existing([plot], what="--plot", overwrite=args.overwrite)
     check_kernel_memory(args.N, plot=plot is not None, available=available_memory())
     plant = PRESETS[args.preset]()
     if args.backend == "compiled":
@@ -54,6 +57,11 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
     print("residual of the corrected kernel PDEs (centred differences): "
           + (f"{res_u:.3e} (Ku), {res_m:.3e} (Km)" if args.N >= RESIDUAL_MIN_N
              else f"not checked (no interior points below N = {RESIDUAL_MIN_N})"))
+    if args.N >= RESIDUAL_MIN_N:
+        print("  acceptable: a second-order residual, about 4x smaller each time N doubles "
+              "(paper-2x2: 0.18, 0.046, 0.012 for Ku at N = 100, 200, 400); one of order 1 that "
+              "does not fall with N means the equations solved are not these (the printed form: "
+              "5.5 and 20 there, ERRATA item 1)")
     if plot is not None:
         from hyperno._plots import plot_kernels
 
@@ -86,5 +94,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     k.add_argument("--plot", metavar="FILE",
                    help="write a figure of Ku and Km to FILE (.png added if FILE has no "
                         "suffix)")
+    add_overwrite(k, "the --plot file")
 
     return k

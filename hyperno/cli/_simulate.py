@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ._common import (
+    CODEGEN_LOGGER,
     EXIT_BLOWUP,
     EXIT_OK,
     CLIError,
@@ -16,13 +18,16 @@ from ._common import (
     _grid_size,
     _positive_float,
     _report,
+    _SameCompileNotice,
     add_command,
     available_memory,
     check_kernel_memory,
     check_simulation_size,
+    log,
     progress,
     record_every,
 )
+from ._outputs import add_overwrite
 
 
 def _controller_classes() -> dict[str, type]:
@@ -55,10 +60,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
 
     from . import _simulate_no as no
-    from ._outputs import check_output_dir
+    from ._outputs import check_output_dir, refuse_existing
 
     no.check_model_options(args)
     out = check_output_dir(args.plot, what="--plot") if args.plot else None
+    if out is not None:  # every figure of a scenario is named <scenario>_*.png
+        refuse_existing(sorted(out.glob(f"{args.scenario}_*.png")), what="--plot",
+                        overwrite=args.overwrite)
     sc = SCENARIOS[args.scenario]()
     arz = args.scenario == "paper-arz"
     T = args.T if args.T is not None else sc.T
@@ -96,11 +104,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if args.backend == "compiled":
             _announce_compile(N)
         provider = ExactKernels.for_grid(plant.lam, plant.mu, N, backend=args.backend)
+    built = None
+    if args.loop == "compiled":
+        # built (or loaded) here, before the runs, so that their times are the simulation's
+        built = _build_compiled_loops(plant, N, scheme, names, exact=provider is not None)
     print(f"scenario {args.scenario}: "
           + (f"ARZ finite-volume scheme {sc.fv_scheme}" if arz else
              f"2x2 plant scheme {scheme}, {args.loop} loop")
           + f", dt = {dt:g} s, N = {N}, T = {T:g} s"
           + ("" if args.controller == "open-loop" else f", {args.backend} kernel solver"))
+    if built is not None:
+        print(built)
     runs = {}
     blew_up: list[str] = []
     for name in names:
@@ -167,6 +181,66 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                 "stepping is unstable at this dt and N; try a smaller --dt or a larger --N.")
         return EXIT_BLOWUP
     return EXIT_OK
+
+
+LOOP_KINDS = {"open-loop": "plant-input", "backstepping": "plant-gains",
+              "adaptive": "adaptive-exact"}
+"""The compiled loop library each controller of ``simulate --loop compiled`` runs (with the
+exact kernels: the network's loop, adaptive-no, calls its provider from Python)."""
+
+# Wall time of building one compiled closed loop (CasADi graph, C generation, gcc) for the
+# adaptive controller with the exact kernels composed in, measured with an empty cache on the
+# shared 2-core VM under load from parallel work (load 8-9): 11.6 s at N = 10 (this command),
+# 56 s at N = 20 and 245 s at N = 80 (benchmarks/compiled_loop.py, its first compiled call).
+# The C grows as N^2 (the kernel scheme's triangle): a + c N^2 through N = 10 and 80 (it gives
+# 23 s at N = 20, where the load was heavier). The plant-only loops (open loop, backstepping)
+# take a few seconds.
+LOOP_COMPILE_S = (7.9, 0.037)
+PLANT_LOOP_COMPILE_S = 5.0
+
+
+def loop_compile_seconds(N: int, kind: str) -> float:
+    """Rough wall time (s) of building the compiled loop ``kind`` for grid ``N`` (see
+    :data:`LOOP_COMPILE_S`; a loaded machine takes longer, an idle one less)."""
+    if kind.startswith("plant"):
+        return PLANT_LOOP_COMPILE_S
+    a, c = LOOP_COMPILE_S
+    return a + c * N**2
+
+
+def _build_compiled_loops(plant, N: int, scheme: str, names: list[str], *, exact: bool) -> str:
+    """Build or load the compiled loops the runs ``names`` need, saying beforehand how long a
+    build takes when a library is not in the cache; return the line that reports its time."""
+    from hyperno.discretize.compiled._compiled_loop import loop_functions
+    from hyperno.symbolic import default_cache_dir
+
+    kinds = sorted({LOOP_KINDS[n] for n in names if n in LOOP_KINDS
+                    and (exact or LOOP_KINDS[n] == "plant-input")})
+    cache = default_cache_dir()
+
+    def cached(kind: str) -> bool:
+        try:
+            return any(cache.glob(f"hyperno_loop_{kind.replace('-', '_')}_N{N}_*.so"))
+        except OSError:
+            return False
+
+    missing = [k for k in kinds if not cached(k)]
+    if missing:
+        est = sum(loop_compile_seconds(N, k) for k in missing)
+        when = f"about {est / 60:.0f} minutes" if est >= 90 else f"about {est:.0f} s"
+        log.info("compiling the C closed loop for N = %d (%s): %s on a 2-core machine, "
+                 "first time for this grid only (cached afterwards); --loop numpy needs no "
+                 "compile", N, ", ".join(missing), when)
+        for kind in missing:  # the library's own notice of the same build is left out
+            logging.getLogger(CODEGEN_LOGGER).addFilter(
+                _SameCompileNotice(N, f"hyperno_loop_{kind.replace('-', '_')}"))
+    t0 = time.perf_counter()
+    with progress(f"building the C closed loop for N = {N}" if missing
+                  else f"loading the C closed loop for N = {N}"):
+        for kind in kinds:
+            loop_functions(plant.lam, plant.mu, N, scheme=scheme, kind=kind)
+    return (f"compiled loop for N = {N}: {'built' if missing else 'loaded from the cache'} in "
+            f"{time.perf_counter() - t0:.1f} s (apart from the run times below)")
 
 
 def _write_figures(args: argparse.Namespace, sc, runs: dict, out: Path, _plots) -> list[Path]:
@@ -251,5 +325,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help=f"grid intervals (2x2) or cells (ARZ); default: {per_scenario('N')}")
     s.add_argument("--plot", metavar="DIR",
                    help="write the figures into the folder DIR (created if missing)")
+    add_overwrite(s, "the scenario's figures in --plot")
 
     return s
