@@ -229,7 +229,7 @@ def test_sensitivity_norms_match_casadi_ad_and_finite_differences() -> None:
 def _bounds_parser():
     import argparse
 
-    from hyperno.cli._bounds import add_subcommand
+    from hyperno.cli.verify._bounds import add_subcommand
 
     p = argparse.ArgumentParser(prog="hyperno")
     add_subcommand(p.add_subparsers(dest="command", required=True))

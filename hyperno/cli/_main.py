@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from hyperno._validation import HypernoError
 
-from . import _bounds, _codegen, _dataset, _kernel, _reproduce, _rl, _simulate, _train
+from . import _codegen, _dataset, _kernel, _reproduce, _rl, _simulate, _train
 from ._common import (
     EXIT_ERROR,
     EXIT_INTERNAL,
@@ -26,7 +26,7 @@ from ._common import (
     _logging_to_stderr,
     _report,
 )
-from .verify import _certify
+from .verify import _bounds, _certify
 
 SUBCOMMANDS = (_kernel, _simulate, _codegen, _dataset, _train, _bounds, _rl, _reproduce,
                _certify)

@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 from hyperno._validation import ParameterError
-from hyperno.cli._outputs import add_overwrite, check_output_file, refuse_existing
 from hyperno.verify import (
     PARAMETER_SETS,
     LowerSearchOptions,
@@ -21,7 +20,8 @@ from hyperno.verify import (
     sensitivity_bounds,
 )
 
-from ._common import CLIError, _int_at_least
+from .._common import CLIError, _int_at_least
+from .._outputs import add_overwrite, check_output_file, refuse_existing
 
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
