@@ -10,7 +10,7 @@ changed, is reported in one line and the item is made again.
 
 The shipped models (:func:`hyperno.learn.pretrained`) are used; items that need a model or result
 another part of the project has not produced yet (the loop-trained 2x2 model
-``paper-2x2-loop``, the certificate) say "not available in this build" in the report instead of
+``paper-2x2-loop``) say "not available in this build" in the report instead of
 failing.
 """
 
@@ -811,18 +811,36 @@ def make_fig10(ctx: Context) -> Done:
 
 
 def make_certificate(ctx: Context) -> Done:
-    """The certificate's result, once the project has one (``hyperno.verify.certificate``)."""
-    import importlib
+    """The certificate of the shipped paper-family gain model: the loop's stability margin at
+    the paper's test point against the network's gain error there, and the verdict of
+    :func:`hyperno.verify.certify_network` over the paper's box (a shorter budget with
+    ``--quick``), with what each part proves."""
+    from hyperno import paper_2x2_plant, solve_kernels
+    from hyperno.learn import pretrained
+    from hyperno.verify import certify_network, stability_margin
 
-    try:
-        verify = importlib.import_module("hyperno.verify")
-    except ImportError:
-        verify = None
-    fn = getattr(verify, "certificate", None) if verify is not None else None
-    if fn is None:
-        return Done([], {"available": False})
-    return Done([], {"available": True, "note": "hyperno.verify.certificate exists; run it "
-                                                "with `hyperno bounds` (not run here)."})
+    net = pretrained(GAIN_MODEL, on_ood="count")
+    plant = paper_2x2_plant()
+    m = stability_margin(plant, net.N)
+    Ku, Km = solve_kernels(plant, net.N).gains
+    Ku_net, Km_net = net.gains(plant.sample(np.linspace(0.0, 1.0, net.N + 1)), plant.r)
+    w = np.full(net.N + 1, 1.0 / net.N)  # the margin's norm: dx * sum of squares
+    err = float(np.sqrt(np.sum(w * ((Ku_net - Ku) ** 2 + (Km_net - Km) ** 2))))
+    quick = ctx.options.quick
+    cert = certify_network(net, samples=16 if quick else 32, starts=2 if quick else 4,
+                           max_evals=20 if quick else 40, budget=30.0 if quick else 120.0,
+                           seed=ctx.options.seed)
+    p = ctx.path("certificate", "certificate.md")
+    _atomic_bytes(p, cert.report().encode())
+    return Done([ctx.rel(p)], {
+        "available": True, "model": GAIN_MODEL, "N": net.N,
+        "delta_c_test_point": m.delta_c, "relative_c_test_point": m.relative_c,
+        "gain_error_test_point": err, "margin_over_error_test_point": m.delta_c / err,
+        "verdict": cert.verdict, "certified_fraction": cert.certified_fraction,
+        "smallest_ratio": cert.smallest_ratio,
+        "sampled_proved_fraction": cert.sampled["proved_fraction"],
+        "adversarial_max_ratio": cert.adversarial["max_ratio"],
+        "seconds": cert.seconds, "summary": cert.summary(), "statements": cert.statements()})
 
 
 ITEMS: dict[str, Item] = {it.name: it for it in (
@@ -842,7 +860,8 @@ ITEMS: dict[str, Item] = {it.name: it for it in (
     Item("fig8", "Fig. 8: ARZ open loop", make_fig8, needs=("table2",)),
     Item("fig9", "Fig. 9: ARZ rho, v, exact against network", make_fig9, needs=("table2",)),
     Item("fig10", "Fig. 10: ARZ c-hat comparison", make_fig10, needs=("table2",)),
-    Item("certificate", "the certificate", make_certificate),
+    Item("certificate", "the certificate: stability margin against the network's gain error",
+         make_certificate, models=(GAIN_MODEL,)),
 )}
 
 
@@ -1117,9 +1136,18 @@ def _item_body(out: Path, name: str, res: dict) -> list[str]:
     if "markdown" in res:
         lines += [res["markdown"], ""]
     if name == "certificate":
-        lines.append("The certificate: " + ("available; " + res.get("note", "") if
-                                            res.get("available") else
-                                            "not available in this build."))
+        if not res.get("available"):
+            lines.append("The certificate: not available in this build.")
+        else:
+            lines += [f"At the paper's test point (N = {res['N']}) the loop's stability margin "
+                      f"is delta_c = {res['delta_c_test_point']:.3g} "
+                      f"({100 * res['relative_c_test_point']:.2f} % of the gain's norm) and the "
+                      f"network's gain error {res['gain_error_test_point']:.3g}: "
+                      f"{res['margin_over_error_test_point']:.0f}x inside it.", "",
+                      f"Over the paper's box: {res['summary']}", "", "What is proved:", ""]
+            lines += [f"- {st}" for st in res["statements"]]
+            lines += ["", "The full report: [certificate/certificate.md]"
+                      "(certificate/certificate.md)."]
     for f in sorted((out / name).glob("*.png")) if (out / name).is_dir() else []:
         lines.append(f"![{name}]({f.relative_to(out).as_posix()})")
     facts = {k: v for k, v in res.items() if k not in ("markdown", "rows")}

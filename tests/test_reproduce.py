@@ -56,22 +56,36 @@ def test_a_damaged_cache_entry_is_said_in_one_line_and_made_again(tmp_path) -> N
     assert rc == 0 and "unreadable" in text and "fig4: done in" in text
 
 
-def test_an_item_not_in_this_build_is_reported_not_failed_and_cached(tmp_path) -> None:
-    """The certificate item (no torch, seconds): reported, not failed, while the project has no
-    certificate; cached on the second run; a damaged record is said in one line and remade."""
+def test_an_item_is_cached_and_a_damaged_record_remade(tmp_path) -> None:
+    """A cheap item (the training curves of the shipped models): made, cached on the second run, made again
+    under other options; a damaged record is said in one line and remade."""
     out = tmp_path / "c"
+    rc, text = _run(["--quick", "--only", "fig3", "--out", str(out)])
+    assert rc == 0 and "[1/1] fig3: done in" in text, text
+    rc, text = _run(["--quick", "--only", "fig3", "--out", str(out)])
+    assert rc == 0 and "fig3: cached" in text, text
+    rc, text = _run(["--quick", "--retrain", "--only", "fig3", "--out", str(out)])  # remade
+    assert rc == 0 and "fig3: done in" in text, text
+    (out / ".cache" / "fig3.json").write_text("{")
+    rc, text = _run(["--quick", "--retrain", "--only", "fig3", "--out", str(out)])
+    lines = [ln for ln in text.splitlines() if "cache entry damaged" in ln]
+    assert len(lines) == 1 and "unreadable" in lines[0] and "done in" in text, text
+
+
+@pytest.mark.slow
+def test_the_certificate_item_reports_the_margin_and_what_is_proved(tmp_path) -> None:
+    """The certificate item (about a minute): the shipped gain model's error at the paper's
+    test point sits inside the loop's margin there, and the report says which parts are
+    proofs and which estimates."""
+    out = tmp_path / "cert"
     rc, text = _run(["--quick", "--only", "certificate", "--out", str(out)])
     assert rc == 0 and "[1/1] certificate: done in" in text, text
     report = (out / "report.md").read_text()
-    assert "not available in this build" in report or "available;" in report
-    rc, text = _run(["--quick", "--only", "certificate", "--out", str(out)])
-    assert rc == 0 and "certificate: cached" in text, text
-    rc, text = _run(["--only", "certificate", "--out", str(out)])  # other options: remade
-    assert rc == 0 and "certificate: done in" in text, text
-    (out / ".cache" / "certificate.json").write_text("{")
-    rc, text = _run(["--only", "certificate", "--out", str(out)])
-    lines = [ln for ln in text.splitlines() if "cache entry damaged" in ln]
-    assert len(lines) == 1 and "unreadable" in lines[0] and "done in" in text, text
+    assert "delta_c = " in report and "x inside it" in report
+    assert "What is proved:" in report and "Estimated, not proved" in report
+    ratio = float(report.split(": ", 1)[1].split("x inside it")[0].rsplit(" ", 1)[-1])
+    assert ratio > 10
+    assert (out / "certificate" / "certificate.md").is_file()
 
 
 @pytest.mark.parametrize("args, says", [

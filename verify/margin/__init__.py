@@ -8,6 +8,9 @@ from ._box import SetMargin as SetMargin
 from ._box import margin_grid as margin_grid
 from ._box import margin_over_box as margin_over_box
 from ._box import margin_over_set as margin_over_set
+from ._certify import Certificate as Certificate
+from ._certify import CertifyError as CertifyError
+from ._certify import certify_network as certify_network
 from ._margin import DiscreteMargin as DiscreteMargin
 from ._margin import StabilityMargin as StabilityMargin
 from ._margin import UnstableLoopError as UnstableLoopError
