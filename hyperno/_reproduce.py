@@ -212,6 +212,12 @@ def _heat(ax: Any, x: NDArray, t: NDArray, Z: NDArray, title: str, *, xlabel: st
     ax.set_xlabel(xlabel)
     ax.set_title(title, fontsize=10)
     cb = ax.figure.colorbar(im, ax=ax)
+    if "norm" in kw:  # the ticks of hyperno._plots: labels that do not run into each other
+        from hyperno._plots import _power_label, symlog_ticks
+
+        ticks = symlog_ticks(kw["norm"].linthresh, kw["norm"].vmax)
+        cb.set_ticks(ticks, labels=[_power_label(v) for v in ticks])
+        cb.minorticks_off()
     cb.set_label(label)
 
 

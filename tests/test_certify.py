@@ -149,6 +149,8 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
         assert main(["certify", "--model", str(other), "--scenario", "paper-2x2"]) == 2
     lines = [s for s in err.getvalue().splitlines() if s.startswith("hyperno: error")]
     assert len(lines) == 4 and "paper-arz" in lines[0]
+    # a missing file is read as a shipped model's name too, and the line lists the shipped ones
+    assert "paper-2x2-gain" in lines[1] and "none.pt" in lines[1]
     assert "spectral abscissa" in lines[2] and "N = 6" in lines[2]
     assert "not trained on the paper-2x2 family" in lines[3]
 

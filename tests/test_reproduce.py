@@ -57,8 +57,8 @@ def test_a_damaged_cache_entry_is_said_in_one_line_and_made_again(tmp_path) -> N
 
 
 def test_an_item_is_cached_and_a_damaged_record_remade(tmp_path) -> None:
-    """A cheap item (the training curves of the shipped models): made, cached on the second run, made again
-    under other options; a damaged record is said in one line and remade."""
+    """A cheap item (the training curves of the shipped models): made, cached on the second run,
+    made again under other options; a damaged record is said in one line and remade."""
     out = tmp_path / "c"
     rc, text = _run(["--quick", "--only", "fig3", "--out", str(out)])
     assert rc == 0 and "[1/1] fig3: done in" in text, text

@@ -94,6 +94,19 @@ def test_training_lowers_the_error_below_the_mean_predictor(data, tmp_path) -> N
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
 
+def test_checkpoint_has_the_mode_of_any_file_the_user_writes(ckpt, tmp_path) -> None:
+    """The atomic write (a temporary file renamed over the target) must not leave the
+    checkpoint owner-only (mkstemp's 0600) when other outputs get the umask's mode."""
+    import stat
+
+    from hyperno.learn._train import _read, save_checkpoint
+
+    out = save_checkpoint(_read(ckpt), tmp_path / "copy.pt")
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    assert stat.S_IMODE(out.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode)
+
+
 def test_checkpoint_rebuilds_the_model_from_the_file_alone(data, tmp_path) -> None:
     path = tmp_path / "m.pt"
     t = train(config=CFG, data=data, options=dataclasses.replace(OPTS, epochs=2),

@@ -447,7 +447,8 @@ def _check_stable(A: NDArray, N: int, scheme: str, gains: object,
     abscissa = float(np.max(lam.real))
     if abscissa >= 0.0:
         raise UnstableLoopError(
-            f"the nominal loop is not stable: spectral abscissa {abscissa:.6g} >= 0 1/s "
+            f"the {'nominal loop (exact gains)' if gains is None else 'loop with the given gains'}"
+            f" is not stable: spectral abscissa {abscissa:.6g} >= 0 1/s "
             f"(N = {N}, {scheme}), so it has no stability margin.", name="gains",
             value="exact" if gains is None else "given", allowed="gains of a stable loop")
     return abscissa

@@ -32,7 +32,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                     "sound; the exact gains' and the margin's variation over a cell: sampled "
                     "estimates). Exit 0 certified, 4 refuted (counterexample written), "
                     "5 undecided.")
-    c.add_argument("--model", required=True, metavar="CKPT", help="checkpoint ('gain' preset)")
+    c.add_argument("--model", required=True, metavar="CKPT",
+                   help="checkpoint ('gain' preset), or the name of a shipped model "
+                        "(hyperno.learn.pretrained())")
     c.add_argument("--scenario", required=True, metavar="S",
                    help=f"the parameter box: one of {', '.join(CERTIFY_SCENARIOS)}")
     c.add_argument("--json", type=Path, default=None, metavar="FILE",
@@ -65,6 +67,7 @@ def run_certify(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from hyperno.learn._pretrained import resolve_model
     from hyperno.learn._provider import NetworkKernels
     from hyperno.learn._train import load_checkpoint
     from hyperno.verify import PAPER_BOX, UnstableLoopError, stability_margin
@@ -80,7 +83,7 @@ def run_certify(args: argparse.Namespace) -> int:
     for what in ("json", "report", "counterexample"):
         if getattr(args, what) is not None:
             check_output_file(getattr(args, what), what=f"--{what}")
-    ck = load_checkpoint(args.model)
+    ck = load_checkpoint(resolve_model(args.model))
     if ck.config.preset != "gain":
         raise CertifyError(f"--model {args.model} is a {ck.config.preset!r} model; certify "
                            "bounds the 'gain' preset (MLP branch) only.")
