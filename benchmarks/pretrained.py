@@ -70,8 +70,12 @@ def main() -> None:
     torch.set_num_threads(1)
     if args.cmd == "measure":
         for name in [args.name] if args.name else pretrained():
-            trajectories = pretrained_info(name)["accuracy"].get("test_set", {}).get("set") in (
-                "paper", "arz")
+            test_set = pretrained_info(name)["accuracy"].get("test_set")
+            if not test_set and not args.name:  # e.g. paper-2x2-loop: held-out runs of its
+                print(f"{name}: no test set in its metadata; its claim is checked by its own "
+                      "test (tests/test_loop_set.py)", flush=True)  # own split, not fresh draws
+                continue
+            trajectories = (test_set or {}).get("set") in ("paper", "arz")
             measure(name, (1 if trajectories else 50) if args.smoke else args.n)
         return
     manifest = read_manifest(args.data)
