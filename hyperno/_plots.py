@@ -134,10 +134,13 @@ def _power_label(v: float) -> str:
 
 
 def _heat(ax: Any, x: NDArray[np.float64], t: NDArray[np.float64], Z: NDArray[np.float64],
-          title: str, xlabel: str = "x", cmap: str = "RdBu_r", label: str = "") -> Any:
+          title: str, xlabel: str = "x", cmap: str = "RdBu_r", label: str = "", *,
+          ylabel: str | None = "t (s)", title_size: float | None = None) -> Any:
     """A space-time map; a diverging ``cmap`` gets limits symmetric about zero, so that zero
     is the colormap's neutral centre, and a symmetric log scale (linear up to the initial
-    amplitude) if the amplitude grows by more than :data:`LOG_GROWTH`."""
+    amplitude) if the amplitude grows by more than :data:`LOG_GROWTH`. NaN (a triangle's
+    upper half) is left blank; ``ylabel=None`` leaves the axis unlabelled (a panel beside a
+    labelled one)."""
     kw: dict = {}
     if cmap in ("RdBu_r", "RdBu", "coolwarm", "seismic", "bwr"):
         amp = np.nanmax(np.abs(Z), axis=1)  # the amplitude at each time
@@ -150,10 +153,11 @@ def _heat(ax: Any, x: NDArray[np.float64], t: NDArray[np.float64], Z: NDArray[np
             title = f"{title} (symmetric log scale)"
         else:
             kw = {"vmin": -vmax, "vmax": vmax}
-    im = ax.pcolormesh(x, t, Z, shading="auto", cmap=cmap, **kw)
+    im = ax.pcolormesh(x, t, np.ma.masked_invalid(Z), shading="auto", cmap=cmap, **kw)
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("t (s)")
-    ax.set_title(title)
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=title_size)
     cb = ax.figure.colorbar(im, ax=ax)
     if "norm" in kw:
         ticks = symlog_ticks(kw["norm"].linthresh, kw["norm"].vmax)

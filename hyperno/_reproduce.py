@@ -190,35 +190,12 @@ def have_model(name: str) -> bool:
 
 def _heat(ax: Any, x: NDArray, t: NDArray, Z: NDArray, title: str, *, xlabel: str,
           label: str, centred: bool = True, cmap: str | None = None) -> None:
-    """A space-time (or space-space) map, x across, t up; a diverging colour scale centred on
-    zero for signed data (symmetric log if the amplitude grows by more than
-    :data:`hyperno._plots.LOG_GROWTH` along the rows), viridis otherwise."""
-    from hyperno._plots import LOG_GROWTH
+    """:func:`hyperno._plots._heat` in the report's style: a diverging scale centred on zero
+    for signed data (``centred``), viridis otherwise; the y label left to the caller."""
+    from hyperno._plots import _heat as heat
 
-    kw: dict[str, Any] = {}
-    if centred:
-        amp = np.nanmax(np.abs(np.asarray(Z, dtype=float)), axis=1)
-        vmax = float(np.nanmax(amp)) or 1.0
-        start = amp[amp > 0]
-        if start.size and vmax > LOG_GROWTH * start[0]:  # a blow-up: linear near the start
-            from matplotlib.colors import SymLogNorm
-
-            kw = {"norm": SymLogNorm(linthresh=float(start[0]), vmin=-vmax, vmax=vmax)}
-            title += " (symmetric log scale)"
-        else:
-            kw = {"vmin": -vmax, "vmax": vmax}
-    im = ax.pcolormesh(x, t, np.ma.masked_invalid(Z), shading="auto",
-                       cmap=cmap or ("RdBu_r" if centred else "viridis"), **kw)
-    ax.set_xlabel(xlabel)
-    ax.set_title(title, fontsize=10)
-    cb = ax.figure.colorbar(im, ax=ax)
-    if "norm" in kw:  # the ticks of hyperno._plots: labels that do not run into each other
-        from hyperno._plots import _power_label, symlog_ticks
-
-        ticks = symlog_ticks(kw["norm"].linthresh, kw["norm"].vmax)
-        cb.set_ticks(ticks, labels=[_power_label(v) for v in ticks])
-        cb.minorticks_off()
-    cb.set_label(label)
+    heat(ax, x, t, Z, title, xlabel=xlabel, cmap=cmap or ("RdBu_r" if centred else "viridis"),
+         label=label, ylabel=None, title_size=10)
 
 
 def _rel_l2(a: NDArray, ref: NDArray) -> float:
