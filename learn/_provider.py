@@ -375,11 +375,16 @@ class NetworkKernels:
     def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:
         """Whether ``(c, r)`` lies outside the widened training ranges or, if the provider has
         one, outside the ``box`` (see the module doc)."""
-        if self.box is not None and ((np.abs(c) > self.box[0][:, None]).any()
-                                     or abs(r) > self.box[1]):
-            return True
-        return bool((c < self._lo).any() or (c > self._hi).any()
-                    or not (self._r_lo <= r <= self._r_hi))
+        return bool(self._ood_mask(np.asarray(c, dtype=np.float64)[None],
+                                   np.array([float(r)]))[0])
+
+    def _ood_mask(self, c: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """The out-of-distribution rule for a batch ``c`` (B, 4, N+1), ``r`` (B,): shape (B,)."""
+        ood = ((c < self._lo) | (c > self._hi)).any(axis=(1, 2))
+        ood |= ~((self._r_lo <= r) & (r <= self._r_hi))
+        if self.box is not None:
+            ood |= (np.abs(c) > self.box[0][:, None]).any(axis=(1, 2)) | (np.abs(r) > self.box[1])
+        return ood
 
     def _exact(self) -> object:
         if self._fallback is None:
@@ -419,11 +424,7 @@ class NetworkKernels:
         counts only: those evaluations are made already)."""
         c = np.asarray(c, dtype=np.float64).reshape(-1, 4, self.N + 1)
         r = np.asarray(r, dtype=np.float64).reshape(-1)
-        ood = ((c < self._lo) | (c > self._hi)).any(axis=(1, 2))
-        ood |= ~((self._r_lo <= r) & (r <= self._r_hi))
-        if self.box is not None:
-            ood |= (np.abs(c) > self.box[0][:, None]).any(axis=(1, 2)) | (np.abs(r) > self.box[1])
-        bad = np.flatnonzero(ood)
+        bad = np.flatnonzero(self._ood_mask(c, r))
         if not bad.size:
             self.calls += r.size
             return
