@@ -8,6 +8,8 @@ controller with exact kernels (:func:`hyperno.simulate` with
 Layout of a training directory ``out``::
 
     out/seed<k>/model.zip     the latest checkpoint (policy, optimizer, step count)
+    out/seed<k>/vecnormalize.pkl  the observation/reward statistics of that checkpoint
+                              (``PPOConfig(normalize=True)`` only; frozen at evaluation)
     out/seed<k>/state.json    format version, config, timesteps done, training seconds
     out/seed<k>/curve.csv     one row per finished training episode (the training curve)
 
@@ -37,6 +39,8 @@ from hyperno.envs._hyperbolic import ENV_ID, Hyperbolic2x2Options
 log = logging.getLogger(__name__)
 
 STATE_VERSION = 1
+VECNORMALIZE = "vecnormalize.pkl"
+"""The file of a checkpoint's ``VecNormalize`` statistics, beside ``model.zip``."""
 CURVE_FIELDS = ("timesteps", "episode", "return", "length", "final_norm", "blowup", "seconds")
 
 
@@ -76,27 +80,66 @@ class PPOConfig:
     adaptive controller peaks at 30 on this plant, below it. Evaluation uses the default."""
     checkpoint_every: int = 20_480
     """Write a checkpoint after the rollout that passes every this many steps (>= 1)."""
+    n_envs: int = 1
+    """Environments stepped side by side in one process (``DummyVecEnv``, 1..64): the policy
+    runs once per step for all of them, which is most of a step's cost at N = 20. A rollout
+    holds ``n_steps * n_envs`` transitions."""
+    n_epochs: int = 10
+    """Passes over each rollout (>= 1)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (0 < lambda <= 1)."""
+    ent_coef: float = 0.0
+    """Entropy bonus weight (>= 0)."""
+    clip_range: float = 0.2
+    """PPO's probability-ratio clip (> 0)."""
+    net_width: int = 64
+    """Units in each of the two hidden layers of the policy and of the value network
+    (separate networks, tanh, as stable-baselines3's ``MlpPolicy``; 4..1024)."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of the Gaussian policy in the rescaled action
+    [-1, 1] (0: std 1, i.e. 20 in ``U``; -1: 7.4; finite, in [-5, 2])."""
+    normalize: bool = False
+    """Wrap the environments in ``VecNormalize``: observations standardized by running
+    mean and variance (clipped at 10 standard deviations), rewards divided by the running
+    standard deviation of the discounted return. The statistics are saved beside every
+    checkpoint (``vecnormalize.pkl``) and frozen when the policy is evaluated."""
 
     def __post_init__(self) -> None:
         err = EnvOptionError
         check_int("timesteps", self.timesteps, low=1, error=err)
         check_int("n_steps", self.n_steps, low=2, error=err)
+        check_int("n_envs", self.n_envs, low=1, high=64, error=err)
+        check_int("n_epochs", self.n_epochs, low=1, error=err)
+        check_int("net_width", self.net_width, low=4, high=1024, error=err)
+        check_real("gae_lambda", self.gae_lambda, low=0.0, low_open=True, high=1.0, error=err)
+        check_positive("ent_coef", self.ent_coef, allow_zero=True, error=err)
+        check_positive("clip_range", self.clip_range, error=err)
+        check_real("log_std_init", self.log_std_init, low=-5.0, high=2.0, error=err)
+        if not isinstance(self.normalize, bool):
+            raise err(f"normalize = {self.normalize!r} must be True or False.",
+                      name="normalize", value=self.normalize, allowed="True or False")
         check_int("batch_size", self.batch_size, low=2, error=err)
         check_int("checkpoint_every", self.checkpoint_every, low=1, error=err)
-        if self.batch_size > self.n_steps or self.n_steps % self.batch_size:
-            raise err(f"batch_size = {self.batch_size} must divide n_steps = {self.n_steps} "
-                      "(PPO splits each rollout of n_steps into minibatches of batch_size; a "
-                      "larger or non-dividing one is cut short); use a divisor of n_steps.",
+        what = "n_steps" if self.n_envs == 1 else "n_steps * n_envs"
+        if self.batch_size > self.rollout or self.rollout % self.batch_size:
+            raise err(f"batch_size = {self.batch_size} must divide {what} = {self.rollout} "
+                      "(PPO splits each rollout into minibatches of batch_size; a larger or "
+                      f"non-dividing one is cut short); use a divisor of {what}.",
                       name="batch_size", value=self.batch_size,
-                      allowed=f"a divisor of n_steps = {self.n_steps}")
-        if self.timesteps < self.n_steps:
-            raise err(f"timesteps = {self.timesteps} is below n_steps = {self.n_steps}: PPO "
-                      f"trains whole rollouts, so it would train {self.n_steps} steps; use "
-                      "timesteps >= n_steps or a smaller n_steps.", name="timesteps",
-                      value=self.timesteps, allowed=f">= n_steps = {self.n_steps}")
+                      allowed=f"a divisor of {what} = {self.rollout}")
+        if self.timesteps < self.rollout:
+            raise err(f"timesteps = {self.timesteps} is below {what} = {self.rollout}: PPO "
+                      f"trains whole rollouts, so it would train {self.rollout} steps; use "
+                      f"timesteps >= {what} or a smaller n_steps.", name="timesteps",
+                      value=self.timesteps, allowed=f">= {what} = {self.rollout}")
         check_positive("learning_rate", self.learning_rate, error=err)
         check_real("gamma", self.gamma, low=0.0, low_open=True, high=1.0, error=err)
         self.env_options()  # validates omega0, N, T, scheme
+
+    @property
+    def rollout(self) -> int:
+        """Environment steps per rollout, ``n_steps * n_envs``."""
+        return self.n_steps * self.n_envs
 
     def env_options(self) -> Hyperbolic2x2Options:
         """The environment's options."""
@@ -109,14 +152,76 @@ class PPOConfig:
         d.pop("timesteps")
         return d
 
+    def ppo_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of stable-baselines3's ``PPO`` for this config."""
+        w = self.net_width
+        return {"n_steps": self.n_steps, "batch_size": self.batch_size,
+                "learning_rate": self.learning_rate, "gamma": self.gamma,
+                "gae_lambda": self.gae_lambda, "ent_coef": self.ent_coef,
+                "clip_range": self.clip_range, "n_epochs": self.n_epochs,
+                "policy_kwargs": {"net_arch": {"pi": [w, w], "vf": [w, w]},
+                                  "log_std_init": self.log_std_init}}
+
+    @classmethod
+    def from_fields(cls, fields: dict[str, Any], **overrides: Any) -> PPOConfig:
+        """A config from a saved ``training_fields()`` dict (one written before a field
+        existed takes that field's default), with ``overrides``."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(fields) - names)
+        if unknown:
+            raise RLTrainingError(f"unknown PPO config fields {unknown}; this hyperno knows "
+                                  f"{sorted(names)}.")
+        return cls(**(fields | overrides))
+
 
 def make_env(options: Hyperbolic2x2Options, **overrides: Any) -> gym.Env:
-    """``Hyperbolic2x2-v0`` with the action rescaled to [-1, 1] (what the policy outputs)."""
+    """``Hyperbolic2x2-v0`` with the action rescaled to [-1, 1] (what the policy outputs).
+
+    stable-baselines3 clips a Gaussian policy's sample to this box before it is rescaled, so
+    the plant never sees more than ``+-u_max``."""
     import hyperno.envs  # noqa: F401  (registers the id)
 
     kw = dataclasses.asdict(options) | overrides
     one = np.ones(1, dtype=np.float32)  # float32 bounds, as the action space's own
     return gym.wrappers.RescaleAction(gym.make(ENV_ID, **kw), -one, one)
+
+
+def make_vec_env(config: PPOConfig, *, vecnormalize: str | Path | None = None) -> Any:
+    """The training environments of ``config``: ``n_envs`` copies in a ``DummyVecEnv``
+    (each in a ``Monitor``), in a ``VecNormalize`` when ``config.normalize``.
+
+    ``vecnormalize`` (a saved ``vecnormalize.pkl``) restores the statistics of a checkpoint,
+    still updating (training)."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    options = config.env_options()
+    venv = DummyVecEnv([lambda: Monitor(make_env(options))] * config.n_envs)
+    if not config.normalize:
+        return venv
+    if vecnormalize is not None:
+        return _load_vecnormalize(vecnormalize, venv, training=True)
+    return VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, clip_reward=10.0,
+                        gamma=config.gamma)
+
+
+def _load_vecnormalize(path: str | Path, venv: Any, *, training: bool) -> Any:
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    path = Path(path)
+    if not path.exists():
+        raise RLTrainingError(f"no normalization statistics at {path} (the run was trained "
+                              "with normalize=True); restore it or train that seed again.")
+    try:
+        vn = VecNormalize.load(str(path), venv)
+    except (EOFError, pickle.UnpicklingError, AttributeError, ValueError) as exc:
+        raise RLTrainingError(f"{path} is corrupt or truncated, not a VecNormalize file "
+                              f"({type(exc).__name__}: {exc}).") from None
+    vn.training = training
+    vn.norm_reward = training and vn.norm_reward
+    return vn
 
 
 @dataclass(frozen=True)
@@ -141,23 +246,27 @@ def _callback(curve: Path, t_prior: float, t_start: float, cfg: PPOConfig, save:
         """Appends each finished episode to the curve, checkpoints, stops at the time cap."""
 
         def _on_training_start(self) -> None:
-            self.ret = 0.0
+            self.ret = np.zeros(cfg.n_envs)
             self.episode = episode0
             self.last_ckpt = self.model.num_timesteps
             self.file = curve.open("a", newline="")
             self.writer = csv.writer(self.file)
 
         def _on_step(self) -> bool:
-            self.ret += float(self.locals["rewards"][0])
-            if self.locals["dones"][0]:
-                info = self.locals["infos"][0]
+            env = self.training_env
+            # the environment's own reward, not the normalized one PPO learns from
+            raw = (env.get_original_reward() if hasattr(env, "get_original_reward")
+                   else self.locals["rewards"])
+            self.ret += np.asarray(raw, dtype=np.float64).reshape(-1)
+            for i in np.flatnonzero(self.locals["dones"]):
+                info = self.locals["infos"][i]
                 self.episode += 1
                 self.writer.writerow([self.model.num_timesteps, self.episode,
-                                      f"{self.ret:.6g}", info["step"], f"{info['norm']:.6g}",
+                                      f"{self.ret[i]:.6g}", info["step"], f"{info['norm']:.6g}",
                                       int(info["blowup"]),
                                       f"{t_prior + time.perf_counter() - t_start:.2f}"])
                 self.file.flush()
-                self.ret = 0.0
+                self.ret[i] = 0.0
             elapsed = t_prior + time.perf_counter() - t_start
             return max_seconds is None or elapsed < max_seconds
 
@@ -209,16 +318,18 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
     torch.set_num_threads(check_int("threads", threads, low=1, error=EnvOptionError))
     d = Path(out) / f"seed{seed}"
     state_file, model_file, curve = d / "state.json", d / "model.zip", d / "curve.csv"
-    env = make_env(config.env_options())
+    vn_file = d / VECNORMALIZE
     if state_file.exists():
         if not resume:
             raise RLTrainingError(f"{d} already holds a run; pass resume=True (--resume) to "
                                   "continue it, or choose another output directory.")
         state = read_state(state_file)
-        if state["config"] != config.training_fields():
-            diff = {k: (v, config.training_fields()[k]) for k, v in state["config"].items()
+        saved = PPOConfig.from_fields(state["config"]).training_fields()
+        if saved != config.training_fields():
+            diff = {k: (v, config.training_fields()[k]) for k, v in saved.items()
                     if config.training_fields().get(k) != v}
             raise RLTrainingError(f"{d} was trained with other settings (saved, given): {diff}")
+        env = make_vec_env(config, vecnormalize=vn_file if config.normalize else None)
         model = load_model(model_file, env)
         t_prior, episode0 = float(state["seconds"]), int(state["episodes"])
         done = int(model.num_timesteps)
@@ -236,9 +347,9 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
             log.warning("seed %d: nothing to resume in %s (no checkpoint); training from "
                         "scratch", seed, d)
         d.mkdir(parents=True, exist_ok=True)
-        model = PPO("MlpPolicy", env, n_steps=config.n_steps, batch_size=config.batch_size,
-                    learning_rate=config.learning_rate, gamma=config.gamma, seed=seed,
-                    device="cpu", verbose=0)
+        env = make_vec_env(config)
+        model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
+                    **config.ppo_kwargs())
         with curve.open("w", newline="") as f:
             csv.writer(f).writerow(CURVE_FIELDS)
         t_prior, episode0 = 0.0, 0
@@ -249,6 +360,10 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
     def save() -> None:
         tmp = d / "model.tmp.zip"
         model.save(tmp)
+        if config.normalize:  # both written before either replaces its file
+            tmp_vn = d / (VECNORMALIZE + ".tmp")
+            env.save(str(tmp_vn))
+            tmp_vn.replace(vn_file)
         tmp.replace(model_file)
         state = {"version": STATE_VERSION, "config": config.training_fields(),
                  "timesteps": int(model.num_timesteps),
@@ -263,10 +378,10 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
 
     remaining = config.timesteps - int(model.num_timesteps)
     if remaining > 0 and (max_seconds is None or t_prior < max_seconds):
-        if remaining % config.n_steps:
-            log.info("seed %d: PPO trains whole rollouts of n_steps = %d: %d steps in all, "
-                     "not %d", seed, config.n_steps, int(model.num_timesteps) + config.n_steps
-                     * -(-remaining // config.n_steps), config.timesteps)
+        if remaining % config.rollout:
+            log.info("seed %d: PPO trains whole rollouts of n_steps * n_envs = %d: %d steps "
+                     "in all, not %d", seed, config.rollout, int(model.num_timesteps)
+                     + config.rollout * -(-remaining // config.rollout), config.timesteps)
         cb = _callback(curve, t_prior, t_start, config, save, max_seconds, episode0)
         model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False)
         if int(model.num_timesteps) != saved_at[0]:  # not just written by the last rollout
@@ -418,11 +533,11 @@ class Run:
 
 
 def _record(options: Hyperbolic2x2Options, env: Any, policy: Any, omega0: float,
-            record_every: int, name: str, seed: int | None) -> Run:
+            record_every: int, name: str, seed: int | None, *, reset_seed: int = 0) -> Run:
     from hyperno.discretize import SimulationResult
 
     base = env.unwrapped
-    obs, info = env.reset(seed=0, options={"omega0": omega0})
+    obs, info = env.reset(seed=reset_seed, options={"omega0": omega0})
     t, us, ms, Us = [0.0], [base.state[0]], [base.state[1]], [0.0]
     blowup_t = None
     while True:
@@ -441,15 +556,44 @@ def _record(options: Hyperbolic2x2Options, env: Any, policy: Any, omega0: float,
     return Run(name, omega0, seed, res, blowup_t, options)
 
 
+def load_policy(model_file: str | Path) -> Any:
+    """The deterministic policy of a checkpoint: a function from one observation (shape
+    (2(N+1),), float32) to the rescaled action (shape (1,)).
+
+    When ``vecnormalize.pkl`` lies beside ``model_file`` (a ``normalize=True`` run), the
+    observation is standardized with its statistics, frozen: evaluating does not update them.
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    model_file = Path(model_file)
+    model = load_model(model_file)
+    vn_file = model_file.with_name(VECNORMALIZE)
+    if not vn_file.exists():
+        return lambda o: model.predict(o, deterministic=True)[0]
+    n = int(np.prod(model.observation_space.shape))
+    N = n // 2 - 1
+    vn = _load_vecnormalize(vn_file, DummyVecEnv([lambda: make_env(
+        Hyperbolic2x2Options(N=N))]), training=False)
+    if vn.observation_space.shape != model.observation_space.shape:
+        raise RLTrainingError(f"{vn_file} normalizes observations of shape "
+                              f"{vn.observation_space.shape}, the policy takes "
+                              f"{model.observation_space.shape}; they are not of one run.")
+
+    def policy(obs: NDArray[np.float32]) -> NDArray[np.float32]:
+        return model.predict(vn.normalize_obs(obs), deterministic=True)[0]
+
+    policy.vecnormalize = vn  # type: ignore[attr-defined]  (for tests and inspection)
+    return policy
+
+
 def rollout_ppo(model_file: str | Path, options: Hyperbolic2x2Options, omega0: float, *,
                 seed: int | None = None, record_every: int = 10) -> Run:
-    """The deterministic PPO policy of ``model_file`` on one episode at ``omega0``.
+    """The deterministic PPO policy of ``model_file`` on one episode at ``omega0`` (its
+    ``VecNormalize`` statistics, when saved beside it, frozen; :func:`load_policy`).
 
     The environment uses ``options`` (the default blow-up factor 1e3 unless given)."""
     env = make_env(options)
-    model = load_model(model_file)
-    run = _record(options, env, lambda o: model.predict(o, deterministic=True)[0], omega0,
-                  record_every, "ppo", seed)
+    run = _record(options, env, load_policy(model_file), omega0, record_every, "ppo", seed)
     env.close()
     return run
 
