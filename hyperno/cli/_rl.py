@@ -44,6 +44,11 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="checkpoint after the rollout passing every this many steps")
     t.add_argument("--max-minutes", type=_positive_float, default=None,
                    help="stop a seed (with a checkpoint) after this much training time")
+    t.add_argument("--config", metavar="JSON", default=None,
+                   help="PPO settings from a file of benchmarks/ppo_search.py (cfg<k>.json or "
+                        "final/best.json: VecNormalize, environments, learning rate, ...); "
+                        "they replace --omega0, --N, --T, --n-steps and --batch-size, while "
+                        "--timesteps and --checkpoint-every still apply")
     t.add_argument("--threads", type=_int_at_least(1), default=1, help="torch CPU threads")
     t.add_argument("--resume", action="store_true",
                    help="continue the seeds found in --out up to --timesteps (same settings)")
@@ -73,10 +78,25 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
 
 def _config(args: argparse.Namespace):  # noqa: ANN202  (PPOConfig; imported lazily)
     """The :class:`PPOConfig` of ``rl train``; a bad field is reported as its option."""
+    import json
+    from pathlib import Path
+
     from hyperno._validation import ParameterError
     from hyperno.rl._ppo import PPOConfig
 
+    from ._common import CLIError
+
     try:
+        if getattr(args, "config", None) is not None:
+            path = Path(args.config)
+            try:
+                fields = json.loads(path.read_text())["fields"]
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                raise CLIError(f"--config {path}: not a PPO settings file of "
+                               f"benchmarks/ppo_search.py (a JSON object with 'fields'): "
+                               f"{exc}") from None
+            return PPOConfig.from_fields(fields, timesteps=args.timesteps,
+                                         checkpoint_every=args.checkpoint_every)
         return PPOConfig(timesteps=args.timesteps, omega0=args.omega0, N=args.N, T=args.T,
                          n_steps=args.n_steps, batch_size=args.batch_size,
                          checkpoint_every=args.checkpoint_every)

@@ -568,7 +568,10 @@ def load_policy(model_file: str | Path) -> Any:
     model_file = Path(model_file)
     model = load_model(model_file)
     vn_file = model_file.with_name(VECNORMALIZE)
-    if not vn_file.exists():
+    state_file = model_file.with_name("state.json")
+    normalized = vn_file.exists() or (state_file.exists() and bool(
+        read_state(state_file)["config"].get("normalize", False)))
+    if not normalized:
         return lambda o: model.predict(o, deterministic=True)[0]
     n = int(np.prod(model.observation_space.shape))
     N = n // 2 - 1
@@ -609,10 +612,12 @@ def rollout_open_loop(options: Hyperbolic2x2Options, omega0: float, *,
 
 
 def rollout_adaptive(options: Hyperbolic2x2Options, omega0: float, *,
-                     record_every: int = 10) -> Run:
-    """The exact-kernel adaptive controller (:func:`hyperno.simulate` with
+                     record_every: int = 10, provider: Any = None,
+                     name: str = "adaptive") -> Run:
+    """The adaptive controller (:func:`hyperno.simulate` with
     :class:`hyperno.AdaptiveBackstepping` and the ``paper-2x2`` scenario's adaptation
-    options) on the environment's plant, grid, scheme, ``dt`` and ``T``.
+    options; exact kernels, or ``provider``'s, e.g. a :class:`hyperno.learn.NetworkKernels`)
+    on the environment's plant, grid, scheme, ``dt``, ``T`` and blow-up rule.
 
     ``simulate`` recomputes ``U`` at each Runge-Kutta stage rather than holding it over the
     step as the environment does; both are the same plant discretization otherwise.
@@ -621,14 +626,16 @@ def rollout_adaptive(options: Hyperbolic2x2Options, omega0: float, *,
     from hyperno._scenarios import paper_2x2_scenario
 
     sc = paper_2x2_scenario()
+    kw = {} if provider is None else {"provider": provider}
     try:
-        res = simulate(sc.plant, AdaptiveBackstepping(options=sc.adaptation), T=options.T,
+        res = simulate(sc.plant, AdaptiveBackstepping(options=sc.adaptation, **kw), T=options.T,
                        dt=options.dt, N=options.N, u0=lambda x: np.sin(omega0 * np.pi * x),
-                       m0=lambda x: x, scheme=options.scheme, record_every=record_every)
+                       m0=lambda x: x, scheme=options.scheme, record_every=record_every,
+                       blowup=options.blowup)
         blowup_t = None
     except SimulationBlowUp as exc:
         res, blowup_t = exc.result, float(exc.result.t[-1])
-    return Run("adaptive", omega0, None, res, blowup_t, options)
+    return Run(name, omega0, None, res, blowup_t, options)
 
 
 def _mean_std(values: list[float]) -> str:
