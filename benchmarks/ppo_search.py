@@ -40,6 +40,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="training minutes of the best configuration per final seed")
     p.add_argument("--final-seeds", type=int, nargs="*", default=[0],
                    help="evaluation seeds of the final runs (none: search only)")
+    p.add_argument("--no-untuned", action="store_true",
+                   help="leave out configuration 0, the untuned defaults (sampled ones only)")
     p.add_argument("--smoke", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -60,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         out = Path(args.out)
         configs = [dataclasses.replace(c, timesteps=args.timesteps)
-                   for c in sample_configs(args.configs, seed=args.space_seed)]
+                   for c in sample_configs(args.configs, seed=args.space_seed,
+                                           untuned=not args.no_untuned)]
         minutes, final_minutes, final_steps = args.minutes, args.final_minutes, 100_000_000
     try:
         print(f"load {os.getloadavg()[0]:.1f}; {len(configs)} configurations, "

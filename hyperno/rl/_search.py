@@ -52,9 +52,18 @@ SPACE: dict[str, tuple[Any, ...]] = {
     "ent_coef": (0.0, 1e-4, 1e-3, 1e-2),
     "net_width": (64, 128, 256),
     "log_std_init": (-2.0, -1.0, -0.5, 0.0),
+    "blowup": (5.0, 10.0, 50.0),
 }
 """The search space: ``learning_rate`` log-uniform between its bounds, the rest uniform over
-the listed values. Every sampled configuration uses ``VecNormalize`` and 8 environments."""
+the listed values. Every sampled configuration uses ``VecNormalize`` and 8 environments.
+
+``blowup`` is the training environment's blow-up factor (an episode ends once the norm passes
+``blowup * (1 + norm0)``; evaluation always uses 1e3): with ``VecNormalize`` the observation
+statistics are those of every state visited, and with episodes that run to 50 (1 + norm0) = 96
+they are dominated by the blow-up tail (standard deviations of 40-60 per node against initial
+values of order 1, measured in a first search), so the policy sees the states it must act on
+as nearly zero. A lower factor ends a failing episode sooner and keeps the statistics on the
+states near the start."""
 
 
 def sample_configs(n: int, *, seed: int = 0, base: PPOConfig | None = None,
