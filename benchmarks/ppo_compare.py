@@ -3,13 +3,14 @@ network-based adaptive loop and PPO at omega0 = 2 and 10, one table and one figu
 
 ``python benchmarks/ppo_compare.py --search DIR`` reads the search directory of
 ``benchmarks/ppo_search.py`` (the tuned PPO: ``DIR/final/seed<s>``, its configuration
-``DIR/final/best.json``; the untuned stable-baselines3 defaults at the search budget:
-``DIR/cfg0/seed1000``), runs every controller from u0 = sin(omega0 pi x), m0 = x on
-paper-2x2 (N = 20, dt = 0.005 s, ``--T`` for all; the environment's blow-up rule, norm above
-1e3 (1 + norm at t = 0)), prints the table and writes it with the figure (norms and control
-inputs over time) into ``--figures``. ``--model`` is the network (a shipped name or a
-checkpoint file; default ``paper-2x2-loop``). ``--smoke``: a tiny PPO trained on 0.5 s
-episodes in a temporary directory and T = 0.5 s (CI).
+``DIR/final/best.json``); ``--untuned SEED_DIR`` adds the untuned stable-baselines3 defaults
+(a search's configuration 0, e.g. ``DIR/cfg0/seed1000``). Every controller runs from
+u0 = sin(omega0 pi x), m0 = x on paper-2x2 (N = 20, dt = 0.005 s, the same ``--T`` for all,
+the environment's blow-up rule: norm above 1e3 (1 + norm at t = 0)); the table is printed
+and written with the figure (norms and control inputs over time) into ``--figures``.
+``--model`` is the network (a shipped name or a checkpoint file; default
+``paper-2x2-loop``). ``--smoke``: a tiny PPO trained on 0.5 s episodes in a temporary
+directory and T = 0.5 s (CI).
 """
 
 from __future__ import annotations
@@ -22,21 +23,21 @@ import tempfile
 from pathlib import Path
 
 
-def _ppo_entries(search: Path, seeds: list[int]) -> list[tuple[str, Path, str]]:
+def _entry(label: str, d: Path) -> tuple[str, Path, str]:
     from hyperno.rl._ppo import read_state
 
-    entries = []
+    st = read_state(d / "state.json")
+    return (label, d / "model.zip",
+            f"{st['timesteps']} steps, {st['seconds'] / 60:.1f} min training")
+
+
+def _ppo_entries(search: Path, seeds: list[int], untuned: Path | None
+                 ) -> list[tuple[str, Path, str]]:
     best = json.loads((search / "final" / "best.json").read_text())
-    for s in seeds:
-        d = search / "final" / f"seed{s}"
-        st = read_state(d / "state.json")
-        entries.append((f"PPO tuned (cfg {best['config']}, seed {s})", d / "model.zip",
-                        f"{st['timesteps']} steps, {st['seconds'] / 60:.1f} min training"))
-    d = search / "cfg0" / "seed1000"
-    if (d / "state.json").exists():
-        st = read_state(d / "state.json")
-        entries.append(("PPO untuned (SB3 defaults)", d / "model.zip",
-                        f"{st['timesteps']} steps, {st['seconds'] / 60:.1f} min training"))
+    entries = [_entry(f"PPO tuned (cfg {best['config']}, seed {s})",
+                      search / "final" / f"seed{s}") for s in seeds]
+    if untuned is not None:
+        entries.append(_entry("PPO untuned (SB3 defaults)", untuned))
     return entries
 
 
@@ -45,6 +46,9 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--search", default="out/ppo_search", help="benchmarks/ppo_search.py's --out")
     p.add_argument("--seeds", type=int, nargs="+", default=[0], help="final PPO seeds")
+    p.add_argument("--untuned", default=None, metavar="SEED_DIR",
+                   help="a training directory seed<k> of the untuned defaults (the search's "
+                        "configuration 0) for the untuned PPO row")
     p.add_argument("--model", default="paper-2x2-loop",
                    help="network of the NO loop: shipped name or checkpoint file")
     p.add_argument("--T", type=float, default=20.0, help="horizon of every run (s)")
@@ -67,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
             ppo = [("PPO (smoke)", s.directory / "model.zip", f"{s.timesteps} steps")]
             T, figures = 0.5, tmp / "figures"
         else:
-            ppo = _ppo_entries(Path(args.search), args.seeds)
+            ppo = _ppo_entries(Path(args.search), args.seeds,
+                               None if args.untuned is None else Path(args.untuned))
             T, figures = args.T, Path(args.figures)
         load0 = os.getloadavg()[0]
         rows = compare(model=args.model, ppo=ppo, T=T)
