@@ -59,11 +59,14 @@ SEED_TABLE2 = {"exact": (1.51, 0.0, 0.0), "network": (0.043, 0.021, 0.011)}
 """The seed's Table 2: computation time (s), MSE % of rho and of v."""
 
 
-PPO_BUDGET: dict[str, Any] = {"timesteps": 200_000}
-"""``PPOConfig`` fields of the ``--retrain`` PPO run (one seed, trained at omega_0 = 2)."""
+PPO_BUDGET: dict[str, Any] = {"timesteps": 600_000}
+"""Overrides of the tuned PPO configuration (``hyperno.rl._search.tuned_config``: VecNormalize,
+8 environments, the best of the 2026-12-22 search) for the ``--retrain`` run (one seed,
+trained at omega_0 = 2)."""
 PPO_SECONDS = 1200.0
-"""Wall-clock cap of that run (s): at about 1,000 steps/s alone (benchmarks/RESULTS.md), 200 k
-steps take 3-4 min on a quiet machine; the cap keeps a loaded one inside the hour."""
+"""Wall-clock cap of that run (s): the tuned configuration ran 1,000-2,000 steps/s on the
+loaded 2-core VM (benchmarks/RESULTS.md), so 600 k steps take 5-10 min; the cap keeps a loaded
+machine inside the hour."""
 
 
 class ReproduceError(HypernoError, ValueError):
@@ -687,18 +690,20 @@ def make_fig7(ctx: Context) -> Done:
 
 
 def _ppo_runs(ctx: Context, *, T: float, N: int) -> dict[float, Any] | None:
-    """PPO trained at omega_0 = 2 (seed 0) with the quick budget, rolled out at 2 and 10; only
-    with ``--retrain`` (needs ``hyperno[rl]``)."""
+    """The tuned PPO (``tuned_config``, VecNormalize statistics frozen at evaluation) trained
+    at omega_0 = 2 (seed 0) with :data:`PPO_BUDGET`, rolled out at 2 and 10 (the rollout of
+    ``benchmarks/ppo_compare.py``); only with ``--retrain`` (needs ``hyperno[rl]``)."""
     if not ctx.options.retrain:
         return None
     try:
         from hyperno.envs import Hyperbolic2x2Options
-        from hyperno.rl._ppo import PPOConfig, rollout_ppo, train_seed
+        from hyperno.rl._ppo import rollout_ppo, train_seed
+        from hyperno.rl._search import tuned_config
     except ImportError as exc:  # stable-baselines3 or gymnasium missing
         log.warning("PPO not trained: %s (pip install 'hyperno[rl]')", exc)
         return None
     out = ctx.out / ".cache" / "ppo"
-    cfg = PPOConfig(**PPO_BUDGET)
+    cfg = tuned_config(**PPO_BUDGET)
     train_seed(out, 0, cfg, resume=(out / "seed0" / "state.json").is_file(),
                max_seconds=PPO_SECONDS)
     opts = Hyperbolic2x2Options(N=cfg.N, T=T, scheme=cfg.scheme)

@@ -134,7 +134,7 @@ def test_retrain_trains_ppo_for_fig7(tmp_path, monkeypatch: pytest.MonkeyPatch) 
     pytest.importorskip("stable_baselines3")
     import hyperno._reproduce as rp
 
-    monkeypatch.setattr(rp, "PPO_BUDGET", {"timesteps": 256, "n_steps": 128, "batch_size": 32,
+    monkeypatch.setattr(rp, "PPO_BUDGET", {"timesteps": 256, "n_steps": 32, "batch_size": 32,
                                            "T": 0.5})
     out = tmp_path / "p"
     rc, text = _run(["--quick", "--retrain", "--only", "fig7", "--out", str(out)])

@@ -66,6 +66,21 @@ as nearly zero. A lower factor ends a failing episode sooner and keeps the stati
 states near the start."""
 
 
+TUNED: dict[str, Any] = {
+    "omega0": 2.0, "N": 20, "T": 10.0, "scheme": "upwind2", "n_steps": 512, "batch_size": 128,
+    "learning_rate": 0.000351, "gamma": 0.995, "blowup": 50.0, "checkpoint_every": 20480,
+    "n_envs": 8, "n_epochs": 10, "gae_lambda": 0.98, "ent_coef": 0.01, "clip_range": 0.2,
+    "net_width": 256, "log_std_init": -1.0, "normalize": True}
+"""The best configuration of the 2026-12-22 search (``benchmarks/ppo_search.py --configs 8
+--no-untuned --minutes 3``: configuration 5 of 8, the latest blow-up on the validation
+episodes; benchmarks/RESULTS.md). It did not stabilize the plant either."""
+
+
+def tuned_config(**overrides: Any) -> PPOConfig:
+    """:data:`TUNED` as a :class:`PPOConfig`, with ``overrides`` (e.g. ``timesteps``)."""
+    return PPOConfig.from_fields(TUNED, **overrides)
+
+
 def sample_configs(n: int, *, seed: int = 0, base: PPOConfig | None = None,
                    untuned: bool = True) -> list[PPOConfig]:
     """``n`` random configurations of :data:`SPACE` (seeded, reproducible), each on ``base``
@@ -219,10 +234,10 @@ def best_config(results: list[dict[str, Any]]) -> tuple[int, PPOConfig]:
 def search_table(results: list[dict[str, Any]]) -> str:
     """A markdown table of the results: config, its fields, budget and score."""
     keys = ("normalize", "n_envs", "learning_rate", "n_steps", "batch_size", "gamma",
-            "gae_lambda", "ent_coef", "net_width", "log_std_init")
+            "gae_lambda", "ent_coef", "net_width", "log_std_init", "blowup")
     lines = ["| cfg | " + " | ".join(keys) + " | steps | train s | validation: survived | "
-             "final norm (median) | score |",
-             "|" + "---|" * (len(keys) + 6)]
+             "t end (s, mean) | final norm (median) | score |",
+             "|" + "---|" * (len(keys) + 7)]
     for r in results:
         f = r["fields"]
         eps = r["episodes"]
@@ -231,6 +246,7 @@ def search_table(results: list[dict[str, Any]]) -> str:
                                                         else str(f[k]) for k in keys)
                      + f" | {r['timesteps']} | {r['train_seconds']:.0f} | "
                      f"{len(alive)} of {len(eps)} | "
+                     f"{np.mean([e['t_end'] for e in eps]):.3f} | "
                      + (f"{np.median(alive):.3g}" if alive else "-")
                      + f" | {r['score']:.3f} |")
     return "\n".join(lines)
