@@ -681,7 +681,8 @@ def make_fig7(ctx: Context) -> Done:
                  f"x) (the paper's Fig. 7); model {name}")
     if not ppo:
         fig.text(0.5, 0.01, "PPO not trained in this run (hyperno reproduce --retrain trains "
-                 "it; ERRATA 13: untuned PPO blew up at omega_0 = 2 and 10 in our runs); the "
+                 "it; ERRATA 13: untuned PPO blew up at omega_0 = 2 and 10 in our runs, tuned "
+                 "PPO was bounded for one seed of two); the "
                  "middle column is the exact-kernel adaptive loop", ha="center", fontsize=9,
                  style="italic")
     fig.tight_layout(rect=(0, 0.03, 1, 1))
@@ -1077,8 +1078,11 @@ DIFFERENCES = {
     "fig5": "ERRATA 12: a model trained on direct draws of the family is out of distribution at "
             "every step of the adaptive loop; the loop-trained model is used when shipped.",
     "fig6": "The identifier uses the corrected boundary condition (ERRATA 2).",
-    "fig7": "Untuned stable-baselines3 PPO does not reproduce the paper's 'PPO works at "
-            "omega_0 = 2' (ERRATA 13; benchmarks/RESULTS.md).",
+    "fig7": "Untuned stable-baselines3 PPO blew up at omega_0 = 2 and 10; tuned (VecNormalize, "
+            "the best of a search over 8 configurations, 0.6-0.7 M steps) one seed of two "
+            "blew up and one held the norm near 0.07 at both frequencies without converging, "
+            "so 'works at 2, fails at 10' is not reproduced (ERRATA 13; benchmarks/RESULTS.md, "
+            "benchmarks/ppo_compare.py).",
     "fig8": "r0 uses V'(rho*) (ERRATA 3) and v* = 10 m/s from the fundamental diagram (ERRATA 4); "
             "the open loop decays (ERRATA 10).",
     "fig9": "As Table 2.",

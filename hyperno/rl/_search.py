@@ -73,7 +73,8 @@ TUNED: dict[str, Any] = {
     "net_width": 256, "log_std_init": -1.0, "normalize": True}
 """The best configuration of the 2026-12-22 search (``benchmarks/ppo_search.py --configs 8
 --no-untuned --minutes 3``: configuration 5 of 8, the latest blow-up on the validation
-episodes; benchmarks/RESULTS.md). It did not stabilize the plant either."""
+episodes; benchmarks/RESULTS.md). Trained longer, seed 0 (15 min) still blew up and seed 1
+(10 min) held the norm near 0.07 without converging."""
 
 
 def tuned_config(**overrides: Any) -> PPOConfig:
