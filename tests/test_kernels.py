@@ -79,12 +79,20 @@ def test_backends_agree(lam: float, mu: float, form: str) -> None:
         A, B = getattr(a, name), getattr(b, name)
         assert np.array_equal(np.isnan(A), ~lower(37))
         assert np.nanmax(np.abs(A - B)) <= 1e-12 * np.nanmax(np.abs(B))
+    # The plain triangle is the C march (discretize/kernels/_march.py): the numpy march's
+    # operations in its order, so equal to it bit for bit; the rate system and the gains
+    # (CasADi-generated C) agree with it to round-off.
     k = solve_kernels(plant, 37, kernel_form=form)
-    assert np.array_equal(k.Ku[lower(37)], a.Ku[lower(37)])
+    kn = solve_kernels(plant, 37, kernel_form=form, backend="numpy")
+    assert np.array_equal(k.Ku, kn.Ku, equal_nan=True)
+    assert np.array_equal(k.Km, kn.Km, equal_nan=True)
+    for A, B in ((k.Ku, a.Ku), (k.Km, a.Km)):
+        assert np.nanmax(np.abs(A - B)) <= 1e-14 * np.nanmax(np.abs(B))
     from hyperno import KernelSolver
 
     gain = KernelSolver(lam, mu, 37, form).gain(plant.sample(k.x), plant.r)
-    assert np.array_equal(gain[0], k.Ku[-1]) and np.array_equal(gain[1], k.Km[-1])
+    for g, K in zip(gain, (k.Ku, k.Km), strict=True):
+        assert np.max(np.abs(g - K[-1])) <= 1e-14 * np.max(np.abs(K[-1]))
 
 
 @pytest.mark.parametrize("kwargs,fragment", [

@@ -374,10 +374,24 @@ class OutputPool:
     N: int
     keep: int = 4
     _free: list[NDArray[np.float64]] = field(init=False, default_factory=list, repr=False)
+    _padded: set[int] = field(init=False, default_factory=set, repr=False)
 
     def _release(self, raw: NDArray[np.float64]) -> None:
         if len(self._free) < self.keep:
             self._free.append(raw)
+        else:
+            self._padded.discard(raw.__array_interface__["data"][0])
+
+    def padded(self, arr: NDArray[np.float64]) -> bool:
+        """Whether ``arr`` (from :meth:`take`) holds NaN past the end of every row (the
+        :func:`flat_buffers` layout): :meth:`mark_padded` was called on its memory by a writer
+        that leaves those positions alone afterwards (the C march, the in-place extrapolation).
+        Such a buffer need not be padded again: half of the triangle's stores."""
+        return arr.__array_interface__["data"][0] in self._padded
+
+    def mark_padded(self, arr: NDArray[np.float64]) -> None:
+        """Record that ``arr`` (from :meth:`take`) holds NaN past every row's end."""
+        self._padded.add(arr.__array_interface__["data"][0])
 
     def take(self, count: int) -> list[NDArray[np.float64]]:
         """``count`` buffers of shape ``(N + (N+1)^2,)``, each starting with ``N`` NaN."""
@@ -401,6 +415,21 @@ class OutputPool:
             weakref.finalize(lease, self._release, raw)
             out.append(np.asarray(lease))
         return out
+
+
+_SHARED_POOLS: dict[int, OutputPool] = {}
+
+
+def shared_pool(N: int) -> OutputPool | None:
+    """The output pool of the compiled triangles on grid ``N`` (one per ``N``, shared by the C
+    march and the CasADi library, whose writers all keep the NaN padding), or None below
+    :data:`POOL_MIN_BYTES` per kernel."""
+    if 8 * (N + (N + 1) ** 2) < POOL_MIN_BYTES:
+        return None
+    pool = _SHARED_POOLS.get(N)
+    if pool is None:
+        pool = _SHARED_POOLS.setdefault(N, OutputPool(N))
+    return pool
 
 
 @dataclass
@@ -429,8 +458,7 @@ class CompiledKernelFunctions:
         self._blocks = _Buffered(loaded[blocks.name()])
         self._gain = _Buffered(loaded[gain.name()])
         self._rows = [(a, b) for a, b, _ in block_layout(self.scheme)]
-        big = 8 * (self.scheme.N + self.scheme.n**2) >= POOL_MIN_BYTES
-        self.pool = OutputPool(self.scheme.N) if big else None
+        self.pool = shared_pool(self.scheme.N)
 
     def _args(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None,
               r_t: float) -> list[NDArray[np.float64]]:
@@ -463,6 +491,9 @@ class CompiledKernelFunctions:
             n = self.scheme.n
             self._blocks.bind([o[N + a * n:N + b * n] for a, b in self._rows for o in out], key)
         self._blocks(args)
+        if self.pool is not None:
+            for o in out:  # the blocks write whole rows, NaN past each row's end included
+                self.pool.mark_padded(o)
         return out
 
     def gain(self, c: NDArray[np.float64], r: float, ct: NDArray[np.float64] | None = None,

@@ -31,44 +31,46 @@ log = logging.getLogger(__name__)
 SOURCE = r"""
 #include <math.h>
 
-/* corrections -(a h^2 + e_c h^3) of coarse row a, classes 0 (c0) and 1 (c1), positions b <= a;
-   e3: E_1 of row 3 (for rows 0-2); d: scratch of 2 m */
-static void corr_row(int N, int M, const double *F, const double *H, int a, const double *e3,
-                     double *d, double *c0, double *c1) {
+/* the corrections -(a h^2 + e_c h^3) of coarse row a at every fine position k <= 2a + 1:
+   R[2b] = class 0 at coarse position b, R[2b + 1] = the mean of class 1 at b and b + 1
+   (k = 2a + 1 reads past the row: NaN, replaced by the caller); c1: class 1 at b <= a.
+   f: fine row 2a, h: coarse row a (both in (i, k) storage); e3: E_1 of row 3 (for rows
+   0-2); d: scratch of 2 m. Three passes over the row (D, E_1, the classes and R). */
+static void corr_row(int N, int M, const double *f, const double *h, int a, const double *e3,
+                     double *d, double *c1, double *R) {
     const int n = N + 1, m = N / 2 + 1;
-    const double *h = H + (long)a * m, *f = F + (long)(2 * a) * n;
     for (int b = 0; b <= a; b++) d[b] = h[b] - f[2 * b];
     if (M == 1) {
-        for (int b = 0; b <= a; b++) { double v = d[b] * (-1.0 / 3.0); c0[b] = v; c1[b] = v; }
-        return;
-    }
-    double *e = d + m;  /* E_1 of this row */
-    if (a < 3) {
-        for (int b = 0; b <= a; b++) e[b] = e3[b];
+        for (int b = 0; b <= a; b++) { double v = d[b] * (-1.0 / 3.0); R[2 * b] = v; c1[b] = v; }
     } else {
-        e[0] = (d[0] - 1.5 * d[1] + 0.5 * d[3]) * (-1.0 / 8.0);
-        for (int b = 1; b < a; b++) e[b] = d[b] + (-0.5 * (d[b - 1] + d[b + 1]));
-        e[a] = d[a] - 1.5 * d[a - 1] + 0.5 * d[a - 3];
-        for (int b = 2; b < a; b += 2) e[b] *= -1.0 / 8.0;
-        for (int b = 1; b < a; b += 2) e[b] *= 1.0 / 8.0;
-        e[a] *= (a & 1) ? (1.0 / 8.0) : (-1.0 / 8.0);
+        double *e = d + m;  /* E_1 of this row */
+        if (a < 3) {
+            for (int b = 0; b <= a; b++) e[b] = e3[b];
+        } else {
+            e[0] = (d[0] - 1.5 * d[1] + 0.5 * d[3]) * (-1.0 / 8.0);
+            for (int b = 1; b < a; b++)
+                e[b] = (d[b] + (-0.5 * (d[b - 1] + d[b + 1])))
+                       * ((b & 1) ? (1.0 / 8.0) : (-1.0 / 8.0));
+            e[a] = (d[a] - 1.5 * d[a - 1] + 0.5 * d[a - 3])
+                   * ((a & 1) ? (1.0 / 8.0) : (-1.0 / 8.0));
+        }
+        for (int b = 0; b <= a; b += 2) {  /* two strided loops: both vectorize */
+            double A = d[b] * (-1.0 / 3.0);
+            R[2 * b] = A;
+            c1[b] = A - e[b];
+        }
+        for (int b = 1; b <= a; b += 2) {
+            double A = (d[b] - 8.0 * e[b]) * (-1.0 / 3.0);
+            R[2 * b] = A;
+            c1[b] = A - e[b];
+        }
     }
-    for (int b = 0; b <= a; b += 2) {
-        double A = d[b] * (-1.0 / 3.0);
-        c0[b] = A;
-        c1[b] = A - e[b];
-    }
-    for (int b = 1; b <= a; b += 2) {
-        double A = (d[b] - 8.0 * e[b]) * (-1.0 / 3.0);
-        c0[b] = A;
-        c1[b] = A - e[b];
-    }
+    for (int b = 0; b < a; b++) R[2 * b + 1] = 0.5 * (c1[b] + c1[b + 1]);
+    if (2 * a + 1 < n) R[2 * a + 1] = NAN;
 }
 
-/* E_1 of row 3 (M = 2; needs m >= 4) */
-static void e_row3(int N, const double *F, const double *H, double *d, double *e3) {
-    const int n = N + 1, m = N / 2 + 1;
-    const double *h = H + 3L * m, *f = F + 6L * n;
+/* E_1 of row 3 (M = 2; needs m >= 4); f: fine row 6, h: coarse row 3 */
+static void e_row3(const double *f, const double *h, double *d, double *e3) {
     for (int b = 0; b <= 3; b++) d[b] = h[b] - f[2 * b];
     e3[0] = (d[0] - 1.5 * d[1] + 0.5 * d[3]) * (-1.0 / 8.0);
     e3[1] = (d[1] + (-0.5 * (d[0] + d[2]))) * (1.0 / 8.0);
@@ -76,44 +78,80 @@ static void e_row3(int N, const double *F, const double *H, double *d, double *e
     e3[3] = (d[3] - 1.5 * d[2] + 0.5 * d[0]) * (1.0 / 8.0);
 }
 
-/* the correction of every fine position k of a coarse row: c0 at even k, the mean of the two
-   c1 neighbours at odd k (R[k], k <= 2a + 1; k = 2a + 1 reads past the row: replaced below) */
-static void fine_row(int a, int n, const double *c0, const double *c1, double *R) {
-    for (int b = 0; b <= a; b++) R[2 * b] = c0[b];
-    for (int b = 0; b < a; b++) R[2 * b + 1] = 0.5 * (c1[b] + c1[b + 1]);
-    if (2 * a + 1 < n) R[2 * a + 1] = NAN;
+/* the pass of one kernel, coarse row by coarse row (so that a caller can interleave it with
+   the marches that make its rows) */
+typedef struct { double *d, *c1a, *c1b, *Ra, *Rb; double e3[4]; } xrows;
+
+/* work: 6 m + 2 n doubles */
+static void x_init(xrows *x, int N, double *work) {
+    const int n = N + 1, m = N / 2 + 1;
+    x->d = work;
+    x->c1a = work + 2 * m; x->c1b = work + 3 * m;
+    x->Ra = work + 6 * m; x->Rb = work + 6 * m + n;
+}
+
+/* needs fine row 0 and coarse row 0 (M = 2: fine row 6 and coarse row 3 too) */
+static void x_start(xrows *x, int N, int M, const double *F, const double *H) {
+    const int n = N + 1, m = N / 2 + 1;
+    if (M == 2) e_row3(F + 6L * n, H + 3L * m, x->d, x->e3);
+    corr_row(N, M, F, H, 0, x->e3, x->d, x->c1a, x->Ra);
+}
+
+/* fine rows 2a and 2a + 1 into out; needs fine rows <= 2a + 2 and coarse rows <= a + 1 */
+static void x_rows(xrows *x, int N, int M, const double *F, const double *H, double *out,
+                   int in_place, int a) {
+    const int n = N + 1, m = N / 2 + 1;
+    const int i = 2 * a;
+    const double *f = F + (long)i * n;
+    double *o = out + (long)i * n;
+    const double *Ra = x->Ra;
+    /* in place, o and f are the same row: loops on o alone (a runtime overlap check would
+       send a loop over both to its scalar version) */
+    if (in_place) {
+        for (int k = 0; k <= i; k++) o[k] = o[k] + Ra[k];
+    } else {
+        for (int k = 0; k <= i; k++) o[k] = f[k] + Ra[k];
+        for (int k = i + 1; k < n; k++) o[k] = NAN;
+    }
+    if (a == m - 1) return;
+    corr_row(N, M, F + (long)(i + 2) * n, H + (long)(a + 1) * m, a + 1, x->e3, x->d, x->c1b,
+             x->Rb);
+    const double *Rb = x->Rb;
+    f += n;
+    o += n;
+    if (in_place) {
+        for (int k = 0; k <= i; k++) o[k] = 0.5 * (Ra[k] + Rb[k]) + o[k];
+    } else {
+        for (int k = 0; k <= i; k++) o[k] = 0.5 * (Ra[k] + Rb[k]) + f[k];
+        for (int k = i + 2; k < n; k++) o[k] = NAN;
+    }
+    o[i + 1] = f[i + 1] + 0.5 * (x->c1a[a] + x->c1b[a + 1]);
+    double *t = x->c1a; x->c1a = x->c1b; x->c1b = t;
+    t = x->Ra; x->Ra = x->Rb; x->Rb = t;
 }
 
 /* F: fine rows (n x n, row i position k = i - j, NaN past k = i); H: coarse rows (m x m);
-   out: n x n like F, or F itself (in place); work: 6 m + 2 n doubles. */
+   out: n x n like F, or F itself (in place: past each row's end F's NaN stay, not rewritten);
+   work: 6 m + 2 n doubles. */
 void hyperno_extrapolate(int N, int M, const double *F, const double *H, double *out,
                          double *work) {
+    const int m = N / 2 + 1;
+    xrows x;
+    x_init(&x, N, work);
+    x_start(&x, N, M, F, H);
+    for (int a = 0; a < m; a++) x_rows(&x, N, M, F, H, out, out == F, a);
+}
+
+/* the extrapolated last row (x = 1) alone, from the last fine row f (n) and the last coarse
+   row h (m): row N of hyperno_extrapolate's result (the same operations); needs M = 1, or
+   M = 2 and m >= 4. work: 6 m + 2 n doubles. */
+void hyperno_extrapolate_last(int N, int M, const double *f, const double *h, double *out,
+                              double *work) {
     const int n = N + 1, m = N / 2 + 1;
-    double *d = work, e3[4];
-    double *c0a = work + 2 * m, *c1a = work + 3 * m, *c0b = work + 4 * m, *c1b = work + 5 * m;
-    double *Ra = work + 6 * m, *Rb = work + 6 * m + n;
-    const int in_place = out == F;  /* then past each row's end F's NaN stay: not rewritten */
-    if (M == 2) e_row3(N, F, H, d, e3);
-    corr_row(N, M, F, H, 0, e3, d, c0a, c1a);
-    fine_row(0, n, c0a, c1a, Ra);
-    for (int a = 0; a < m; a++) {
-        const int i = 2 * a;
-        const double *f = F + (long)i * n;
-        double *o = out + (long)i * n;
-        for (int k = 0; k <= i; k++) o[k] = f[k] + Ra[k];
-        if (!in_place) for (int k = i + 1; k < n; k++) o[k] = NAN;
-        if (a == m - 1) break;
-        corr_row(N, M, F, H, a + 1, e3, d, c0b, c1b);
-        fine_row(a + 1, n, c0b, c1b, Rb);
-        f += n;
-        o += n;
-        for (int k = 0; k <= i; k++) o[k] = 0.5 * (Ra[k] + Rb[k]) + f[k];
-        o[i + 1] = f[i + 1] + 0.5 * (c1a[a] + c1b[a + 1]);
-        if (!in_place) for (int k = i + 2; k < n; k++) o[k] = NAN;
-        double *t = c0a; c0a = c0b; c0b = t;
-        t = c1a; c1a = c1b; c1b = t;
-        t = Ra; Ra = Rb; Rb = t;
-    }
+    xrows x;
+    x_init(&x, N, work);
+    corr_row(N, M, f, h, m - 1, x.e3, x.d, x.c1a, x.Ra);
+    for (int k = 0; k < n; k++) out[k] = f[k] + x.Ra[k];
 }
 """
 

@@ -82,10 +82,11 @@ from numpy.typing import NDArray
 from hyperno._validation import ParameterError, check_int
 from hyperno.symbolic import Plant2x2
 
-from ._compiled import OutputPool
+from ._compiled import OutputPool, shared_pool
 from ._fused_extrapolation import fused_extrapolation
-from ._goursat import GridError, characteristic_classes
-from ._solver import Backend, KernelSolution, _solver, triangle_view
+from ._goursat import GridError, characteristic_classes, flat_buffers
+from ._march import extrapolate_last_row, march_c, march_extrapolated
+from ._solver import Backend, KernelSolution, KernelSolver, _solver, triangle_view
 
 
 def extrapolated_order(M: int) -> int:
@@ -440,6 +441,10 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     """Solve on ``N`` and ``N/2`` (and ``N/4``) and combine; see the module docstring and
     :func:`solve_kernels`."""
     check_richardson_grid(N, extrapolate, error_estimate)
+    if extrapolate and not error_estimate and backend == "compiled":
+        sol = _one_pass(plant, N, kernel_form, cache_dir)
+        if sol is not None:
+            return sol
     grids = [N, N // 2]
     if error_estimate and N % 4 == 0 and N // 4 >= 2:
         grids.append(N // 4)
@@ -453,7 +458,7 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     c = plant.sample(solvers[0].x)
     own: list[NDArray[np.float64]] | None = None
     if extrapolate and backend == "compiled" and _classes_used(N, M) <= 2:
-        pool = solvers[0]._functions(False).pool
+        pool = shared_pool(N)
         own = pool.take(2) if pool is not None else solvers[0].output_buffers()
     sols = []
     for g, solver in enumerate(solvers):
@@ -511,3 +516,79 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
     return RichardsonKernelSolution(x=fine.x, Ku=out["Ku"], Km=out["Km"], plant=plant,
                                     kernel_form=kernel_form, backend=backend,
                                     extrapolated=extrapolate, error_estimate=estimate)
+
+
+def _one_pass(plant: Plant2x2, N: int, kernel_form: str, cache_dir: str | Path | None
+              ) -> RichardsonKernelSolution | None:
+    """``extrapolate=True`` (compiled backend, at most two classes) by
+    :func:`._march.march_extrapolated`: both marches and the correction in one C pass into
+    pooled buffers; None where that does not apply (more classes, no C compiler)."""
+    M = _classes_used(N, characteristic_classes(plant.lam, plant.mu))
+    if M > 2:
+        return None
+    fine = _solver(plant, N, kernel_form, "compiled", cache_dir)
+    half = _solver(plant, N // 2, kernel_form, "compiled", cache_dir)
+    c, _ = fine._check_inputs(plant.sample(fine.x), plant.r, None, 0.0)
+    ch, _ = half._check_inputs(c[:, ::2], plant.r, None, 0.0)  # the coarse grid's own bound
+    pool = shared_pool(N)
+    out = pool.take(2) if pool is not None else flat_buffers(N, 2)
+    pad = pool is None or not all(pool.padded(o) for o in out)
+    res = march_extrapolated(fine.scheme, half.scheme, c, plant.r, M, out, pad=pad)
+    if res is None:
+        return None
+    if pool is not None:
+        for o in out:
+            pool.mark_padded(o)
+    last, hlast = res
+    fine._check_finite(last, c, plant.r, None, 0.0)  # the unextrapolated rows, as the solves
+    half._check_finite(hlast, ch, plant.r, None, 0.0)
+    return RichardsonKernelSolution(x=fine.x, Ku=triangle_view(out[0], N),
+                                    Km=triangle_view(out[1], N), plant=plant,
+                                    kernel_form=kernel_form, backend="compiled",
+                                    extrapolated=True, error_estimate=None)
+
+
+def extrapolated_gains(solver: KernelSolver, c: NDArray[np.float64], r: float
+                       ) -> list[NDArray[np.float64]]:
+    r"""Richardson-extrapolated control gains ``K(1, xi_j)`` from grids ``N`` and ``N/2``: the
+    last row of ``solve_kernels(..., extrapolate=True)`` (equal to it bit for bit) without the
+    triangles.
+
+    For at most two characteristic classes (``lam = mu`` or a fractional ``lam/mu``) with the
+    compiled backend, the extrapolation at ``x = 1`` needs only the last rows of the two grids
+    (the class terms of the last coarse row come from that row alone), so this marches both
+    grids storing only their last rows (:func:`._march.march_c`) and corrects the last row
+    (:func:`._march.extrapolate_last_row`): about 1.25 gain solves. Otherwise (more classes,
+    the numpy backend, no C compiler) it extrapolates the full triangles and returns their
+    last rows.
+
+    Parameters
+    ----------
+    solver : KernelSolver
+        Grid ``N`` (even, >= 4), backend and kernel form.
+    c : ndarray, shape (4, N+1)
+        ``c1 .. c4`` on the grid (1/s); grid ``N/2`` takes every second sample.
+    r : float
+
+    Returns
+    -------
+    list of ndarray, each (N+1,)
+        ``[Ku(1, xi_j), Km(1, xi_j)]``, extrapolated (fourth order for integer ``lam/mu``,
+        third otherwise; see the module docstring).
+    """
+    N = solver.N
+    check_richardson_grid(N, True, False)
+    half = KernelSolver(solver.lam, solver.mu, N // 2, solver.kernel_form, solver.backend,
+                        solver.cache_dir)
+    M = _classes_used(N, characteristic_classes(solver.lam, solver.mu))
+    c, _ = solver._check_inputs(c, r, None, 0.0)
+    ch, _ = half._check_inputs(c[:, ::2], r, None, 0.0)
+    if solver.backend == "compiled" and M <= 2:
+        last, hlast = march_c(solver.scheme, c, r, None), march_c(half.scheme, ch, r, None)
+        if last is not None and hlast is not None:
+            solver._check_finite(last, c, r, None, 0.0)
+            half._check_finite(hlast, ch, r, None, 0.0)
+            rows = [extrapolate_last_row(N, M, f, h) for f, h in zip(last, hlast, strict=True)]
+            return [row[::-1].copy() for row in rows if row is not None]
+    F, H = solver.triangle(c, r), half.triangle(ch, r)
+    return [extrapolate_kernel(K, Kh, M)[-1].copy() for K, Kh in zip(F, H, strict=True)]

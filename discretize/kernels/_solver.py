@@ -20,8 +20,15 @@ from hyperno.symbolic import (
     check_kernel_form,
 )
 
-from ._compiled import CompiledKernelFunctions
-from ._goursat import GoursatScheme, check_grid_size, flat_buffers, march_numpy
+from ._compiled import CompiledKernelFunctions, shared_pool
+from ._goursat import (
+    GoursatScheme,
+    check_flat_buffers,
+    check_grid_size,
+    flat_buffers,
+    march_numpy,
+)
+from ._march import march_c
 
 Backend = Literal["compiled", "numpy"]
 BACKENDS: tuple[str, ...] = ("compiled", "numpy")
@@ -67,6 +74,27 @@ def _compiled(lam: float, mu: float, N: int, form: str, with_rates: bool,
               cache_dir: str | None) -> CompiledKernelFunctions:
     scheme = GoursatScheme(lam, mu, N, form)  # type: ignore[arg-type]
     return CompiledKernelFunctions(scheme, with_rates, Path(cache_dir) if cache_dir else None)
+
+
+def _march_triangle(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
+                    out: list[NDArray[np.float64]] | None) -> list[NDArray[np.float64]] | None:
+    """The plain triangle by the C march (:mod:`._march`) into ``out`` (checked) or pooled
+    buffers (:func:`._compiled.shared_pool`; padding written only where not already there);
+    None if the C march is not available."""
+    N = scheme.N
+    pool = shared_pool(N) if out is None else None
+    if out is None:
+        bufs = pool.take(2) if pool is not None else flat_buffers(N, 2)
+    else:
+        check_flat_buffers(out, N, 2)
+        bufs = out
+    pad = pool is None or not all(pool.padded(b) for b in bufs)
+    if march_c(scheme, c, r, bufs, pad=pad) is None:
+        return None
+    if pool is not None:
+        for b in bufs:
+            pool.mark_padded(b)
+    return bufs
 
 
 @functools.lru_cache(maxsize=16)
@@ -154,7 +182,9 @@ class KernelSolver:
         with_rates = ct is not None
         c, ct = self._check_inputs(c, r, ct, r_t)
         if self.backend == "compiled":
-            flat = self._functions(with_rates).triangle(c, r, ct, r_t, out)
+            flat = None if with_rates else _march_triangle(self.scheme, c, r, out)
+            if flat is None:
+                flat = self._functions(with_rates).triangle(c, r, ct, r_t, out)
         else:
             if out is not None:
                 raise ParameterError("out is supported by the compiled backend only; leave it "
@@ -342,8 +372,20 @@ def _solver(plant: Plant2x2, N: int, kernel_form: str, backend: str,
             cache_dir: str | Path | None) -> KernelSolver:
     if not isinstance(plant, Plant2x2):
         raise TypeError(f"plant must be a Plant2x2; got {type(plant).__name__}.")
-    return KernelSolver(plant.lam, plant.mu, check_grid_size(N), kernel_form,  # type: ignore[arg-type]
-                        backend, None if cache_dir is None else str(cache_dir))  # type: ignore[arg-type]
+    key = (plant.lam, plant.mu, check_grid_size(N), kernel_form, backend,
+           None if cache_dir is None else str(cache_dir))
+    try:
+        return _cached_solver(*key)
+    except TypeError:  # an unhashable argument: KernelSolver names it
+        return KernelSolver(*key)  # type: ignore[arg-type]
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_solver(lam: float, mu: float, N: int, kernel_form: str, backend: str,
+                   cache_dir: str | None) -> KernelSolver:
+    """A :class:`KernelSolver` (frozen: one per arguments saves its validation, ~20 us, on
+    every solve; a bad argument raises here, and nothing is cached)."""
+    return KernelSolver(lam, mu, N, kernel_form, backend, cache_dir)  # type: ignore[arg-type]
 
 
 def solve_plain(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "corrected",
