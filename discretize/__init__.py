@@ -21,6 +21,7 @@ from .kernels._goursat import lagrange_weights as lagrange_weights
 from .kernels._goursat import march_numpy as march_numpy
 from .kernels._richardson import KernelErrorEstimate as KernelErrorEstimate
 from .kernels._richardson import RichardsonKernelSolution as RichardsonKernelSolution
+from .kernels._richardson import extrapolated_gains as extrapolated_gains
 from .kernels._richardson import interpolate_correction as interpolate_correction
 from .kernels._solve import solve_kernels as solve_kernels
 from .kernels._solver import BACKENDS as BACKENDS
@@ -47,6 +48,7 @@ from .loop._compare import gain_errors_along as gain_errors_along
 from .loop._compare import loop_mse_percent as loop_mse_percent
 from .loop._controllers import Backstepping as Backstepping
 from .loop._controllers import ExactKernels as ExactKernels
+from .loop._controllers import ExtrapolatedKernels as ExtrapolatedKernels
 from .loop._controllers import HeldPolicy as HeldPolicy
 from .loop._controllers import KernelProvider as KernelProvider
 from .loop._controllers import OpenLoop as OpenLoop

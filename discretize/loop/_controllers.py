@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from hyperno._validation import ParameterError, check_int
 
+from ..kernels._richardson import extrapolated_gains
 from ..kernels._solver import KernelSolver
 from ..plants._transport import trapezoid
 from ._loop_api import Controller, ControllerRecord, LoopContext, Measurement
@@ -49,6 +50,27 @@ class ExactKernels:
     def gains(self, c: NDArray[np.float64], r: float
               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         Ku, Km = self.solver.gain(c, r)
+        return Ku, Km
+
+
+@dataclass(frozen=True)
+class ExtrapolatedKernels:
+    """The exact solver's Richardson-extrapolated gains (grids ``N`` and ``N/2``, ``N`` even)
+    as a :class:`KernelProvider`: :func:`~hyperno.discretize.extrapolated_gains`, the last row
+    of ``solve_kernels(..., extrapolate=True)`` at about 1.25 gain solves. The compiled loop
+    calls it from Python at each kernel update (only :class:`ExactKernels` is composed into
+    the generated step)."""
+
+    solver: KernelSolver
+
+    @classmethod
+    def for_grid(cls, lam: float, mu: float, N: int, *, kernel_form: str = "corrected",
+                 backend: str = "compiled") -> ExtrapolatedKernels:
+        return cls(KernelSolver(lam, mu, N, kernel_form, backend))  # type: ignore[arg-type]
+
+    def gains(self, c: NDArray[np.float64], r: float
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        Ku, Km = extrapolated_gains(self.solver, c, r)
         return Ku, Km
 
 
