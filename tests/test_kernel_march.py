@@ -103,7 +103,7 @@ def test_extrapolated_gains_converge_to_the_closed_form(lam: float, mu: float,
         x = solver.x
         ref = arz_type_kernels(np.ones_like(x), x, lam=lam, mu=mu, r=R0, C=C, b=B)
         ext = extrapolated_gains(solver, c, plant.r)
-        raw = solver.gain(c, plant.r)
+        raw = [K[-1] for K in solver.triangle(c, plant.r)]  # the C march: nothing to build
         errs.append(max(np.max(np.abs(g - k)) for g, k in zip(ext, ref, strict=True)))
         plain.append(max(np.max(np.abs(g - k)) for g, k in zip(raw, ref, strict=True)))
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
