@@ -11,6 +11,8 @@
   share;
 * the kernel alone, per call, outside the loop (the exact solver's compiled gains and the
   network's C), at the same grids;
+* ``MonitoredKernels(every=10)`` around the network in the compiled backend at N = 20 (called
+  from Python at each kernel update), against the network compiled alone (:func:`monitored_run`);
 * the whole run ``simulate(..., backend="compiled")`` at N = 20 (T = 4 s, r estimated) with the
   exact kernels and with the network (a model trained for the run, as in
   ``tests/test_provider.py``), in CPU time, and its largest difference from the numpy backend
@@ -154,6 +156,51 @@ def whole_run(T: float, repeat: int, epochs: int) -> dict:
             "ood": prov.ood_count}
 
 
+def monitored_run(T: float, repeat: int, epochs: int, every: int = 10) -> dict:
+    """The whole N = 20 run of :func:`whole_run` with the network (compiled backend, the
+    network inside the generated step) against the same network wrapped in
+    ``MonitoredKernels(every=10)``: the compiled backend calls any provider without a
+    ``gain_network()`` from Python at each kernel update (the monitor, and through it the
+    network in torch), with a fresh margin at every check (``margin_every=1``) and with
+    ``margin_every=50, margin_travel=0.05`` (the setting of ``benchmarks/margin_adaptive.py``);
+    CPU time, and the monitor's largest difference from the numpy backend. (The shipped
+    ``paper-2x2-loop`` is a ``scaled`` model, which the generated step cannot hold.)"""
+    from hyperno.verify import MonitoredKernels
+
+    N = 20
+    x = np.arange(N + 1) / N
+    plant = paper_2x2_plant()
+    net = model(N, 400, epochs, width=64, depth=3, r_range=(-0.5, 6.5))
+    opt = AdaptationOptions(c_bounds=(3.0,) * 4, r_bound=6.0, c_hat0=tuple(plant.sample(x)),
+                            adapt=(False,) * 4 + (True,))
+    kw = dict(T=T, dt=0.005, N=N, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x,
+              record_every=20)
+    settings = {"margin_every=1": {}, "margin_every=50, travel 0.05":
+                {"margin_every": 50, "margin_travel": 0.05}}
+
+    def run(prov, backend="compiled"):
+        return simulate(plant, AdaptiveBackstepping(options=opt, provider=prov),
+                        backend=backend, **kw)
+
+    def monitor(opts):
+        return MonitoredKernels(NetworkKernels(net, on_ood="count"), every=every, N=N,
+                                **opts)
+
+    run(NetworkKernels(net, on_ood="count"))  # compile / load
+    fns = [lambda: run(NetworkKernels(net, on_ood="count"))]
+    fns += [lambda o=o: run(monitor(o)) for o in settings.values()]
+    t = interleaved(fns, repeat)
+    steps = round(T / 0.005) + 1
+    out = {"net": 1e6 * t[0] / steps}
+    for (name, o), ti in zip(settings.items(), t[1:], strict=True):
+        mon_c, mon_n = monitor(o), monitor(o)
+        a, b = run(mon_c, "compiled"), run(mon_n, "numpy")
+        diff = max(float(np.max(np.abs(getattr(a, f) - getattr(b, f)))) for f in FIELDS)
+        out[name] = (1e6 * ti / steps, diff, mon_c.record.checks, mon_c.record.fallbacks,
+                     len(mon_c.record.bound))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--smoke", action="store_true")
@@ -177,6 +224,17 @@ def main() -> None:
           f"compiled {r['net']:.1f} us/step, ratio {ratio:.2f}x (target <= {TARGET}: {verdict}); "
           f"max diff from the numpy backend (float64 network) {r['diff']:.1e}; "
           f"{r['ood']} out-of-distribution calls")
+    mon = monitored_run(T, max(1, args.repeat // 2), epochs)
+    print(f"\nMonitoredKernels(every=10) in the compiled backend, N = 20, T = {T:g} s "
+          f"(network compiled alone: {mon['net']:.1f} us/step):\n")
+    print("| monitor | us/step | / network compiled | gain calls | checks | fallbacks "
+          "| max diff from numpy backend |")
+    print("|---|---|---|---|---|---|---|")
+    for name, v in mon.items():
+        if name != "net":
+            us, diff, checks, fbs, calls = v
+            print(f"| {name} | {us:.1f} | {us / mon['net']:.1f}x | {calls} | {checks} | {fbs} "
+                  f"| {diff:.1e} |")
     nets = {N: model(N, 40 if args.smoke else 100, 1) for N in sorted({*sizes, *ksizes})}
     print("\n| N | exact compiled gains us/call | network C us/call | network / exact |")
     print("|---|---|---|---|")

@@ -13,7 +13,14 @@ into the next state), so the output is written once and nothing else leaves the 
 interior positions (past the near-diagonal ones, before the row's boundary ``xi = 0``) are a
 separate loop without the masks, which the compiler vectorizes. The per-call vectors
 (:func:`._goursat.call_data`: coefficients times ``q`` reversed, the boundary entry, the
-near-diagonal foot data) are computed by numpy.
+near-diagonal foot data) are computed in C too (``hyperno_call_data``, numpy's operations in
+its order), so the result equals :func:`._goursat.march_numpy` bit for bit
+(``tests/test_kernel_march.py``).
+
+``extrapolate=True`` (:func:`march_extrapolated`) runs the marches of grids ``N`` and ``N/2`` in
+lockstep and corrects each pair of fine rows (the class-wise pass of
+:mod:`._fused_extrapolation`, the same C) as soon as the rows it reads exist, while they are in
+cache; :func:`extrapolate_last_row` corrects the last row alone (the extrapolated gains).
 
 Positions past each row's end (``k > i``) hold NaN in the output layout (``triangle_view``
 reads the upper triangle there); the march writes them unless told that the buffer already

@@ -51,12 +51,16 @@ are no classes (``M = 1``, the plain two-grid formula); the Beam-Warming interpo
 foot then adds a smooth :math:`h^3` term and the extrapolation is third order (3.0 measured for
 lam/mu = 2/3).
 
-**Cost.** The ``N/2`` solve is 1/4 of the work (measured 0.35-0.4 of a plain solve at
-``N = 400``, per-call overhead), on the coefficients sampled once on grid ``N``. For at most two
-classes (``lam = mu``, or a fractional ratio) the extrapolation is one pass of compiled C
-(:mod:`._fused_extrapolation`) that overwrites the fine kernels in place; for more classes it is
-a handful of numpy passes over the coarse and the fine arrays (about 7 fine-array passes per
-kernel). Measured figures: ``benchmarks/RESULTS.md``.
+**Cost.** The ``N/2`` solve is 1/4 of the work, on the coefficients sampled once on grid
+``N``. For at most two classes (``lam = mu``, or a fractional ratio) with the compiled backend,
+``extrapolate=True`` is one C pass (:func:`._march.march_extrapolated`): the marches of both
+grids in lockstep and the class-wise correction (:mod:`._fused_extrapolation`) of each pair of
+fine rows while they are in cache; with ``error_estimate`` too, or the numpy backend, the two
+triangles are solved and the same correction runs as one pass over them. For more classes it
+is a handful of numpy passes over the coarse and the fine arrays. :func:`extrapolated_gains`
+extrapolates the last row alone (``x = 1``: the control gains): its class terms come from the
+last coarse row alone, so it marches both grids storing only their last rows. Measured figures:
+``benchmarks/RESULTS.md``.
 
 **Error estimate of the extrapolated kernels.** With ``error_estimate=True`` and
 ``extrapolate=True`` a third grid ``N/4`` (1/16 of the cost) gives :math:`E_{N/2}` at the points

@@ -38,9 +38,10 @@ def solve_kernels(plant: Plant2x2, N: int, *, kernel_form: KernelForm = "correct
         Directory of compiled libraries (default ``$HYPERNO_CACHE_DIR`` or ``~/.cache/hyperno``).
     extrapolate : bool
         Return the Richardson-extrapolated kernels (from grids ``N`` and ``N/2``) on the full
-        ``N`` grid (``N`` even): the solver work of 1.25 solves plus one pass over the fine
-        kernels (for ``lam = mu`` or a fractional ``lam/mu``; more numpy passes for an integer
-        ratio ``> 1``): see ``benchmarks/RESULTS.md`` for the measured cost;
+        ``N`` grid (``N`` even): the solver work of 1.25 solves plus the class-wise correction,
+        one C pass with both marches for ``lam = mu`` or a fractional ``lam/mu`` (more numpy
+        passes for an integer ratio ``> 1``): see ``benchmarks/RESULTS.md`` for the measured
+        cost; for the gains alone, ``hyperno.discretize.extrapolated_gains``;
         measured fourth order for integer ``lam/mu``, third otherwise (see
         ``hyperno.discretize.kernels._richardson``).
     error_estimate : bool
