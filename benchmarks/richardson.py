@@ -2,8 +2,10 @@
 
 ``python benchmarks/richardson.py`` prints, for the paper's 2x2 plant (lam = mu = 1), the
 compiled solve time of the plain kernels, of ``extrapolate=True`` and of
-``error_estimate=True`` (best of interleaved repetitions), and the relative sup error of the plain
-and the extrapolated kernels against an extrapolated numpy reference at N = 3200.
+``error_estimate=True``, of the plain gains (``KernelSolver.gain``) and of the extrapolated
+gains alone (``extrapolated_gains``) (best of interleaved repetitions), and the relative sup
+error of the plain and the extrapolated kernels against an extrapolated numpy reference at
+N = 3200.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ import argparse
 import numpy as np
 from kernels import interleaved  # the sibling benchmark script (benchmarks/ on sys.path)
 
-from hyperno import paper_2x2_plant, solve_kernels
+from hyperno import KernelSolver, paper_2x2_plant, solve_kernels
+from hyperno.discretize import extrapolated_gains
 
 
 def best(fns: list, reps: int) -> list[float]:
@@ -34,8 +37,9 @@ def main() -> None:
     plant = paper_2x2_plant()
     ref = solve_kernels(plant, args.ref, backend="numpy", extrapolate=True)
     print("| N | plain | extrapolate | ratio | error_estimate | ratio | plain rel err Ku/Km "
-          "| extrapolated rel err Ku/Km | estimate of extrapolated Ku/Km (rel) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| extrapolated rel err Ku/Km | estimate of extrapolated Ku/Km (rel) "
+          "| gains (KernelSolver.gain) | extrapolated_gains (/ gain) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for N in args.sizes:
         if args.ref % N or N % 4:
             raise SystemExit(f"N = {N}: sizes must divide {args.ref} (the reference) and be "
@@ -43,7 +47,13 @@ def main() -> None:
         kinds = [{}, {"extrapolate": True}, {"error_estimate": True}]
         for kw in kinds:  # compile / load once
             solve_kernels(plant, N, **kw)
-        t = best([lambda kw=kw, N=N: solve_kernels(plant, N, **kw) for kw in kinds], args.reps)
+        solver = KernelSolver(plant.lam, plant.mu, N)
+        c = plant.sample(solver.x)
+        solver.gain(c, plant.r)
+        fns = [lambda kw=kw, N=N: solve_kernels(plant, N, **kw) for kw in kinds]
+        fns += [lambda s=solver, c=c: s.gain(c, plant.r),
+                lambda s=solver, c=c: extrapolated_gains(s, c, plant.r)]
+        t = best(fns, args.reps)
         s = args.ref // N
         errs = []
         for sol in (solve_kernels(plant, N), solve_kernels(plant, N, extrapolate=True)):
@@ -53,7 +63,8 @@ def main() -> None:
         est = solve_kernels(plant, N, extrapolate=True, error_estimate=True).error_estimate
         print(f"| {N} | {t[0] * 1e3:.2f} ms | {t[1] * 1e3:.2f} ms | {t[1] / t[0]:.2f}x "
               f"| {t[2] * 1e3:.2f} ms | {t[2] / t[0]:.2f}x | {errs[0]} | {errs[1]} "
-              f"| {est.Ku_rel:.1e}/{est.Km_rel:.1e} |")
+              f"| {est.Ku_rel:.1e}/{est.Km_rel:.1e} | {t[3] * 1e3:.3f} ms | {t[4] * 1e3:.3f} ms "
+              f"({t[4] / t[3]:.2f}x) |")
 
 
 if __name__ == "__main__":

@@ -3,9 +3,11 @@
 
 ``python benchmarks/triangle_roofline.py`` times, interleaved in one run (best of ``--reps``):
 
-* the compiled full triangle ``KernelSolver.triangle`` (pooled output, as ``solve_kernels``) and
-  into reused buffers, the compiled gains only (the same march, storing only the last row), and
-  the plain-numpy march (``march_numpy``, the same scheme);
+* the compiled full triangle ``KernelSolver.triangle`` (the C march of
+  ``discretize/kernels/_march.py``; pooled output, as ``solve_kernels``) and into reused
+  buffers, the C march storing only the last row, the CasADi-generated triangle and gains (the
+  compiled solver before issue 21; ``KernelSolver.gain`` still), and the plain-numpy march
+  (``march_numpy``, the same scheme);
 * numpy's own memory bandwidth on the triangle's output size: ``fill`` (write only) and
   ``copyto`` (read + write) of two arrays of the solver's output layout.
 
@@ -28,6 +30,7 @@ from kernels import cpu_name, interleaved  # the sibling benchmark script
 
 from hyperno import paper_2x2_plant
 from hyperno.discretize import KernelSolver, march_numpy
+from hyperno.discretize.kernels._march import march_c
 
 TARGET = 15.0
 
@@ -58,9 +61,12 @@ def main() -> None:
         for s, d in zip(a, b, strict=True):
             np.copyto(d, s)
 
-    names = ["triangle", "triangle, reused buffers", "gains only", "numpy march", "numpy fill",
-             "numpy copyto"]
+    casadi = solver._functions(False)  # the CasADi-generated triangle (before issue 21)
+    casadi.triangle(c, r)
+    names = ["triangle", "triangle, reused buffers", "gains only", "triangle, CasADi C",
+             "gains, CasADi C (KernelSolver.gain)", "numpy march", "numpy fill", "numpy copyto"]
     fns = [lambda: solver.triangle(c, r), lambda: solver.triangle(c, r, out=out),
+           lambda: march_c(solver.scheme, c, r, None), lambda: casadi.triangle(c, r),
            lambda: solver.gain(c, r), lambda: march_numpy(solver.scheme, c, r, None, 0.0),
            fill, copy]
     t = {nm: best for nm, (best, _) in zip(names, interleaved(fns, reps), strict=True)}
@@ -81,20 +87,26 @@ def main() -> None:
         elif nm == "numpy copyto":
             note = f"copy bandwidth {2 * bytes_out / t[nm] / 1e9:.1f} GB/s (read + write)"
         elif nm == "gains only":
-            note = "the march without the triangle's stores"
+            note = "the C march without the triangle's stores (last row only)"
+        elif nm == "triangle, CasADi C":
+            note = f"numpy march / this = {t['numpy march'] / t[nm]:.1f}x"
         print(f"| {nm} | {t[nm] * 1e3:.2f} | {note} |")
-    tri = t["triangle, reused buffers"]
+    tri = t["triangle"]
     stores = tri - t["gains only"]
     read_kb = 8 * 6 * (N + 1) / 1e3
-    print(f"\nbytes written per solve {bytes_out / 1e6:.1f} MB, read ~{read_kb:.0f} kB "
-          f"(coefficients and live rows). Roofline: writing the output once at numpy's fill "
-          f"bandwidth takes {t['numpy fill'] * 1e3:.2f} ms, so the triangle ({tri * 1e3:.2f} ms "
-          f"into reused buffers) is {tri / t['numpy fill']:.1f}x the memory limit; the march "
-          f"alone (gains only) takes {t['gains only'] * 1e3:.2f} ms "
-          f"({t['gains only'] / tri:.0%} of the triangle; the stores add "
-          f"{max(stores, 0.0) * 1e3:.2f} ms). The solver is bound by the march, not by memory: "
-          f"at the memory limit it would be {t['numpy march'] / t['numpy fill']:.0f}x the numpy "
-          f"march.")
+    half = 8 * 2 * (N + 1) * (N + 2) / 2  # the lower triangles: what a padded pooled buffer gets
+    fill_half = t["numpy fill"] * half / bytes_out
+    print(f"\nbytes written per solve: {bytes_out / 1e6:.1f} MB into fresh buffers (``out=``: "
+          f"every row with its NaN past the end), {half / 1e6:.1f} MB into the pooled buffers "
+          f"``solve_kernels`` uses (their NaN written once); read ~{read_kb:.0f} kB "
+          f"(coefficients and live rows). At numpy's fill bandwidth these take "
+          f"{t['numpy fill'] * 1e3:.2f} / {fill_half * 1e3:.2f} ms. The triangle "
+          f"({tri * 1e3:.2f} ms, pooled) is {tri / fill_half:.1f}x its own write limit and "
+          f"{tri / t['numpy fill']:.1f}x that of the full layout; the C march alone (last row "
+          f"only) takes {t['gains only'] * 1e3:.2f} ms ({t['gains only'] / tri:.0%} of the "
+          f"triangle), the stores add {max(stores, 0.0) * 1e3:.2f} ms. At the write limit the "
+          f"triangle would be {t['numpy march'] / fill_half:.0f}x the numpy march.")
+
 
 if __name__ == "__main__":
     main()

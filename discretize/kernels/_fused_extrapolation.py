@@ -54,16 +54,25 @@ static void corr_row(int N, int M, const double *f, const double *h, int a, cons
             e[a] = (d[a] - 1.5 * d[a - 1] + 0.5 * d[a - 3])
                    * ((a & 1) ? (1.0 / 8.0) : (-1.0 / 8.0));
         }
-        for (int b = 0; b <= a; b += 2) {  /* two strided loops: both vectorize */
-            double A = d[b] * (-1.0 / 3.0);
-            R[2 * b] = A;
-            c1[b] = A - e[b];
+        /* b in pairs (even: A = D / -3, odd: (D - 8 E_1) / -3), and R at 4p .. 4p + 2 */
+        int b = 0;
+        for (; b + 1 <= a; b += 2) {
+            double A0 = d[b] * (-1.0 / 3.0), A1 = (d[b + 1] - 8.0 * e[b + 1]) * (-1.0 / 3.0);
+            double u0 = A0 - e[b], u1 = A1 - e[b + 1];
+            c1[b] = u0;
+            c1[b + 1] = u1;
+            R[2 * b] = A0;
+            R[2 * b + 1] = 0.5 * (u0 + u1);
+            R[2 * b + 2] = A1;
         }
-        for (int b = 1; b <= a; b += 2) {
-            double A = (d[b] - 8.0 * e[b]) * (-1.0 / 3.0);
-            R[2 * b] = A;
-            c1[b] = A - e[b];
+        if (b == a) {
+            double A0 = d[b] * (-1.0 / 3.0);
+            c1[b] = A0 - e[b];
+            R[2 * b] = A0;
         }
+        for (b = 1; b < a; b += 2) R[2 * b + 1] = 0.5 * (c1[b] + c1[b + 1]);
+        if (2 * a + 1 < n) R[2 * a + 1] = NAN;
+        return;
     }
     for (int b = 0; b < a; b++) R[2 * b + 1] = 0.5 * (c1[b] + c1[b + 1]);
     if (2 * a + 1 < n) R[2 * a + 1] = NAN;

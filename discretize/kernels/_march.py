@@ -424,15 +424,17 @@ def march_extrapolated(fine: GoursatScheme, half: GoursatScheme, c: NDArray[np.f
         return None
     N, n, mh = fine.N, fine.n, half.n
     a = _vectors(fine, c, r)
-    h = _vectors(half, np.ascontiguousarray(c[:, ::2]), r)
-    last, hlast = [np.empty(n), np.empty(n)], [np.empty(mh), np.empty(mh)]
-    coarse = np.empty((2, mh * mh))
-    work = np.empty(4 * (n + fine.m + 3) + 4 * (mh + fine.m + 3) + 2 * (6 * mh + 2 * n))
+    h = _vectors(half, c[:, ::2], r)
+    # one allocation: the last rows (2 n + 2 mh), the coarse rows (2 mh^2), the work vector
+    sizes = [n, n, mh, mh, mh * mh, mh * mh,
+             4 * (n + fine.m + 3) + 4 * (mh + fine.m + 3) + 2 * (6 * mh + 2 * n)]
+    buf = np.empty(sum(sizes))
+    parts = np.split(buf, np.cumsum(sizes)[:-1])
     lib.hyperno_march_extrapolated(
         *a[:-1], *h[7:-1], half.nk, M, out[0].ctypes.data + 8 * N, out[1].ctypes.data + 8 * N,
-        int(pad), coarse[0].ctypes.data, coarse[1].ctypes.data,
-        *(v.ctypes.data for v in (*last, *hlast)), work.ctypes.data)
-    return last, hlast
+        int(pad), parts[4].ctypes.data, parts[5].ctypes.data,
+        *(v.ctypes.data for v in parts[:4]), parts[6].ctypes.data)
+    return parts[:2], parts[2:4]
 
 
 def extrapolate_last_row(N: int, M: int, f: NDArray[np.float64], h: NDArray[np.float64]

@@ -90,7 +90,7 @@ from ._compiled import OutputPool, shared_pool
 from ._fused_extrapolation import fused_extrapolation
 from ._goursat import GridError, characteristic_classes, flat_buffers
 from ._march import extrapolate_last_row, march_c, march_extrapolated
-from ._solver import Backend, KernelSolution, KernelSolver, _solver, triangle_view
+from ._solver import Backend, KernelSolution, KernelSolver, _cached_solver, _solver, triangle_view
 
 
 def extrapolated_order(M: int) -> int:
@@ -522,6 +522,18 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
                                     extrapolated=extrapolate, error_estimate=estimate)
 
 
+def _checked_pair(fine: KernelSolver, half: KernelSolver, c: NDArray[np.float64], r: float
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``c`` checked for grid ``N`` (shapes, finiteness, the overflow bound) and its every
+    second sample for grid ``N/2``, whose overflow bound (a larger step) is checked with the
+    fine grid's sum of squares (the coarse samples are a subset of them)."""
+    c, _ = fine._check_inputs(c, r, None, 0.0)
+    ch = np.ascontiguousarray(c[:, ::2])
+    flat = c.ravel()
+    half._check_scale(float(np.vdot(flat, flat)), r, ch, None, 0.0)
+    return c, ch
+
+
 def _one_pass(plant: Plant2x2, N: int, kernel_form: str, cache_dir: str | Path | None
               ) -> RichardsonKernelSolution | None:
     """``extrapolate=True`` (compiled backend, at most two classes) by
@@ -532,8 +544,7 @@ def _one_pass(plant: Plant2x2, N: int, kernel_form: str, cache_dir: str | Path |
         return None
     fine = _solver(plant, N, kernel_form, "compiled", cache_dir)
     half = _solver(plant, N // 2, kernel_form, "compiled", cache_dir)
-    c, _ = fine._check_inputs(plant.sample(fine.x), plant.r, None, 0.0)
-    ch, _ = half._check_inputs(c[:, ::2], plant.r, None, 0.0)  # the coarse grid's own bound
+    c, ch = _checked_pair(fine, half, plant.sample(fine.x), plant.r)
     pool = shared_pool(N)
     out = pool.take(2) if pool is not None else flat_buffers(N, 2)
     pad = pool is None or not all(pool.padded(o) for o in out)
@@ -582,11 +593,10 @@ def extrapolated_gains(solver: KernelSolver, c: NDArray[np.float64], r: float
     """
     N = solver.N
     check_richardson_grid(N, True, False)
-    half = KernelSolver(solver.lam, solver.mu, N // 2, solver.kernel_form, solver.backend,
-                        solver.cache_dir)
+    half = _cached_solver(solver.lam, solver.mu, N // 2, solver.kernel_form, solver.backend,
+                          solver.cache_dir)
     M = _classes_used(N, characteristic_classes(solver.lam, solver.mu))
-    c, _ = solver._check_inputs(c, r, None, 0.0)
-    ch, _ = half._check_inputs(c[:, ::2], r, None, 0.0)
+    c, ch = _checked_pair(solver, half, c, r)
     if solver.backend == "compiled" and M <= 2:
         last, hlast = march_c(solver.scheme, c, r, None), march_c(half.scheme, ch, r, None)
         if last is not None and hlast is not None:
