@@ -260,7 +260,8 @@ class Trainer:
         steps : int, optional
             At most this many steps now; the schedule is that of ``options.epochs``.
         checkpoint : path, optional
-            Written (atomically) every ``checkpoint_every`` steps and at the end.
+            Written (atomically) every ``checkpoint_every`` steps and at the end, if any step
+            was taken (a finished schedule leaves the file untouched).
         checkpoint_every : int, optional
 
         Returns
@@ -270,6 +271,7 @@ class Trainer:
             ``test`` (relative L2 on the held-out groups), ``seconds`` (training time so far).
         """
         end = self.total_steps if steps is None else min(self.total_steps, self.step + steps)
+        start = self.step
         c, r, y = self._train
         o = self.options
         self.model.train()
@@ -301,7 +303,8 @@ class Trainer:
         finally:
             bar.close()
             self._seconds += time.perf_counter() - t0
-        if checkpoint is not None:
+        # a finished schedule trains nothing and leaves the checkpoint as it is
+        if checkpoint is not None and self.step > start:
             self.save(checkpoint)
         return self.history
 
