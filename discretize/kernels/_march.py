@@ -36,6 +36,8 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -294,12 +296,95 @@ void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2
     }
 #undef UPTO
 }
+
+/* One call per solve (the per-call cost of a ctypes call and its pointers is tens of us at
+   N = 20): the per-call vectors of a grid, its march, in a caller's buffer laid out as below.
+   c: c1..c4 of this grid, cs apart (cs = 2: every second sample of the fine grid's rows, cn
+   long). */
+typedef struct {
+    int N, nk, npts, m, corrected;
+    double w0, w1, w2, lam, mu, q, rho;
+    const double *Qk, *QR;
+    const long *idx;
+    const double *wts;
+} grid_t;
+
+static long grid_doubles(int N, int nk, int m) {
+    const long n = N + 1;
+    return 5 * 2 * n + (nk + 1) * n + 3 * n + 4 * (n + m + 3) + 2 * n + 4 * n;
+}
+
+/* layout: Q1..Q4, A21 (2n each), Z (nk n + n), scratch (3n), work (4 (n + m + 3)), the last
+   rows (2n), c copied (4n) */
+static double *grid_prepare(const grid_t *g, const double *c, int cs, int cn, double *buf) {
+    const long n = g->N + 1;
+    double *Z = buf + 10 * n, *sc = Z + (g->nk + 1) * n, *cc = sc + 3 * n + 4 * (n + g->m + 3)
+                + 2 * n;
+    const double *cp = c;
+    if (cs != 1) {
+        for (int j = 0; j < 4; j++)
+            for (long i = 0; i < n; i++) cc[j * n + i] = c[(long)j * cn + i * cs];
+        cp = cc;
+    }
+    hyperno_call_data(g->N, g->nk, g->npts, g->lam, g->mu, g->q, g->rho, cp, g->Qk, g->idx,
+                      g->wts, buf, buf + 2 * n, buf + 4 * n, buf + 6 * n, buf + 8 * n, Z, sc,
+                      sc + n, sc + 2 * n);
+    return sc + 3 * n;  /* the march work; the last rows follow it */
+}
+
+#define GRID_MARCH_ARGS(g, buf) (g)->N, (g)->nk, (g)->m, (g)->w0, (g)->w1, (g)->w2, \
+    (g)->corrected, (buf), (buf) + 2 * ((g)->N + 1), (buf) + 4 * ((g)->N + 1), \
+    (buf) + 6 * ((g)->N + 1), (buf) + 8 * ((g)->N + 1), (buf) + 10 * ((g)->N + 1), (g)->QR
+
+/* the plain march of grid g; buf: grid_doubles; the last rows at the returned offset */
+long hyperno_solve(const grid_t *g, const double *c, double *outu, double *outm, int pad,
+                   double *buf) {
+    const long n = g->N + 1;
+    double *work = grid_prepare(g, c, 1, (int)n, buf);
+    double *last = work + 4 * (n + g->m + 3);
+    hyperno_march(GRID_MARCH_ARGS(g, buf), outu, outm, pad, last, last + n, work);
+    return last - buf;
+}
+
+long hyperno_solve_doubles(int N, int nk, int m) { return grid_doubles(N, nk, m); }
+
+/* extrapolate=True: grids f (N) and h (N/2, c's every second sample) in one pass; buf:
+   grid_doubles of both, then 2 mh^2 (coarse rows), then 2 (6 mh + 2 n) + 4 (n + m + 3) +
+   4 (mh + m + 3) (work). Returns the offsets of the fine and the coarse last rows (raw). */
+void hyperno_solve_extrapolated(const grid_t *f, const grid_t *h, int M, const double *c,
+                                double *outu, double *outm, int pad, double *buf,
+                                long *last_at) {
+    const long n = f->N + 1, mh = h->N + 1;
+    double *fb = buf, *hb = buf + grid_doubles(f->N, f->nk, f->m);
+    double *fw = grid_prepare(f, c, 1, (int)n, fb);
+    double *hw = grid_prepare(h, c, 2, (int)n, hb);
+    double *flast = fw + 4 * (n + f->m + 3), *hlast = hw + 4 * (mh + h->m + 3);
+    double *coarse = hb + grid_doubles(h->N, h->nk, h->m);
+    double *work = coarse + 2 * mh * mh;
+    hyperno_march_extrapolated(GRID_MARCH_ARGS(f, fb), hb, hb + 2 * mh, hb + 4 * mh, hb + 6 * mh,
+                               hb + 8 * mh, hb + 10 * mh, h->QR, h->nk, M, outu, outm, pad,
+                               coarse, coarse + mh * mh, flast, flast + n, hlast, hlast + mh,
+                               work);
+    last_at[0] = flast - buf;
+    last_at[1] = hlast - buf;
+}
 """
+
+
+class _Grid(ctypes.Structure):
+    """``grid_t`` of the C source: one grid's constants (and ``rho``, set per call)."""
+
+    _fields_ = [("N", ctypes.c_int), ("nk", ctypes.c_int), ("npts", ctypes.c_int),
+                ("m", ctypes.c_int), ("corrected", ctypes.c_int), ("w0", ctypes.c_double),
+                ("w1", ctypes.c_double), ("w2", ctypes.c_double), ("lam", ctypes.c_double),
+                ("mu", ctypes.c_double), ("q", ctypes.c_double), ("rho", ctypes.c_double),
+                ("Qk", ctypes.c_void_p), ("QR", ctypes.c_void_p), ("idx", ctypes.c_void_p),
+                ("wts", ctypes.c_void_p)]
 
 
 @functools.lru_cache(maxsize=1)
 def _library() -> ctypes.CDLL | None:
-    """The compiled march and extrapolation (``hyperno_march``, ``hyperno_march_extrapolated``,
+    """The compiled march and extrapolation (``hyperno_solve``, ``hyperno_solve_extrapolated``,
     ``hyperno_extrapolate_last``), or None (logged once) if no compiler is available."""
     try:
         # no contraction into FMA: every loop variant (vectorized or not) rounds alike, so the
@@ -311,47 +396,54 @@ def _library() -> ctypes.CDLL | None:
                     exc)
         return None
     dll = ctypes.CDLL(str(lib.path))
-    p, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-    march = [i, i, i, d, d, d, i, p, p, p, p, p, p, p]
-    for name, args in (("hyperno_march", march + [p, p, i, p, p, p]),
-                       ("hyperno_march_extrapolated",
-                        march + [p] * 7 + [i, i, p, p, i] + [p] * 7),
-                       ("hyperno_extrapolate_last", [i, i, p, p, p, p]),
-                       ("hyperno_call_data", [i, i, i, d, d, d, d] + [p] * 13)):
+    p, i, g = ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_Grid)
+    for name, args, res in (("hyperno_solve", [g, p, p, p, i, p], ctypes.c_long),
+                            ("hyperno_solve_extrapolated", [g, g, i, p, p, p, i, p, p], None),
+                            ("hyperno_solve_doubles", [i, i, i], ctypes.c_long),
+                            ("hyperno_extrapolate_last", [i, i, p, p, p, p], None)):
         fn = getattr(dll, name)
         fn.argtypes = args
-        fn.restype = None
+        fn.restype = res
     return dll
 
 
-def _diagonal_tables(scheme: GoursatScheme) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """The scheme's cubic interpolation of diagonal data as C arrays (``long`` indices)."""
-    idx = np.ascontiguousarray(scheme.diag_idx[:scheme.nk], dtype=np.int64)
-    return idx, np.ascontiguousarray(scheme.diag_wts[:scheme.nk], dtype=np.float64)
+@dataclass(frozen=True)
+class _Plan:
+    """One grid's constants for the C calls: the ``grid_t`` and the arrays it points at."""
+
+    grid: _Grid
+    doubles: int
+    keep: tuple[NDArray[Any], ...]
 
 
-def _vectors(scheme: GoursatScheme, c: NDArray[np.float64], r: float) -> list[int | float]:
-    """The march arguments of one grid: constants and pointers (kept alive by the caller
-    through the returned ``_keep`` list, the last element)."""
-    N, n, nk = scheme.N, scheme.n, scheme.nk
-    lib = _library()
-    c = np.ascontiguousarray(c, dtype=np.float64)
-    # one allocation: Q1..Q4, A21 (N + 1 + n each), Z (nk n + n), QR (n), scratch (3 n)
-    buf = np.empty(5 * (N + 1 + n) + (nk + 1) * n + 4 * n)
-    base = buf.ctypes.data
-    offs = [8 * j * (N + 1 + n) for j in range(6)]
-    qr_at = offs[5] + 8 * (nk + 1) * n
-    buf[qr_at // 8:qr_at // 8 + n] = 1.0
-    buf[qr_at // 8:qr_at // 8 + nk] = scheme.Q[:nk] / scheme.q
-    scratch = [qr_at + 8 * n * (j + 1) for j in range(3)]
-    idx, wts = _diagonal_tables(scheme)
-    lib.hyperno_call_data(N, nk, idx.shape[-1], scheme.lam, scheme.mu, scheme.q,
-                          scheme.lam * r / scheme.mu, c.ctypes.data, scheme.Q.ctypes.data,
-                          idx.ctypes.data, wts.ctypes.data, *(base + o for o in offs),
-                          *(base + o for o in scratch))
-    w0, w1, w2 = scheme.bw
-    head: list = [N, nk, scheme.m, w0, w1, w2, int(scheme.form == "corrected")]
-    return head + [base + o for o in offs] + [base + qr_at, (buf, c)]
+_PLANS: dict[tuple[float, float, int, str], _Plan] = {}
+
+
+def _plan(scheme: GoursatScheme, lib: ctypes.CDLL) -> _Plan:
+    """The cached :class:`_Plan` of ``scheme`` (per ``(lam, mu, N, form)``)."""
+    key = (scheme.lam, scheme.mu, scheme.N, scheme.form)
+    plan = _PLANS.get(key)
+    if plan is None:
+        N, n, nk, m = scheme.N, scheme.n, scheme.nk, scheme.m
+        idx = np.ascontiguousarray(scheme.diag_idx[:nk], dtype=np.int64)
+        wts = np.ascontiguousarray(scheme.diag_wts[:nk], dtype=np.float64)
+        Qk = np.ascontiguousarray(scheme.Q, dtype=np.float64)
+        QR = np.ones(n)  # _goursat.row_constants' QR
+        QR[:nk] = scheme.Q[:nk] / scheme.q
+        w0, w1, w2 = scheme.bw
+        grid = _Grid(N, nk, idx.shape[-1], m, int(scheme.form == "corrected"), w0, w1, w2,
+                     scheme.lam, scheme.mu, scheme.q, 0.0, Qk.ctypes.data, QR.ctypes.data,
+                     idx.ctypes.data, wts.ctypes.data)
+        plan = _PLANS.setdefault(key, _Plan(grid, int(lib.hyperno_solve_doubles(N, nk, m)),
+                                            (idx, wts, Qk, QR)))
+    return plan
+
+
+def _grid(plan: _Plan, scheme: GoursatScheme, r: float) -> _Grid:
+    """A copy of the plan's ``grid_t`` with this call's ``rho = lam r / mu``."""
+    g = _Grid.from_buffer_copy(plan.grid)
+    g.rho = scheme.lam * r / scheme.mu
+    return g
 
 
 def march_c(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
@@ -382,13 +474,13 @@ def march_c(scheme: GoursatScheme, c: NDArray[np.float64], r: float,
     if lib is None:
         return None
     n = scheme.n
-    args = _vectors(scheme, c, r)
-    last = [np.empty(n), np.empty(n)]
-    work = np.empty(4 * (n + scheme.m + 3))
-    ptr = [0, 0] if out is None else [o.ctypes.data + 8 * scheme.N for o in out]
-    lib.hyperno_march(*args[:-1], ptr[0], ptr[1], int(pad), last[0].ctypes.data,
-                      last[1].ctypes.data, work.ctypes.data)
-    return last
+    plan = _plan(scheme, lib)
+    c = np.ascontiguousarray(c, dtype=np.float64)
+    buf = np.empty(plan.doubles)
+    ptr = [None, None] if out is None else [o.ctypes.data + 8 * scheme.N for o in out]
+    at = lib.hyperno_solve(ctypes.byref(_grid(plan, scheme, r)), c.ctypes.data, ptr[0], ptr[1],
+                           int(pad), buf.ctypes.data)
+    return [buf[at:at + n], buf[at + n:at + 2 * n]]
 
 
 def march_extrapolated(fine: GoursatScheme, half: GoursatScheme, c: NDArray[np.float64],
@@ -423,18 +515,17 @@ def march_extrapolated(fine: GoursatScheme, half: GoursatScheme, c: NDArray[np.f
     if lib is None:
         return None
     N, n, mh = fine.N, fine.n, half.n
-    a = _vectors(fine, c, r)
-    h = _vectors(half, c[:, ::2], r)
-    # one allocation: the last rows (2 n + 2 mh), the coarse rows (2 mh^2), the work vector
-    sizes = [n, n, mh, mh, mh * mh, mh * mh,
-             4 * (n + fine.m + 3) + 4 * (mh + fine.m + 3) + 2 * (6 * mh + 2 * n)]
-    buf = np.empty(sum(sizes))
-    parts = np.split(buf, np.cumsum(sizes)[:-1])
-    lib.hyperno_march_extrapolated(
-        *a[:-1], *h[7:-1], half.nk, M, out[0].ctypes.data + 8 * N, out[1].ctypes.data + 8 * N,
-        int(pad), parts[4].ctypes.data, parts[5].ctypes.data,
-        *(v.ctypes.data for v in parts[:4]), parts[6].ctypes.data)
-    return parts[:2], parts[2:4]
+    pf, ph = _plan(fine, lib), _plan(half, lib)
+    c = np.ascontiguousarray(c, dtype=np.float64)
+    buf = np.empty(pf.doubles + ph.doubles + 2 * mh * mh + 2 * (6 * mh + 2 * n)
+                   + 4 * (n + fine.m + 3) + 4 * (mh + fine.m + 3))
+    at = (ctypes.c_long * 2)()
+    lib.hyperno_solve_extrapolated(ctypes.byref(_grid(pf, fine, r)),
+                                   ctypes.byref(_grid(ph, half, r)), M, c.ctypes.data,
+                                   out[0].ctypes.data + 8 * N, out[1].ctypes.data + 8 * N,
+                                   int(pad), buf.ctypes.data, at)
+    f, h = at[0], at[1]
+    return [buf[f:f + n], buf[f + n:f + 2 * n]], [buf[h:h + mh], buf[h + mh:h + 2 * mh]]
 
 
 def extrapolate_last_row(N: int, M: int, f: NDArray[np.float64], h: NDArray[np.float64]
