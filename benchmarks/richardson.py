@@ -53,7 +53,10 @@ def main() -> None:
         fns = [lambda kw=kw, N=N: solve_kernels(plant, N, **kw) for kw in kinds]
         fns += [lambda s=solver, c=c: s.gain(c, plant.r),
                 lambda s=solver, c=c: extrapolated_gains(s, c, plant.r)]
-        t = best(fns, args.reps)
+        # plain and extrapolate interleaved with each other only: each then starts with the
+        # other's dropped output buffers in cache (timed after the 3 ms error_estimate solve,
+        # the plain solve's writes would miss the cache and flatter the ratio)
+        t = best(fns[:2], args.reps) + best(fns[2:], args.reps)
         s = args.ref // N
         errs = []
         for sol in (solve_kernels(plant, N), solve_kernels(plant, N, extrapolate=True)):

@@ -99,15 +99,17 @@ static void x_init(xrows *x, int N, double *work) {
     x->Ra = work + 6 * m; x->Rb = work + 6 * m + n;
 }
 
-/* needs fine row 0 and coarse row 0 (M = 2: fine row 6 and coarse row 3 too) */
-static void x_start(xrows *x, int N, int M, const double *F, const double *H) {
-    const int n = N + 1, m = N / 2 + 1;
-    if (M == 2) e_row3(F + 6L * n, H + 3L * m, x->d, x->e3);
-    corr_row(N, M, F, H, 0, x->e3, x->d, x->c1a, x->Ra);
+/* needs fine row 0 and coarse row 0 (h0; M = 2: fine row 6 and coarse row 3, h3, too) */
+static void x_start(xrows *x, int N, int M, const double *F, const double *h0,
+                    const double *h3) {
+    const int n = N + 1;
+    if (M == 2) e_row3(F + 6L * n, h3, x->d, x->e3);
+    corr_row(N, M, F, h0, 0, x->e3, x->d, x->c1a, x->Ra);
 }
 
-/* fine rows 2a and 2a + 1 into out; needs fine rows <= 2a + 2 and coarse rows <= a + 1 */
-static void x_rows(xrows *x, int N, int M, const double *F, const double *H, double *out,
+/* fine rows 2a and 2a + 1 into out; needs fine rows <= 2a + 2 and coarse row a + 1 (hnext;
+   unused for the last coarse row) */
+static void x_rows(xrows *x, int N, int M, const double *F, const double *hnext, double *out,
                    int in_place, int a) {
     const int n = N + 1, m = N / 2 + 1;
     const int i = 2 * a;
@@ -123,8 +125,7 @@ static void x_rows(xrows *x, int N, int M, const double *F, const double *H, dou
         for (int k = i + 1; k < n; k++) o[k] = NAN;
     }
     if (a == m - 1) return;
-    corr_row(N, M, F + (long)(i + 2) * n, H + (long)(a + 1) * m, a + 1, x->e3, x->d, x->c1b,
-             x->Rb);
+    corr_row(N, M, F + (long)(i + 2) * n, hnext, a + 1, x->e3, x->d, x->c1b, x->Rb);
     const double *Rb = x->Rb;
     f += n;
     o += n;
@@ -147,8 +148,9 @@ void hyperno_extrapolate(int N, int M, const double *F, const double *H, double 
     const int m = N / 2 + 1;
     xrows x;
     x_init(&x, N, work);
-    x_start(&x, N, M, F, H);
-    for (int a = 0; a < m; a++) x_rows(&x, N, M, F, H, out, out == F, a);
+    x_start(&x, N, M, F, H, H + 3L * m);
+    for (int a = 0; a < m; a++)
+        x_rows(&x, N, M, F, a + 1 < m ? H + (long)(a + 1) * m : H, out, out == F, a);
 }
 
 /* the extrapolated last row (x = 1) alone, from the last fine row f (n) and the last coarse
@@ -157,7 +159,7 @@ void hyperno_extrapolate(int N, int M, const double *F, const double *H, double 
 void hyperno_extrapolate_last(int N, int M, const double *f, const double *h, double *out,
                               double *work) {
     const int n = N + 1, m = N / 2 + 1;
-    xrows x;
+    xrows x = {0};  /* e3 is read for rows 0-2 only, not here */
     x_init(&x, N, work);
     corr_row(N, M, f, h, m - 1, x.e3, x.d, x.c1a, x.Ra);
     for (int k = 0; k < n; k++) out[k] = f[k] + x.Ra[k];

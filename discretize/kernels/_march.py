@@ -245,10 +245,10 @@ void hyperno_march(MARCH_ARGS, double *outu, double *outm, int pad, double *last
 /* The extrapolated triangle (M <= 2 classes) in one pass: the marches of grid N (the
    arguments) and N/2 (the h-prefixed per-call vectors) in lockstep, each pair of fine rows
    corrected in place (hyperno_extrapolate's x_rows) as soon as the rows it reads exist, while
-   they are still in cache. outu, outm: n * n each (as hyperno_march); hu, hm: the coarse rows,
-   m * m each (scratch); lastu, lastm and hlastu, hlastm: the unextrapolated last rows of both
-   grids (for the caller's finiteness check). work: 4 (n + m + 3) + 4 (m + m + 3) + 2 (6 m +
-   2 n) doubles. */
+   they are still in cache. outu, outm: n * n each (as hyperno_march); hu, hm: a ring of 8
+   coarse rows each (8 mh, scratch); lastu, lastm and hlastu, hlastm: the unextrapolated last
+   rows of both grids (for the caller's finiteness check). work: 4 (n + m + 3) + 4 (m + m + 3)
+   + 2 (6 m + 2 n) doubles. */
 void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2,
                                 const double *hQ3, const double *hQ4, const double *hA21,
                                 const double *hZ, const double *hQR, int hnk, int M,
@@ -266,6 +266,9 @@ void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2
     x_init(&xu, N, w);
     x_init(&xm, N, w + 6 * mh + 2 * n);
     int fi = 0, ci = 0;  /* the next rows to march */
+    /* coarse row a in a ring of 8 rows (the pass reads rows a and a + 1, and 3 at the start;
+       the march runs at most 4 rows ahead) */
+#define HROW(H, a) ((H) + (long)((a) & 7) * mh)
 #define UPTO(fr, cr) do { \
         for (; fi <= (fr) && fi < n; fi++) { \
             double *ru = outu + (long)fi * n, *rm = outm + (long)fi * n; \
@@ -273,12 +276,12 @@ void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2
             if (pad) for (int k = fi + 1; k < n; k++) { ru[k] = NAN; rm[k] = NAN; } \
         } \
         for (; ci <= (cr) && ci < mh; ci++) \
-            march_row(&coarse, ci, hu + (long)ci * mh, hm + (long)ci * mh); \
+            march_row(&coarse, ci, HROW(hu, ci), HROW(hm, ci)); \
     } while (0)
     UPTO(M == 2 ? 6 : 0, M == 2 ? 3 : 0);
     for (int k = 0; k < n; k++) { lastu[k] = NAN; lastm[k] = NAN; }
-    x_start(&xu, N, M, outu, hu);
-    x_start(&xm, N, M, outm, hm);
+    x_start(&xu, N, M, outu, HROW(hu, 0), HROW(hu, 3));
+    x_start(&xm, N, M, outm, HROW(hm, 0), HROW(hm, 3));
     for (int a = 0; a < mh; a++) {
         UPTO(2 * a + 2, a + 1);
         if (a == mh - 1) {  /* the raw last rows, before the last fine row is corrected */
@@ -287,14 +290,15 @@ void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2
                 lastm[k] = outm[(long)N * n + k];
             }
             for (int k = 0; k < mh; k++) {
-                hlastu[k] = hu[(long)Nh * mh + k];
-                hlastm[k] = hm[(long)Nh * mh + k];
+                hlastu[k] = HROW(hu, Nh)[k];
+                hlastm[k] = HROW(hm, Nh)[k];
             }
         }
-        x_rows(&xu, N, M, outu, hu, outu, 1, a);
-        x_rows(&xm, N, M, outm, hm, outm, 1, a);
+        x_rows(&xu, N, M, outu, HROW(hu, a + 1), outu, 1, a);
+        x_rows(&xm, N, M, outm, HROW(hm, a + 1), outm, 1, a);
     }
 #undef UPTO
+#undef HROW
 }
 
 /* One call per solve (the per-call cost of a ctypes call and its pointers is tens of us at
@@ -349,8 +353,9 @@ long hyperno_solve(const grid_t *g, const double *c, double *outu, double *outm,
 long hyperno_solve_doubles(int N, int nk, int m) { return grid_doubles(N, nk, m); }
 
 /* extrapolate=True: grids f (N) and h (N/2, c's every second sample) in one pass; buf:
-   grid_doubles of both, then 2 mh^2 (coarse rows), then 2 (6 mh + 2 n) + 4 (n + m + 3) +
-   4 (mh + m + 3) (work). Returns the offsets of the fine and the coarse last rows (raw). */
+   grid_doubles of both, then 2 x 8 mh (the coarse rows' rings), then 2 (6 mh + 2 n)
+   + 4 (n + m + 3) + 4 (mh + m + 3) (work). Returns the offsets of the fine and the coarse
+   last rows (raw). */
 void hyperno_solve_extrapolated(const grid_t *f, const grid_t *h, int M, const double *c,
                                 double *outu, double *outm, int pad, double *buf,
                                 long *last_at) {
@@ -360,10 +365,10 @@ void hyperno_solve_extrapolated(const grid_t *f, const grid_t *h, int M, const d
     double *hw = grid_prepare(h, c, 2, (int)n, hb);
     double *flast = fw + 4 * (n + f->m + 3), *hlast = hw + 4 * (mh + h->m + 3);
     double *coarse = hb + grid_doubles(h->N, h->nk, h->m);
-    double *work = coarse + 2 * mh * mh;
+    double *work = coarse + 2 * 8 * mh;
     hyperno_march_extrapolated(GRID_MARCH_ARGS(f, fb), hb, hb + 2 * mh, hb + 4 * mh, hb + 6 * mh,
                                hb + 8 * mh, hb + 10 * mh, h->QR, h->nk, M, outu, outm, pad,
-                               coarse, coarse + mh * mh, flast, flast + n, hlast, hlast + mh,
+                               coarse, coarse + 8 * mh, flast, flast + n, hlast, hlast + mh,
                                work);
     last_at[0] = flast - buf;
     last_at[1] = hlast - buf;
@@ -517,7 +522,7 @@ def march_extrapolated(fine: GoursatScheme, half: GoursatScheme, c: NDArray[np.f
     N, n, mh = fine.N, fine.n, half.n
     pf, ph = _plan(fine, lib), _plan(half, lib)
     c = np.ascontiguousarray(c, dtype=np.float64)
-    buf = np.empty(pf.doubles + ph.doubles + 2 * mh * mh + 2 * (6 * mh + 2 * n)
+    buf = np.empty(pf.doubles + ph.doubles + 2 * 8 * mh + 2 * (6 * mh + 2 * n)
                    + 4 * (n + fine.m + 3) + 4 * (mh + fine.m + 3))
     at = (ctypes.c_long * 2)()
     lib.hyperno_solve_extrapolated(ctypes.byref(_grid(pf, fine, r)),
