@@ -131,7 +131,9 @@ def kernel_alone(N: int, net, repeat: int) -> tuple[float, float]:
     return 1e6 * t[0], 1e6 * t[1]
 
 
-def whole_run(T: float, repeat: int, epochs: int) -> dict:
+def run_setup(T: float, epochs: int) -> tuple:
+    """The whole N = 20 run's plant, network (width 64, depth 3, trained on r in [-0.5, 6.5]),
+    adaptation options (r estimated) and ``simulate`` keywords."""
     N = 20
     x = np.arange(N + 1) / N
     plant = paper_2x2_plant()
@@ -140,6 +142,11 @@ def whole_run(T: float, repeat: int, epochs: int) -> dict:
                             adapt=(False,) * 4 + (True,))
     kw = dict(T=T, dt=0.005, N=N, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x,
               record_every=20)
+    return plant, net, opt, kw
+
+
+def whole_run(T: float, repeat: int, epochs: int) -> dict:
+    plant, net, opt, kw = run_setup(T, epochs)
     exact = AdaptiveBackstepping(options=opt)
     prov = NetworkKernels(net, on_ood="count")
     network = AdaptiveBackstepping(options=opt, provider=prov)
@@ -168,13 +175,7 @@ def monitored_run(T: float, repeat: int, epochs: int, every: int = 10) -> dict:
     from hyperno.verify import MonitoredKernels
 
     N = 20
-    x = np.arange(N + 1) / N
-    plant = paper_2x2_plant()
-    net = model(N, 400, epochs, width=64, depth=3, r_range=(-0.5, 6.5))
-    opt = AdaptationOptions(c_bounds=(3.0,) * 4, r_bound=6.0, c_hat0=tuple(plant.sample(x)),
-                            adapt=(False,) * 4 + (True,))
-    kw = dict(T=T, dt=0.005, N=N, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x,
-              record_every=20)
+    plant, net, opt, kw = run_setup(T, epochs)
     settings = {"margin_every=1": {}, "margin_every=50, travel 0.05":
                 {"margin_every": 50, "margin_travel": 0.05}}
 

@@ -91,28 +91,10 @@ static inline __attribute__((always_inline)) void interior(
                      double *restrict gn, double *restrict bn) {
     /* gp[k] is position k of the previous row (zeros before 0); the K^u foot nodes of
        position k are k - m - 1, k - m - 2, k - m - 3; Q*, A21 are this row's windows */
-    for (int k = lo; k < hi; k++) {
-        double g0 = gp[k - m - 1], g1 = gp[k - m - 2], g2 = gp[k - m - 3];
-        double up = w0 * g0 + w1 * g1 + w2 * g2;
-        double A = up;
-        double q1 = Q1[k], q2 = Q2[k], q3 = Q3[k], q4 = Q4[k], a21 = A21[k];
-        double a11 = 1.0 - (q1 - (corrected ? qc4x : q4));
-        double a12 = -q3;
-        double a22 = corrected ? 1.0 - (q4 - qc4x) : 1.0;
-        double rhs2 = bp[k];
-        double idet = 1.0 / (a11 * a22 - a12 * a21);
-        double Ku = (A * a22 - a12 * rhs2) * idet;
-        double Km = (a11 * rhs2 - a21 * A) * idet;
-        double qFu, qFm;
-        if (corrected) {
-            qFu = (q1 - qc4x) * Ku + q3 * Km;
-            qFm = q2 * Ku + (q4 - qc4x) * Km;
-        } else {
-            qFu = (q1 - q4) * Ku + q3 * Km;
-            qFm = q2 * Ku;
-        }
-        ru[k] = Ku; rm[k] = Km; gn[k] = Ku + qFu; bn[k] = Km + qFm;
-    }
+    for (int k = lo; k < hi; k++)
+        point(corrected, w0, w1, w2, gp[k - m - 1], gp[k - m - 2], gp[k - m - 3], 0.0, 0.0,
+              1.0, bp[k], Q1[k], Q2[k], Q3[k], Q4[k], A21[k], 1.0, qc4x, ru + k, rm + k,
+              gn + k, bn + k);
 }
 
 /* call_data (_goursat.call_data without rates) of one grid: c = c1..c4 (4 x n, rows), q =
