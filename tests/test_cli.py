@@ -187,6 +187,15 @@ def _no_compiler(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setenv("HYPERNO_CACHE_DIR", str(tmp_path / "cache"))
     _kernels._compiled.cache_clear()  # no solver built earlier in this process either
+    # nor the hand-written C (the kernel march, the extrapolation pass): fresh loaders for this
+    # test, the loaded libraries back afterwards
+    import functools
+
+    from hyperno.discretize.kernels import _fused_extrapolation, _march
+
+    for mod in (_march, _fused_extrapolation):
+        monkeypatch.setattr(mod, "_library",
+                            functools.lru_cache(maxsize=1)(mod._library.__wrapped__))
 
 
 @pytest.mark.parametrize("argv", [["kernel", "--N", "11"],

@@ -379,8 +379,9 @@ def _library() -> ctypes.CDLL | None:
         lib = compile_c(EXTRAPOLATION_SOURCE + SOURCE, "hyperno_march",
                         flags=(*DEFAULT_FLAGS, "-ffp-contract=off"))
     except CompilerError as exc:
-        log.warning("the C kernel march could not be compiled (%s); using the CasADi library",
-                    exc)
+        # the CasADi library gives the same kernels; its own build reports a missing compiler
+        log.debug("the C kernel march could not be compiled (%s); using the CasADi library",
+                  exc)
         return None
     dll = ctypes.CDLL(str(lib.path))
     p, i, g = ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(_Grid)
