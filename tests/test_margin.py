@@ -217,6 +217,6 @@ def test_common_lmi_of_one_loop_is_its_margin():
     from hyperno.verify.margin._common import common_margin
 
     cm = common_margin([PAPER], 20)
-    assert cm.status == "optimal"
+    assert cm.status == "verified" and cm.verified
     assert cm.delta_common == pytest.approx(stability_margin(PAPER, 20, discrete=False).delta_c,
                                             rel=1e-3)

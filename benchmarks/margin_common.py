@@ -1,0 +1,97 @@
+"""The common storage function over the paper's box (issue 19, section 4, second bullet).
+
+``python benchmarks/margin_common.py`` prints three tables (cvxpy + Clarabel, the extra ``lmi``):
+
+1. one loop (paper-2x2): ``common_margin`` against ``stability_margin``'s delta_c, the float64
+   check of the returned P (largest LMI eigenvalue, lambda_min(P)) and the solve time;
+2. the box: its 32 corners and centre, the hull scan of every pair's mixtures (an unstable
+   mixture proves that no common P exists for any gamma), with that mixture's eigenvalue and
+   rounding bound;
+3. r-windows at the box's centre sigma: loops at r = 3.5 - w, 3.5, 3.5 + w, their common margin
+   beside the smallest single-loop delta_c and the hull's upper bound.
+
+``--smoke``: N = 10, one window, no N = 40.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+
+import numpy as np
+
+from hyperno import paper_2x2_plant
+from hyperno.verify import PAPER_BOX, stability_margin
+from hyperno.verify.margin._common import common_margin, hull_obstruction, loop_set_matrices
+
+
+def corners() -> list[np.ndarray]:
+    lo = np.array([v[0] for v in PAPER_BOX.values()])
+    hi = np.array([v[1] for v in PAPER_BOX.values()])
+    pts = [lo + (hi - lo) * np.array(c) for c in itertools.product((0, 1), repeat=lo.size)]
+    return pts + [(lo + hi) / 2]
+
+
+def plant(p: np.ndarray):  # noqa: ANN201
+    return paper_2x2_plant(tuple(p[:4]), float(p[4]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[20, 40])
+    ap.add_argument("--widths", type=float, nargs="+",
+                    default=[0.125, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5])
+    ap.add_argument("--window-N", type=int, default=20)
+    ap.add_argument("--smoke", action="store_true", help="CI: N = 10, one window")
+    args = ap.parse_args()
+    if args.smoke:
+        args.sizes, args.widths, args.window_N = [10], [0.25], 10
+
+    print("## one loop (paper-2x2)\n")
+    print("| N | delta_c | delta_common | ratio | LMI max eig | lambda_min(P) | verified "
+          "| time |")
+    print("|---|---|---|---|---|---|---|---|")
+    for N in args.sizes:
+        d = stability_margin(paper_2x2_plant(), N, discrete=False).delta_c
+        t = time.perf_counter()
+        cm = common_margin([paper_2x2_plant()], N)
+        t = time.perf_counter() - t
+        print(f"| {N} | {d:.5f} | {cm.delta_common:.5f} | {cm.delta_common / d:.5f} "
+              f"| {cm.max_eig:.2g} | {cm.min_eig_P:.2g} | {cm.verified} | {t:.2f} s |")
+
+    print("\n## the box: 32 corners + centre, hull scan of the pairs' mixtures\n")
+    print("| N | mixtures | worst mixture | eigenvalue | rounding bound | no common P | time |")
+    print("|---|---|---|---|---|---|---|")
+    pts = corners()
+    for N in args.sizes:
+        mats = loop_set_matrices([plant(p) for p in pts], N)
+        t = time.perf_counter()
+        h = hull_obstruction(mats, alphas=9, hinf=False)
+        t = time.perf_counter() - t
+        i, j = h.pair
+        where = (f"{h.alpha:.2g} x {np.round(pts[i], 2).tolist()} + {1 - h.alpha:.2g} x "
+                 f"{np.round(pts[j], 2).tolist()}")
+        print(f"| {N} | {h.mixtures} | {where} | {h.eigenvalue.real:+.4g}"
+              f"{h.eigenvalue.imag:+.4g}i | {h.rounding:.2g} | {h.proves_infeasible} "
+              f"| {t:.2f} s |")
+
+    N = args.window_N
+    print(f"\n## r-windows at the centre sigma (N = {N}): r = 3.5 - w, 3.5, 3.5 + w\n")
+    print("| w | min delta_c | hull bound | delta_common | ratio to min delta_c | status "
+          "| LMI max eig | time |")
+    print("|---|---|---|---|---|---|---|---|")
+    c = np.array([(v[0] + v[1]) / 2 for v in PAPER_BOX.values()])
+    for w in args.widths:
+        pls = [paper_2x2_plant(tuple(c[:4]), r) for r in (3.5 - w, 3.5, 3.5 + w)]
+        dmin = min(stability_margin(p, N, discrete=False).delta_c for p in pls)
+        t = time.perf_counter()
+        cm = common_margin(pls, N)
+        t = time.perf_counter() - t
+        bound = "-" if cm.hull.proves_infeasible else f"{cm.hull.delta_upper:.4f}"
+        print(f"| {w:g} | {dmin:.4f} | {bound} | {cm.delta_common:.4f} "
+              f"| {cm.delta_common / dmin:.3f} | {cm.status} | {cm.max_eig:.2g} | {t:.1f} s |")
+
+
+if __name__ == "__main__":
+    main()
