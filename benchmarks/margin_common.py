@@ -8,7 +8,9 @@
    mixture proves that no common P exists for any gamma), with that mixture's eigenvalue and
    rounding bound;
 3. r-windows at the box's centre sigma: loops at r = 3.5 - w, 3.5, 3.5 + w, their common margin
-   beside the smallest single-loop delta_c and the hull's upper bound.
+   beside the smallest single-loop delta_c and the hull's upper bound;
+4. sub-boxes r in [3.5 - w, 3.5 + w] with the full sigma box: the hull scan of their 32
+   corners (where a common P is already impossible).
 
 ``--smoke``: N = 10, one window, no N = 40.
 """
@@ -91,6 +93,20 @@ def main() -> None:
         bound = "-" if cm.hull.proves_infeasible else f"{cm.hull.delta_upper:.4f}"
         print(f"| {w:g} | {dmin:.4f} | {bound} | {cm.delta_common:.4f} "
               f"| {cm.delta_common / dmin:.3f} | {cm.status} | {cm.max_eig:.2g} | {t:.1f} s |")
+
+    print(f"\n## sub-boxes r in [3.5 - w, 3.5 + w] x the sigma box (N = {N}): hull scan of the "
+          "32 corners\n")
+    print("| w | worst mixture's eigenvalue (real part) | rounding bound | no common P | time |")
+    print("|---|---|---|---|---|")
+    for w in args.widths:
+        sub = [np.append(p[:4], 3.5 - w if p[4] == pts[0][4] else 3.5 + w)
+               for p in pts[:-1]]
+        t = time.perf_counter()
+        h = hull_obstruction(loop_set_matrices([plant(p) for p in sub], N), alphas=9,
+                             hinf=False)
+        t = time.perf_counter() - t
+        print(f"| {w:g} | {h.eigenvalue.real:+.4g} | {h.rounding:.2g} | {h.proves_infeasible} "
+              f"| {t:.2f} s |")
 
 
 if __name__ == "__main__":

@@ -107,3 +107,31 @@ def test_bad_input_names_the_parameter(kw, name):
 def test_no_plants_is_an_error():
     with pytest.raises(ParameterError, match="plants"):
         common_margin([], 12)
+
+
+def test_switching_between_r_2_and_r_5_destabilizes_the_exact_gain_loop():
+    """A parameter path inside the box along which the loop grows with zero gain error: no
+    storage function of any form, no positive common margin. Checked by integrating the switched
+    ODE (solve_ivp, a second route) over five periods."""
+    from scipy.integrate import solve_ivp
+
+    from hyperno.verify.margin._common import switching_growth
+
+    mats = loop_set_matrices([hyperno.paper_2x2_plant(CENTRE, r) for r in (2.0, 5.0)], 20)
+    sw = switching_growth(mats, periods=(1.0,), duties=(0.5,))
+    assert sw.unstable and sw.rho > 2.0 and sw.rate > 0.5, sw
+    A1, A2 = mats[0][0], mats[1][0]
+    Phi = sla.expm(0.5 * A2) @ sla.expm(0.5 * A1)
+    w, V = np.linalg.eig(Phi)
+    q = np.real(V[:, int(np.argmax(np.abs(w)))])
+    q0 = q / np.linalg.norm(q)
+    x = q0.copy()
+    for _ in range(5):
+        for A in (A1, A2):
+            x = solve_ivp(lambda t, y, A=A: A @ y, (0.0, 0.5), x, rtol=1e-10, atol=1e-12,
+                          method="DOP853").y[:, -1]
+    # a real start in a complex pair's plane grows like rho^5 up to the pair's phase
+    assert np.linalg.norm(x) > 0.2 * sw.rho ** 5 > 1.0
+    # each loop alone decays over the same time
+    for A in (A1, A2):
+        assert np.linalg.norm(sla.expm(5.0 * A) @ q0) < 1.0

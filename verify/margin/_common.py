@@ -44,6 +44,13 @@ common :math:`P` exists *for any* :math:`\gamma` (the dual certificate is :math:
 :math:`\mathrm{Re}\,\lambda` exceeds its first-order rounding bound :math:`\kappa\, n\, u\,
 \|A_\alpha\|_F` (:math:`\kappa` its condition number). Stable mixtures still bound
 :math:`\gamma` from below by their :math:`\|h_\alpha\|_\infty`: ``delta_upper``.
+
+**Stronger: the switched loop itself.** :func:`switching_growth` computes the monodromy
+:math:`\Phi = e^{(1-d)T A_j} e^{d T A_i}` of switching periodically between two loops (exact
+gains, no gain error). :math:`\rho(\Phi) > 1` is a parameter path inside the set along which
+the loop grows: then no storage function of any form certifies arbitrary variation, and no
+positive common margin exists (fast switching with duty :math:`\alpha` tends to the mixture
+:math:`A_\alpha`, so an unstable mixture is the limit :math:`T \to 0` of this test).
 """
 
 from __future__ import annotations
@@ -65,8 +72,8 @@ from ._margin import _loop_gains, loop_matrices
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["CommonMargin", "HullObstruction", "bounded_real_lmi", "common_margin",
-           "hull_obstruction", "loop_set_matrices"]
+__all__ = ["CommonMargin", "HullObstruction", "Switching", "bounded_real_lmi", "common_margin",
+           "hull_obstruction", "loop_set_matrices", "switching_growth"]
 
 Loop = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
@@ -96,7 +103,7 @@ class HullObstruction:
     delta_upper : float
         :math:`1/\max \|h_\alpha\|_\infty` over the scanned stable mixtures and the loops
         themselves: every common :math:`P` has :math:`1/\gamma <` this (0 when
-        ``proves_infeasible``).
+        ``proves_infeasible``, NaN when not computed).
     mixtures : int
         Mixtures scanned.
     """
@@ -116,9 +123,11 @@ class HullObstruction:
             return (f"{self.alpha:.3g} A_{i} + {1 - self.alpha:.3g} A_{j} has the eigenvalue "
                     f"{self.eigenvalue.real:+.4g}{self.eigenvalue.imag:+.4g}i (rounding bound "
                     f"{self.rounding:.2g}): no common P, for any gamma (proved, floating point)")
-        return (f"all {self.mixtures} scanned mixtures Hurwitz (largest real part "
-                f"{self.eigenvalue.real:.4g} at {self.alpha:.3g} A_{i} + {1 - self.alpha:.3g} "
-                f"A_{j}); delta_common < {self.delta_upper:.4g} (their H-infinity norms)")
+        s = (f"all {self.mixtures} scanned mixtures Hurwitz (largest real part "
+             f"{self.eigenvalue.real:.4g} at {self.alpha:.3g} A_{i} + {1 - self.alpha:.3g} A_{j})")
+        if math.isfinite(self.delta_upper):
+            s += f"; delta_common < {self.delta_upper:.4g} (their H-infinity norms)"
+        return s
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -183,6 +192,80 @@ class CommonMargin:
         if self.hull is not None:
             s += f"; {self.hull}"
         return s
+
+
+@dataclass(frozen=True, kw_only=True)
+class Switching:
+    r"""The fastest-growing periodic switching found by :func:`switching_growth`: loop ``i`` for
+    ``duty * period`` seconds, then loop ``j`` for the rest, repeated, with exact gains and no
+    gain error.
+
+    Attributes
+    ----------
+    pair : (int, int)
+    period : float
+        Seconds.
+    duty : float
+    rate : float
+        :math:`\ln \rho(\Phi) / T` (1/s) of the monodromy
+        :math:`\Phi = e^{(1 - d) T A_j} e^{d T A_i}`: > 0 means the switched loop grows.
+    rho : float
+        :math:`\rho(\Phi)`.
+    rounding : float
+        First-order bound on the float64 error of :math:`\rho` (condition number times
+        :math:`n\,u\,\|\Phi\|_F`, plus the matrix exponentials' relative error
+        :math:`10^{-12}`).
+    unstable : bool
+        ``rho - 1 > rounding``: this switching signal destabilizes the loop, so no storage
+        function of any form (quadratic or not) exists for arbitrary variation among the loops,
+        and no positive common margin.
+    scanned : int
+    """
+
+    pair: tuple[int, int]
+    period: float
+    duty: float
+    rate: float
+    rho: float
+    rounding: float
+    unstable: bool
+    scanned: int
+
+    def __str__(self) -> str:
+        i, j = self.pair
+        word = "UNSTABLE" if self.unstable else "stable"
+        return (f"switching loop {i} ({self.duty:.3g} of {self.period:.3g} s) and loop {j}, "
+                f"periodically: monodromy spectral radius {self.rho:.6g}, growth rate "
+                f"{self.rate:+.4g} 1/s ({word}; {self.scanned} signals scanned)")
+
+
+def switching_growth(mats: list[Loop], *, periods: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0,
+                                                                        1.5, 2.0),
+                     duties: tuple[float, ...] = (0.25, 0.5, 0.75)) -> Switching:
+    """The largest growth rate of periodic switching between two loops (exact gains), over
+    every pair of ``mats`` and the given periods (s) and duty fractions."""
+    best: tuple[float, int, int, float, float, NDArray] | None = None
+    count = 0
+    # (i, j, d) and (j, i, 1 - d) have similar monodromies: pairs once, duties as given
+    for i, j in itertools.combinations(range(len(mats)), 2):
+        for T in periods:
+            for d in duties:
+                Phi = sla.expm((1 - d) * T * mats[j][0]) @ sla.expm(d * T * mats[i][0])
+                rho = float(np.max(np.abs(np.linalg.eigvals(Phi))))
+                count += 1
+                if best is None or math.log(rho) / T > best[0]:
+                    best = (math.log(rho) / T, i, j, float(T), float(d), Phi)
+    if best is None:
+        raise ParameterError(name="mats", value=len(mats), allowed="at least two loops")
+    rate, i, j, T, d, Phi = best
+    w, vl, vr = sla.eig(Phi, left=True, right=True)
+    k = int(np.argmax(np.abs(w)))
+    kappa = 1.0 / max(abs(np.vdot(vl[:, k], vr[:, k])), 1e-300)
+    rho = float(abs(w[k]))
+    rounding = kappa * (Phi.shape[0] * _U + 1e-12) * float(np.linalg.norm(Phi))
+    return Switching(pair=(i, j), period=T, duty=d, rate=rate, rho=rho,
+                     rounding=float(rounding), unstable=bool(rho - 1.0 > rounding),
+                     scanned=count)
 
 
 def loop_set_matrices(plants: list, N: int, *, scheme: str = "upwind2") -> list[Loop]:
@@ -269,7 +352,8 @@ def hull_obstruction(mats: list[Loop], *, alphas: int = 19, hinf: bool = True
     proves = lam_k.real > rounding
     return HullObstruction(pair=(i, j), alpha=a, eigenvalue=lam_k, condition=float(kappa),
                            rounding=float(rounding), proves_infeasible=bool(proves),
-                           delta_upper=0.0 if proves or gmax == 0 else 1.0 / gmax,
+                           delta_upper=(0.0 if proves else float("nan") if gmax == 0
+                                        else 1.0 / gmax),
                            mixtures=count)
 
 
