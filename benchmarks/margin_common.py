@@ -10,9 +10,12 @@
 3. r-windows at the box's centre sigma: loops at r = 3.5 - w, 3.5, 3.5 + w, their common margin
    beside the smallest single-loop delta_c and the hull's upper bound;
 4. sub-boxes r in [3.5 - w, 3.5 + w] with the full sigma box: the hull scan of their 32
-   corners (where a common P is already impossible).
+   corners (where a common P is already impossible);
+5. periodic switching (exact gains, no gain error) between two loops: the box's corners and
+   centre, and the r-window ends at the centre sigma; growth > 0 means that no storage function
+   of any form and no positive common margin exist for arbitrary variation there.
 
-``--smoke``: N = 10, one window, no N = 40.
+``--smoke``: N = 12, one window, no N = 40.
 """
 
 from __future__ import annotations
@@ -25,7 +28,13 @@ import numpy as np
 
 from hyperno import paper_2x2_plant
 from hyperno.verify import PAPER_BOX, stability_margin
-from hyperno.verify.margin._common import common_margin, hull_obstruction, loop_set_matrices
+from hyperno.verify.margin._common import (
+    bounded_real_lmi,
+    common_margin,
+    hull_obstruction,
+    loop_set_matrices,
+    switching_growth,
+)
 
 
 def corners() -> list[np.ndarray]:
@@ -45,10 +54,10 @@ def main() -> None:
     ap.add_argument("--widths", type=float, nargs="+",
                     default=[0.125, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5])
     ap.add_argument("--window-N", type=int, default=20)
-    ap.add_argument("--smoke", action="store_true", help="CI: N = 10, one window")
+    ap.add_argument("--smoke", action="store_true", help="CI: N = 12, one window")
     args = ap.parse_args()
     if args.smoke:
-        args.sizes, args.widths, args.window_N = [10], [0.25], 10
+        args.sizes, args.widths, args.window_N = [12], [0.25], 12
 
     print("## one loop (paper-2x2)\n")
     print("| N | delta_c | delta_common | ratio | LMI max eig | lambda_min(P) | verified "
@@ -81,8 +90,8 @@ def main() -> None:
     N = args.window_N
     print(f"\n## r-windows at the centre sigma (N = {N}): r = 3.5 - w, 3.5, 3.5 + w\n")
     print("| w | min delta_c | hull bound | delta_common | ratio to min delta_c | status "
-          "| LMI max eig | time |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| LMI max eig | between the samples (21 r, sampled) | time |")
+    print("|---|---|---|---|---|---|---|---|---|")
     c = np.array([(v[0] + v[1]) / 2 for v in PAPER_BOX.values()])
     for w in args.widths:
         pls = [paper_2x2_plant(tuple(c[:4]), r) for r in (3.5 - w, 3.5, 3.5 + w)]
@@ -91,8 +100,16 @@ def main() -> None:
         cm = common_margin(pls, N)
         t = time.perf_counter() - t
         bound = "-" if cm.hull.proves_infeasible else f"{cm.hull.delta_upper:.4f}"
+        between = "-"
+        if cm.verified:  # the same P at 21 r values of the window: sampled, not a proof
+            fine = loop_set_matrices([paper_2x2_plant(tuple(c[:4]), r)
+                                      for r in np.linspace(3.5 - w, 3.5 + w, 21)], N)
+            worst = max(float(np.linalg.eigvalsh(bounded_real_lmi(
+                cm.P, 1 / cm.delta_common, *m))[-1]) for m in fine)
+            between = f"max eig {worst:.2g}"
         print(f"| {w:g} | {dmin:.4f} | {bound} | {cm.delta_common:.4f} "
-              f"| {cm.delta_common / dmin:.3f} | {cm.status} | {cm.max_eig:.2g} | {t:.1f} s |")
+              f"| {cm.delta_common / dmin:.3f} | {cm.status} | {cm.max_eig:.2g} | {between} "
+              f"| {t:.1f} s |")
 
     print(f"\n## sub-boxes r in [3.5 - w, 3.5 + w] x the sigma box (N = {N}): hull scan of the "
           "32 corners\n")
@@ -107,6 +124,26 @@ def main() -> None:
         t = time.perf_counter() - t
         print(f"| {w:g} | {h.eigenvalue.real:+.4g} | {h.rounding:.2g} | {h.proves_infeasible} "
               f"| {t:.2f} s |")
+
+    print("\n## periodic switching between two loops (exact gains): the largest growth rate\n")
+    print("| set | N | loops | pair | period | duty | rho(monodromy) | rate (1/s) | rounding "
+          "| unstable | time |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    sets = [("box corners + centre", pts, args.sizes)]
+    sets += [(f"r = 3.5 -/+ {w:g}, centre sigma",
+              [np.append(c[:4], 3.5 - w), np.append(c[:4], 3.5 + w)], args.sizes)
+             for w in args.widths]
+    for name, ps, sizes in sets:
+        for N in sizes:
+            mats = loop_set_matrices([plant(p) for p in ps], N)
+            t = time.perf_counter()
+            sw = switching_growth(mats)
+            t = time.perf_counter() - t
+            i, j = sw.pair
+            print(f"| {name} | {N} | {len(ps)} | {np.round(ps[i], 2).tolist()} / "
+                  f"{np.round(ps[j], 2).tolist()} | {sw.period:g} s | {sw.duty:g} "
+                  f"| {sw.rho:.4g} | {sw.rate:+.4g} | {sw.rounding:.2g} | {sw.unstable} "
+                  f"| {t:.1f} s |")
 
 
 if __name__ == "__main__":

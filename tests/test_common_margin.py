@@ -135,3 +135,14 @@ def test_switching_between_r_2_and_r_5_destabilizes_the_exact_gain_loop():
     # each loop alone decays over the same time
     for A in (A1, A2):
         assert np.linalg.norm(sla.expm(5.0 * A) @ q0) < 1.0
+
+
+def test_a_stable_hull_with_a_growing_switching_is_refuted_without_the_sdp():
+    """r = 2.75 and 4.25 (centre sigma, N = 20): every mixture is Hurwitz, but switching every
+    half second grows; common_margin says so instead of returning a solver failure."""
+    plants = [hyperno.paper_2x2_plant(CENTRE, r) for r in (2.75, 4.25)]
+    cm = common_margin(plants, 20)
+    assert not cm.hull.proves_infeasible and cm.hull.eigenvalue.real < 0
+    assert cm.status == "unstable switching" and cm.switching.unstable
+    assert cm.switching.rho > 1.1 and cm.delta_common == 0.0
+    assert "no storage function of any form" in str(cm)

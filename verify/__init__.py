@@ -49,6 +49,7 @@ from .margin import PAPER_BOX as PAPER_BOX
 from .margin import BoxMargin as BoxMargin
 from .margin import Certificate as Certificate
 from .margin import CertifyError as CertifyError
+from .margin import CommonMargin as CommonMargin
 from .margin import DiscreteMargin as DiscreteMargin
 from .margin import MonitoredKernels as MonitoredKernels
 from .margin import MonitorRecord as MonitorRecord
@@ -56,6 +57,7 @@ from .margin import SetMargin as SetMargin
 from .margin import StabilityMargin as StabilityMargin
 from .margin import UnstableLoopError as UnstableLoopError
 from .margin import certify_network as certify_network
+from .margin import common_margin as common_margin
 from .margin import margin_grid as margin_grid
 from .margin import margin_over_box as margin_over_box
 from .margin import margin_over_set as margin_over_set

@@ -11,6 +11,10 @@ from ._box import margin_over_set as margin_over_set
 from ._certify import Certificate as Certificate
 from ._certify import CertifyError as CertifyError
 from ._certify import certify_network as certify_network
+from ._common import CommonMargin as CommonMargin
+from ._common import common_margin as common_margin
+from ._common import hull_obstruction as hull_obstruction
+from ._common import switching_growth as switching_growth
 from ._margin import DiscreteMargin as DiscreteMargin
 from ._margin import StabilityMargin as StabilityMargin
 from ._margin import UnstableLoopError as UnstableLoopError

@@ -59,7 +59,7 @@ import itertools
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -139,7 +139,9 @@ class CommonMargin:
     delta_common : float
         :math:`1/\gamma` of the solved LMI; 0 when none was found or it failed its check.
     status : str
-        ``"verified"``, ``"infeasible"`` (proved by the hull), ``"unverified"`` (the solver's
+        ``"verified"``, ``"infeasible"`` (proved by the hull), ``"unstable switching"`` (a
+        periodic switching between two loops grows: no storage function of any form),
+        ``"unverified"`` (the solver's
         answer failed the float64 check) or the solver's status / error.
     points : int
         Loops.
@@ -172,6 +174,8 @@ class CommonMargin:
     verified: bool = False
     P: NDArray[np.float64] | None = None
     hull: HullObstruction | None = None
+    switching: Switching | None = None
+    """The periodic-switching scan (None when not run)."""
     seconds: float = 0.0
     solver: str = "CLARABEL"
     refined: bool = False
@@ -181,6 +185,9 @@ class CommonMargin:
         head = f"CommonMargin(N={self.N}, {self.points} loops): "
         if self.status == "infeasible":
             return head + f"no common storage function: {self.hull}"
+        if self.status == "unstable switching":
+            return head + (f"no storage function of any form, no common margin: {self.switching}"
+                           " (proved, floating point)")
         if not self.verified:
             return head + (f"no verified common storage function (solver {self.solver}: "
                            f"{self.status}, {self.seconds:.3g} s); unsolved, neither "
@@ -189,8 +196,9 @@ class CommonMargin:
              f"eigenvalue {self.max_eig:.2g} < -{self.rounding:.1g}, lambda_min(P) = "
              f"{self.min_eig_P:.2g}; {self.solver}, {self.seconds:.3g} s); valid for parameters "
              "switching among the sample points and their matrices' convex hull, not between")
-        if self.hull is not None:
-            s += f"; {self.hull}"
+        for part in (self.hull, self.switching):
+            if part is not None:
+                s += f"; {part}"
         return s
 
 
@@ -359,7 +367,8 @@ def hull_obstruction(mats: list[Loop], *, alphas: int = 19, hinf: bool = True
 
 def common_margin(plants: list, N: int, *, scheme: str = "upwind2", eps: float = 1e-7,
                   solver: str = "CLARABEL", hull: bool = True, hull_alphas: int = 9,
-                  mats: list[Loop] | None = None, refine: bool = True) -> CommonMargin:
+                  mats: list[Loop] | None = None, refine: bool = True,
+                  switching: bool = True) -> CommonMargin:
     r"""The common-storage margin of the exact-gain loops of ``plants`` on ``N`` intervals.
 
     Parameters
@@ -379,6 +388,9 @@ def common_margin(plants: list, N: int, *, scheme: str = "upwind2", eps: float =
         Weights per pair in that scan.
     mats : list of (A, B, C, D), optional
         The loops' matrices directly (any single-input system with Hurwitz A, same n).
+    switching : bool
+        When the hull passes, scan periodic switching between pairs (:func:`switching_growth`,
+        default periods and duties); a growing one is a refutation and the SDP is skipped.
     refine : bool
         Solve once more in the coordinates
         :math:`z = \tilde P_1^{1/2} q` of that answer (where it is the identity, so ``eps`` is
@@ -406,10 +418,17 @@ def common_margin(plants: list, N: int, *, scheme: str = "upwind2", eps: float =
         if obstruction.proves_infeasible:
             return CommonMargin(delta_common=0.0, status="infeasible", points=points, N=N,
                                 max_eig=float("nan"), hull=obstruction, solver=solver)
+    sw = switching_growth(mats) if switching and points > 1 else None
+    if sw is not None and sw.unstable:
+        logger.info("switching scan: %s", sw)
+        return CommonMargin(delta_common=0.0, status="unstable switching", points=points, N=N,
+                            max_eig=float("nan"), hull=obstruction, switching=sw,
+                            solver=solver)
     scale = 1.0  # (outputs divided by the largest loop norm made Clarabel fail at N = 10)
     t0 = time.perf_counter()
     result = _solve(mats, None, scale, eps, solver)
     best = _result(result, mats, points, N, obstruction, solver, time.perf_counter() - t0)
+    best = replace(best, switching=sw)
     if refine and result[1] is not None:
         # again in the coordinates in which the first answer is the identity: there eps is
         # relative to it (measured: paper-2x2 at N = 10, 0.93 delta_c first, 1.0000 second)
@@ -419,7 +438,7 @@ def common_margin(plants: list, N: int, *, scheme: str = "upwind2", eps: float =
         second = _result(_solve(mats, T, scale, eps, solver), mats, points, N, obstruction,
                          solver, time.perf_counter() - t0, refined=True)
         if second.verified and second.delta_common >= best.delta_common:
-            best = second
+            best = replace(second, switching=sw)
     logger.info("%s", best)
     return best
 
