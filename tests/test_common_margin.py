@@ -11,15 +11,16 @@ import scipy.linalg as sla
 import hyperno
 from hyperno._validation import ParameterError
 from hyperno.verify import stability_margin
-
-pytest.importorskip("cvxpy")
-
-from hyperno.verify.margin._common import (  # noqa: E402
+from hyperno.verify.margin._common import (
     common_margin,
     hull_obstruction,
     loop_set_matrices,
 )
-from hyperno.verify.margin._hinf import hinf_norm  # noqa: E402
+from hyperno.verify.margin._hinf import hinf_norm
+
+# the SDP needs the optional extra ``lmi`` (in dev); the hull and switching refutations do not
+needs_cvxpy = pytest.mark.skipif(__import__("importlib").util.find_spec("cvxpy") is None,
+                                 reason="cvxpy (extra lmi) not installed")
 
 CENTRE = (4.0, 0.9, 20.5, 10.5)
 
@@ -41,6 +42,7 @@ def assert_storage_function(cm, mats) -> None:  # noqa: ANN001
         assert q < 0 and R > 0
 
 
+@needs_cvxpy
 def test_one_loop_common_margin_is_its_delta_c_and_its_P_is_a_storage_function():
     plant = hyperno.paper_2x2_plant()
     cm = common_margin([plant], 12)
@@ -51,6 +53,7 @@ def test_one_loop_common_margin_is_its_delta_c_and_its_P_is_a_storage_function()
     assert cm.max_eig < -cm.rounding
 
 
+@needs_cvxpy
 def test_two_loops_common_margin_is_below_each_margin_and_verified():
     plants = [hyperno.paper_2x2_plant(CENTRE, r) for r in (3.4, 3.6)]
     mats = loop_set_matrices(plants, 12)

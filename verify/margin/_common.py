@@ -220,9 +220,11 @@ class Switching:
     rho : float
         :math:`\rho(\Phi)`.
     rounding : float
-        First-order bound on the float64 error of :math:`\rho` (condition number times
-        :math:`n\,u\,\|\Phi\|_F`, plus the matrix exponentials' relative error
-        :math:`10^{-12}`).
+        First-order bound on the float64 error of :math:`\rho`: its condition number times
+        :math:`(n\,u + 10^{-12})\,\|\Phi\|_F`, where :math:`10^{-12}` is an *assumed* relative
+        error of scipy's ``expm`` (its backward error is of order :math:`u`; not a proved
+        forward bound; the refutations in the docs have :math:`\rho - 1 \ge 0.28`, far above
+        it).
     unstable : bool
         ``rho - 1 > rounding``: this switching signal destabilizes the loop, so no storage
         function of any form (quadratic or not) exists for arbitrary variation among the loops,
