@@ -55,7 +55,64 @@ VARIANTS: dict[str, dict] = {
                  "options": {"loss": "relative_lp", "loss_power": 4.0}},
     "split-wide": {"preset": "scaled", "config": {"width": 256, "depth": 4, "coarse_N": None},
                    "options": {}},
+    # the exact linear prior J x (the residual in log-norm/shape form; the t = 0 samples kept)
+    "lin": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": None,
+                                           "linear_prior": True}, "options": {}},
+    # lin with the plain log-relative residual loss (no weight |R| / |K|)
+    "lin-unw": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": None,
+                                               "linear_prior": True, "residual_weight": False},
+                "options": {}},
+    # lin, each training sample of the first 2 s of its run taken 4 times (early transient)
+    "lin-early": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": None,
+                                                 "linear_prior": True}, "options": {},
+                  "early": (2.0, 4)},
+    # lin, trained with --extra-data too (a second recording of the same runs: T = 2 s,
+    # every 8 steps, the early transient densely); the name keeps its results apart
+    "lin-dense": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": None,
+                                                 "linear_prior": True}, "options": {}},
+    # lin with a wider branch
+    "lin-wide": {"preset": "scaled", "config": {"width": 256, "depth": 3, "coarse_N": None,
+                                                "linear_prior": True}, "options": {}},
 }
+
+
+def _sample_times(part, step: float, first: float) -> np.ndarray:
+    """The time of each sample of ``part`` in its run, (n,): ``first + step * (place in run)``
+    (``first = step`` when the t = 0 sample was dropped, 0 when kept)."""
+    t = np.zeros(len(part))
+    for g in np.unique(part.group):
+        idx = np.flatnonzero(part.group == g)
+        t[idx] = first + step * np.arange(idx.size)
+    return t
+
+
+def _same_runs(data, extra) -> None:
+    """Raise unless loop sets ``data`` and ``extra`` hold the same draws (plants, initial
+    states, update gains): the same split then holds out the same runs of both."""
+    keys = ("sigma1", "sigma2", "sigma3", "sigma4", "r", "family", "omega0", "gain_scale")
+    a, b = data.meta["truth"], extra.meta["truth"]
+    if set(a) != set(b) or any(a[g][k] != b[g][k] for g in a for k in keys):
+        raise SystemExit("--extra-data must be a loop set of the same --n and --seed as --data "
+                         "(the same runs, recorded otherwise).")
+
+
+def _concat(a, b):
+    """The samples of ``a`` then those of ``b`` (same grid), ``a``'s meta."""
+    from hyperno.learn import KernelData
+
+    cat = {k: np.concatenate([getattr(a, k), getattr(b, k)])
+           for k in ("c", "r", "Ku1", "Km1", "group")}
+    return KernelData(x=a.x, lam=a.lam, mu=a.mu, meta=dict(a.meta), **cat)
+
+
+def _parts(data, omega_band, keep_zero_train: bool) -> dict:
+    """The held-out split; zero-gain (t = 0) samples dropped from the test parts (their
+    relative error is undefined) and from the training unless ``keep_zero_train``."""
+    from hyperno.learn import drop_zero_gains, holdout_split
+
+    parts = holdout_split(data, omega_band=tuple(omega_band), test_fraction=0.1, seed=0)
+    return {k: p if (k == "train" and keep_zero_train) else drop_zero_gains(p)
+            for k, p in parts.items()}
 
 
 def _errors(model, part, floor: float) -> dict:
@@ -82,17 +139,31 @@ def call_cost_us(model) -> float:
 def cmd_train(args: argparse.Namespace) -> dict:
     import torch
 
-    from hyperno.learn import drop_zero_gains as drop_zero
-    from hyperno.learn import holdout_split, load_dataset, make_config
+    from hyperno.learn import load_dataset, make_config
     from hyperno.learn._train import Trainer, TrainOptions
 
     torch.set_num_threads(1)
     v = VARIANTS[args.variant]
     data = load_dataset(args.data)
-    parts = {k: drop_zero(p) for k, p in holdout_split(
-        data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0).items()}
-    if args.stride > 1:  # every stride-th sample of each training run (0.2 s * stride apart)
-        parts["train"] = parts["train"].subset(np.arange(0, len(parts["train"]), args.stride))
+    linear = bool(v["config"].get("linear_prior"))
+    parts = _parts(data, args.omega_band, keep_zero_train=linear)
+    step = data.meta["generator"]["dt"] * data.meta["generator"]["record_every"]
+    t_train = _sample_times(parts["train"], step, 0.0 if linear else step)
+    if args.stride > 1:  # every stride-th sample of the training runs
+        keep = np.arange(0, len(parts["train"]), args.stride)
+        parts["train"], t_train = parts["train"].subset(keep), t_train[keep]
+    if "early" in v:  # the samples of the first t_early seconds taken `times` times
+        t_early, times = v["early"]
+        idx = np.concatenate([np.arange(len(t_train))]
+                             + [np.flatnonzero(t_train < t_early)] * (times - 1))
+        parts["train"] = parts["train"].subset(np.sort(idx))
+    if args.extra_data:  # the training runs of a second recording of the same runs
+        extra = load_dataset(args.extra_data)
+        _same_runs(data, extra)
+        more = _parts(extra, args.omega_band, keep_zero_train=linear)["train"]
+        if args.stride > 1:
+            more = more.subset(np.arange(0, len(more), args.stride))
+        parts["train"] = _concat(parts["train"], more)
     config = make_config(v["preset"], N=data.N, **v["config"])
     opts = {"epochs": args.epochs, "batch_size": 512, "lr": 2e-3, "lr_final": 1e-6,
             "test_fraction": 0.02, "seed": 0, **v["options"]}
@@ -119,6 +190,7 @@ def cmd_train(args: argparse.Namespace) -> dict:
             for k in ("test_trajectories", "test_family")}
     res = {"variant": args.variant, "preset": v["preset"], "config": v["config"],
            "options": opts, "epochs": args.epochs, "stride": args.stride,
+           "extra_data": args.extra_data,
            "train_seconds": trainer._seconds,
            "wall_seconds": wall, "floor": floor, "omega_band": list(args.omega_band),
            "train_samples": len(parts["train"]),
@@ -294,13 +366,12 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
     """Held-out errors of a checkpoint on the split of ``--data`` (as ``train`` reports)."""
     import torch
 
-    from hyperno.learn import drop_zero_gains, holdout_split, load_dataset
-    from hyperno.learn._train import load_checkpoint
+    from hyperno.learn import holdout_split, load_dataset
+    from hyperno.learn._train import gain_errors, load_checkpoint
 
     torch.set_num_threads(1)
     data = load_dataset(args.data)
-    parts = {k: drop_zero_gains(p) for k, p in holdout_split(
-        data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0).items()}
+    parts = _parts(data, args.omega_band, keep_zero_train=False)
     ck = load_checkpoint(args.model)
     nrm = np.linalg.norm(np.concatenate([parts["train"].Ku1, parts["train"].Km1], 1), axis=1)
     floor = 1e-2 * float(np.median(nrm))
@@ -313,13 +384,20 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         res[k] = _errors(ck.model, parts[k], floor)
         conv = parts[k].subset(~np.isin(parts[k].group, list(blew)))
         res[f"{k}_converging"] = _errors(ck.model, conv, floor)
-        # the time of each sample: its place in its run (the t = 0 sample was dropped)
-        t = np.zeros(len(parts[k]))
-        for g in np.unique(parts[k].group):
-            idx = np.flatnonzero(parts[k].group == g)
-            t[idx] = step * (1 + np.arange(idx.size))
+        t = _sample_times(parts[k], step, step)  # (the t = 0 sample was dropped)
         for t0 in (2.0, 5.0):
             res[f"{k}_after_{t0:g}s"] = _errors(ck.model, parts[k].subset(t >= t0), floor)
+    if args.extra_data:
+        extra = load_dataset(args.extra_data)
+        _same_runs(data, extra)
+        ex = _parts(extra, args.omega_band, keep_zero_train=False)
+        for k in ("test_trajectories", "test_family"):
+            res[f"{k}_extra"] = _errors(ck.model, ex[k], floor)
+    # the t = 0 samples (zero estimates, zero gains): the largest absolute gain error
+    full = holdout_split(data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0)
+    zero = [p.subset(np.abs(p.c).max(axis=(1, 2)) + np.abs(p.r) == 0) for p in full.values()]
+    res["zero_estimates_max_abs_error"] = max(
+        float(gain_errors(ck.model, z, floor=1.0).max()) for z in zero if len(z))
     res["call_us"] = call_cost_us(ck.model)
     Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
     print(json.dumps(res, indent=1))
@@ -410,7 +488,8 @@ def smoke() -> None:
         assert cli(["dataset", "--set", "loop", "--n", "24", "--N", str(N), "--T", "4",
                     "--out", str(data), "--workers", "1", "--no-progress"]) == 0
         ns = argparse.Namespace(data=str(data), variant="base", epochs=2, out=tmp,
-                                omega_band=[4.0, 8.0], resume=False, stride=1)
+                                omega_band=[4.0, 8.0], resume=False, stride=1,
+                                extra_data=None)
         cmd_train(ns)
         cmd_report(argparse.Namespace(out=tmp))
         cmd_loop(argparse.Namespace(model=str(Path(tmp) / "base.pt"), omega=[2.0], T=2.0,
@@ -430,6 +509,10 @@ def main() -> None:
     t.add_argument("--resume", action="store_true", help="continue OUT/VARIANT.pt")
     t.add_argument("--stride", type=int, default=1,
                    help="train on every STRIDE-th sample of the training runs (default 1)")
+    t.add_argument("--extra-data", default=None,
+                   help="a loop set of the same runs (same --n, --seed) recorded otherwise "
+                        "(e.g. --T 2 --record-every 8: the early transient densely); its "
+                        "training runs join the training")
     r = sub.add_parser("report", help="the ablation table from OUT/*.json")
     r.add_argument("--out", required=True)
     lp = sub.add_parser("loop", help="exact and network adaptive loops at omega0 = 2 and 10")
@@ -444,6 +527,9 @@ def main() -> None:
     e.add_argument("--model", required=True)
     e.add_argument("--omega-band", type=float, nargs=2, default=[5.0, 7.0])
     e.add_argument("--out", required=True, help="JSON file to write")
+    e.add_argument("--extra-data", default=None,
+                   help="also the errors on the held-out runs of this recording of the same "
+                        "runs (the early transient densely)")
     s = sub.add_parser("ship", help="write learn/pretrained/NAME.pt and NAME.json")
     s.add_argument("--model", required=True)
     s.add_argument("--data", required=True)

@@ -29,6 +29,7 @@ statistics' margin.
 from __future__ import annotations
 
 import logging
+import math
 import warnings
 from pathlib import Path
 
@@ -41,6 +42,7 @@ from hyperno.symbolic import MLPSpec
 
 from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
 from ._export import ExportError
+from ._scaled import Q_FLOOR as _Q_FLOOR
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +57,12 @@ class OutOfDistributionError(HypernoError, ValueError):
 class OutOfDistributionWarning(UserWarning):
     """An input left the training statistics of the network (issued once per provider)."""
 
+
+_ACT_INPLACE = {  # in place on a buffer (gelu has no in-place form: written back)
+    "relu": torch.relu_, "tanh": torch.tanh_,
+    "silu": lambda a: torch.nn.functional.silu(a, inplace=True),
+    "gelu": lambda a: a.copy_(torch.nn.functional.gelu(a)),
+}
 
 _ACT_NP = {
     "relu": lambda a: np.maximum(a, 0.0, out=a),
@@ -73,6 +81,9 @@ def _scaled_fast_path(model: KernelOperator) -> tuple | None:
     the first layer (in float64, then float32), so a call is the input normalization, the MLP
     and two linear heads, as for the ``gain`` preset. The shape head (POD coefficients times the
     basis, the shape statistics) folds into one matrix, the log-norm head into one vector.
+    With ``linear_prior`` the first layer has one more input, the normalized
+    :math:`q = \\log\\|x\\|^2` (its column is kept apart), and the call adds :math:`J x`
+    (float64) to the residual.
     """
     from ._scaled import ScaledGainNet
 
@@ -94,14 +105,18 @@ def _scaled_fast_path(model: KernelOperator) -> tuple | None:
         g0 = torch.einsum("kp,pq->kq", c_mean, G).flatten()
         gs, gm = model.g_std.double(), model.g_mean.double()
         Wg = W1[:, n_in:n_in + 8] / gs  # acts on (g - g_mean) / g_std
-        W1 = W1[:, :n_in] + Wg @ L
+        W1 = torch.cat([W1[:, :n_in] + Wg @ L, W1[:, n_in + 8:]], dim=1)
         b1 = b1 + Wg @ (g0 - gm)
     mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).float().numpy().copy()
     std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).float().numpy().copy()
-    first = [(W1.T.float().contiguous(), b1.float())]
-    rest = [(lay.weight.T.float().contiguous(), lay.bias.float()) for lay in layers[1:]]
-    act = {"relu": torch.relu, "tanh": torch.tanh, "silu": torch.nn.functional.silu,
-           "gelu": torch.nn.functional.gelu}[cfg.activation]
+    linear = None
+    if cfg.linear_prior:  # the q input is the last column of W1: normalized with q_stats
+        qm, qs, qmin = (float(v) for v in model.q_stats.double())
+        linear = (model.J.double().numpy().copy(), qm, qs, qmin)
+    first = [(W1.T.float().contiguous(), b1.float().clone())]
+    rest = [(lay.weight.detach().T.float().contiguous(), lay.bias.detach().float().clone())
+            for lay in layers[1:]]
+    act = _ACT_INPLACE[cfg.activation]
     p = cfg.n_basis
     A = model.head.weight.double()  # (2p, width)
     a = model.head.bias.double()
@@ -118,7 +133,9 @@ def _scaled_fast_path(model: KernelOperator) -> tuple | None:
     offs.append(model.head_ell.bias.double() * e_std + e_mean)
     M = torch.cat(blocks, dim=1).float().contiguous()
     m0 = torch.cat(offs).float()
-    return mean, std, first + rest, act, (M, m0)
+    # the hidden layers and the output written into buffers kept with the weights
+    layers_out = [(w, b, torch.empty(1, w.shape[1])) for w, b in first + rest]
+    return mean, std, layers_out, act, (M, m0, torch.empty(1, M.shape[1])), linear
 
 
 class NetworkKernels:
@@ -210,6 +227,13 @@ class NetworkKernels:
         r_mean, r_std, r_min, r_max = st["r_stats"]
         self._r_lo = r_min - margin * (r_max - r_min)
         self._r_hi = r_max + margin * (r_max - r_min)
+        # one range per input: inside both the widened statistics and the box
+        self._lo_in, self._hi_in = self._lo.copy(), self._hi.copy()
+        self._r_in = (self._r_lo, self._r_hi)
+        if self.box is not None:
+            b = self.box[0][:, None]
+            self._lo_in, self._hi_in = np.maximum(self._lo, -b), np.minimum(self._hi, b)
+            self._r_in = (max(self._r_lo, -self.box[1]), min(self._r_hi, self.box[1]))
         self._spec = None
         self._build(model)
         if backend == "float64":
@@ -238,7 +262,8 @@ class NetworkKernels:
         self._generic = not isinstance(model, GainDeepONet | PaperDeepONet)
         if self._generic:  # no linear readout to cache (the 'scaled' preset): model.gains,
             if self._scaled is not None:  # or, without a coarse prior, the folded layers
-                self._x = np.zeros(4 * self._n1 + 1, dtype=np.float32)
+                n_x = 4 * self._n1 + 1 + (self._scaled[-1] is not None)
+                self._x = np.zeros(n_x, dtype=np.float32)  # (+ q with the linear prior)
                 self._xt = torch.from_numpy(self._x).unsqueeze(0)
             return
         W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
@@ -359,17 +384,28 @@ class NetworkKernels:
         """The ``scaled`` preset without a prior: normalized inputs, the MLP (growth features
         folded into its first layer), then :math:`e^{\\ell} S / \\|S\\|` with the log-norm
         and the shape both linear in the last hidden layer."""
-        mean, std, layers, act, (M, m0) = self._scaled
+        mean, std, layers, act, (M, m0, out), linear = self._scaled
         x = self._x
-        x[:-1] = c.ravel()
-        x[-1] = r
-        np.divide(np.subtract(x, mean, out=x), std, out=x)
+        n = mean.size
+        x[:n - 1] = c.ravel()
+        x[n - 1] = r
+        if linear is not None:  # J x in float64, q = log ||x||^2 (of the float64 inputs)
+            J, qm, qs, qmin = linear
+            xr = np.append(c.ravel(), r)
+            lin = J @ xr
+            q = math.log(max(float(xr @ xr), _Q_FLOOR))
+            x[n] = (max(q, qmin) - qm) / qs
+        xv = x[:n]
+        np.divide(np.subtract(xv, mean, out=xv), std, out=xv)
         h = self._xt
-        for w, b in layers:
-            h = act(torch.addmm(b, h, w))
-        y = torch.addmm(m0, h, M)[0].numpy().astype(np.float64)  # (shape, log-norm)
-        shape = y[:-1]
-        return np.exp(y[-1]) * shape / max(float(np.linalg.norm(shape)), 1e-30)
+        for w, b, buf in layers:
+            h = act(torch.addmm(b, h, w, out=buf))
+        y = torch.addmm(m0, h, M, out=out)[0].numpy()  # (shape, log-norm), float32
+        shape = y[:-1].astype(np.float64)
+        scale = math.exp(float(y[-1])) / max(math.sqrt(float(shape @ shape)), 1e-30)
+        if linear is None:
+            return shape * scale
+        return lin + shape * (scale * math.exp(q))
 
     # -- the KernelProvider protocol ------------------------------------------------------------
     def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:
@@ -379,12 +415,17 @@ class NetworkKernels:
                                    np.array([float(r)]))[0])
 
     def _ood_mask(self, c: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """The out-of-distribution rule for a batch ``c`` (B, 4, N+1), ``r`` (B,): shape (B,)."""
-        ood = ((c < self._lo) | (c > self._hi)).any(axis=(1, 2))
-        ood |= ~((self._r_lo <= r) & (r <= self._r_hi))
-        if self.box is not None:
-            ood |= (np.abs(c) > self.box[0][:, None]).any(axis=(1, 2)) | (np.abs(r) > self.box[1])
-        return ood
+        """The out-of-distribution rule for a batch ``c`` (B, 4, N+1), ``r`` (B,): shape (B,).
+
+        An input is inside when it lies in the widened training range *and* (with ``box``) in
+        the box: in the intersection of the two, precomputed."""
+        ood = ((c < self._lo_in) | (c > self._hi_in)).any(axis=(1, 2))
+        return ood | ~((self._r_in[0] <= r) & (r <= self._r_in[1]))
+
+    def _ood_one(self, c: NDArray[np.float64], r: float) -> bool:
+        """:meth:`_ood_mask` of one input ``c`` (4, N+1), ``r`` (the per-call check)."""
+        return (not self._r_in[0] <= r <= self._r_in[1]) or bool(
+            (c < self._lo_in).any() or (c > self._hi_in).any())
 
     def _exact(self) -> object:
         if self._fallback is None:
@@ -403,16 +444,20 @@ class NetworkKernels:
                                  f"(4, {self.N + 1}).", name="c", value=c.shape,
                                  allowed=f"shape (4, {self.N + 1})")
         r = float(r)
-        if self.on_ood == "fallback":
+        if not self._ood_one(c, r):
             self.calls += 1
-            if self.is_out_of_distribution(c, r):
-                self.ood_count += 1
-                self.fallback_count += 1
-                Ku, Km = self._exact().gains(c, r)  # type: ignore[attr-defined]
-                return np.asarray(Ku, dtype=np.float64), np.asarray(Km, dtype=np.float64)
-        else:
+        elif self.on_ood == "fallback":
+            self.calls += 1
+            self.ood_count += 1
+            self.fallback_count += 1
+            Ku, Km = self._exact().gains(c, r)  # type: ignore[attr-defined]
+            return np.asarray(Ku, dtype=np.float64), np.asarray(Km, dtype=np.float64)
+        else:  # count, warn once or raise
             self.record_calls(c[None], np.array([r]), stacklevel=3)
-        out = self._evaluate(c, r)
+        if self._scaled is not None and self.backend == "torch":
+            out = self._evaluate_scaled(c, r)  # no autograd state: no grad-mode switch needed
+        else:
+            out = self._evaluate(c, r)
         n1 = self._n1
         return out[:n1], out[n1:]
 

@@ -96,9 +96,28 @@ class ScaledNetConfig:
     """Transport speed of the prior's kernel solver (the dataset's; checked when fitting)."""
     mu: float = 1.0
     """Transport speed of the prior's kernel solver (the dataset's; checked when fitting)."""
+    linear_prior: bool = False
+    r"""If True, the *linear prior*: the exact Jacobian :math:`J` of the gains with respect to
+    the input vector :math:`x = (\hat c_1, .., \hat c_4, \hat r)` at zero estimates
+    (:func:`linear_prior_matrix`, a buffer of the model); the model is :math:`J x + \hat R(x)`
+    with the network predicting the residual in log-norm/shape form, its log-norm relative to
+    :math:`\log\|x\|^2` (the residual is :math:`O(\|x\|^2)`), so small estimates are
+    exact to first order and zero estimates exact. Needs ``coarse_N=None``."""
+    residual_weight: bool = True
+    r"""With ``linear_prior``: weight each sample's log-relative residual error by
+    :math:`\|R\| / \max(\|K\|, f)` (so the loss is the relative error of the gains to
+    first order); False: the plain log-relative error of the residual."""
 
     def __post_init__(self) -> None:
         check_int("N", self.N, low=2, error=ModelConfigError)
+        for name in ("linear_prior", "residual_weight"):
+            if not isinstance(getattr(self, name), bool):
+                raise ModelConfigError(name=name, value=getattr(self, name),
+                                       allowed="True or False")
+        if self.linear_prior and self.coarse_N is not None:
+            raise ModelConfigError("linear_prior = True replaces the coarse prior; pass "
+                                   "coarse_N=None with it.", name="coarse_N", value=self.coarse_N,
+                                   allowed="None when linear_prior is True")
         if self.coarse_N is not None:
             check_int("coarse_N", self.coarse_N, low=2, high=self.N, error=ModelConfigError)
         for name in ("lam", "mu"):
@@ -169,6 +188,44 @@ class CoarsePrior:
         return np.log(n0), y0 / n0[:, None, None]
 
 
+def linear_prior_matrix(N: int, *, lam: float = 1.0, mu: float = 1.0,
+                        kernel_form: str = "corrected", h: float = 1e-4
+                        ) -> NDArray[np.float64]:
+    r"""The Jacobian of the exact gains at zero estimates, shape (2 (N+1), 4 (N+1) + 1).
+
+    Row ``k (N+1) + j`` is :math:`\partial K^{u|m}(1, \xi_j)`, column ``i (N+1) + p`` the
+    derivative with respect to :math:`\hat c_{i+1}(x_p)` and the last column that with respect
+    to :math:`\hat r` (1/s per 1/s: dimensionless), so that the gains of estimates ``(c, r)``
+    are :math:`J x + O(\|x\|^2)` with ``x = concatenate([c.ravel(), [r]])``. Central
+    differences of the compiled :class:`~hyperno.discretize.KernelSolver` (step ``h``; error
+    :math:`O(h^2)`, equal to CasADi's automatic derivative of the same compiled function to
+    round-off, tested); the kernels vanish at zero estimates, so :math:`K(0) = 0`.
+    """
+    from hyperno.discretize import KernelSolver
+
+    check_int("N", N, low=2, error=ModelConfigError)
+    check_positive("h", h, error=ModelConfigError)
+    solver = KernelSolver(lam, mu, N, kernel_form)  # type: ignore[arg-type]
+    n1 = N + 1
+    J = np.empty((2 * n1, 4 * n1 + 1))
+    for i in range(4 * n1 + 1):
+        e = np.zeros(4 * n1 + 1)
+        e[i] = h
+        plus = np.concatenate(solver.gain(e[:-1].reshape(4, n1), e[-1]))
+        minus = np.concatenate(solver.gain(-e[:-1].reshape(4, n1), -e[-1]))
+        J[:, i] = (plus - minus) / (2 * h)
+    return J
+
+
+Q_FLOOR = 1e-30
+r"""Floor of :math:`\|x\|^2` in the linear prior's log-norm baseline (zero estimates)."""
+
+
+def _input_vector(c: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``x = (c flattened, r)``, (B, 4 (N+1) + 1), for ``c`` (B, 4, N+1), ``r`` (B,)."""
+    return np.concatenate([c.reshape(len(c), -1), np.asarray(r).reshape(-1, 1)], axis=1)
+
+
 def _joint_norm(y: NDArray[np.float64]) -> NDArray[np.float64]:
     """``||y[s]||_2`` over kernels and grid points, (n,), for ``y`` of shape (n, 2, P)."""
     return np.sqrt(np.einsum("skp,skp->s", y, y))
@@ -203,7 +260,11 @@ def fit_scaled_statistics(config: ScaledNetConfig, data: KernelData
         correction :math:`\\log\\|K\\| - \\ell_0`; ``g_mean, g_std`` (8,): of the growth
         features; ``p_mean, p_std`` (2 (N+1) + 1,): of the prior's features
         :math:`(u_0, \\ell_0)`; ``basis`` (2, n_basis, N+1), the POD basis of the normalized
-        shape corrections. Without a prior, :math:`u_0 = 0` and :math:`\\ell_0 = 0`.
+        shape corrections. Without a prior, :math:`u_0 = 0` and :math:`\\ell_0 = 0`. With
+        ``linear_prior``: ``J`` (2 (N+1), 4 (N+1) + 1) (:func:`linear_prior_matrix`), the
+        statistics are those of the residual :math:`R = K - J x` (:math:`u_0 = 0`,
+        :math:`\\ell_0 = q = \\log\\|x\\|^2`), and ``q_stats`` (3,): mean, spread and minimum of
+        :math:`q` over the samples with a nonzero residual.
     """
     if data.N != config.N:
         raise ModelConfigError(f"the dataset's grid has N = {data.N}; the model's has "
@@ -218,13 +279,26 @@ def fit_scaled_statistics(config: ScaledNetConfig, data: KernelData
     c = np.asarray(data.c, dtype=np.float64)
     r = np.asarray(data.r, dtype=np.float64)
     y = np.stack([data.Ku1, data.Km1], axis=1)
+    extra: dict[str, NDArray[np.float64]] = {}
+    if config.linear_prior:  # the target is the residual y - J x, its log-norm relative to q
+        J = linear_prior_matrix(config.N, lam=data.lam, mu=data.mu,
+                                kernel_form=str(data.meta.get("kernel_form", "corrected")))
+        xv = _input_vector(c, r)
+        y = y - (xv @ J.T).reshape(y.shape)
+        q = np.log(np.maximum(np.einsum("bi,bi->b", xv, xv), Q_FLOOR))
+        extra["J"] = J
     norm = _joint_norm(y)
     # zero gains (zero estimates at the start of an adaptive run) have no shape and no log
     keep = norm > 1e-12 * max(float(np.median(norm)), 1e-300)
     if not np.any(keep):
         raise ModelConfigError("all training samples have zero gains; the 'scaled' preset "
                                "learns log ||K(1, .)|| and the shape K / ||K||.")
-    ell0, u0 = _prior_or_zero(make_prior(config), c, r)
+    if config.linear_prior:
+        ell0, u0 = q, np.zeros_like(y)
+        qk = q[keep]
+        extra["q_stats"] = np.array([qk.mean(), qk.std() or 1.0, qk.min()])
+    else:
+        ell0, u0 = _prior_or_zero(make_prior(config), c, r)
     dz = y[keep] / norm[keep, None, None] - u0[keep]
     dell = np.log(norm[keep]) - ell0[keep]
     c_std = np.stack([_floored_std(c[:, k], 0, config.std_floor, 1e-3) for k in range(4)])
@@ -245,6 +319,7 @@ def fit_scaled_statistics(config: ScaledNetConfig, data: KernelData
         p = min(config.n_basis, vt.shape[0])
         basis[k, :p] = vt[:p]
     st["basis"] = basis
+    st.update(extra)
     return st
 
 
@@ -271,6 +346,10 @@ class ScaledGainNet(KernelOperator):
         self.register_buffer("p_std", torch.ones(2 * n1 + 1))
         n_in = 4 * n1 + 1 + (8 if config.growth_features else 0)
         n_in += 0 if self.prior is None else 2 * n1 + 1
+        if config.linear_prior:  # J x, and q = log ||x||^2 as one more input
+            self.register_buffer("J", torch.zeros(2 * n1, 4 * n1 + 1))
+            self.register_buffer("q_stats", torch.tensor([0.0, 1.0, -1.0]))
+            n_in += 1
         self.body = _mlp([n_in] + [config.width] * config.depth, config.activation,
                          last_activation=True)
         self.head = nn.Linear(config.width, 2 * p)
@@ -303,14 +382,29 @@ class ScaledGainNet(KernelOperator):
         return (torch.as_tensor(ell0, dtype=c.dtype, device=c.device),
                 torch.as_tensor(u0, dtype=c.dtype, device=c.device))
 
+    def linear_part(self, c: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        """The linear prior :math:`J x`, (B, 2, N+1) (zeros without ``linear_prior``)."""
+        if not self.config.linear_prior:
+            return torch.zeros(len(r), 2, self.config.N + 1, dtype=c.dtype, device=c.device)
+        x = torch.cat([c.flatten(1), r.unsqueeze(1)], dim=1)
+        return (x @ self.J.T).reshape(len(r), 2, -1)
+
     def _split(self, c: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(ell, shape)``: the predicted log-norm (B,) and un-normalized shape (B, 2, N+1)."""
-        ell0, u0 = self._prior(c, r)
+        """``(ell, shape)``: the predicted log-norm (B,) and un-normalized shape (B, 2, N+1)
+        (of the residual ``K - J x`` with ``linear_prior``)."""
         cn, rn = self.normalize_inputs(c, r)
         parts = [cn.flatten(1), rn.unsqueeze(1)]
         if self.config.growth_features:
             g = (c @ self.growth).flatten(1)  # (B, 8)
             parts.append((g - self.g_mean) / self.g_std)
+        if self.config.linear_prior:
+            sq = c.flatten(1).square().sum(1) + r.square()
+            ell0 = torch.log(sq.clamp_min(Q_FLOOR))
+            u0 = torch.zeros_like(c[:, :2])
+            qs = self.q_stats
+            parts.append(((torch.maximum(ell0, qs[2]) - qs[0]) / qs[1]).unsqueeze(1))
+        else:
+            ell0, u0 = self._prior(c, r)
         if self.prior is not None:
             pf = torch.cat([u0.flatten(1), ell0.unsqueeze(1)], dim=1)
             parts.append((pf - self.p_mean) / self.p_std)
@@ -330,7 +424,8 @@ class ScaledGainNet(KernelOperator):
         """Gains (B, 2, N+1) from ``c`` (B, 4, N+1) and ``r`` (B,) (physical units, 1/s)."""
         ell, shape = self._split(c, r)
         unit = shape / shape.flatten(1).norm(dim=1).clamp_min(1e-30)[:, None, None]
-        return torch.exp(ell)[:, None, None] * unit
+        out = torch.exp(ell)[:, None, None] * unit
+        return out + self.linear_part(c, r) if self.config.linear_prior else out
 
     def gains(self, c: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
         """Gains ``K(1, xi_j)``, shape (B, 2, N+1) (the model's whole output)."""
@@ -351,9 +446,17 @@ class ScaledGainNet(KernelOperator):
         zero and stalls there (measured on set (b): stuck at 0.998 from the second epoch).
         Samples with :math:`\|K\| <` ``floor`` (zero gains) keep the plain relative error
         divided by ``floor``.
+
+        With ``linear_prior`` the same error of the residual :math:`R = K - Jx` (whose log-norm
+        and shape the network predicts), times :math:`\|R\| / \max(\|K\|, f)` if
+        ``residual_weight`` (the relative error of the gains to first order, without the
+        saturation); samples whose residual vanishes (zero estimates) keep the plain relative
+        error of the gains divided by :math:`\max(\|K\|, f)`.
         """
         ell, shape = self._split(c, r)
         unit = shape / shape.flatten(1).norm(dim=1).clamp_min(1e-30)[:, None, None]
+        if self.config.linear_prior:
+            return self._residual_errors(c, r, y, floor, ell, unit)
         norm = y.flatten(1).norm(dim=1)
         small = norm < floor
         safe = torch.where(small, torch.ones_like(norm), norm)
@@ -361,6 +464,21 @@ class ScaledGainNet(KernelOperator):
         e_log = (ell - torch.log(safe)).square().add(e_shape.square()).sqrt()
         e_plain = (torch.exp(ell)[:, None, None] * unit - y).flatten(1).norm(dim=1) / floor
         return torch.where(small, e_plain, e_log)
+
+    def _residual_errors(self, c: torch.Tensor, r: torch.Tensor, y: torch.Tensor, floor: float,
+                         ell: torch.Tensor, unit: torch.Tensor) -> torch.Tensor:
+        lin = self.linear_part(c, r)
+        res = y - lin
+        n_res = res.flatten(1).norm(dim=1)
+        den = y.flatten(1).norm(dim=1).clamp_min(max(floor, 1e-30))
+        zero = n_res <= 1e-30
+        safe = torch.where(zero, torch.ones_like(n_res), n_res)
+        e_shape = (unit - res / safe[:, None, None]).flatten(1).norm(dim=1)
+        e_log = (ell - torch.log(safe)).square().add(e_shape.square()).sqrt()
+        if self.config.residual_weight:
+            e_log = e_log * (n_res / den)
+        e_plain = (torch.exp(ell)[:, None, None] * unit + lin - y).flatten(1).norm(dim=1) / den
+        return torch.where(zero, e_plain, e_log)
 
     def readout(self, gains_only: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError("the 'scaled' preset has no linear readout: its output is "
