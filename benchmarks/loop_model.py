@@ -89,7 +89,7 @@ def _sample_times(part, step: float, first: float) -> np.ndarray:
 def _same_runs(data, extra) -> None:
     """Raise unless loop sets ``data`` and ``extra`` hold the same draws (plants, initial
     states, update gains): the same split then holds out the same runs of both."""
-    keys = ("sigma1", "sigma2", "sigma3", "sigma4", "r", "family", "omega0", "gain_scale")
+    keys = ("sigma", "r", "family", "omega0", "amp_u", "amp_m", "gain_scale")
     a, b = data.meta["truth"], extra.meta["truth"]
     if set(a) != set(b) or any(a[g][k] != b[g][k] for g in a for k in keys):
         raise SystemExit("--extra-data must be a loop set of the same --n and --seed as --data "
@@ -425,6 +425,13 @@ def cmd_cost(args: argparse.Namespace) -> dict:
     from hyperno.learn import NetworkKernels
 
     nets = {k: NetworkKernels(m, on_ood="count") for k, m in models.items()}
+    if args.numpy:  # the same models on the numpy backend (float32 weights), where supported
+        for k, m in models.items():
+            try:
+                nets[f"{k} (numpy)"] = NetworkKernels(m, on_ood="count", backend="numpy")
+            except ValueError:
+                pass
+        times.update({k: [] for k in nets if k not in times})
     for _ in range(args.rounds):
         for k, net in nets.items():
             times[k].append(per_call_us(lambda n=net: n.gains(c, 2.0), reps=500))
@@ -542,6 +549,8 @@ def main() -> None:
     co.add_argument("models", nargs="+")
     co.add_argument("--rounds", type=int, default=5)
     co.add_argument("--out", default=None)
+    co.add_argument("--numpy", action="store_true",
+                    help="also each model on NetworkKernels' numpy backend")
     o = sub.add_parser("ood", help="the out-of-distribution check on held-out and wider-box "
                                    "estimates")
     o.add_argument("--data", required=True)

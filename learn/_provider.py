@@ -43,6 +43,7 @@ from hyperno.symbolic import MLPSpec
 from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
 from ._export import ExportError
 from ._scaled import Q_FLOOR as _Q_FLOOR
+from ._scaled import ScaledGainNet
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +86,6 @@ def _scaled_fast_path(model: KernelOperator) -> tuple | None:
     :math:`q = \\log\\|x\\|^2` (its column is kept apart), and the call adds :math:`J x`
     (float64) to the residual.
     """
-    from ._scaled import ScaledGainNet
-
     if not isinstance(model, ScaledGainNet) or model.prior is not None:
         return None
     cfg = model.config
@@ -163,8 +162,9 @@ class NetworkKernels:
         Transport speeds of the default fallback solver (the training set's; 1 by default,
         :meth:`from_checkpoint` takes the checkpoint's).
     backend : {"torch", "numpy", "float64"}
-        Evaluate with torch, or with numpy on the same float32 weights (``gain`` preset only;
-        fewer per-call overheads at batch 1): both compute in float32, the trained arithmetic.
+        Evaluate with torch, or with numpy on the same float32 weights (``gain`` preset, and
+        ``scaled`` without a coarse prior; fewer per-call overheads at batch 1): both compute
+        in float32, the trained arithmetic.
         ``"float64"`` (``gain`` preset): numpy in float64 on the same weights
         (:meth:`gain_network`), the arithmetic of the C export and of the compiled closed loop.
     name : str
@@ -187,11 +187,13 @@ class NetworkKernels:
         check_choice("on_ood", on_ood, ON_OOD)
         check_choice("backend", backend, BACKENDS)
         cfg = model.config
-        if backend == "numpy" and not (isinstance(model, GainDeepONet)
-                                       and _ACT_NP[cfg.activation] is not None):
+        numpy_ok = (isinstance(model, GainDeepONet) or (
+            isinstance(model, ScaledGainNet) and model.prior is None))
+        if backend == "numpy" and not (numpy_ok and _ACT_NP[cfg.activation] is not None):
             act = getattr(cfg, "activation", "relu")
-            raise ParameterError("backend = 'numpy' supports the 'gain' preset with relu, tanh "
-                                 f"or silu; this model is {cfg.preset!r} ({act}).",
+            raise ParameterError("backend = 'numpy' supports the 'gain' preset and the 'scaled' "
+                                 "preset without a coarse prior, with relu, tanh or silu; this "
+                                 f"model is {cfg.preset!r} ({act}).",
                                  name="backend", value=backend,
                                  allowed="'torch' for this model")
         self.model = model.cpu().eval()
@@ -265,6 +267,9 @@ class NetworkKernels:
                 n_x = 4 * self._n1 + 1 + (self._scaled[-1] is not None)
                 self._x = np.zeros(n_x, dtype=np.float32)  # (+ q with the linear prior)
                 self._xt = torch.from_numpy(self._x).unsqueeze(0)
+                _, _, layers, _, (M, m0, _), _ = self._scaled
+                self._scaled_np = ([(w.numpy(), b.numpy()) for w, b, _ in layers], M.numpy(),
+                                   m0.numpy())
             return
         W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
         n1 = self.N + 1
@@ -361,6 +366,8 @@ class NetworkKernels:
         if self.backend == "float64":
             x = np.concatenate([c.ravel(), [r]])
             return self._spec.evaluate(x)  # type: ignore[union-attr]
+        if self.backend == "numpy" and self._scaled is not None:
+            return self._evaluate_scaled(c, r)
         if self.backend == "numpy":
             h = self._x_np
             h[:-1] = c.ravel()
@@ -397,10 +404,17 @@ class NetworkKernels:
             x[n] = (max(q, qmin) - qm) / qs
         xv = x[:n]
         np.divide(np.subtract(xv, mean, out=xv), std, out=xv)
-        h = self._xt
-        for w, b, buf in layers:
-            h = act(torch.addmm(b, h, w, out=buf))
-        y = torch.addmm(m0, h, M, out=out)[0].numpy()  # (shape, log-norm), float32
+        if self.backend == "numpy":  # the same float32 weights, numpy's matrix-vector products
+            act_np = _ACT_NP[self.model.config.activation]
+            h_np = x
+            for w, b in self._scaled_np[0]:
+                h_np = act_np(h_np @ w + b)
+            y = h_np @ self._scaled_np[1] + self._scaled_np[2]
+        else:
+            h = self._xt
+            for w, b, buf in layers:
+                h = act(torch.addmm(b, h, w, out=buf))
+            y = torch.addmm(m0, h, M, out=out)[0].numpy()  # (shape, log-norm), float32
         shape = y[:-1].astype(np.float64)
         scale = math.exp(float(y[-1])) / max(math.sqrt(float(shape @ shape)), 1e-30)
         if linear is None:
@@ -454,7 +468,7 @@ class NetworkKernels:
             return np.asarray(Ku, dtype=np.float64), np.asarray(Km, dtype=np.float64)
         else:  # count, warn once or raise
             self.record_calls(c[None], np.array([r]), stacklevel=3)
-        if self._scaled is not None and self.backend == "torch":
+        if self._scaled is not None:
             out = self._evaluate_scaled(c, r)  # no autograd state: no grad-mode switch needed
         else:
             out = self._evaluate(c, r)

@@ -134,3 +134,32 @@ def test_provider_cached_path_equals_the_module(trained, data) -> None:
     ku, km = net.gains(np.zeros((4, N + 1)), 0.0)
     assert max(np.abs(ku).max(), np.abs(km).max()) < 1e-20
     assert net.ood_count == 0
+    # the numpy backend: the same float32 weights, the same numbers to float32 round-off
+    net_np = NetworkKernels(model, on_ood="count", backend="numpy")
+    for i in (0, 5, 50, 100):
+        a = np.concatenate(net.gains(data.c[i], float(data.r[i])))
+        b = np.concatenate(net_np.gains(data.c[i], float(data.r[i])))
+        assert np.abs(a - b).max() <= 1e-5 * max(float(np.abs(a).max()), 1e-30) + 1e-30
+
+
+def test_per_call_ood_check_is_the_batch_rule(trained, data) -> None:
+    """The per-call check of gains() (one precomputed range: statistics and box intersected)
+    flags exactly the inputs the batch rule flags, inside, just outside the box, and outside
+    the statistics."""
+    t, _ = trained
+    net = NetworkKernels(t.model.eval(), on_ood="count", box=((1.0,) * 4, 2.0), margin=0.0)
+    cases = [(data.c[i], float(data.r[i])) for i in range(0, 100, 7)]
+    c = data.c[3].copy()
+    c[2, 4] = 1.0 + 1e-6  # just outside the box
+    cases.append((c, float(data.r[3])))
+    cases.append((data.c[3], 2.0 + 1e-6))
+    c = data.c[3].copy()
+    c[0, 0] = net._hi[0, 0] + 1e-3  # outside the statistics (inside the box if they are)
+    cases.append((c, float(data.r[3])))
+    flags = [net._ood_one(ci, ri) for ci, ri in cases]
+    assert flags == [bool(net._ood_mask(ci[None], np.array([ri]))[0]) for ci, ri in cases]
+    assert flags[-3] and flags[-2] and flags[-1] and not all(flags)
+    before = net.ood_count
+    for ci, ri in cases:
+        net.gains(ci, ri)
+    assert net.ood_count - before == sum(flags) and net.calls == len(cases)
