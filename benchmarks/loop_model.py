@@ -354,6 +354,10 @@ def cmd_ship(args: argparse.Namespace) -> Path:
                 "%Y-%m-%dT%H:%M:%SZ"),
             "package_version": state["package_version"], "torch_version": torch.__version__,
             "config": cfg, "options": json.loads(state["options"])}
+    if args.extra_data:  # the second recording of the same runs the training also saw
+        man = read_manifest(args.extra_data)
+        meta["extra_dataset"] = man["spec"]
+        meta["extra_dataset_hash"] = man["content_hash"]
     path = folder / f"{args.name}.json"
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(meta, indent=1) + "\n")
@@ -544,6 +548,7 @@ def main() -> None:
     s.add_argument("--result", required=True, help="JSON of 'evaluate' (the accuracy)")
     s.add_argument("--loop-result", default=None, help="JSON of 'loop' (in-loop numbers)")
     s.add_argument("--description", required=True)
+    s.add_argument("--extra-data", default=None, help="the --extra-data set of the training")
     s.add_argument("--train-command", nargs="+", required=True)
     co = sub.add_parser("cost", help="per-call cost of checkpoints beside the exact gains")
     co.add_argument("models", nargs="+")

@@ -315,7 +315,9 @@ def test_the_shipped_loop_model() -> None:
     pt = folder / meta["file"]
     assert meta["name"] == "paper-2x2-loop" and pt.stat().st_size < 2**20
     assert hashlib.sha256(pt.read_bytes()).hexdigest() == meta["sha256"]
-    assert meta["dataset"]["set"] == "loop" and all("hyperno " in c for c in meta["train_command"])
+    assert meta["dataset"]["set"] == "loop"
+    # each step a hyperno command or one of this repository's benchmark scripts
+    assert all(c.startswith(("hyperno ", "python benchmarks/")) for c in meta["train_command"])
     ck = load_checkpoint(pt, N=N, check_version=False)
     assert ck.config.preset == meta["preset"] == "scaled" and ck.config.coarse_N is None
     sc = SCENARIOS["paper-2x2"]()
@@ -333,5 +335,5 @@ def test_the_shipped_loop_model() -> None:
         ref = np.concatenate([eu, em])
         err.append(np.linalg.norm(np.concatenate([ku, km]) - ref) / np.linalg.norm(ref))
     assert net.ood_count == 0
-    # measured on 254 held-out-band runs: median 1.4e-3 and max 4.2e-2 after t = 2 s
+    # measured on 254 held-out-band runs: median 9.6e-4 and max 2.3e-2 after t = 2 s
     assert np.median(err) < 5e-3 and max(err) < 0.1, (np.median(err), max(err))
