@@ -14,8 +14,9 @@ recorded along each run), split by :func:`hyperno.learn.holdout_split` into
 The error is the relative L2 gain error ||K_hat(1, .) - K(1, .)|| / max(||K(1, .)||, f)
 (both kernels, Euclidean norm of the grid values) with f = 1e-2 times the median gain norm of the
 training split (the Trainer's floor). The first sample of every run (t = 0: zero estimates,
-whose gains are exactly zero) is left out of training and of the errors: its relative error is
-undefined, and in the loop it is one step (its absolute error is reported by ``loop``).
+whose gains are exactly zero) is left out of the errors (its relative error is undefined;
+``evaluate`` reports its largest absolute error) and of the training, except for models with the
+exact linear prior (the ``lin*`` variants), which are exact there.
 
     # one variant of the ablation (each change alone, same epochs), results to OUT/NAME.json
     python benchmarks/loop_model.py train --data DIR --variant base --epochs 30 --out OUT

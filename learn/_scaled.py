@@ -31,6 +31,12 @@ plus the mean corrections. ``coarse_N=None`` drops the prior (:math:`\ell_0 = 0`
 has a median relative error of 6.9e-2, the network on top of it 9.7e-3, the factorization without
 it 8.8e-2, the ``gain`` preset 0.13.
 
+**The linear prior** (``linear_prior=True``, with ``coarse_N=None``): :math:`J x`, with
+:math:`J` the exact Jacobian of the gains at zero estimates (:func:`linear_prior_matrix`) and
+:math:`x = (\hat c, \hat r)` the input vector; the network predicts the residual
+:math:`K - J x` in the same log-norm/shape form, its log-norm relative to
+:math:`\log\|x\|^2`, so small estimates are exact to first order and zero estimates exact.
+
 **The branch**: one MLP on the normalized inputs (as in the ``gain`` preset: per-point mean and
 floored spread of :math:`\hat c_k(x_i)`, and :math:`\hat r`), the normalized prior features
 :math:`(u_0, \ell_0)` and, with ``growth_features=True``, the trapezoidal integrals of each
