@@ -425,8 +425,7 @@ class NetworkKernels:
     def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:
         """Whether ``(c, r)`` lies outside the widened training ranges or, if the provider has
         one, outside the ``box`` (see the module doc)."""
-        return bool(self._ood_mask(np.asarray(c, dtype=np.float64)[None],
-                                   np.array([float(r)]))[0])
+        return self._ood_one(np.asarray(c, dtype=np.float64), float(r))
 
     def _ood_mask(self, c: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.bool_]:
         """The out-of-distribution rule for a batch ``c`` (B, 4, N+1), ``r`` (B,): shape (B,).
@@ -458,7 +457,7 @@ class NetworkKernels:
                                  f"(4, {self.N + 1}).", name="c", value=c.shape,
                                  allowed=f"shape (4, {self.N + 1})")
         r = float(r)
-        if not self._ood_one(c, r):
+        if not self.is_out_of_distribution(c, r):
             self.calls += 1
         elif self.on_ood == "fallback":
             self.calls += 1
