@@ -173,7 +173,7 @@ def cmd_train(args: argparse.Namespace) -> dict:
     ckpt = out / f"{args.variant}.pt"
     t0 = time.perf_counter()
     if ckpt.exists() and args.resume:
-        trainer = Trainer.resume(ckpt, data=parts["train"], progress=False)
+        trainer = Trainer.resume(ckpt, data=parts["train"], epochs=args.epochs, progress=False)
     else:
         trainer = Trainer(config=config, data=parts["train"], options=TrainOptions(**opts),
                           progress=False)
