@@ -11,6 +11,8 @@
   share;
 * the kernel alone, per call, outside the loop (the exact solver's compiled gains and the
   network's C), at the same grids;
+* ``MonitoredKernels(every=10)`` around the network in the compiled backend at N = 20 (called
+  from Python at each kernel update), against the network compiled alone (:func:`monitored_run`);
 * the whole run ``simulate(..., backend="compiled")`` at N = 20 (T = 4 s, r estimated) with the
   exact kernels and with the network (a model trained for the run, as in
   ``tests/test_provider.py``), in CPU time, and its largest difference from the numpy backend
@@ -129,7 +131,9 @@ def kernel_alone(N: int, net, repeat: int) -> tuple[float, float]:
     return 1e6 * t[0], 1e6 * t[1]
 
 
-def whole_run(T: float, repeat: int, epochs: int) -> dict:
+def run_setup(T: float, epochs: int) -> tuple:
+    """The whole N = 20 run's plant, network (width 64, depth 3, trained on r in [-0.5, 6.5]),
+    adaptation options (r estimated) and ``simulate`` keywords."""
     N = 20
     x = np.arange(N + 1) / N
     plant = paper_2x2_plant()
@@ -138,6 +142,11 @@ def whole_run(T: float, repeat: int, epochs: int) -> dict:
                             adapt=(False,) * 4 + (True,))
     kw = dict(T=T, dt=0.005, N=N, u0=lambda x: np.sin(2 * np.pi * x), m0=lambda x: x,
               record_every=20)
+    return plant, net, opt, kw
+
+
+def whole_run(T: float, repeat: int, epochs: int) -> dict:
+    plant, net, opt, kw = run_setup(T, epochs)
     exact = AdaptiveBackstepping(options=opt)
     prov = NetworkKernels(net, on_ood="count")
     network = AdaptiveBackstepping(options=opt, provider=prov)
@@ -152,6 +161,45 @@ def whole_run(T: float, repeat: int, epochs: int) -> dict:
     steps = round(T / 0.005) + 1
     return {"exact": 1e6 * te / steps, "net": 1e6 * tn / steps, "diff": diff,
             "ood": prov.ood_count}
+
+
+def monitored_run(T: float, repeat: int, epochs: int, every: int = 10) -> dict:
+    """The whole N = 20 run of :func:`whole_run` with the network (compiled backend, the
+    network inside the generated step) against the same network wrapped in
+    ``MonitoredKernels(every=10)``: the compiled backend calls any provider without a
+    ``gain_network()`` from Python at each kernel update (the monitor, and through it the
+    network in torch), with a fresh margin at every check (``margin_every=1``) and with
+    ``margin_every=50, margin_travel=0.05`` (the setting of ``benchmarks/margin_adaptive.py``);
+    CPU time, and the monitor's largest difference from the numpy backend. (The shipped
+    ``paper-2x2-loop`` is a ``scaled`` model, which the generated step cannot hold.)"""
+    from hyperno.verify import MonitoredKernels
+
+    N = 20
+    plant, net, opt, kw = run_setup(T, epochs)
+    settings = {"margin_every=1": {}, "margin_every=50, travel 0.05":
+                {"margin_every": 50, "margin_travel": 0.05}}
+
+    def run(prov, backend="compiled"):
+        return simulate(plant, AdaptiveBackstepping(options=opt, provider=prov),
+                        backend=backend, **kw)
+
+    def monitor(opts):
+        return MonitoredKernels(NetworkKernels(net, on_ood="count"), every=every, N=N,
+                                **opts)
+
+    run(NetworkKernels(net, on_ood="count"))  # compile / load
+    fns = [lambda: run(NetworkKernels(net, on_ood="count"))]
+    fns += [lambda o=o: run(monitor(o)) for o in settings.values()]
+    t = interleaved(fns, repeat)
+    steps = round(T / 0.005) + 1
+    out = {"net": 1e6 * t[0] / steps}
+    for (name, o), ti in zip(settings.items(), t[1:], strict=True):
+        mon_c, mon_n = monitor(o), monitor(o)
+        a, b = run(mon_c, "compiled"), run(mon_n, "numpy")
+        diff = max(float(np.max(np.abs(getattr(a, f) - getattr(b, f)))) for f in FIELDS)
+        out[name] = (1e6 * ti / steps, diff, mon_c.record.checks, mon_c.record.fallbacks,
+                     len(mon_c.record.bound))
+    return out
 
 
 def main() -> None:
@@ -177,6 +225,17 @@ def main() -> None:
           f"compiled {r['net']:.1f} us/step, ratio {ratio:.2f}x (target <= {TARGET}: {verdict}); "
           f"max diff from the numpy backend (float64 network) {r['diff']:.1e}; "
           f"{r['ood']} out-of-distribution calls")
+    mon = monitored_run(T, max(1, args.repeat // 2), epochs)
+    print(f"\nMonitoredKernels(every=10) in the compiled backend, N = 20, T = {T:g} s "
+          f"(network compiled alone: {mon['net']:.1f} us/step):\n")
+    print("| monitor | us/step | / network compiled | gain calls | checks | fallbacks "
+          "| max diff from numpy backend |")
+    print("|---|---|---|---|---|---|---|")
+    for name, v in mon.items():
+        if name != "net":
+            us, diff, checks, fbs, calls = v
+            print(f"| {name} | {us:.1f} | {us / mon['net']:.1f}x | {calls} | {checks} | {fbs} "
+                  f"| {diff:.1e} |")
     nets = {N: model(N, 40 if args.smoke else 100, 1) for N in sorted({*sizes, *ksizes})}
     print("\n| N | exact compiled gains us/call | network C us/call | network / exact |")
     print("|---|---|---|---|")
