@@ -379,8 +379,9 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
     remaining = config.timesteps - int(model.num_timesteps)
     if remaining > 0 and (max_seconds is None or t_prior < max_seconds):
         if remaining % config.rollout:
-            log.info("seed %d: PPO trains whole rollouts of n_steps * n_envs = %d: %d steps "
-                     "in all, not %d", seed, config.rollout, int(model.num_timesteps)
+            log.info("seed %d: PPO trains whole rollouts of %s = %d: %d steps in all, not "
+                     "%d", seed, "n_steps" if config.n_envs == 1 else "n_steps * n_envs",
+                     config.rollout, int(model.num_timesteps)
                      + config.rollout * -(-remaining // config.rollout), config.timesteps)
         cb = _callback(curve, t_prior, t_start, config, save, max_seconds, episode0)
         model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False)
