@@ -35,7 +35,15 @@ from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError, ParameterError
 
+from ._adversarial import gradient_ascent, network_jacobian
 from ._box import PAPER_BOX
+from ._cell import (
+    CellCertificate,
+    SoundCells,
+    cell_certificate,
+    coefficient_deviation,
+    refine_cells,
+)
 from ._margin import UnstableLoopError, complex_radius, gain_norm, stability_margin
 
 logger = logging.getLogger(__name__)
@@ -300,6 +308,15 @@ class Certificate:
     seconds: float
     epsilon0_log10: float | None = None
     notes: list[str] = field(default_factory=list)
+    sound: SoundCells | None = None
+    """The sound cells (:func:`~hyperno.verify.margin._cell.refine_cells`): the verdict."""
+    proved_fraction: float = 0.0
+    """Volume fraction of the box whose cells are proved (every frozen loop stable)."""
+    sound_smallest_ratio: float = 0.0
+    """Smallest ``delta_allowed / delta`` over the sound cells (> 1: proved)."""
+    sound_smallest_ratio_at: list[float] = field(default_factory=list)
+    epsilon0: dict | None = None
+    """Where epsilon_0 came from (``source``, ``young_weight``)."""
 
     def statements(self) -> list[str]:
         """One sentence each on what is proved and what is not."""
@@ -307,24 +324,51 @@ class Certificate:
             "Proved (floating point): at each sampled point the loop with the network's gains "
             "has its gain error below the certified margin delta_c, so it is stable there; the "
             "margin is exact for the discretized loop with frozen parameters.",
-            "Proved: the network's output range on each cell (interval bound propagation and "
-            "affine arithmetic over the exact coefficient ranges, float32 rounding included).",
-            "Estimated, not proved: the exact gains' variation and the margin's minimum over "
-            "each cell (sampled at corners, centre and random points), so a certified cell is a "
-            "strong estimate, not a proof.",
-            "The adversarial search gives a lower bound on the worst error/margin ratio only.",
+            "Proved (floating point): on each proved cell every frozen loop, at every "
+            "parameter point of the cell with the network's gains there, is stable: the loop "
+            "at the centre with its exact gains closed by the coefficient, boundary and gain "
+            "perturbations, each with a sound norm bound over the cell (the network's output "
+            "range by interval and affine arithmetic, float32 rounding included), passes the "
+            "matrix small-gain test rho < 1 with certified H-infinity norms.",
+            "Estimated, not proved: the estimated cell verdict beside it (the exact gains' "
+            "variation and the margin's minimum over each cell sampled at corners, centre and "
+            "random points).",
+            "The adversarial search (Nelder-Mead and projected gradient ascent) gives a lower "
+            "bound on the worst error/margin ratio only.",
+            "epsilon_0 is Theorem 3's number (from the upper estimates of its constants: a "
+            "certificate for the adaptive PDE loop, but of a size no network reaches).",
             "The claim for the PDE rests on the grid convergence of the margin "
             "(docs/certificate.md); the adaptive loop (moving estimates) is not covered by a "
             "frozen-parameter margin: see MonitoredKernels.",
         ]
 
+    def _eps_text(self) -> str:
+        if self.epsilon0_log10 is None:
+            why = (self.epsilon0 or {}).get("source", "not computed")
+            return f"epsilon_0 (Theorem 3's number): {why}"
+        src = self.epsilon0 or {}
+        nu = src.get("young_weight")
+        return (f"epsilon_0 (Theorem 3's number, from "
+                f"{src.get('source', 'the bounds JSON')}"
+                + (f", Young weight {nu:g}" if nu is not None else "")
+                + f") = 10^{self.epsilon0_log10:.1f}")
+
     def summary(self) -> str:
-        eps = ("epsilon_0 (Theorem 3) " + (f"10^{self.epsilon0_log10:.1f}"
-               if self.epsilon0_log10 is not None else "not given (--bounds-json)"))
+        eps = self._eps_text()
         s = self.sampled
-        return (f"verdict: {self.verdict.upper()} (N = {self.N}); certified fraction of the box "
+        where = ", ".join(f"{k} = {v:.4g}" for k, v in zip(self.box, self.sound_smallest_ratio_at,
+                                                          strict=False))
+        sound = ""
+        if self.sound is not None:
+            n_p = sum(c.proved for c in self.sound.certificates)
+            sound = (f"PROVED fraction of the box {100 * self.proved_fraction:.3g} % ({n_p} of "
+                     f"{len(self.sound.certificates)} cells, {self.sound.evaluated} examined; "
+                     f"sound small-gain cells); smallest allowed/actual gain deviation "
+                     f"{self.sound_smallest_ratio:.3g} at {where}; ")
+        return (f"verdict: {self.verdict.upper()} (N = {self.N}); " + sound
+                + f"ESTIMATED cell verdict (sampled, not a proof): "
                 f"{100 * self.certified_fraction:.1f} % ({sum(c.certified for c in self.cells)}"
-                f" of {len(self.cells)} cells); smallest margin/error ratio "
+                f" of {len(self.cells)} cells), smallest margin/error ratio "
                 f"{self.smallest_ratio:.3g} at " + ", ".join(
                     f"{k} = {v:.4g}" for k, v in zip(self.box, self.smallest_ratio_at,
                                                      strict=True))
@@ -347,15 +391,34 @@ class Certificate:
                 "smallest_ratio": self.smallest_ratio,
                 "smallest_ratio_at": self.smallest_ratio_at,
                 "counterexample": self.counterexample, "seconds": self.seconds,
-                "epsilon0_log10": self.epsilon0_log10, "statements": self.statements(),
-                "notes": self.notes}
+                "epsilon0_log10": self.epsilon0_log10, "epsilon0": self.epsilon0,
+                "proved_fraction": self.proved_fraction,
+                "sound_smallest_ratio": self.sound_smallest_ratio,
+                "sound_smallest_ratio_at": self.sound_smallest_ratio_at,
+                "sound_cells": [] if self.sound is None else [
+                    {**c.to_dict(), "lower": a.tolist(), "upper": b.tolist(),
+                     "examined": ex, "kind": "sound (small-gain, floating point)"}
+                    for a, b, c, ex in zip(self.sound.lower, self.sound.upper,
+                                           self.sound.certificates, self.sound.examined,
+                                           strict=True)],
+                "statements": self.statements(), "notes": self.notes}
 
     def report(self) -> str:
         """A markdown report."""
         lines = ["# Gain-network certificate", "", self.summary(), "", "## What is proved", ""]
         lines += [f"- {s}" for s in self.statements()]
-        lines += ["", "## Cells", "", "| cell (lower .. upper) | error bound | margin (est.) | "
-                  "certified |", "|---|---|---|---|"]
+        if self.sound is not None:
+            lines += ["", "## Sound cells (the verdict)", "",
+                      "| cell (lower .. upper) | delta (sound) | allowed | rho | proved |",
+                      "|---|---|---|---|---|"]
+            for a, b, c in zip(self.sound.lower, self.sound.upper, self.sound.certificates,
+                               strict=True):
+                rng = "; ".join(f"{x:.4g}..{y:.4g}" for x, y in zip(a, b, strict=True))
+                lines.append(f"| {rng} | {c.delta:.3g} | {c.delta_allowed:.3g} | {c.rho:.3g} | "
+                             f"{c.proved} |")
+        lines += ["", "## Cells, estimated (sampled: not a proof)", "",
+                  "| cell (lower .. upper) | error bound | margin (est.) | "
+                  "certified (est.) |", "|---|---|---|---|"]
         for c in self.cells:
             rng = "; ".join(f"{a:.3g}..{b:.3g}" for a, b in zip(c.lower, c.upper, strict=True))
             lines.append(f"| {rng} | {c.error_bound:.3g} | {c.margin_estimate:.3g} | "
@@ -382,6 +445,8 @@ class _Evaluator:
         self.exact = ExactKernels.for_grid(1.0, 1.0, N)
         self.x = np.arange(N + 1) / N
         self.cache: dict[tuple, tuple] = {}
+        self.exact_cache: dict[tuple, NDArray] = {}
+        self.span = np.ones(5)
 
     def __call__(self, p: NDArray) -> tuple[NDArray, NDArray, float]:
         key = tuple(np.round(p, 14))
@@ -397,6 +462,16 @@ class _Evaluator:
             self.cache[key] = (k, kh, dlow)
         return self.cache[key]
 
+    def exact_gains(self, p: NDArray) -> NDArray[np.float64]:
+        """The exact gains at ``p`` (no margin), cached."""
+        key = tuple(np.round(p, 14))
+        if key in self.cache:
+            return self.cache[key][0]
+        if key not in self.exact_cache:
+            pl = _plant(p)
+            self.exact_cache[key] = np.concatenate(self.exact.gains(pl.sample(self.x), pl.r))
+        return self.exact_cache[key]
+
     def error(self, p: NDArray) -> tuple[float, float]:
         k, kh, d = self(p)
         e = kh - k
@@ -407,7 +482,10 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                     samples: int = 32, starts: int = 4, max_evals: int = 40,
                     cells: tuple[int, int] = (4, 2), cell_samples: int = 6,
                     budget: float = 240.0, seed: int = 0,
-                    epsilon0_log10: float | None = None, interval: Any = None) -> Certificate:
+                    epsilon0_log10: float | None = None, interval: Any = None,
+                    gradient_steps: int = 8, split: str = "combined",
+                    estimate_share: float = 0.25, epsilon0: dict | None = None
+                    ) -> Certificate:
     """Certify a ``gain``-preset network over the paper's box (see the module text).
 
     Parameters
@@ -426,9 +504,20 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     cell_samples : int
         Random points per cell, besides its corners in (r, sigma_1) and its centre.
     budget : float
-        Seconds; the cell refinement stops when it is spent (cells left undecided).
+        Seconds for both cell refinements: the sound one (:func:`~hyperno.verify.margin.
+        _cell.refine_cells`, the verdict) and, with ``estimate_share`` of it, the sampled
+        estimate beside it; cells left are undecided.
     epsilon0_log10 : float, optional
         Theorem 3's epsilon_0 (log10), reported beside the margin.
+    gradient_steps : int
+        Steps of the projected gradient ascent from each start (0: Nelder-Mead only).
+    split : {"combined", "per-coefficient"}
+        The coefficient perturbation as one block or one per coefficient
+        (:func:`~hyperno.verify.margin._cell.centre_channels`).
+    estimate_share : float
+        Fraction of ``budget`` for the sampled (estimated) cell verdict.
+    epsilon0 : dict, optional
+        Where epsilon_0 came from and its Young weight (reported with it).
     interval : callable, optional
         ``interval(c_lo, c_hi, r_lo, r_hi) -> (lo, hi)``, sound bounds on the network's output
         over an input box; default :func:`network_interval` of ``net`` (and then also the
@@ -443,6 +532,7 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     hi = np.array([box[k][1] for k in names], float)
     N = int(net.N)
     ev = _Evaluator(net, N)
+    ev.span = hi - lo
     aff = None
     if interval is None:
         def interval(c_lo, c_hi, r_lo, r_hi):  # noqa: ANN001, ANN202
@@ -485,9 +575,23 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         r = errs[i, 0] / errs[i, 1] if errs[i, 1] > 0 else np.inf
         if r > best["ratio"]:
             best.update(ratio=r, p=p.copy())
+    nm_ratio, nm_at = float(best["ratio"]), best["p"].copy()
+    grad = {"max_ratio": None, "at": None, "starts": 0}
+    if gradient_steps > 0 and starts > 0:
+        seeds = [pts[k] for k in np.argsort(ratios)[:starts]] + [nm_at]
+        g_best, g_at, _ = gradient_ascent(
+            lambda p: _ratio(ev, p), lambda p, h: _grad_parts(ev, net, p, h), lo, hi, seeds,
+            steps=gradient_steps)
+        grad = {"max_ratio": g_best, "at": g_at.tolist(), "starts": len(seeds)}
+        if g_best > best["ratio"]:
+            best.update(ratio=g_best, p=g_at.copy())
     adversarial = {"max_ratio": float(best["ratio"]), "at": best["p"].tolist(),
-                   "starts": starts, "kind": "lower bound on the sup (Nelder-Mead, "
-                   "derivative-free)"}
+                   "starts": starts, "nelder_mead": {"max_ratio": nm_ratio,
+                                                     "at": nm_at.tolist()},
+                   "gradient": grad,
+                   "kind": "lower bound on the sup (the better of Nelder-Mead and projected "
+                   "gradient ascent: network by torch autograd, exact gains and delta_c by "
+                   "central differences)"}
     counter = None
     if best["ratio"] >= 1.0:
         p = best["p"]
@@ -503,14 +607,21 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                    "error_norm": float(ev.error(p)[0]), "delta_c": float(d),
                    "network_gains": kh.tolist(), "exact_gains": k.tolist(),
                    "network_loop_stable": stable, "network_loop_instability": absc}
-    # cells
+    # cells, sound: the verdict
+    span = hi - lo
+    t_cells = time.perf_counter()
+    sound = refine_cells(_sound_cell_fn(ev, interval, aff, split), _initial_cells(lo, hi, cells),
+                         budget=max(budget * (1.0 - estimate_share)
+                                    - (t_cells - t0), 0.0) + 1e-9, span=span)
+    t_est = time.perf_counter()
+    # cells, estimated (sampled), beside it
     c_list = _initial_cells(lo, hi, cells)
     done: list[Cell] = []
-    span = hi - lo
     while c_list:
         clo, chi = c_list.pop(0)
         cell = _cell_verdict(ev, interval, clo, chi, cell_samples, rng, aff)
-        if cell.certified or time.perf_counter() - t0 > budget or counter is not None:
+        if (cell.certified or time.perf_counter() - t_est > budget * estimate_share
+                or counter is not None):
             done.append(cell)
             continue
         if np.max((chi - clo) / np.where(span > 0, span, 1)) < 1 / 64:
@@ -522,16 +633,23 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         a_hi[j], b_lo[j] = mid, mid
         c_list += [(clo, a_hi), (b_lo, chi)]
     if c_list:
-        notes.append(f"{len(c_list)} cells not examined (budget)")
+        notes.append(f"{len(c_list)} estimated cells not examined (budget)")
+    n_left = sum(not e for e in sound.examined)
+    if n_left:
+        notes.append(f"{n_left} sound cells not examined within the budget (their enclosing "
+                     "cell's bound is reported)")
     vol = np.prod(np.where(span > 0, span, 1))
     frac = sum(np.prod(np.where(span > 0, c.upper - c.lower, 1)) / vol
                for c in done if c.certified)
     ratio_all = [(c.margin_estimate / c.error_bound if c.error_bound > 0 else np.inf,
                   0.5 * (c.lower + c.upper)) for c in done]
     rmin, at = min(ratio_all, key=lambda t: t[0])
+    s_ratio = [(c.ratio, 0.5 * (a + b)) for a, b, c in
+               zip(sound.lower, sound.upper, sound.certificates, strict=True)]
+    s_min, s_at = min(s_ratio, key=lambda t: t[0])
     if counter is not None:
         verdict = "refuted"
-    elif all(c.certified for c in done) and not c_list:
+    elif all(c.proved for c in sound.certificates):
         verdict = "certified"
     else:
         verdict = "undecided"
@@ -539,9 +657,87 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                       cells=done, certified_fraction=float(frac), smallest_ratio=float(rmin),
                       smallest_ratio_at=[float(v) for v in at], counterexample=counter,
                       seconds=time.perf_counter() - t0, epsilon0_log10=epsilon0_log10,
-                      notes=notes)
+                      notes=notes, sound=sound, proved_fraction=sound.proved_fraction(span),
+                      sound_smallest_ratio=float(s_min),
+                      sound_smallest_ratio_at=[float(v) for v in s_at], epsilon0=epsilon0)
     logger.debug("%s", out.summary())
     return out
+
+
+def _ratio(ev: _Evaluator, p: NDArray) -> tuple[float, NDArray, float]:
+    """``(||e|| / delta_c, e, delta_c)`` at ``p`` (inf where the loop has no margin)."""
+    k, kh, d = ev(p)
+    e = kh - k
+    n_e = gain_norm(e[:ev.N + 1], e[ev.N + 1:])
+    return (n_e / d if d > 0 else np.inf), e, d
+
+
+def _grad_parts(ev: _Evaluator, net: Any, p: NDArray, h: float
+                ) -> tuple[NDArray, NDArray, NDArray]:
+    """The Jacobians of the network's gains (torch autograd, else central differences) and of
+    the exact gains (central differences of the compiled solver), and delta_c's gradient
+    (central differences), at ``p`` with relative step ``h`` of the box."""
+    span = ev.span
+    Jh = network_jacobian(net, p, ev.x)
+    Jk = np.zeros((2 * (ev.N + 1), 5))
+    Jn = np.zeros_like(Jk)
+    dd = np.zeros(5)
+    for i in range(5):
+        step = np.zeros(5)
+        step[i] = h * span[i]
+        if step[i] == 0:
+            continue
+        kp, khp, dp = ev(p + step)
+        km, khm, dm = ev(p - step)
+        Jk[:, i] = (kp - km) / (2 * step[i])
+        Jn[:, i] = (khp - khm) / (2 * step[i])
+        dd[i] = (dp - dm) / (2 * step[i])
+    return (Jn if Jh is None else Jh), Jk, dd
+
+
+def _network_deviation(interval: Any, aff: Any, lo: NDArray, hi: NDArray, x: NDArray,
+                       kc: NDArray) -> tuple[NDArray, NDArray | None, NDArray | None]:
+    """Sound componentwise bounds on ``|g(p) - kc|`` over the cell (the smaller of the interval
+    and the affine bound), and the affine form's ``(G, rho)`` (None without one)."""
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, x)
+    g_lo, g_hi = interval(c_lo, c_hi, lo[4], hi[4])
+    dev = np.maximum(g_hi - kc, kc - g_lo)
+    if aff is None:
+        return dev, None, None
+    z0, G, rho = aff(lo, hi)
+    return np.minimum(dev, np.abs(z0 - kc) + np.abs(G).sum(axis=1) + rho), G, rho
+
+
+def _sound_cell_fn(ev: _Evaluator, interval: Any, aff: Any, split: str):  # noqa: ANN202
+    """The cell function of :func:`refine_cells`: the sound certificate of a cell and each
+    dimension's share of its rho (the plant blocks' and the network's variation)."""
+
+    def cell_fn(lo: NDArray, hi: NDArray) -> tuple[CellCertificate, NDArray]:
+        p0 = 0.5 * (lo + hi)
+        kc = ev.exact_gains(p0)
+        N = ev.N
+        c_lo, c_hi = paper_coefficient_ranges(lo, hi, ev.x)
+        dev, G, rho = _network_deviation(interval, aff, lo, hi, ev.x, kc)
+        pl = _plant(p0)
+        cert = cell_certificate(lo, hi, plant_centre=pl, gains_centre=(kc[:N + 1], kc[N + 1:]),
+                                c_lo=c_lo, c_hi=c_hi, g_dev=dev, split=split)
+        nm = cert.norms
+        if not np.all(np.isfinite(nm)):
+            return cert, (hi - lo) / np.where(ev.span > 0, ev.span, 1.0)
+        per = coefficient_deviation(c_lo, c_hi, pl.sample(ev.x), split="per-coefficient")
+        g_coef, g_r, g_g = nm[0, 0], nm[-2, -2], nm[-1, -1]
+        scores = np.zeros(5)
+        scores[:4] = per * g_coef
+        scores[4] = 0.5 * (hi[4] - lo[4]) * g_r
+        if G is not None:
+            n = N + 1
+            scores += g_g * np.array([gain_norm(np.abs(G[:n, i]), np.abs(G[n:, i]))
+                                      for i in range(5)])
+            w = ((hi - lo) / np.where(ev.span > 0, ev.span, 1.0)) ** 2
+            scores += g_g * gain_norm(rho[:n], rho[n:]) * w / max(float(w.sum()), 1e-300)
+        return cert, scores
+
+    return cell_fn
 
 
 def _initial_cells(lo: NDArray, hi: NDArray, cells: tuple[int, int]

@@ -96,9 +96,17 @@ def _modal_sigmas(A: NDArray, B: NDArray, C: NDArray, D: NDArray, omegas: NDArra
     return np.where(np.isfinite(out), out, 0.0)
 
 
+def seed_grid(lam: NDArray) -> NDArray[np.float64]:
+    """The seed sweep's frequencies (rad/s) for a system with eigenvalues ``lam``: 0, their
+    imaginary parts and a log grid."""
+    wmax = max(10.0, 2.0 * float(np.max(np.abs(lam.imag))))
+    return np.unique(np.concatenate([[0.0], np.abs(lam.imag), np.geomspace(1e-3, wmax, 200)]))
+
+
 def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e-3,
               max_iter: int = 50, seeds: int = 4,
-              modal: tuple[NDArray, NDArray] | None = None) -> HinfResult:
+              modal: tuple[NDArray, NDArray] | None = None,
+              seed_omegas: NDArray | None = None) -> HinfResult:
     r""":math:`\|G\|_\infty` of a continuous-time system with Hurwitz ``A``, to a relative
     ``tol``, certified.
 
@@ -118,6 +126,10 @@ def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e
     seeds : int
     modal : (eigenvalues, eigenvectors) of A, optional
         Reused if given (for the seeds only).
+    seed_omegas : ndarray, optional
+        Frequencies (rad/s) to start from instead of the modal sweep's best (a caller that
+        sweeps many channels of one system at once chooses them); only the lower bound's start
+        depends on them, not the certificate.
 
     Returns
     -------
@@ -125,13 +137,13 @@ def hinf_norm(A: NDArray, B: NDArray, C: NDArray, D: NDArray, *, tol: float = 1e
     """
     A, B, C, D = (np.asarray(z, dtype=float) for z in (A, B, C, D))
     CtC, DtC, DtD = C.T @ C, D.T @ C, D.T @ D
-    modal = np.linalg.eig(A) if modal is None else modal
-    lam = modal[0]
-    wmax = max(10.0, 2.0 * float(np.max(np.abs(lam.imag))))
-    grid = np.unique(np.concatenate([[0.0], np.abs(lam.imag), np.geomspace(1e-3, wmax, 200)]))
-    sig = _modal_sigmas(A, B, C, D, grid, modal)
+    if seed_omegas is None:
+        modal = np.linalg.eig(A) if modal is None else modal
+        grid = seed_grid(modal[0])
+        sig = _modal_sigmas(A, B, C, D, grid, modal)
+        seed_omegas = grid[np.argsort(-sig)[:seeds]]
     best_g, best_w = float(np.linalg.norm(D, 2)), np.inf
-    for w in grid[np.argsort(-sig)[:seeds]]:
+    for w in seed_omegas:
         g = sigma_max(A, B, C, D, float(w))
         if g > best_g:
             best_g, best_w = g, float(w)

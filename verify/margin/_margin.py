@@ -109,6 +109,23 @@ def loop_matrices(plant: Plant2x2, N: int, scheme: str, Ku: NDArray, Km: NDArray
     matrices, ``tests/test_margin.py`` checks it equals that Jacobian to 1e-12), and the
     weighted node values :math:`y = C q + D v`, :math:`y = (w_j u_j, w_j m_j)_{j=0..N} /
     \sqrt{\Delta x}`; shapes (2N, 2N), (2N, 1), (2N+2, 2N), (2N+2, 1)."""
+    Rs = state_rows(plant, N, scheme)
+    P, p = _node_map(plant, N, Ku, Km)
+    scale = output_scale(N)
+    return Rs @ P, (Rs @ p)[:, None], scale[:, None] * P, (scale * p)[:, None]
+
+
+def output_scale(N: int) -> NDArray[np.float64]:
+    r"""The weights of the gain-error channel's output :math:`y = (w_j u_j, w_j m_j) /
+    \sqrt{\Delta x}` on the node values, shape (2N+2,)."""
+    return np.concatenate([_weights(N), _weights(N)]) * math.sqrt(N)
+
+
+def state_rows(plant: Plant2x2, N: int, scheme: str) -> NDArray[np.float64]:
+    r"""The semi-discrete plant as :math:`\dot q = R_s z`: the rows of the state
+    :math:`q = (u_1..u_N, m_0..m_{N-1})` of the method-of-lines operator acting on all node
+    values :math:`z = (u_0..u_N, m_0..m_N)` (transport differences plus the reaction
+    coefficients on the diagonal blocks), shape (2N, 2N+2)."""
     from hyperno.discretize.plants._transport import _matrix, get_scheme
 
     sch = get_scheme(scheme)
@@ -117,11 +134,13 @@ def loop_matrices(plant: Plant2x2, N: int, scheme: str, Ku: NDArray, Km: NDArray
     c = plant.sample(np.arange(n) / N)
     R = np.block([[-plant.lam * _matrix(sch, True, n, dx) + np.diag(c[0]), np.diag(c[1])],
                   [np.diag(c[2]), plant.mu * _matrix(sch, False, n, dx) + np.diag(c[3])]])
-    rows = np.concatenate([np.arange(1, n), n + np.arange(N)])
-    P, p = _node_map(plant, N, Ku, Km)
-    Rs = R[rows]
-    scale = np.concatenate([_weights(N), _weights(N)]) * math.sqrt(N)
-    return Rs @ P, (Rs @ p)[:, None], scale[:, None] * P, (scale * p)[:, None]
+    return R[state_indices(N)]
+
+
+def state_indices(N: int) -> NDArray[np.int64]:
+    """Indices of the state's nodes in the node vector: u_1..u_N, m_0..m_{N-1}."""
+    n = N + 1
+    return np.concatenate([np.arange(1, n), n + np.arange(N)])
 
 
 def _split(e_scaled: NDArray, N: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
