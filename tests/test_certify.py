@@ -115,12 +115,17 @@ def _no_interval(c_lo, c_hi, r_lo, r_hi):
 
 def test_verdict_is_refuted_for_an_error_above_the_margin():
     kw = {"samples": 4, "starts": 1, "max_evals": 6, "cells": (1, 1), "budget": 1.0,
-          "interval": _no_interval}
+          "interval": _no_interval, "gradient_steps": 2}
     small = certify_network(_Injected(0.01), **kw)  # below delta_c everywhere (min ~0.033)
     assert small.verdict == "undecided" and small.counterexample is None
     assert small.adversarial["max_ratio"] < 1.0
+    # no network bound (interval = +-inf): no cell is proved, whatever the error
+    assert small.proved_fraction == 0.0 and not any(c.proved for c in small.sound.certificates)
     big = certify_network(_Injected(1.0), **kw)     # above delta_c everywhere (max ~0.5)
     assert big.verdict == "refuted"
+    grad = big.adversarial["gradient"]
+    assert big.adversarial["max_ratio"] >= max(grad["max_ratio"],
+                                               big.adversarial["nelder_mead"]["max_ratio"])
     ce = big.counterexample
     assert ce["error_norm"] == pytest.approx(1.0, rel=1e-9) and ce["error_norm"] > ce["delta_c"]
 
@@ -132,11 +137,14 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         rc = main(["certify", "--model", str(ckpt), "--scenario", "paper-2x2", "--samples", "4",
-                   "--starts", "1", "--cells", "1", "1", "--budget", "5",
+                   "--starts", "1", "--cells", "1", "1", "--budget", "5", "--no-epsilon0",
+                   "--gradient-steps", "2",
                    "--json", str(tmp_path / "c.json"), "--report", str(tmp_path / "c.md")])
     data = json.loads((tmp_path / "c.json").read_text())
     assert rc == {"certified": 0, "refuted": 4, "undecided": 5}[data["verdict"]]
     assert "verdict:" in out.getvalue() and (tmp_path / "c.md").read_text().startswith("#")
+    assert "PROVED fraction of the box" in out.getvalue() and data["sound_cells"]
+    assert "skipped (--no-epsilon0)" in out.getvalue() and data["epsilon0_log10"] is None
     coarse, other = tmp_path / "n6.pt", tmp_path / "other.pt"
     _model("silu", out=coarse, n=6)                   # paper-2x2 is unstable at N = 6
     _model("silu", out=other, r_range=(8.0, 9.0))     # another family: r outside the box
@@ -179,3 +187,82 @@ def test_affine_bounds_contain_every_sampled_output(net, width):
     g_lo, g_hi = network_interval(net, c_lo, c_hi, lo[4], hi[4])
     if width <= 0.01:
         assert np.sum(np.abs(G).sum(1) + rho) < 0.5 * np.sum(0.5 * (g_hi - g_lo))
+
+
+def _shipped():
+    from hyperno.learn._pretrained import resolve_model
+    from hyperno.learn._provider import NetworkKernels
+    from hyperno.learn._train import load_checkpoint
+
+    return NetworkKernels(load_checkpoint(resolve_model("paper-2x2-gain")).model,
+                          on_ood="count", backend="numpy")
+
+
+def test_sound_cells_certify_a_small_box_and_gradient_search_helps():
+    """The shipped gain model on a box of 1 % of each side at r = 2.2: every cell proved, so
+    the verdict is certified; the gradient ascent's best ratio is at least that of its start."""
+    torch.set_num_threads(1)
+    centre = np.array([4.0, 0.9, 20.5, 10.5, 2.2])
+    h = 0.005 * (HI - LO)
+    box = {k: (float(a), float(b)) for k, a, b in zip(NAMES, centre - h, centre + h,
+                                                      strict=True)}
+    cert = certify_network(_shipped(), box=box, samples=2, starts=1, max_evals=4, cells=(1, 1),
+                           budget=30.0, gradient_steps=3)
+    assert cert.verdict == "certified" and cert.proved_fraction == pytest.approx(1.0)
+    assert all(c.proved for c in cert.sound.certificates)
+    assert cert.sound_smallest_ratio > 1.0
+    # the ascent starts at the worst sampled point and accepts rises only
+    assert cert.adversarial["gradient"]["max_ratio"] >= (1 - 1e-12) / cert.sampled["min_ratio"]
+
+
+def test_epsilon0_override_and_skip(tmp_path):
+    """--bounds-json gives epsilon_0 (the best upper estimate over the Young weights, not the
+    first), --no-epsilon0 skips it, an unreadable file is one clear error."""
+    import argparse
+
+    from hyperno.cli.verify._certify import _epsilon0
+    from hyperno.verify.margin._certify import CertifyError
+
+    f = tmp_path / "b.json"
+    f.write_text(json.dumps({"epsilon0": {"upper": [
+        {"young_weight": 1.0, "log10_epsilon0": -70.0},
+        {"young_weight": 1e-4, "log10_epsilon0": -7.5}]}}))
+    ns = argparse.Namespace(bounds_json=f, no_epsilon0=False, scenario="paper-2x2")
+    val, src = _epsilon0(ns)
+    assert val == -7.5 and src["young_weight"] == 1e-4 and "--bounds-json" in src["source"]
+    ns.bounds_json, ns.no_epsilon0 = None, True
+    assert _epsilon0(ns) == (None, {"source": "skipped (--no-epsilon0)"})
+    (tmp_path / "bad.json").write_text("{")
+    ns.bounds_json = tmp_path / "bad.json"
+    with pytest.raises(CertifyError, match="bounds-json"):
+        _epsilon0(ns)
+
+
+@pytest.mark.slow
+def test_epsilon0_is_computed_cached_and_overridden(tmp_path, monkeypatch):
+    """certify's epsilon_0: hyperno bounds' code, cached (the second call reads the record);
+    --bounds-json overrides it; the value is the best of the upper estimates (28 s with the
+    test session's cold compiled-kernel cache)."""
+    import argparse
+
+    import hyperno.cli.verify._bounds as b
+    from hyperno.cli.verify._bounds import epsilon0_report
+    from hyperno.cli.verify._certify import _epsilon0
+    from hyperno.verify.margin._certify import best_epsilon0
+
+    monkeypatch.setattr(b, "bounds_cache_dir", lambda: tmp_path / "bounds")
+    first = epsilon0_report("paper-2x2")
+    second = epsilon0_report("paper-2x2")
+    assert not first["cached"] and second["cached"]
+    assert second["epsilon0"] == first["epsilon0"]
+    log10, nu = best_epsilon0(first["epsilon0"])
+    ups = [u["log10_epsilon0"] for u in first["epsilon0"]["upper"]]
+    assert log10 == max(ups) and log10 < -100  # Theorem 3's number: tiny (docs/bounds.md)
+    ns = argparse.Namespace(bounds_json=None, no_epsilon0=False, scenario="paper-2x2")
+    val, src = _epsilon0(ns)
+    assert val == log10 and "cached" in src["source"] and src["young_weight"] == nu
+    f = tmp_path / "b.json"
+    f.write_text(json.dumps({"epsilon0": {"upper": [{"young_weight": 1.0,
+                                                      "log10_epsilon0": -7.5}]}}))
+    ns.bounds_json = f
+    assert _epsilon0(ns)[0] == -7.5

@@ -78,7 +78,7 @@ class Channels:
 
 
 def centre_channels(plant: Plant2x2, N: int, Ku: NDArray, Km: NDArray, *,
-                    scheme: str = "upwind2", split: str = "per-coefficient") -> Channels:
+                    scheme: str = "upwind2", split: str = "combined") -> Channels:
     r"""The centre loop (``plant`` with gains ``(Ku, Km)``) and the channels of the coefficient,
     boundary and gain perturbations (see the module text).
 
@@ -159,7 +159,7 @@ def channel_norms(ch: Channels, *, tol: float = 1e-3, active: NDArray | None = N
 
 
 def coefficient_deviation(c_lo: NDArray, c_hi: NDArray, c_centre: NDArray, *,
-                          split: str = "per-coefficient") -> NDArray[np.float64]:
+                          split: str = "combined") -> NDArray[np.float64]:
     r"""Sound bounds on the coefficient blocks' norms over a cell: per coefficient
     :math:`\max_j \sup |c_i(p, x_j) - c_i(c, x_j)|` (the blocks are diagonal), or for the
     combined block the largest Frobenius norm of the 2x2 node blocks; from the exact ranges
@@ -257,7 +257,7 @@ class CellCertificate:
 
 def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
                      gains_centre: tuple[NDArray, NDArray], c_lo: NDArray, c_hi: NDArray,
-                     g_dev: NDArray, scheme: str = "upwind2", split: str = "per-coefficient",
+                     g_dev: NDArray, scheme: str = "upwind2", split: str = "combined",
                      tol: float = 1e-3) -> CellCertificate:
     r"""Prove (or not) that every frozen loop of the cell ``[lo, hi]`` is stable.
 

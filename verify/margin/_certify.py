@@ -793,17 +793,26 @@ def _cell_verdict(ev: _Evaluator, interval: Any, lo: NDArray, hi: NDArray, n_ran
                 certified=bool(bound < margin and margin > 0))
 
 
+def best_epsilon0(eps: dict | None) -> tuple[float, float] | None:
+    """``(log10 epsilon_0, Young weight)``: the largest of the upper estimates' values (each a
+    certificate of Theorem 3) in ``hyperno bounds --json``'s ``"epsilon0"``; None without."""
+    up = [u for u in ((eps or {}).get("upper") or []) if u and u.get("converged", True)]
+    if not up:
+        return None
+    u = max(up, key=lambda u: u["log10_epsilon0"])
+    return float(u["log10_epsilon0"]), float(u["young_weight"])
+
+
 def read_epsilon0(path: str) -> float | None:
-    """``log10 epsilon_0`` (upper estimates, Young weight 1) from ``hyperno bounds --json``."""
+    """``log10 epsilon_0`` (the best of the upper estimates over the Young weights, see
+    :func:`best_epsilon0`) from the JSON of ``hyperno bounds --json``."""
     import json
 
     data = json.loads(open(path).read())  # noqa: SIM115
-    up = (data.get("epsilon0") or {}).get("upper")
-    if not up:
-        return None
-    return float(up[0]["log10_epsilon0"])
+    best = best_epsilon0(data.get("epsilon0"))
+    return None if best is None else best[0]
 
 
 __all__ = ["Certificate", "CertifyError", "certify_network", "network_affine",
            "network_interval", "paper_coefficient_affine",
-           "paper_coefficient_ranges", "read_epsilon0", "VERDICTS"]
+           "paper_coefficient_ranges", "read_epsilon0", "best_epsilon0", "VERDICTS"]

@@ -104,6 +104,60 @@ def run_bounds(args: argparse.Namespace) -> int:
     return 0
 
 
+def bounds_cache_dir() -> Path:
+    """``$HYPERNO_CACHE_DIR/bounds`` (default ``~/.cache/hyperno/bounds``)."""
+    from hyperno.symbolic._codegen import default_cache_dir
+
+    return default_cache_dir() / "bounds"
+
+
+def epsilon0_report(scenario: str, *, samples: int = 8, starts: int = 1, degree: int = 12,
+                    seed: int = 0, cache: bool = True) -> dict:
+    """Theorem 3's epsilon_0 over ``scenario``'s parameter set as ``hyperno bounds --json``
+    writes it under ``"epsilon0"`` (K-bar, L-bar, Gamma-bar from below and above, no
+    M_1..M_10), cached in ``$HYPERNO_CACHE_DIR/bounds/`` under the options and the package's
+    source hash (so a code change recomputes it). The certificate is the upper estimates'
+    value, which does not depend on ``samples`` / ``starts`` (they move the lower estimates).
+
+    Returns ``{"epsilon0": ..., "seconds": ..., "cached": bool, "options": ...}``.
+    """
+    import hashlib
+    import os
+    import tempfile
+
+    from hyperno._reproduce import source_hash
+
+    opts = {"scenario": scenario, "samples": samples, "starts": starts, "degree": degree,
+            "seed": seed}
+    key = hashlib.sha256((json.dumps(opts, sort_keys=True) + source_hash()).encode()
+                         ).hexdigest()[:20]
+    path = bounds_cache_dir() / f"epsilon0-{scenario}-{key}.json"
+    if cache and path.is_file():
+        try:
+            data = json.loads(path.read_text())
+            data["cached"] = True
+            return data
+        except (OSError, ValueError):
+            pass  # a damaged record: recompute
+    t0 = time.perf_counter()
+    pset = parameter_set(scenario, degree)
+    rep = kernel_bounds(pset, LowerSearchOptions(samples=samples, starts=starts, seed=seed),
+                        run=RunOptions(workers=1, progress=False))
+    data = {"epsilon0": _epsilon0(pset, rep)["json"], "seconds": time.perf_counter() - t0,
+            "options": opts, "cached": False}
+    if cache:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+            with os.fdopen(fd, "w") as f:
+                json.dump(data, f)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, path)
+        except OSError:
+            pass  # an unwritable cache only costs the recomputation next time
+    return data
+
+
 YOUNG_WEIGHTS = (1.0, 1e-2, 1e-4)
 """The Young weights nu reported: smaller nu gives a larger epsilon_0 and larger theta_1, theta_2
 (``docs/bounds.md``), so nu is a trade-off the report shows rather than optimizes."""

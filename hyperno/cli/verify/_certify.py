@@ -27,11 +27,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
         "certify", help="certify a trained gain network against the loop's stability margin",
         description="Compare a 'gain'-preset network's gain error with the backstepping loop's "
                     "stability margin delta_c over the scenario's (sigma, r) box: sampled on "
-                    "held-out points (proved at each point), adversarial search (a lower bound "
-                    "on the worst ratio), and over cells (interval bounds through the network: "
-                    "sound; the exact gains' and the margin's variation over a cell: sampled "
-                    "estimates). Exit 0 certified, 4 refuted (counterexample written), "
-                    "5 undecided.")
+                    "held-out points (proved at each point), adversarial search (Nelder-Mead "
+                    "and projected gradient ascent: a lower bound on the worst ratio), and over "
+                    "cells by branch and bound: a sound small-gain certificate per cell (every "
+                    "frozen loop of a proved cell is stable; the network's range by interval "
+                    "and affine arithmetic), with the sampled (estimated) cell verdict beside "
+                    "it; Theorem 3's epsilon_0 beside the margin. Exit 0 certified (every cell "
+                    "proved), 4 refuted (counterexample written), 5 undecided (the proved "
+                    "fraction is reported).")
     c.add_argument("--model", required=True, metavar="CKPT",
                    help="checkpoint ('gain' preset), or the name of a shipped model "
                         "(hyperno.learn.pretrained())")
@@ -45,8 +48,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="where a refutation's point is written (default CKPT with "
                         ".counterexample.json)")
     c.add_argument("--budget", type=_positive_float, default=240.0,
-                   help="seconds for the cell refinement; cells left are "
-                        "undecided")
+                   help="seconds for the cell refinements (3/4 the sound cells, 1/4 the "
+                        "estimated ones); cells left are undecided")
     c.add_argument("--samples", type=_int_at_least(2), default=32,
                    help="held-out points")
     c.add_argument("--starts", type=_int_at_least(0), default=4,
@@ -54,8 +57,14 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     c.add_argument("--cells", type=_int_at_least(1), nargs=2, default=[4, 2],
                    metavar=("N_R", "N_SIGMA1"), help="initial cells along r and sigma_1")
     c.add_argument("--bounds-json", type=Path, default=None, metavar="FILE",
-                   help="the JSON of 'hyperno bounds --scenario S --json FILE', for Theorem 3's "
-                        "epsilon_0 beside the margin")
+                   help="read Theorem 3's epsilon_0 from the JSON of 'hyperno bounds --scenario "
+                        "S --json FILE' instead of computing it")
+    c.add_argument("--no-epsilon0", action="store_true",
+                   help="skip Theorem 3's epsilon_0 (computed by default with the 'hyperno "
+                        "bounds' code, cached in $HYPERNO_CACHE_DIR/bounds)")
+    c.add_argument("--gradient-steps", type=_int_at_least(0), default=8,
+                   help="projected gradient ascent steps per adversarial start (0: "
+                        "Nelder-Mead only)")
     c.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the held-out sample and the cells' random points")
     c.set_defaults(func=run_certify)
@@ -71,7 +80,7 @@ def run_certify(args: argparse.Namespace) -> int:
     from hyperno.learn._provider import NetworkKernels
     from hyperno.learn._train import load_checkpoint
     from hyperno.verify import PAPER_BOX, UnstableLoopError, stability_margin
-    from hyperno.verify.margin._certify import CertifyError, certify_network, read_epsilon0
+    from hyperno.verify.margin._certify import CertifyError, certify_network
 
     from .._common import CLIError
     from .._outputs import check_output_file
@@ -101,10 +110,11 @@ def run_certify(args: argparse.Namespace) -> int:
         stability_margin(plant, N, discrete=False)
     except UnstableLoopError as exc:
         raise CLIError(f"{args.scenario} on the model's grid N = {N}: {exc}") from exc
-    eps = read_epsilon0(str(args.bounds_json)) if args.bounds_json is not None else None
+    eps, eps_src = _epsilon0(args)
     cert = certify_network(net, box=dict(PAPER_BOX), samples=args.samples,
                            starts=args.starts, cells=tuple(args.cells), budget=args.budget,
-                           seed=args.seed, epsilon0_log10=eps)
+                           seed=args.seed, epsilon0_log10=eps, epsilon0=eps_src,
+                           gradient_steps=args.gradient_steps)
     if note is not None:
         cert.notes.append(note)
         print(f"note: {note}")
@@ -125,6 +135,38 @@ def run_certify(args: argparse.Namespace) -> int:
     if args.report is not None:
         _write(args.report, cert.report())
     return {"certified": 0, "refuted": EXIT_REFUTED, "undecided": EXIT_UNDECIDED}[cert.verdict]
+
+
+def _epsilon0(args: argparse.Namespace) -> tuple[float | None, dict]:
+    """Theorem 3's epsilon_0 (log10) and where it came from: ``--bounds-json``, skipped with
+    ``--no-epsilon0``, else computed by ``hyperno bounds``' code (cached)."""
+    import json
+
+    from hyperno.verify.margin._certify import CertifyError, best_epsilon0
+
+    from ._bounds import epsilon0_report
+
+    if args.bounds_json is not None:
+        try:
+            data = json.loads(args.bounds_json.read_text())
+        except (OSError, ValueError) as exc:
+            raise CertifyError(f"--bounds-json {args.bounds_json}: cannot be read as the JSON "
+                               f"of 'hyperno bounds --json' ({exc}).") from exc
+        best = best_epsilon0(data.get("epsilon0"))
+        src = {"source": f"--bounds-json {args.bounds_json}"}
+    elif args.no_epsilon0:
+        return None, {"source": "skipped (--no-epsilon0)"}
+    else:
+        rep = epsilon0_report(args.scenario)
+        best = best_epsilon0(rep["epsilon0"])
+        src = {"source": "hyperno bounds' code, upper estimates" + (" (cached)" if rep["cached"]
+                                                                   else ""),
+               "seconds": rep["seconds"]}
+    if best is None:
+        src["source"] += ": no epsilon_0 (the upper estimates certify none)"
+        return None, src
+    src["young_weight"] = best[1]
+    return best[0], src
 
 
 def _family_note(net, args: argparse.Namespace) -> str | None:

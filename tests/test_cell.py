@@ -1,0 +1,223 @@
+"""The sound cell certificate (``verify/margin/_cell.py``): its perturbation model equals the
+loop at every point of a cell, its bounds contain dense samples, proved cells have only stable
+frozen loops, an injected error above the bound is not proved, and the channel norms agree
+with a frequency sweep and the Hamiltonian test; the gradient search's network Jacobian."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+torch = pytest.importorskip("torch")
+
+import hyperno  # noqa: E402
+from hyperno.verify import PAPER_BOX  # noqa: E402
+from hyperno.verify.margin._cell import (  # noqa: E402
+    allowed_gain_deviation,
+    cell_certificate,
+    centre_channels,
+    channel_norms,
+    spectral_radius,
+)
+from hyperno.verify.margin._certify import (  # noqa: E402
+    _network_deviation,
+    network_affine,
+    network_interval,
+    paper_coefficient_ranges,
+)
+from hyperno.verify.margin._hinf import _axis_frequencies, _hamiltonian, sigma_max  # noqa: E402
+from hyperno.verify.margin._margin import loop_matrices, stability_margin  # noqa: E402
+
+N = 20
+X = np.arange(N + 1) / N
+NAMES = tuple(PAPER_BOX)
+LO = np.array([PAPER_BOX[k][0] for k in NAMES])
+HI = np.array([PAPER_BOX[k][1] for k in NAMES])
+EXACT = hyperno.ExactKernels.for_grid(1.0, 1.0, N)
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def net():
+    from hyperno.learn._pretrained import resolve_model
+    from hyperno.learn._provider import NetworkKernels
+    from hyperno.learn._train import load_checkpoint
+
+    torch.set_num_threads(1)
+    return NetworkKernels(load_checkpoint(resolve_model("paper-2x2-gain")).model,
+                          on_ood="count", backend="numpy")
+
+
+def _plant(p):
+    return hyperno.paper_2x2_plant(tuple(p[:4]), p[4])
+
+
+def _exact(p):
+    pl = _plant(p)
+    return np.concatenate(EXACT.gains(pl.sample(X), pl.r))
+
+
+def _perturbations(pc, p, g, split):
+    """The exact perturbation blocks at ``p`` (network gains ``g``) around the centre ``pc``."""
+    n = N + 1
+    dc = _plant(p).sample(X) - _plant(pc).sample(X)
+    if split == "combined":
+        rows = np.concatenate([np.arange(1, n), n + np.arange(N)])
+        full = np.block([[np.diag(dc[0]), np.diag(dc[1])], [np.diag(dc[2]), np.diag(dc[3])]])
+        coef = [full[rows]]
+    else:
+        coef = [np.diag(dc[0][1:]), np.diag(dc[1][1:]), np.diag(dc[2][:N]), np.diag(dc[3][:N])]
+    d = g - _exact(pc)
+    return coef, np.array([[p[4] - pc[4]]]), (d / np.sqrt(N))[None, :]
+
+
+@pytest.mark.parametrize("split", ["combined", "per-coefficient"])
+def test_channels_close_to_the_loop_at_every_point(split):
+    """The centre loop closed by the exact perturbations is the loop at p with gains g
+    (``loop_matrices``, an independent assembly), to rounding."""
+    rng = np.random.default_rng(1)
+    pc = LO + 0.5 * (HI - LO)
+    ch = centre_channels(_plant(pc), N, *np.split(_exact(pc), 2), split=split)
+    for _ in range(3):
+        p = pc + rng.uniform(-0.2, 0.2, 5) * (HI - LO)
+        g = _exact(p) + 0.05 * rng.standard_normal(2 * N + 2)
+        coef, dr, dg = _perturbations(pc, p, g, split)
+        Dl = sla.block_diag(*coef, dr, dg)
+        A = ch.A + ch.B @ Dl @ np.linalg.solve(np.eye(ch.D.shape[0]) - ch.D @ Dl, ch.C)
+        At = loop_matrices(_plant(p), N, "upwind2", g[:N + 1], g[N + 1:])[0]
+        assert np.max(np.abs(A - At)) < 1e-12 * np.max(np.abs(At))
+
+
+def _cell(centre, width):
+    h = 0.5 * width * (HI - LO)
+    return centre - h, centre + h
+
+
+def _certify_cell(net, lo, hi, extra=0.0):
+    pc = 0.5 * (lo + hi)
+    kc = _exact(pc)
+    dev = _network_deviation(
+        lambda a, b, c, d: network_interval(net, a, b, c, d),
+        lambda a, b: network_affine(net, a, b, X), lo, hi, X, kc)[0]
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
+    return cell_certificate(lo, hi, plant_centre=_plant(pc), gains_centre=np.split(kc, 2),
+                            c_lo=c_lo, c_hi=c_hi, g_dev=dev + extra), kc
+
+
+@pytest.mark.parametrize(("r", "width"), [(2.2, 0.02), (3.5, 0.01), (4.8, 0.01)])
+def test_cell_bounds_contain_dense_samples_and_proved_cells_are_stable(net, r, width):
+    """At 300 random points of a cell: the coefficient blocks' norms <= a, |r - r_c| <= a_r,
+    ||g(p) - k(c)|| <= delta; where the cell is proved, every sampled frozen loop (exact
+    eigenvalues of the loop with the network's gains) is stable."""
+    rng = np.random.default_rng(int(10 * r))
+    centre = np.array([4.0, 0.9, 20.5, 10.5, r])
+    lo, hi = _cell(centre, width)
+    cert, kc = _certify_cell(net, lo, hi)
+    worst = np.zeros(3)
+    absc = -np.inf
+    for k in range(300):
+        e = rng.uniform(-1, 1, 5) if k % 3 else rng.choice([-1.0, 1.0], 5)
+        p = centre + e * 0.5 * (hi - lo)
+        pl = _plant(p)
+        g = np.concatenate(net.gains(pl.sample(X), pl.r))
+        coef, dr, dg = _perturbations(centre, p, g, "combined")
+        worst = np.maximum(worst, [np.linalg.norm(coef[0], 2) / cert.a[0],
+                                   abs(dr[0, 0]) / cert.a[1], np.linalg.norm(dg) / cert.delta])
+        if cert.proved:
+            A = loop_matrices(pl, N, "upwind2", g[:N + 1], g[N + 1:])[0]
+            absc = max(absc, float(np.max(np.linalg.eigvals(A).real)))
+    assert np.all(worst <= 1.0)
+    assert worst[2] > 0.2  # and delta is not vacuous: samples reach a fifth of it
+    if cert.proved:
+        assert absc < 0.0
+    # the plant near r = 2 at 2 % per side is proved (measured: rho 0.80); near r = 5 at 1 %
+    # it is not (delta_c is 0.2 % of ||k|| there)
+    assert cert.proved == (r < 4)
+
+
+def test_injected_error_above_the_bound_is_not_proved(net):
+    """A cell that proves becomes unproved when the network carries an extra error of norm
+    above delta_allowed: along the centre's worst real direction beyond delta_r the centre loop
+    itself is unstable, and a bound that still proved it would be wrong."""
+    centre = np.array([4.0, 0.9, 20.5, 10.5, 2.2])
+    lo, hi = _cell(centre, 0.01)
+    cert, kc = _certify_cell(net, lo, hi)
+    assert cert.proved
+    m = stability_margin(_plant(centre), N, discrete=False)
+    worst = np.concatenate(m.worst)
+    bad = kc + 1.1 * worst
+    A = loop_matrices(_plant(centre), N, "upwind2", bad[:N + 1], bad[N + 1:])[0]
+    assert np.max(np.linalg.eigvals(A).real) > 0  # the injected network's loop is unstable
+    cert2, _ = _certify_cell(net, lo, hi, extra=np.abs(1.1 * worst))
+    assert not cert2.proved and cert2.delta > cert2.delta_allowed
+    # an extra error within the room the cell leaves still proves (||dev + x|| <= delta +
+    # ||x||), one whose norm alone exceeds delta_allowed does not (dev, x >= 0 componentwise)
+    room = cert.delta_allowed - cert.delta
+    e = np.abs(worst) / np.sqrt(np.sum(worst ** 2) / N)  # unit norm
+    assert _certify_cell(net, lo, hi, extra=0.9 * room * e)[0].proved
+    assert not _certify_cell(net, lo, hi, extra=1.05 * cert.delta_allowed * e)[0].proved
+
+
+def test_channel_norms_against_a_sweep_and_the_hamiltonian():
+    """Every gamma_ij is above the dense frequency sweep of sigma_max (an upper bound), and
+    the Hamiltonian at 0.99 gamma_ij / (1 + tol) has imaginary-axis eigenvalues (so the bound
+    is within 1 % + tol of the true norm)."""
+    pc = np.array([4.2, 0.85, 20.7, 10.3, 4.0])
+    ch = centre_channels(_plant(pc), N, *np.split(_exact(pc), 2), split="combined")
+    tol = 1e-3
+    norms, ok = channel_norms(ch, tol=tol)
+    assert ok
+    omegas = np.concatenate([[0.0], np.geomspace(1e-3, 300, 1500)])
+    for i in range(3):
+        for j in range(3):
+            A, B = ch.A, ch.B[:, ch.ins[j]]
+            C, D = ch.C[ch.outs[i]], ch.D[ch.outs[i], ch.ins[j]]
+            sweep = max(sigma_max(A, B, C, D, float(w)) for w in omegas)
+            assert sweep <= norms[i, j]
+            gam = 0.99 * norms[i, j] / (1 + tol)
+            if gam > np.linalg.norm(D, 2):
+                H = _hamiltonian(A, B, C.T @ C, D.T @ C, D.T @ D, gam)
+                assert _axis_frequencies(H).size > 0
+
+
+def test_allowed_deviation_is_the_threshold_of_rho():
+    """delta_allowed from the Schur complement equals the delta at which rho(N) reaches 1
+    (bisection), and the two-block closed form."""
+    rng = np.random.default_rng(3)
+    for K in (1, 2, 4):
+        norms = rng.uniform(0.5, 5, (K + 1, K + 1))
+        a = rng.uniform(0.0, 0.5 / (K * norms[:K, :K].max()), K)
+        d = allowed_gain_deviation(norms, a)
+        lo, hi = 0.0, 10.0
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if spectral_radius(np.concatenate([a, [mid]])[:, None] * norms) < 1:
+                lo = mid
+            else:
+                hi = mid
+        assert d == pytest.approx(lo, rel=1e-9)
+        if K == 1:
+            g11, g12, g21, g22 = norms.ravel()
+            t = 1 - a[0] * g11
+            assert d == pytest.approx(t / (g22 * t + a[0] * g12 * g21), rel=1e-12)
+    assert allowed_gain_deviation(np.ones((2, 2)), np.array([1.5])) == 0.0
+
+
+def test_network_jacobian_against_central_differences(net):
+    from hyperno.learn._provider import NetworkKernels
+    from hyperno.verify.margin._adversarial import network_jacobian
+
+    f64 = NetworkKernels(net.model, on_ood="count", backend="float64")  # the MLPSpec in float64
+    p = np.array([4.1, 0.93, 20.4, 10.6, 3.3])
+    J = network_jacobian(net, p, X)
+    h = 1e-5
+    for i in range(5):
+        e = np.zeros(5)
+        e[i] = h
+        gp = np.concatenate(f64.gains(_plant(p + e).sample(X), p[4] + e[4]))
+        gm = np.concatenate(f64.gains(_plant(p - e).sample(X), p[4] - e[4]))
+        fd = (gp - gm) / (2 * h)
+        # the float32 weights' values in float64 both ways: agreement to the step's O(h^2)
+        assert np.max(np.abs(J[:, i] - fd)) < 1e-5 * max(1.0, np.max(np.abs(J[:, i])))
