@@ -47,6 +47,7 @@ from ._spectrum import spectrum_row as spectrum_row
 from ._spectrum import spectrum_sweep as spectrum_sweep
 from .margin import PAPER_BOX as PAPER_BOX
 from .margin import BoxMargin as BoxMargin
+from .margin import CellCertificate as CellCertificate
 from .margin import Certificate as Certificate
 from .margin import CertifyError as CertifyError
 from .margin import DiscreteMargin as DiscreteMargin
@@ -55,6 +56,7 @@ from .margin import MonitorRecord as MonitorRecord
 from .margin import SetMargin as SetMargin
 from .margin import StabilityMargin as StabilityMargin
 from .margin import UnstableLoopError as UnstableLoopError
+from .margin import cell_certificate as cell_certificate
 from .margin import certify_network as certify_network
 from .margin import margin_grid as margin_grid
 from .margin import margin_over_box as margin_over_box

@@ -338,8 +338,8 @@ def refine_cells(cell_fn, initial: list[tuple[NDArray, NDArray]], *, budget: flo
     the dimension of the largest score, while ``budget`` seconds last.
 
     ``cell_fn(lo, hi) -> (CellCertificate, scores)``, ``scores`` (5,) each dimension's
-    contribution to the cell's :math:`\rho`. Cells are taken in the order of the largest
-    ``volume * min(delta_allowed / delta, 1)`` (the nearest to a proof by volume) and then of
+    contribution to the cell's :math:`\rho`. Cells are taken best first: the smallest
+    :math:`\rho` of the cell they were split from (the nearest to a proof), then the largest
     volume; dimensions narrower than ``min_width`` of the box are not split.
     """
     import heapq
@@ -377,7 +377,7 @@ def refine_cells(cell_fn, initial: list[tuple[NDArray, NDArray]], *, budget: flo
         mid = 0.5 * (a[j] + b[j])
         a_hi, b_lo = b.copy(), a.copy()
         a_hi[j], b_lo[j] = mid, mid
-        key = -0.5 * (-negv) * min(cert.ratio, 1.0)
+        key = cert.rho if np.isfinite(cert.rho) else np.inf
         for lo_, hi_ in ((a, a_hi), (b_lo, b)):
             heapq.heappush(heap, (key, 0.5 * negv, count, lo_, hi_, cert))
             count += 1

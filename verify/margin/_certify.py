@@ -8,18 +8,25 @@ The error is compared with the margin three ways, each labelled:
 
 * **sampled**: held-out Latin-hypercube points; at each one both numbers are computed, so the
   comparison is a proof *for that point* (floating point, certified Hamiltonian test);
-* **adversarial**: bounded Nelder-Mead ascent of :math:`\|e\| / \delta_c` from several starts
-  (derivative-free, not gradient ascent): the largest ratio found is a *lower bound* on the sup;
-  a ratio >= 1 refutes the certificate (the point is saved);
-* **over cells**: the box is split into cells (in r and sigma_1 first). On each cell the
-  network's output comes from interval bound propagation (:func:`network_interval`) and from
-  affine arithmetic in the 5 parameters (:func:`network_affine`: it keeps the correlation of
-  the 4(N+1) inputs), both **sound** for the float32 network, rounding included, over the
-  exact ranges / Taylor forms of the paper's coefficient functions on the cell; the exact
-  gains' linearization (central differences) and variation over the cell and the margin's
-  minimum over the cell are taken from the cell's corners, centre and random points (an
-  **ESTIMATE**, not a bound: no derivative bound of the kernel map enters). A cell is
-  *certified* when the error bound is below the margin there.
+* **adversarial**: bounded Nelder-Mead ascent of :math:`\|e\| / \delta_c` from several starts,
+  then projected gradient ascent (:mod:`._adversarial`: the network by torch autograd, the
+  exact gains and the margin by central differences) from the worst samples and the
+  Nelder-Mead winner; the larger ratio found is a *lower bound* on the sup; a ratio >= 1
+  refutes the certificate (the point is saved);
+* **over cells, sound** (the verdict): branch and bound over cells of the box
+  (:func:`~hyperno.verify.margin._cell.refine_cells`); on each cell the small-gain certificate
+  of :mod:`._cell` (the loop at the centre with its exact gains, closed by the coefficient,
+  boundary and gain perturbations with sound bounds over the cell; the network's range from
+  interval bound propagation, :func:`network_interval`, and affine arithmetic in the 5
+  parameters, :func:`network_affine`, float32 rounding included) proves every frozen loop of
+  the cell stable, or not; unproved cells are bisected along the dimension of the largest
+  contribution while the budget lasts;
+* **over cells, estimated** (beside it, labelled): the exact gains' linearization (central
+  differences) and variation over the cell and the margin's minimum over the cell taken from
+  the cell's corners, centre and random points (an **ESTIMATE**, not a bound).
+
+Verdict: *certified* when every sound cell is proved, *refuted* by an adversarial
+counterexample, else *undecided* with the proved fraction of the box.
 """
 
 from __future__ import annotations
@@ -33,11 +40,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno._validation import HypernoError, ParameterError
+from hyperno._validation import HypernoError, ParameterError, check_int
 
 from ._adversarial import gradient_ascent, network_jacobian
 from ._box import PAPER_BOX
 from ._cell import (
+    SPLITS,
     CellCertificate,
     SoundCells,
     cell_certificate,
@@ -530,6 +538,12 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         raise ParameterError(name="box", value=sorted(box), allowed=f"the keys {list(names)}")
     lo = np.array([box[k][0] for k in names], float)
     hi = np.array([box[k][1] for k in names], float)
+    if split not in SPLITS:
+        raise ParameterError(name="split", value=split, allowed=f"one of {SPLITS}")
+    if not 0.0 <= estimate_share <= 1.0:
+        raise ParameterError(name="estimate_share", value=estimate_share,
+                             allowed="0 <= estimate_share <= 1")
+    gradient_steps = check_int("gradient_steps", gradient_steps, low=0)
     N = int(net.N)
     ev = _Evaluator(net, N)
     ev.span = hi - lo
