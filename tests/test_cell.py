@@ -95,7 +95,7 @@ def _cell(centre, width):
     return centre - h, centre + h
 
 
-def _certify_cell(net, lo, hi, extra=0.0):
+def _certify_cell(net, lo, hi, extra=0.0, split="combined"):
     pc = 0.5 * (lo + hi)
     kc = _exact(pc)
     dev = _network_deviation(
@@ -103,7 +103,7 @@ def _certify_cell(net, lo, hi, extra=0.0):
         lambda a, b: network_affine(net, a, b, X), lo, hi, X, kc)[0]
     c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
     return cell_certificate(lo, hi, plant_centre=_plant(pc), gains_centre=np.split(kc, 2),
-                            c_lo=c_lo, c_hi=c_hi, g_dev=dev + extra), kc
+                            c_lo=c_lo, c_hi=c_hi, g_dev=dev + extra, split=split), kc
 
 
 @pytest.mark.parametrize(("r", "width"), [(2.2, 0.02), (3.5, 0.01), (4.8, 0.01)])
@@ -115,7 +115,10 @@ def test_cell_bounds_contain_dense_samples_and_proved_cells_are_stable(net, r, w
     centre = np.array([4.0, 0.9, 20.5, 10.5, r])
     lo, hi = _cell(centre, width)
     cert, kc = _certify_cell(net, lo, hi)
+    per, _ = _certify_cell(net, lo, hi, split="per-coefficient")
+    assert per.delta == cert.delta
     worst = np.zeros(3)
+    worst_per = np.zeros(5)
     absc = -np.inf
     for k in range(300):
         e = rng.uniform(-1, 1, 5) if k % 3 else rng.choice([-1.0, 1.0], 5)
@@ -125,10 +128,13 @@ def test_cell_bounds_contain_dense_samples_and_proved_cells_are_stable(net, r, w
         coef, dr, dg = _perturbations(centre, p, g, "combined")
         worst = np.maximum(worst, [np.linalg.norm(coef[0], 2) / cert.a[0],
                                    abs(dr[0, 0]) / cert.a[1], np.linalg.norm(dg) / cert.delta])
+        blocks = _perturbations(centre, p, g, "per-coefficient")
+        worst_per = np.maximum(worst_per, [np.linalg.norm(b, 2) / a for b, a in
+                                           zip([*blocks[0], blocks[1]], per.a, strict=True)])
         if cert.proved:
             A = loop_matrices(pl, N, "upwind2", g[:N + 1], g[N + 1:])[0]
             absc = max(absc, float(np.max(np.linalg.eigvals(A).real)))
-    assert np.all(worst <= 1.0)
+    assert np.all(worst <= 1.0) and np.all(worst_per <= 1.0)
     assert worst[2] > 0.2  # and delta is not vacuous: samples reach a fifth of it
     if cert.proved:
         assert absc < 0.0

@@ -739,7 +739,8 @@ def _sound_cell_fn(ev: _Evaluator, interval: Any, aff: Any, split: str):  # noqa
         if not np.all(np.isfinite(nm)):
             return cert, (hi - lo) / np.where(ev.span > 0, ev.span, 1.0)
         per = coefficient_deviation(c_lo, c_hi, pl.sample(ev.x), split="per-coefficient")
-        g_coef, g_r, g_g = nm[0, 0], nm[-2, -2], nm[-1, -1]
+        g_coef = np.diag(nm)[:4] if len(cert.blocks) == 6 else nm[0, 0]
+        g_r, g_g = nm[-2, -2], nm[-1, -1]
         scores = np.zeros(5)
         scores[:4] = per * g_coef
         scores[4] = 0.5 * (hi[4] - lo[4]) * g_r
