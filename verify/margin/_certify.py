@@ -372,7 +372,9 @@ class Certificate:
             sound = (f"PROVED fraction of the box {100 * self.proved_fraction:.3g} % ({n_p} of "
                      f"{len(self.sound.certificates)} cells, {self.sound.evaluated} examined; "
                      f"sound small-gain cells); smallest allowed/actual gain deviation "
-                     f"{self.sound_smallest_ratio:.3g} at {where}; ")
+                     f"{self.sound_smallest_ratio:.3g}"
+                     + (" (a cell where the plant variation alone fails the small-gain test)"
+                        if self.sound_smallest_ratio == 0 else "") + f" at {where}; ")
         return (f"verdict: {self.verdict.upper()} (N = {self.N}); " + sound
                 + f"ESTIMATED cell verdict (sampled, not a proof): "
                 f"{100 * self.certified_fraction:.1f} % ({sum(c.certified for c in self.cells)}"
