@@ -55,8 +55,8 @@ from ._margin import _node_map, _weights, gain_norm, output_scale, state_rows
 logger = logging.getLogger(__name__)
 
 __all__ = ["CellCertificate", "SoundCells", "allowed_gain_deviation", "cell_certificate",
-           "centre_channels", "channel_norms", "coefficient_deviation", "gain_deviation",
-           "refine_cells", "spectral_radius"]
+           "centre_channels", "channel_norms", "coefficient_deviation", "directional_channels",
+           "gain_deviation", "refine_cells", "spectral_radius"]
 
 #: Block layouts: one block per reaction coefficient, or one for all four.
 SPLITS = ("per-coefficient", "combined")
@@ -126,6 +126,27 @@ def centre_channels(plant: Plant2x2, N: int, Ku: NDArray, Km: NDArray, *,
                     outs=_slices([c.shape[0] for c in Crows]))
 
 
+def directional_channels(ch: Channels, G: NDArray) -> Channels:
+    r"""``ch`` with one scalar block per column of ``G`` (shape (2N+2, m)) before the gain block:
+    block ``g_i`` feeds :math:`\varepsilon_i\, G_i'^T y` into the gain input
+    (:math:`G' = \sqrt{\Delta x}\, G`), :math:`|\varepsilon_i| \le 1`. With the network's
+    affine form :math:`g(p) = z_0 + G \varepsilon \pm \rho` over the cell, the gain deviation is
+    :math:`d = G \varepsilon + d_{rem}`, :math:`|d_{rem}| \le |z_0 - k(c)| + \rho`, so the gain
+    block keeps only the remainder and the linear part enters by its direction, not its norm."""
+    G = np.asarray(G, float)
+    n1 = G.shape[0]
+    gi, go = ch.ins[-1], ch.outs[-1]
+    Gs = G / math.sqrt(n1 // 2 - 1)                         # sqrt(dx) G
+    C = np.vstack([ch.C, Gs.T @ ch.C[go]])
+    D = np.vstack([ch.D, Gs.T @ ch.D[go]])
+    p0 = ch.C.shape[0]
+    new_outs = tuple(slice(p0 + i, p0 + i + 1) for i in range(G.shape[1]))
+    return Channels(A=ch.A, B=ch.B, C=C, D=D,
+                    names=(*ch.names[:-1], *(f"g{i + 1}" for i in range(G.shape[1])), "gain"),
+                    ins=(*ch.ins[:-1], *([gi] * G.shape[1]), gi),
+                    outs=(*ch.outs[:-1], *new_outs, go))
+
+
 def channel_norms(ch: Channels, *, tol: float = 1e-3, active: NDArray | None = None
                   ) -> tuple[NDArray[np.float64], bool]:
     r"""Certified upper bounds :math:`\gamma_{ij} \ge \|M_{ij}\|_\infty` (the Hamiltonian test at
@@ -145,15 +166,20 @@ def channel_norms(ch: Channels, *, tol: float = 1e-3, active: NDArray | None = N
     G = np.where(np.isfinite(G), G, 0.0)
     out = np.zeros((K, K))
     ok = True
+    done: dict[tuple, float] = {}
     for i in range(K):
         for j in range(K):
             if not (act[i] and act[j]):
+                continue
+            key = (ch.outs[i].start, ch.outs[i].stop, ch.ins[j].start, ch.ins[j].stop)
+            if key in done:  # blocks sharing an input channel share their columns
+                out[i, j] = done[key]
                 continue
             fro = np.sum(np.abs(G[:, ch.outs[i], ch.ins[j]]) ** 2, axis=(1, 2))
             res = hinf_norm(ch.A, ch.B[:, ch.ins[j]], ch.C[ch.outs[i]],
                             ch.D[ch.outs[i], ch.ins[j]], tol=tol,
                             seed_omegas=grid[np.argsort(-fro)[:4]])
-            out[i, j] = res.gamma_upper
+            out[i, j] = done[key] = res.gamma_upper
             ok = ok and res.certified
     return out, ok
 
@@ -258,7 +284,7 @@ class CellCertificate:
 def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
                      gains_centre: tuple[NDArray, NDArray], c_lo: NDArray, c_hi: NDArray,
                      g_dev: NDArray, scheme: str = "upwind2", split: str = "combined",
-                     tol: float = 1e-3) -> CellCertificate:
+                     tol: float = 1e-3, g_linear: NDArray | None = None) -> CellCertificate:
     r"""Prove (or not) that every frozen loop of the cell ``[lo, hi]`` is stable.
 
     Parameters
@@ -272,7 +298,13 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
     c_lo, c_hi : ndarray, shape (4, N+1)
         Sound ranges of the coefficients at the nodes over the cell.
     g_dev : ndarray, shape (2N+2,)
-        Sound componentwise bounds on :math:`|g(p) - k(c)|` over the cell.
+        Sound componentwise bounds on :math:`|g(p) - k(c)|` over the cell, or with
+        ``g_linear`` on the remainder :math:`|g(p) - k(c) - G \varepsilon|`.
+    g_linear : ndarray, shape (2N+2, 5), optional
+        The network's linear part :math:`G` over the cell (its affine form in the normalized
+        parameters :math:`\varepsilon \in [-1, 1]^5`): then one scalar block per parameter
+        carries it by direction (:func:`directional_channels`) and ``delta`` bounds the
+        remainder only.
     scheme, split : str
     tol : float
         Slack of the Hamiltonian certificates.
@@ -290,6 +322,9 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
     r_c = float(plant_centre.r)
     a_r = max(hi[4] - r_c, r_c - lo[4], 0.0) * (1 + 1e-12)
     a = np.concatenate([a_coef, [a_r]])
+    if g_linear is not None:
+        ch = directional_channels(ch, g_linear)
+        a = np.concatenate([a, np.ones(np.shape(g_linear)[1])])
     delta = gain_deviation(g_dev)
     absc = float(np.max(np.linalg.eigvals(ch.A).real))
     K = len(ch.names)

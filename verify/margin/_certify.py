@@ -494,8 +494,8 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                     budget: float = 240.0, seed: int = 0,
                     epsilon0_log10: float | None = None, interval: Any = None,
                     gradient_steps: int = 8, split: str = "combined",
-                    estimate_share: float = 0.25, epsilon0: dict | None = None
-                    ) -> Certificate:
+                    estimate_share: float = 0.25, epsilon0: dict | None = None,
+                    directional: bool = True) -> Certificate:
     """Certify a ``gain``-preset network over the paper's box (see the module text).
 
     Parameters
@@ -528,6 +528,10 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         Fraction of ``budget`` for the sampled (estimated) cell verdict.
     epsilon0 : dict, optional
         Where epsilon_0 came from and its Young weight (reported with it).
+    directional : bool
+        Carry the network's linear part over each cell by direction, one scalar block per
+        parameter (:func:`~hyperno.verify.margin._cell.directional_channels`), the gain block
+        bounding the remainder only; False: the whole deviation by its norm.
     interval : callable, optional
         ``interval(c_lo, c_hi, r_lo, r_hi) -> (lo, hi)``, sound bounds on the network's output
         over an input box; default :func:`network_interval` of ``net`` (and then also the
@@ -626,7 +630,8 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     # cells, sound: the verdict
     span = hi - lo
     t_cells = time.perf_counter()
-    sound = refine_cells(_sound_cell_fn(ev, interval, aff, split), _initial_cells(lo, hi, cells),
+    sound = refine_cells(_sound_cell_fn(ev, interval, aff, split, directional),
+                         _initial_cells(lo, hi, cells),
                          budget=max(budget * (1.0 - estimate_share)
                                     - (t_cells - t0), 0.0) + 1e-9, span=span)
     t_est = time.perf_counter()
@@ -714,17 +719,20 @@ def _grad_parts(ev: _Evaluator, net: Any, p: NDArray, h: float
 def _network_deviation(interval: Any, aff: Any, lo: NDArray, hi: NDArray, x: NDArray,
                        kc: NDArray) -> tuple[NDArray, NDArray | None, NDArray | None]:
     """Sound componentwise bounds on ``|g(p) - kc|`` over the cell (the smaller of the interval
-    and the affine bound), and the affine form's ``(G, rho)`` (None without one)."""
+    and the affine bound), the affine form's linear part ``G`` (2(N+1), 5) and the bound
+    ``|z0 - kc| + rho`` on its remainder ``|g(p) - kc - G eps|`` (None without a form)."""
     c_lo, c_hi = paper_coefficient_ranges(lo, hi, x)
     g_lo, g_hi = interval(c_lo, c_hi, lo[4], hi[4])
     dev = np.maximum(g_hi - kc, kc - g_lo)
     if aff is None:
         return dev, None, None
     z0, G, rho = aff(lo, hi)
-    return np.minimum(dev, np.abs(z0 - kc) + np.abs(G).sum(axis=1) + rho), G, rho
+    rem = np.abs(z0 - kc) + rho
+    return np.minimum(dev, rem + np.abs(G).sum(axis=1)), G, rem
 
 
-def _sound_cell_fn(ev: _Evaluator, interval: Any, aff: Any, split: str):  # noqa: ANN202
+def _sound_cell_fn(ev: _Evaluator, interval: Any, aff: Any, split: str,  # noqa: ANN202
+                   directional: bool = True):
     """The cell function of :func:`refine_cells`: the sound certificate of a cell and each
     dimension's share of its rho (the plant blocks' and the network's variation)."""
 
@@ -735,21 +743,31 @@ def _sound_cell_fn(ev: _Evaluator, interval: Any, aff: Any, split: str):  # noqa
         c_lo, c_hi = paper_coefficient_ranges(lo, hi, ev.x)
         dev, G, rho = _network_deviation(interval, aff, lo, hi, ev.x, kc)
         pl = _plant(p0)
-        cert = cell_certificate(lo, hi, plant_centre=pl, gains_centre=(kc[:N + 1], kc[N + 1:]),
-                                c_lo=c_lo, c_hi=c_hi, g_dev=dev, split=split)
+        kw = {"plant_centre": pl, "gains_centre": (kc[:N + 1], kc[N + 1:]), "c_lo": c_lo,
+              "c_hi": c_hi, "split": split}
+        if G is not None and directional:
+            # the network's linear part by direction, its remainder by norm
+            cert = cell_certificate(lo, hi, g_dev=rho, g_linear=G, **kw)
+        else:
+            cert = cell_certificate(lo, hi, g_dev=dev, **kw)
         nm = cert.norms
         if not np.all(np.isfinite(nm)):
             return cert, (hi - lo) / np.where(ev.span > 0, ev.span, 1.0)
         per = coefficient_deviation(c_lo, c_hi, pl.sample(ev.x), split="per-coefficient")
-        g_coef = np.diag(nm)[:4] if len(cert.blocks) == 6 else nm[0, 0]
-        g_r, g_g = nm[-2, -2], nm[-1, -1]
+        at = {b: i for i, b in enumerate(cert.blocks)}
+        g_coef = (nm[at["coef"], at["coef"]] if "coef" in at else
+                  np.array([nm[at[f"c{i}"], at[f"c{i}"]] for i in range(1, 5)]))
+        g_r, g_g = nm[at["r"], at["r"]], nm[-1, -1]
         scores = np.zeros(5)
         scores[:4] = per * g_coef
         scores[4] = 0.5 * (hi[4] - lo[4]) * g_r
-        if G is not None:
-            n = N + 1
+        n = N + 1
+        if "g1" in at:  # the scalar blocks' loop gains
+            scores += np.array([nm[at[f"g{i + 1}"], -1] for i in range(5)])
+        elif G is not None:
             scores += g_g * np.array([gain_norm(np.abs(G[:n, i]), np.abs(G[n:, i]))
                                       for i in range(5)])
+        if G is not None:
             w = ((hi - lo) / np.where(ev.span > 0, ev.span, 1.0)) ** 2
             scores += g_g * gain_norm(rho[:n], rho[n:]) * w / max(float(w.sum()), 1e-300)
         return cert, scores
