@@ -18,6 +18,7 @@ from hyperno.verify.margin._cell import (  # noqa: E402
     cell_certificate,
     centre_channels,
     channel_norms,
+    directional_channels,
     spectral_radius,
 )
 from hyperno.verify.margin._certify import (  # noqa: E402
@@ -90,6 +91,33 @@ def test_channels_close_to_the_loop_at_every_point(split):
         assert np.max(np.abs(A - At)) < 1e-12 * np.max(np.abs(At))
 
 
+def test_directional_channels_close_to_the_loop():
+    """With the network's linear part as scalar blocks (eps_i) and the remainder in the gain
+    block, the closed centre loop is again the loop at p with gains k(c) + G eps + d_rem."""
+    rng = np.random.default_rng(5)
+    pc = LO + 0.4 * (HI - LO)
+    kc = _exact(pc)
+    G = 0.1 * rng.standard_normal((2 * N + 2, 5))
+    ch = directional_channels(centre_channels(_plant(pc), N, *np.split(kc, 2)), G)
+    assert ch.names == ("coef", "r", "g1", "g2", "g3", "g4", "g5", "gain")
+    for _ in range(3):
+        p = pc + rng.uniform(-0.1, 0.1, 5) * (HI - LO)
+        eps = rng.uniform(-1, 1, 5)
+        d_rem = 0.03 * rng.standard_normal(2 * N + 2)
+        g = kc + G @ eps + d_rem
+        coef, dr, _ = _perturbations(pc, p, g, "combined")
+        # the blocks share the gain input: Delta maps every block's output to its input
+        Dl = np.zeros((ch.B.shape[1], ch.C.shape[0]))
+        Dl[ch.ins[0], ch.outs[0]] = coef[0]
+        Dl[ch.ins[1], ch.outs[1]] = dr
+        for i in range(5):
+            Dl[ch.ins[2 + i], ch.outs[2 + i]] = eps[i]
+        Dl[ch.ins[-1], ch.outs[-1]] = d_rem / np.sqrt(N)
+        A = ch.A + ch.B @ Dl @ np.linalg.solve(np.eye(ch.D.shape[0]) - ch.D @ Dl, ch.C)
+        At = loop_matrices(_plant(p), N, "upwind2", g[:N + 1], g[N + 1:])[0]
+        assert np.max(np.abs(A - At)) < 1e-12 * np.max(np.abs(At))
+
+
 def _cell(centre, width):
     h = 0.5 * width * (HI - LO)
     return centre - h, centre + h
@@ -104,6 +132,38 @@ def _certify_cell(net, lo, hi, extra=0.0, split="combined"):
     c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
     return cell_certificate(lo, hi, plant_centre=_plant(pc), gains_centre=np.split(kc, 2),
                             c_lo=c_lo, c_hi=c_hi, g_dev=dev + extra, split=split), kc
+
+
+@pytest.mark.parametrize(("r", "width", "plain_proves"), [(3.5, 0.01, True), (4.8, 0.005, False)])
+def test_directional_cell_bounds_contain_dense_samples(net, r, width, plain_proves):
+    """The directional certificate: at 300 random points the network's remainder
+    ||g(p) - k(c) - G eps|| stays within its delta, and where proved every sampled frozen loop
+    is stable; its rho is below the norm bound's, and near r = 5 it proves a cell the norm bound
+    does not."""
+    rng = np.random.default_rng(int(100 * r))
+    centre = np.array([4.0, 0.9, 20.5, 10.5, r])
+    lo, hi = _cell(centre, width)
+    kc = _exact(centre)
+    _, G, rem = _network_deviation(
+        lambda a, b, c, d: network_interval(net, a, b, c, d),
+        lambda a, b: network_affine(net, a, b, X), lo, hi, X, kc)
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
+    kw = {"plant_centre": _plant(centre), "gains_centre": np.split(kc, 2), "c_lo": c_lo,
+          "c_hi": c_hi}
+    cert = cell_certificate(lo, hi, g_dev=rem, g_linear=G, **kw)
+    plain, _ = _certify_cell(net, lo, hi)
+    assert cert.proved and plain.proved == plain_proves and cert.rho < plain.rho
+    worst, absc = 0.0, -np.inf
+    for k in range(300):
+        e = rng.uniform(-1, 1, 5) if k % 3 else rng.choice([-1.0, 1.0], 5)
+        p = centre + e * 0.5 * (hi - lo)
+        pl = _plant(p)
+        g = np.concatenate(net.gains(pl.sample(X), pl.r))
+        d = g - kc - G @ e
+        worst = max(worst, float(np.sqrt(np.sum(d ** 2) / N)) / cert.delta)
+        A = loop_matrices(pl, N, "upwind2", g[:N + 1], g[N + 1:])[0]
+        absc = max(absc, float(np.max(np.linalg.eigvals(A).real)))
+    assert worst <= 1.0 and absc < 0.0
 
 
 @pytest.mark.parametrize(("r", "width"), [(2.2, 0.02), (3.5, 0.01), (4.8, 0.01)])
