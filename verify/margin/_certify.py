@@ -335,9 +335,10 @@ class Certificate:
             "Proved (floating point): on each proved cell every frozen loop, at every "
             "parameter point of the cell with the network's gains there, is stable: the loop "
             "at the centre with its exact gains closed by the coefficient, boundary and gain "
-            "perturbations, each with a sound norm bound over the cell (the network's output "
-            "range by interval and affine arithmetic, float32 rounding included), passes the "
-            "matrix small-gain test rho < 1 with certified H-infinity norms.",
+            "perturbations, each soundly bounded over the cell (the network's change by its "
+            "affine form, linear part by direction and remainder by norm, or by interval "
+            "bounds; float32 rounding included), passes the matrix small-gain test rho < 1 "
+            "with certified H-infinity norms.",
             "Estimated, not proved: the estimated cell verdict beside it (the exact gains' "
             "variation and the margin's minimum over each cell sampled at corners, centre and "
             "random points).",
