@@ -150,9 +150,19 @@ def test_directional_cell_bounds_contain_dense_samples(net, r, width, plain_prov
     c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
     kw = {"plant_centre": _plant(centre), "gains_centre": np.split(kc, 2), "c_lo": c_lo,
           "c_hi": c_hi}
-    cert = cell_certificate(lo, hi, g_dev=rem, g_linear=G, **kw)
+    # the norm route disabled (infinite bound), so the directional route decides
+    cert = cell_certificate(lo, hi, g_dev=np.full(2 * N + 2, np.inf), g_linear=G,
+                            g_remainder=rem, **kw)
     plain, _ = _certify_cell(net, lo, hi)
+    assert cert.method == "directional" and plain.method == "norm"
     assert cert.proved and plain.proved == plain_proves and cert.rho < plain.rho
+    # both routes together: the better one
+    both = cell_certificate(lo, hi, g_dev=_network_deviation(
+        lambda a, b, c, d: network_interval(net, a, b, c, d),
+        lambda a, b: network_affine(net, a, b, X), lo, hi, X, kc)[0], g_linear=G,
+        g_remainder=rem, **kw)
+    assert both.proved and both.method == ("norm" if plain_proves else "directional")
+    assert np.allclose(cert.norms[[0, 1, -1]][:, [0, 1, -1]], plain.norms)  # norms reused
     worst, absc = 0.0, -np.inf
     for k in range(300):
         e = rng.uniform(-1, 1, 5) if k % 3 else rng.choice([-1.0, 1.0], 5)

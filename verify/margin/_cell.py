@@ -147,12 +147,13 @@ def directional_channels(ch: Channels, G: NDArray) -> Channels:
                     outs=(*ch.outs[:-1], *new_outs, go))
 
 
-def channel_norms(ch: Channels, *, tol: float = 1e-3, active: NDArray | None = None
-                  ) -> tuple[NDArray[np.float64], bool]:
+def channel_norms(ch: Channels, *, tol: float = 1e-3, active: NDArray | None = None,
+                  known: NDArray | None = None) -> tuple[NDArray[np.float64], bool]:
     r"""Certified upper bounds :math:`\gamma_{ij} \ge \|M_{ij}\|_\infty` (the Hamiltonian test at
     :math:`\gamma (1 + tol)` of :func:`~hyperno.verify.margin._hinf.hinf_norm`), shape (K, K),
     and whether every one passed. Rows and columns of blocks not ``active`` (zero perturbation)
-    are left 0."""
+    are left 0; finite entries of ``known`` (certified bounds already computed for the same
+    channels) are taken as they are."""
     K = len(ch.names)
     act = np.ones(K, bool) if active is None else np.asarray(active, bool)
     lam, V = np.linalg.eig(ch.A)
@@ -172,6 +173,8 @@ def channel_norms(ch: Channels, *, tol: float = 1e-3, active: NDArray | None = N
             if not (act[i] and act[j]):
                 continue
             key = (ch.outs[i].start, ch.outs[i].stop, ch.ins[j].start, ch.ins[j].stop)
+            if known is not None and np.isfinite(known[i, j]):
+                done[key] = out[i, j] = known[i, j]
             if key in done:  # blocks sharing an input channel share their columns
                 out[i, j] = done[key]
                 continue
@@ -267,6 +270,9 @@ class CellCertificate:
     centre_abscissa: float
     certified_norms: bool
     proved: bool
+    method: str = "norm"
+    """``"norm"``: the gain block bounds the whole deviation; ``"directional"``: the network's
+    linear part by scalar blocks, ``delta`` its remainder."""
 
     @property
     def ratio(self) -> float:
@@ -278,13 +284,15 @@ class CellCertificate:
                 "blocks": list(self.blocks), "a": self.a.tolist(), "delta": self.delta,
                 "norms": self.norms.tolist(), "rho": self.rho,
                 "delta_allowed": self.delta_allowed, "centre_abscissa": self.centre_abscissa,
-                "certified_norms": self.certified_norms, "proved": self.proved}
+                "certified_norms": self.certified_norms, "proved": self.proved,
+                "method": self.method}
 
 
 def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
                      gains_centre: tuple[NDArray, NDArray], c_lo: NDArray, c_hi: NDArray,
                      g_dev: NDArray, scheme: str = "upwind2", split: str = "combined",
-                     tol: float = 1e-3, g_linear: NDArray | None = None) -> CellCertificate:
+                     tol: float = 1e-3, g_linear: NDArray | None = None,
+                     g_remainder: NDArray | None = None) -> CellCertificate:
     r"""Prove (or not) that every frozen loop of the cell ``[lo, hi]`` is stable.
 
     Parameters
@@ -298,13 +306,14 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
     c_lo, c_hi : ndarray, shape (4, N+1)
         Sound ranges of the coefficients at the nodes over the cell.
     g_dev : ndarray, shape (2N+2,)
-        Sound componentwise bounds on :math:`|g(p) - k(c)|` over the cell, or with
-        ``g_linear`` on the remainder :math:`|g(p) - k(c) - G \varepsilon|`.
-    g_linear : ndarray, shape (2N+2, 5), optional
-        The network's linear part :math:`G` over the cell (its affine form in the normalized
-        parameters :math:`\varepsilon \in [-1, 1]^5`): then one scalar block per parameter
-        carries it by direction (:func:`directional_channels`) and ``delta`` bounds the
-        remainder only.
+        Sound componentwise bounds on :math:`|g(p) - k(c)|` over the cell (the norm route).
+    g_linear, g_remainder : ndarrays, shapes (2N+2, 5) and (2N+2,), optional
+        The network's affine form over the cell in the normalized parameters
+        :math:`\varepsilon \in [-1, 1]^5`: its linear part :math:`G` and sound bounds on the
+        remainder :math:`|g(p) - k(c) - G \varepsilon|`. When the norm route does not prove
+        the cell, the directional route is tried (:func:`directional_channels`: one scalar
+        block per parameter, ``delta`` bounding the remainder only; the plant and gain norms
+        reused); the better certificate is returned (``method``).
     scheme, split : str
     tol : float
         Slack of the Hamiltonian certificates.
@@ -322,9 +331,6 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
     r_c = float(plant_centre.r)
     a_r = max(hi[4] - r_c, r_c - lo[4], 0.0) * (1 + 1e-12)
     a = np.concatenate([a_coef, [a_r]])
-    if g_linear is not None:
-        ch = directional_channels(ch, g_linear)
-        a = np.concatenate([a, np.ones(np.shape(g_linear)[1])])
     delta = gain_deviation(g_dev)
     absc = float(np.max(np.linalg.eigvals(ch.A).real))
     K = len(ch.names)
@@ -332,17 +338,41 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
         return CellCertificate(lower=lo, upper=hi, blocks=ch.names, a=a, delta=delta,
                                norms=np.full((K, K), np.inf), rho=math.inf, delta_allowed=0.0,
                                centre_abscissa=absc, certified_norms=False, proved=False)
-    active = np.concatenate([a > 0, [True]])
-    norms, ok = channel_norms(ch, tol=tol, active=active)
+    norms, ok = channel_norms(ch, tol=tol, active=np.concatenate([a > 0, [True]]))
+    out = _verdict(lo, hi, ch.names, a, delta, norms, ok, absc, "norm")
+    if out.proved or g_linear is None:
+        return out
+    # the directional route: the same plant and gain channels (their norms reused) and one
+    # scalar block per parameter for the network's linear part
+    G = np.asarray(g_linear, float)
+    chd = directional_channels(ch, G)
+    m = G.shape[1]
+    idx = [*range(K - 1), *([None] * m), K - 1]        # chd's blocks in ch's numbering
+    known = np.full((K + m, K + m), np.nan)
+    for i, bi in enumerate(idx):
+        for j, bj in enumerate(idx):
+            if bi is not None and bj is not None:
+                known[i, j] = norms[bi, bj]
+    ad = np.concatenate([a, np.ones(m)])
+    act = np.concatenate([ad > 0, [True]])
+    act[K - 1:K - 1 + m] = np.any(G != 0, axis=0)
+    nd, okd = channel_norms(chd, tol=tol, active=act, known=known)
+    dirc = _verdict(lo, hi, chd.names, ad, gain_deviation(g_remainder), nd, okd, absc,
+                    "directional")
+    return dirc if (dirc.proved or dirc.rho < out.rho) else out
+
+
+def _verdict(lo: NDArray, hi: NDArray, names: tuple[str, ...], a: NDArray, delta: float,
+             norms: NDArray, ok: bool, absc: float, method: str) -> CellCertificate:
     d_allowed = allowed_gain_deviation(norms, a)
-    rho = spectral_radius(np.concatenate([a, [delta]])[:, None] * norms)
+    Nm = np.concatenate([a, [delta]])[:, None] * norms
+    rho = spectral_radius(Nm) if np.all(np.isfinite(Nm)) else math.inf
     proved = bool(ok and rho < 1.0 and delta < d_allowed)
-    out = CellCertificate(lower=lo, upper=hi, blocks=ch.names, a=a, delta=delta, norms=norms,
-                          rho=rho, delta_allowed=d_allowed, centre_abscissa=absc,
-                          certified_norms=ok, proved=proved)
-    logger.debug("cell %s..%s: rho %.4g, delta %.4g, allowed %.4g", lo, hi, rho, delta,
-                 d_allowed)
-    return out
+    logger.debug("cell %s..%s (%s): rho %.4g, delta %.4g, allowed %.4g", lo, hi, method, rho,
+                 delta, d_allowed)
+    return CellCertificate(lower=lo, upper=hi, blocks=names, a=a, delta=delta, norms=norms,
+                           rho=rho, delta_allowed=d_allowed, centre_abscissa=absc,
+                           certified_norms=ok, proved=proved, method=method)
 
 
 @dataclass(frozen=True, kw_only=True)

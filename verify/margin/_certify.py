@@ -530,9 +530,10 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     epsilon0 : dict, optional
         Where epsilon_0 came from and its Young weight (reported with it).
     directional : bool
-        Carry the network's linear part over each cell by direction, one scalar block per
-        parameter (:func:`~hyperno.verify.margin._cell.directional_channels`), the gain block
-        bounding the remainder only; False: the whole deviation by its norm.
+        Where the norm bound does not prove a cell, try the network's linear part over it by
+        direction, one scalar block per parameter
+        (:func:`~hyperno.verify.margin._cell.directional_channels`), the gain block bounding the
+        remainder only; False: the norm bound alone.
     interval : callable, optional
         ``interval(c_lo, c_hi, r_lo, r_hi) -> (lo, hi)``, sound bounds on the network's output
         over an input box; default :func:`network_interval` of ``net`` (and then also the
@@ -747,8 +748,8 @@ def _sound_cell_fn(ev: _Evaluator, interval: Any, aff: Any, split: str,  # noqa:
         kw = {"plant_centre": pl, "gains_centre": (kc[:N + 1], kc[N + 1:]), "c_lo": c_lo,
               "c_hi": c_hi, "split": split}
         if G is not None and directional:
-            # the network's linear part by direction, its remainder by norm
-            cert = cell_certificate(lo, hi, g_dev=rho, g_linear=G, **kw)
+            # the norm route, then the network's linear part by direction
+            cert = cell_certificate(lo, hi, g_dev=dev, g_linear=G, g_remainder=rho, **kw)
         else:
             cert = cell_certificate(lo, hi, g_dev=dev, **kw)
         nm = cert.norms
