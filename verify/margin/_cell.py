@@ -311,9 +311,11 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
         The network's affine form over the cell in the normalized parameters
         :math:`\varepsilon \in [-1, 1]^5`: its linear part :math:`G` and sound bounds on the
         remainder :math:`|g(p) - k(c) - G \varepsilon|`. When the norm route does not prove
-        the cell, the directional route is tried (:func:`directional_channels`: one scalar
-        block per parameter, ``delta`` bounding the remainder only; the plant and gain norms
-        reused); the better certificate is returned (``method``).
+        the cell, leaves some gain deviation (delta_allowed > 0) and the linear part's bound
+        exceeds the remainder's, the directional route is tried
+        (:func:`directional_channels`: one scalar block per parameter, ``delta`` bounding the
+        remainder only; the plant and gain norms reused); the better certificate is returned
+        (``method``).
     scheme, split : str
     tol : float
         Slack of the Hamiltonian certificates.
@@ -340,11 +342,13 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
                                centre_abscissa=absc, certified_norms=False, proved=False)
     norms, ok = channel_norms(ch, tol=tol, active=np.concatenate([a > 0, [True]]))
     out = _verdict(lo, hi, ch.names, a, delta, norms, ok, absc, "norm")
-    if out.proved or g_linear is None:
-        return out
+    if out.proved or g_linear is None or out.delta_allowed == 0.0:
+        return out  # (no gain deviation at all is allowed: the plant blocks alone fail)
+    G = np.asarray(g_linear, float)
+    if gain_deviation(np.abs(G).sum(axis=1)) <= gain_deviation(g_remainder):
+        return out  # the remainder dominates the deviation: the direction cannot help enough
     # the directional route: the same plant and gain channels (their norms reused) and one
     # scalar block per parameter for the network's linear part
-    G = np.asarray(g_linear, float)
     chd = directional_channels(ch, G)
     m = G.shape[1]
     idx = [*range(K - 1), *([None] * m), K - 1]        # chd's blocks in ch's numbering
