@@ -50,6 +50,7 @@ from .margin import BoxMargin as BoxMargin
 from .margin import CellCertificate as CellCertificate
 from .margin import Certificate as Certificate
 from .margin import CertifyError as CertifyError
+from .margin import CommonMargin as CommonMargin
 from .margin import DiscreteMargin as DiscreteMargin
 from .margin import MonitoredKernels as MonitoredKernels
 from .margin import MonitorRecord as MonitorRecord
@@ -58,6 +59,7 @@ from .margin import StabilityMargin as StabilityMargin
 from .margin import UnstableLoopError as UnstableLoopError
 from .margin import cell_certificate as cell_certificate
 from .margin import certify_network as certify_network
+from .margin import common_margin as common_margin
 from .margin import margin_grid as margin_grid
 from .margin import margin_over_box as margin_over_box
 from .margin import margin_over_set as margin_over_set
