@@ -102,21 +102,31 @@ def test_choices_are_the_librarys_tuples() -> None:
 
 def test_the_compile_notice_is_printed_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                             capsys: pytest.CaptureFixture) -> None:
+    from hyperno.discretize.kernels import _march
     from hyperno.discretize.kernels import _solver as _kernels
 
     monkeypatch.setenv("HYPERNO_CACHE_DIR", str(tmp_path / "cache"))
     _kernels._compiled.cache_clear()
-    assert main(["kernel", "--N", "6"]) == 0
-    cap = capsys.readouterr()
-    notices = [ln for ln in cap.err.splitlines() if "compiling" in ln]
-    assert len(notices) == 1 and "first time for this grid" in notices[0], cap.err
-    assert any((tmp_path / "cache").glob("hyperno_kernels_N6_*.so"))  # it did compile
-    # N = 6 has no interior points for the residual check: said, not an error
-    assert "not checked (no interior points below N = 8)" in cap.out
-    # a cached grid: no notice at all
-    _kernels._compiled.cache_clear()
-    assert main(["kernel", "--N", "6"]) == 0
-    assert "compiling" not in capsys.readouterr().err
+    _march._library.cache_clear()
+    monkeypatch.setattr(_march, "_PLANS", {})
+    try:
+        assert main(["kernel", "--N", "6"]) == 0
+        cap = capsys.readouterr()
+        # the triangle is the C march: one library for every grid, announced once by its build,
+        # and no per-grid library (nor a notice of one)
+        notices = [ln for ln in cap.err.splitlines() if "compiling" in ln]
+        assert len(notices) == 1 and "hyperno_march" in notices[0], cap.err
+        assert any((tmp_path / "cache").glob("hyperno_march_*.so"))  # it did compile
+        assert not any((tmp_path / "cache").glob("hyperno_kernels_N6_*.so"))
+        # N = 6 has no interior points for the residual check: said, not an error
+        assert "not checked (no interior points below N = 8)" in cap.out
+        # cached: no notice at all, on this grid or another
+        _march._library.cache_clear()
+        assert main(["kernel", "--N", "6"]) == 0
+        assert main(["kernel", "--N", "9"]) == 0
+        assert "compiling" not in capsys.readouterr().err
+    finally:
+        _march._library.cache_clear()  # later tests load the library from their own cache
 
 
 def test_the_dataset_summary_is_printed_once(tmp_path: Path,

@@ -395,6 +395,12 @@ def _library() -> ctypes.CDLL | None:
     return dll
 
 
+def c_march_available() -> bool:
+    """Whether the C march can be used (built now, with its own notice, if not cached): the
+    compiled backend's plain triangles then need no per-grid library."""
+    return _library() is not None
+
+
 @dataclass(frozen=True)
 class _Plan:
     """One grid's constants for the C calls: the ``grid_t`` and the arrays it points at."""

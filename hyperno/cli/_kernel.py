@@ -31,7 +31,12 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
     check_kernel_memory(args.N, plot=plot is not None, available=available_memory())
     plant = PRESETS[args.preset]()
     if args.backend == "compiled":
-        _announce_compile(args.N)
+        from hyperno.discretize.kernels._march import c_march_available
+
+        # the plain triangle is the C march: one library for every grid, announced by its own
+        # build; the per-grid CasADi library (announced here) only where the march can't build
+        if not c_march_available():
+            _announce_compile(args.N)
     t0 = time.perf_counter()
     with progress("building (or loading) and running the kernel solver"
                   if args.backend == "compiled" else "solving the kernels"):
