@@ -38,10 +38,10 @@ import torch
 from numpy.typing import NDArray
 
 from hyperno._validation import HypernoError, ParameterError, check_choice, check_positive
-from hyperno.symbolic import MLPSpec
+from hyperno.symbolic import MLPSpec, ScaledMLPSpec
 
 from ._deeponet import GainDeepONet, KernelOperator, PaperDeepONet
-from ._export import ExportError
+from ._export import ExportError, network_spec_of, scaled_folded
 from ._scaled import Q_FLOOR as _Q_FLOOR
 from ._scaled import ScaledGainNet
 
@@ -73,67 +73,30 @@ _ACT_NP = {
 }
 
 
-@torch.no_grad()
 def _scaled_fast_path(model: KernelOperator) -> tuple | None:
-    """The cached evaluation of a ``scaled`` model without a coarse prior, or None.
+    r"""The cached evaluation of a ``scaled`` model without a coarse prior, or None.
 
-    Its branch input is the normalized samples, ``r`` and (``growth_features``) the normalized
-    integrals of each coefficient, which are linear in the normalized samples: they fold into
-    the first layer (in float64, then float32), so a call is the input normalization, the MLP
-    and two linear heads, as for the ``gain`` preset. The shape head (POD coefficients times the
-    basis, the shape statistics) folds into one matrix, the log-norm head into one vector.
-    With ``linear_prior`` the first layer has one more input, the normalized
-    :math:`q = \\log\\|x\\|^2` (its column is kept apart), and the call adds :math:`J x`
+    :func:`~hyperno.learn._export.scaled_folded`'s layers (folded in float64) in float32: a
+    call is the input normalization, the MLP and one readout of the shape and the log-norm, as
+    for the ``gain`` preset. With ``linear_prior`` the first layer has one more input, the
+    normalized :math:`q = \log\|x\|^2` (its last column), and the call adds :math:`J x`
     (float64) to the residual.
     """
     if not isinstance(model, ScaledGainNet) or model.prior is not None:
         return None
-    cfg = model.config
-    n1 = cfg.N + 1
-    layers = [m for m in model.body if isinstance(m, torch.nn.Linear)]
-    W1, b1 = layers[0].weight.double(), layers[0].bias.double()
-    n_in = 4 * n1 + 1
-    if cfg.growth_features:
-        # g = c @ growth per channel: (B, 4, 2); c = cn * c_std + c_mean
-        G = model.growth.double()  # (N+1, 2)
-        c_std, c_mean = model.c_std.double(), model.c_mean.double()  # (4, N+1)
-        L = torch.zeros(8, n_in, dtype=torch.float64)  # d g_flat / d cn_flat
-        for k in range(4):
-            for q in range(2):
-                L[2 * k + q, k * n1:(k + 1) * n1] = c_std[k] * G[:, q]
-        g0 = torch.einsum("kp,pq->kq", c_mean, G).flatten()
-        gs, gm = model.g_std.double(), model.g_mean.double()
-        Wg = W1[:, n_in:n_in + 8] / gs  # acts on (g - g_mean) / g_std
-        W1 = torch.cat([W1[:, :n_in] + Wg @ L, W1[:, n_in + 8:]], dim=1)
-        b1 = b1 + Wg @ (g0 - gm)
-    mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).float().numpy().copy()
-    std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).float().numpy().copy()
+    f = scaled_folded(model)
+    mean = f["mean"].float().numpy().copy()
+    std = f["std"].float().numpy().copy()
     linear = None
-    if cfg.linear_prior:  # the q input is the last column of W1: normalized with q_stats
-        qm, qs, qmin = (float(v) for v in model.q_stats.double())
-        linear = (model.J.double().numpy().copy(), qm, qs, qmin)
-    first = [(W1.T.float().contiguous(), b1.float().clone())]
-    rest = [(lay.weight.detach().T.float().contiguous(), lay.bias.detach().float().clone())
-            for lay in layers[1:]]
-    act = _ACT_INPLACE[cfg.activation]
-    p = cfg.n_basis
-    A = model.head.weight.double()  # (2p, width)
-    a = model.head.bias.double()
-    basis = model.basis.double()  # (2, p, N+1)
-    ys, ym = model.y_std.double(), model.y_mean.double()  # (2, N+1)
-    bias = model.bias.double()  # (2, 1)
-    blocks, offs = [], []
-    for k in range(2):
-        Bk = basis[k] * ys[k]  # (p, N+1)
-        blocks.append(A[k * p:(k + 1) * p].T @ Bk)
-        offs.append(a[k * p:(k + 1) * p] @ Bk + ym[k] + ys[k] * bias[k])
-    e_mean, e_std = model.ell_stats.double()
-    blocks.append(model.head_ell.weight.double().T * e_std)  # the log-norm: one more column
-    offs.append(model.head_ell.bias.double() * e_std + e_mean)
-    M = torch.cat(blocks, dim=1).float().contiguous()
-    m0 = torch.cat(offs).float()
+    if "J" in f:  # the q input is the last column of W1: normalized with q_stats
+        qm, qs, qmin = (float(v) for v in f["q_stats"])
+        linear = (f["J"].numpy().copy(), qm, qs, qmin)
+    act = _ACT_INPLACE[model.config.activation]
+    M = f["M"].float().contiguous()
+    m0 = f["m0"].float()
     # the hidden layers and the output written into buffers kept with the weights
-    layers_out = [(w, b, torch.empty(1, w.shape[1])) for w, b in first + rest]
+    layers_out = [(w.T.float().contiguous(), b.float().clone(), torch.empty(1, w.shape[0]))
+                  for w, b in f["layers"]]
     return mean, std, layers_out, act, (M, m0, torch.empty(1, M.shape[1])), linear
 
 
@@ -165,8 +128,9 @@ class NetworkKernels:
         Evaluate with torch, or with numpy on the same float32 weights (``gain`` preset, and
         ``scaled`` without a coarse prior; fewer per-call overheads at batch 1): both compute
         in float32, the trained arithmetic.
-        ``"float64"`` (``gain`` preset): numpy in float64 on the same weights
-        (:meth:`gain_network`), the arithmetic of the C export and of the compiled closed loop.
+        ``"float64"`` (``gain`` preset, and ``scaled`` without a coarse prior): numpy in
+        float64 on the same weights (:meth:`gain_network`), the arithmetic of the C export and
+        of the compiled closed loop.
     name : str
         Label (for example the checkpoint path).
 
@@ -241,8 +205,9 @@ class NetworkKernels:
         if backend == "float64":
             self._spec = self._network_spec()
             if self._spec is None:
-                raise ParameterError("backend = 'float64' supports the 'gain' preset; this model "
-                                     f"is {cfg.preset!r}.", name="backend", value=backend,
+                raise ParameterError("backend = 'float64' supports the 'gain' preset and the "
+                                     "'scaled' preset without a coarse prior; this model is "
+                                     f"{cfg.preset!r}.", name="backend", value=backend,
                                      allowed="'torch' for this model")
 
     @classmethod
@@ -339,24 +304,30 @@ class NetworkKernels:
                          rn.reshape(-1, 1, 1, 1).expand(-1, 1, n1, n1)], dim=1)
         return m.fc(m.conv(img))
 
-    def gain_network(self) -> MLPSpec | None:
-        """The network as an :class:`~hyperno.symbolic.MLPSpec` (float64 numpy: normalization,
-        affine maps, activation) for the ``gain`` preset, else None.
+    def gain_network(self) -> MLPSpec | ScaledMLPSpec | None:
+        """The network in float64 numpy, for the ``gain`` preset an
+        :class:`~hyperno.symbolic.MLPSpec` (normalization, affine maps, activation), for the
+        ``scaled`` preset without a coarse prior a :class:`~hyperno.symbolic.ScaledMLPSpec`
+        (that MLP, the log-norm and shape, the linear prior); else None.
 
         ``simulate(..., backend="compiled")`` builds it into the generated adaptive step (the
         arithmetic of ``hyperno codegen --model``), reporting each evaluation there back through
         :meth:`record_calls`. None with ``on_ood="fallback"`` too (the loop then calls
-        :meth:`gains` from Python)."""
+        :meth:`gains` from Python), and for a ``scaled`` model with a coarse prior, which needs
+        a kernel solve per call (logged at INFO)."""
         if self.on_ood == "fallback":  # exact gains for some inputs: not the network alone
             return None
-        return self._network_spec()
+        spec = self._network_spec()
+        if spec is None and isinstance(self.model, ScaledGainNet):
+            log.info("%s: a 'scaled' model with a coarse prior (coarse_N = %s) needs a kernel "
+                     "solve per call and has no C form; the compiled loop calls it from Python.",
+                     self.name, self.model.config.coarse_N)
+        return spec
 
-    def _network_spec(self) -> MLPSpec | None:
-        if self._spec is None and isinstance(self.model, GainDeepONet):
-            from ._export import gain_spec
-
+    def _network_spec(self) -> MLPSpec | ScaledMLPSpec | None:
+        if self._spec is None and isinstance(self.model, GainDeepONet | ScaledGainNet):
             try:
-                self._spec = gain_spec(self.model)
+                self._spec = network_spec_of(self.model)
             except ExportError:
                 return None
         return self._spec
@@ -467,7 +438,7 @@ class NetworkKernels:
             return np.asarray(Ku, dtype=np.float64), np.asarray(Km, dtype=np.float64)
         else:  # count, warn once or raise
             self.record_calls(c[None], np.array([r]), stacklevel=3)
-        if self._scaled is not None:
+        if self._scaled is not None and self.backend != "float64":
             out = self._evaluate_scaled(c, r)  # no autograd state: no grad-mode switch needed
         else:
             out = self._evaluate(c, r)

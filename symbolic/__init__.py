@@ -26,8 +26,10 @@ from ._kernel_equations import kernel_rate_equations as kernel_rate_equations
 from ._kernel_equations import kernel_rate_rhs as kernel_rate_rhs
 from ._kernel_equations import kernel_rhs as kernel_rhs
 from ._network import MLPSpec as MLPSpec
+from ._network import ScaledMLPSpec as ScaledMLPSpec
 from ._network import mlp_expression as mlp_expression
 from ._network import mlp_gain_function as mlp_gain_function
+from ._network import scaled_expression as scaled_expression
 from ._plant import Coefficient as Coefficient
 from ._plant import ParameterRates as ParameterRates
 from ._plant import Plant2x2 as Plant2x2

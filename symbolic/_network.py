@@ -14,6 +14,11 @@ constants every affine map is written column by column, :math:`y = b + \sum_j A_
 term is one elementwise vector operation, which CasADi emits as a plain loop over a constant
 array and gcc vectorizes. With the weights as an input (``weights="input"``, one library for
 every network of the same shape) the columns are slices of that input.
+
+A :class:`ScaledMLPSpec` is the ``scaled`` preset without a coarse prior (its gains the
+exponential of a predicted log-norm times a normalized predicted shape, plus, with the linear
+prior, :math:`J x`): an :class:`MLPSpec` and a few elementwise operations (``log``, ``exp``,
+``sqrt``, ``fmax``), written by :func:`scaled_expression` into the same Function signature.
 """
 
 from __future__ import annotations
@@ -170,10 +175,135 @@ def mlp_expression(x: ca.MX, spec: MLPSpec, W: ca.MX | None = None) -> ca.MX:
     return h
 
 
-def mlp_gain_function(spec: MLPSpec, n1: int, *, name: str = "hyperno_net_gain",
-                      weights: str = "constant") -> ca.Function:
+@dataclass(frozen=True, eq=False)
+class ScaledMLPSpec:
+    r"""The ``scaled`` preset without a coarse prior in float64 numpy: an :class:`MLPSpec` whose
+    outputs are a shape and a log-norm, and, optionally, the linear prior.
+
+    With ``x = (c_1..c_4, r)`` the gain input vector (``n_in`` entries) the gains are
+
+    .. math::
+
+        K = J x + e^{y_\ell + q}\, rac{y_S}{\max(\|y_S\|_2, 10^{-30})}, \qquad
+        q = \log\max(x \cdot x, q_	ext{floor}),
+
+    with ``(y_S, y_l) = mlp(x, max(q, q_min))`` (its last input the clipped ``q``, normalized
+    by the MLP's own ``mean``/``std``); without ``J`` (no linear prior) the MLP takes ``x``
+    alone and ``q`` is 0: :math:`K = e^{y_\ell} y_S / \max(\|y_S\|, 10^{-30})`.
+
+    Parameters
+    ----------
+    mlp : MLPSpec
+        The network: ``n_in (+1)`` inputs, ``2 (N+1) + 1`` outputs (the shape of ``Ku, Km``,
+        then the log-norm).
+    J : ndarray, shape (n_out, n_in), optional
+        The linear prior (gains per unit input, the Jacobian at zero estimates).
+    q_min : float
+        Lower clip of the ``q`` input feature (with ``J``).
+    q_floor : float
+        Floor of ``x . x`` under the log (zero estimates).
+    """
+
+    mlp: MLPSpec
+    J: NDArray[np.float64] | None = None
+    q_min: float = -math.inf
+    q_floor: float = 1e-30
+
+    def __post_init__(self) -> None:
+        n_x = self.mlp.n_in - (self.J is not None)
+        if self.mlp.n_out < 2 or (self.mlp.n_out - 1) % 2:
+            raise ParameterError(name="mlp", value=self.mlp.n_out,
+                                 allowed="2 (N+1) + 1 outputs (the shape, then the log-norm)")
+        if self.J is not None and self.J.shape != (self.mlp.n_out - 1, n_x):
+            raise ParameterError(f"J has shape {self.J.shape}; the network takes {n_x} gain "
+                                 f"inputs (and q) to {self.mlp.n_out - 1} gains.", name="J",
+                                 value=self.J.shape, allowed=(self.mlp.n_out - 1, n_x))
+        if not self.q_floor > 0:
+            raise ParameterError(name="q_floor", value=self.q_floor, allowed="> 0")
+
+    @property
+    def n_in(self) -> int:
+        """Gain inputs ``(c_1..c_4, r)`` (without the ``q`` feature)."""
+        return self.mlp.n_in - (self.J is not None)
+
+    @property
+    def n_out(self) -> int:
+        return self.mlp.n_out - 1
+
+    @property
+    def n_weights(self) -> int:
+        """Length of :meth:`weight_vector`."""
+        return self.mlp.n_weights + (0 if self.J is None else self.J.size + 1)
+
+    def weight_vector(self) -> NDArray[np.float64]:
+        """The MLP's :meth:`MLPSpec.weight_vector`, then (with ``J``) ``J`` column-major and
+        ``q_min``."""
+        if self.J is None:
+            return self.mlp.weight_vector()
+        return np.concatenate([self.mlp.weight_vector(), self.J.ravel(order="F"),
+                               [self.q_min]])
+
+    def shape_key(self) -> tuple:
+        return ("scaled", self.mlp.shape_key(), self.J is not None, self.q_floor)
+
+    def key(self) -> str:
+        """SHA-256 (hex) of the architecture and every weight."""
+        h = hashlib.sha256(repr(self.shape_key()).encode())
+        h.update(np.ascontiguousarray(self.weight_vector()).tobytes())
+        return h.hexdigest()
+
+    def evaluate(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The gains on ``x`` (n_in,) or (B, n_in), in float64 numpy: the reference of the
+        generated C."""
+        x = np.asarray(x, dtype=np.float64)
+        xb = np.atleast_2d(x)
+        q = np.zeros(len(xb))
+        z = xb
+        if self.J is not None:
+            q = np.log(np.maximum(np.einsum("bi,bi->b", xb, xb), self.q_floor))
+            z = np.concatenate([xb, np.maximum(q, self.q_min)[:, None]], axis=1)
+        y = self.mlp.evaluate(z)
+        shape = y[:, :-1]
+        norm = np.maximum(np.sqrt(np.einsum("bi,bi->b", shape, shape)), 1e-30)
+        out = shape * (np.exp(y[:, -1] + q) / norm)[:, None]
+        if self.J is not None:
+            out = out + xb @ self.J.T
+        return out[0] if x.ndim == 1 else out
+
+
+def scaled_expression(x: ca.MX, spec: ScaledMLPSpec, W: ca.MX | None = None) -> ca.MX:
+    """The gains of :class:`ScaledMLPSpec` on the expression ``x`` (n_in,): weights as
+    constants, or read from ``W`` (:meth:`ScaledMLPSpec.weight_vector`'s layout)."""
+    m = spec.mlp
+    W_mlp = None if W is None else W[:m.n_weights]
+    if spec.J is None:
+        y = mlp_expression(x, m, W_mlp)
+        q = 0.0
+    else:
+        q = ca.log(ca.fmax(ca.dot(x, x), spec.q_floor))
+        q_min = spec.q_min if W is None else W[spec.n_weights - 1]
+        y = mlp_expression(ca.vertcat(x, ca.fmax(q, q_min)), m, W_mlp)
+    n_out = spec.n_out
+    shape = y[:n_out]
+    scale = ca.exp(y[n_out] + q) / ca.fmax(ca.sqrt(ca.dot(shape, shape)), 1e-30)
+    out = shape * scale
+    if spec.J is not None:
+        if W is None:
+            lin = affine(x, spec.J, np.zeros(n_out))
+        else:
+            o = m.n_weights
+            cols = [W[o + j * n_out:o + (j + 1) * n_out] for j in range(spec.n_in)]
+            lin = affine(x, cols, ca.MX.zeros(n_out))
+        out = out + lin
+    return out
+
+
+def mlp_gain_function(spec: MLPSpec | ScaledMLPSpec, n1: int, *,
+                      name: str = "hyperno_net_gain", weights: str = "constant"
+                      ) -> ca.Function:
     """The gain network ``(c1..c4, r[, W]) -> (Ku, Km)`` (each ``c`` and gain ``n1`` samples),
-    the signature of the exact solver's gain Function (plus ``W`` for ``weights="input"``)."""
+    the signature of the exact solver's gain Function (plus ``W`` for ``weights="input"``);
+    ``spec`` a plain :class:`MLPSpec` or the ``scaled`` preset's :class:`ScaledMLPSpec`."""
     check_choice("weights", weights, WEIGHTS)
     if spec.n_in != 4 * n1 + 1 or spec.n_out != 2 * n1:
         raise ParameterError(f"the network maps {spec.n_in} inputs to {spec.n_out}; gains on "
@@ -186,5 +316,6 @@ def mlp_gain_function(spec: MLPSpec, n1: int, *, name: str = "hyperno_net_gain",
         W = ca.MX.sym("W", spec.n_weights)
         ins.append(W)
         names.append("W")
-    h = mlp_expression(ca.vertcat(*ins[:5]), spec, W)
+    expr = scaled_expression if isinstance(spec, ScaledMLPSpec) else mlp_expression
+    h = expr(ca.vertcat(*ins[:5]), spec, W)  # type: ignore[arg-type]
     return ca.Function(name, ins, [h[:n1], h[n1:]], names, ["Ku", "Km"])

@@ -17,12 +17,15 @@ one path puts exactly on its bound and the other 1e-14 inside it is held by the 
 one and counted as a crossing in the other (paper-2x2, N = 20: equal counts up to t = 2 s,
 74 against 84 crossings at t = 10 s, with every sample still equal to 6e-13).
 A provider that offers its gain network (``provider.gain_network()``, an
-:class:`~hyperno.symbolic.MLPSpec`: :class:`hyperno.learn.NetworkKernels` of the ``gain``
-preset) has the network written into the step too (:func:`network_spec`; the arithmetic of
-``hyperno codegen --model``, float64 on the trained weights), and is told of its evaluations
+:class:`~hyperno.symbolic.MLPSpec` or :class:`~hyperno.symbolic.ScaledMLPSpec`:
+:class:`hyperno.learn.NetworkKernels` of the ``gain`` preset and of the ``scaled`` preset
+without a coarse prior, the shipped ``paper-2x2-loop``) has the network written into the step
+too (:func:`network_spec`; the arithmetic of ``hyperno codegen --model``, float64 on the
+trained weights), and is told of its evaluations
 after each chunk (``provider.record_calls``: its call and out-of-distribution counts, warning or
-error, at most a chunk late). Any other kernel provider is called from Python once per kernel
-update, with the rest of the step still in C.
+error, at most a chunk late). With ``on_ood="fallback"`` the provider offers no network (some
+calls return the exact gains), so it is called from Python at each kernel update, as any other
+kernel provider, with the rest of the step still in C.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from hyperno.symbolic import (
     Coefficient,
     MLPSpec,
     Plant2x2,
+    ScaledMLPSpec,
     compile_functions,
     default_cache_dir,
     mlp_gain_function,
@@ -84,7 +88,7 @@ NETWORK_WEIGHTS = "constant"
 weights in the C, one library per network) or ``"input"`` (read from the parameter vector, one
 library per architecture); ``benchmarks/network_loop.py`` measures both."""
 
-_NETWORKS: dict[str, MLPSpec] = {}  # the networks by MLPSpec.key(), for the cached builders
+_NETWORKS: dict[str, MLPSpec | ScaledMLPSpec] = {}  # the networks by key(), for the builders
 
 
 COMPILED_CONTROLLERS: tuple[type[Controller], ...] = (OpenLoop, Backstepping,
@@ -217,14 +221,15 @@ def _loop_functions(lam: float, mu: float, N: int, scheme: str, kind: str, form:
 
 def loop_functions(lam: float, mu: float, N: int, *, scheme: str = "upwind2",
                    kind: str = "adaptive-exact", kernel_form: str = "corrected",
-                   network: MLPSpec | None = None, weights: str | None = None
+                   network: MLPSpec | ScaledMLPSpec | None = None, weights: str | None = None
                    ) -> dict[int, _Chunk]:
     """The compiled loop Functions of one kind, by steps per call (:data:`CHUNKS`).
 
     Each is called as ``(X0, S, P, dt) -> (X, Y)``: packed state before the first step and after the
     last, per-step inputs ``S`` (a column per step) and the per-step records ``Y``.
     Built once per process and grid (compiled once per cache directory).
-    Kind ``"adaptive-network"`` takes the gain ``network`` (:class:`~hyperno.symbolic.MLPSpec`),
+    Kind ``"adaptive-network"`` takes the gain ``network`` (:class:`~hyperno.symbolic.MLPSpec`
+    or :class:`~hyperno.symbolic.ScaledMLPSpec`),
     written into the step with its ``weights`` as constants or, for ``"input"``, read from the
     end of ``P`` (:meth:`~hyperno.symbolic.MLPSpec.weight_vector`); default
     :data:`NETWORK_WEIGHTS`.
@@ -243,15 +248,17 @@ def loop_functions(lam: float, mu: float, N: int, *, scheme: str = "upwind2",
                            str(default_cache_dir()), key, weights)
 
 
-def network_spec(provider: object, N: int) -> MLPSpec | None:
+def network_spec(provider: object, N: int) -> MLPSpec | ScaledMLPSpec | None:
     """The gain network of ``provider`` if it offers one for ``N`` intervals (duck-typed: a
-    ``gain_network()`` method returning an :class:`~hyperno.symbolic.MLPSpec` that maps the
-    estimates ``(c1..c4, r)`` to ``(Ku, Km)``, as :class:`hyperno.learn.NetworkKernels` of the
-    ``gain`` preset), else None."""
+    ``gain_network()`` method returning an :class:`~hyperno.symbolic.MLPSpec` or
+    :class:`~hyperno.symbolic.ScaledMLPSpec` that maps the estimates ``(c1..c4, r)`` to
+    ``(Ku, Km)``, as :class:`hyperno.learn.NetworkKernels` of the ``gain`` preset and of the
+    ``scaled`` preset without a coarse prior), else None."""
     get = getattr(provider, "gain_network", None)
     spec = get() if callable(get) else None
     n = N + 1
-    if isinstance(spec, MLPSpec) and spec.n_in == 4 * n + 1 and spec.n_out == 2 * n:
+    if (isinstance(spec, MLPSpec | ScaledMLPSpec) and spec.n_in == 4 * n + 1
+            and spec.n_out == 2 * n):
         return spec
     return None
 
