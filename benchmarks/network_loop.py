@@ -11,6 +11,10 @@
   share;
 * the kernel alone, per call, outside the loop (the exact solver's compiled gains and the
   network's C), at the same grids;
+* the shipped loop model ``paper-2x2-loop`` (``scaled`` preset, linear prior) in the whole run
+  at N = 20 (:func:`shipped_run`): exact compiled, the model inside the compiled step, the
+  model called from Python, per step in one run; its build with an empty cache; its share of
+  a step;
 * ``MonitoredKernels(every=10)`` around the network in the compiled backend at N = 20 (called
   from Python at each kernel update), against the network compiled alone (:func:`monitored_run`);
 * the whole run ``simulate(..., backend="compiled")`` at N = 20 (T = 4 s, r estimated) with the
@@ -70,9 +74,10 @@ def interleaved(fns: list, repeat: int) -> list[float]:
     return best
 
 
-def per_step(N: int, net, repeat: int) -> dict[str, float]:
+def per_step(N: int, net, repeat: int, inputs: bool = True) -> dict[str, float]:
     """us per step of a 256-step chunk, kernel update at every step (``k``) or never (``0``),
-    for the exact kernels and the network (weights constant / input)."""
+    for the exact kernels and the network (weights constant / input; input only with
+    ``inputs`` and N <= :data:`INPUT_MAX_N`)."""
     plant = paper_2x2_plant()
     n = N + 1
     x = np.arange(n) / N
@@ -83,7 +88,7 @@ def per_step(N: int, net, repeat: int) -> dict[str, float]:
     variants = {"exact": (loop_functions(1.0, 1.0, N), P0),
                 "net-const": (loop_functions(1.0, 1.0, N, kind="adaptive-network", network=spec,
                                              weights="constant"), P0)}
-    if N <= INPUT_MAX_N:
+    if inputs and N <= INPUT_MAX_N:
         variants["net-input"] = (loop_functions(1.0, 1.0, N, kind="adaptive-network",
                                                 network=spec, weights="input"),
                                  np.concatenate([P0, spec.weight_vector()]))
@@ -163,6 +168,78 @@ def whole_run(T: float, repeat: int, epochs: int) -> dict:
             "ood": prov.ood_count}
 
 
+class _PythonCalled:
+    """A provider that hides its network's spec: the compiled backend calls ``gains`` from
+    Python at each kernel update (the path of any provider without ``gain_network()``)."""
+
+    def __init__(self, prov: NetworkKernels) -> None:
+        self.prov = prov
+        self.N = prov.N
+
+    def gains(self, c, r):
+        return self.prov.gains(c, r)
+
+
+def shipped_run(T: float, repeat: int) -> dict:
+    """The shipped loop model ``paper-2x2-loop`` (the ``scaled`` preset with the linear prior)
+    on paper-2x2 with the scenario's adaptation (all five estimates adapted from zero, its
+    projection box), N = 20, ``u0 = sin(2 pi x)``: the whole compiled run with the exact
+    kernels, with the model inside the generated step, and with the model called from Python
+    (torch, float32) at each kernel update, CPU us per step in one interleaved run; the build
+    of the model's step with an empty cache (wall and CPU s); the model's share of a step
+    (:func:`per_step`'s 256-step chunk with and without the kernel update at every step); the
+    largest difference from the numpy backend with the model in float64."""
+    import tempfile
+
+    from hyperno import SCENARIOS
+    from hyperno.learn import pretrained
+
+    N = 20
+    plant = paper_2x2_plant()
+    a = SCENARIOS["paper-2x2"]().adaptation
+    box = (a.c_bounds, a.r_bound)
+    x = np.arange(N + 1) / N
+    kw = dict(T=T, dt=0.005, N=N, u0=np.sin(2 * np.pi * x), m0=x, record_every=20)
+    net = pretrained("paper-2x2-loop").model
+
+    def prov(**k):
+        return NetworkKernels(net, on_ood="count", box=box, **k)
+
+    def run(p, backend="compiled"):
+        return simulate(plant, AdaptiveBackstepping(options=a, provider=p), backend=backend,
+                        **kw)
+
+    old = os.environ.get("HYPERNO_CACHE_DIR")
+    with tempfile.TemporaryDirectory() as tmp:  # the build with an empty cache
+        os.environ["HYPERNO_CACHE_DIR"] = tmp
+        try:
+            tm: dict = {}
+            w0, c0 = time.perf_counter(), time.process_time()
+            simulate(plant, AdaptiveBackstepping(options=a, provider=prov()),
+                     backend="compiled", timings=tm, **{**kw, "T": 0.05})
+            build = (time.perf_counter() - w0, time.process_time() - c0, tm.get("build", 0.0))
+        finally:
+            if old is None:
+                os.environ.pop("HYPERNO_CACHE_DIR")
+            else:
+                os.environ["HYPERNO_CACHE_DIR"] = old
+    exact = AdaptiveBackstepping(options=a)
+    simulate(plant, exact, backend="compiled", **{**kw, "T": 0.05})  # compile / load
+    run(prov())  # into this process's cache (the default cache directory)
+    p_c, p_py = prov(), _PythonCalled(prov())  # built once (the fold and the spec cached)
+    t = interleaved([lambda: simulate(plant, exact, backend="compiled", **kw),
+                     lambda: run(p_c), lambda: run(p_py)], repeat)
+    p_got = prov()
+    got = run(p_got)
+    ref = run(prov(backend="float64"), "numpy")
+    diff = max(float(np.max(np.abs(getattr(ref, f) - getattr(got, f)))) for f in FIELDS)
+    steps = round(T / 0.005) + 1
+    share = per_step(N, net, repeat, inputs=False)
+    return {"exact": 1e6 * t[0] / steps, "net": 1e6 * t[1] / steps,
+            "python": 1e6 * t[2] / steps, "build": build, "diff": diff,
+            "ood": p_got.ood_count, "calls": p_got.calls, "share": share}
+
+
 def monitored_run(T: float, repeat: int, epochs: int, every: int = 10) -> dict:
     """The whole N = 20 run of :func:`whole_run` with the network (compiled backend, the
     network inside the generated step) against the same network wrapped in
@@ -170,8 +247,7 @@ def monitored_run(T: float, repeat: int, epochs: int, every: int = 10) -> dict:
     ``gain_network()`` from Python at each kernel update (the monitor, and through it the
     network in torch), with a fresh margin at every check (``margin_every=1``) and with
     ``margin_every=50, margin_travel=0.05`` (the setting of ``benchmarks/margin_adaptive.py``);
-    CPU time, and the monitor's largest difference from the numpy backend. (The shipped
-    ``paper-2x2-loop`` is a ``scaled`` model, which the generated step cannot hold.)"""
+    CPU time, and the monitor's largest difference from the numpy backend."""
     from hyperno.verify import MonitoredKernels
 
     N = 20
@@ -225,6 +301,23 @@ def main() -> None:
           f"compiled {r['net']:.1f} us/step, ratio {ratio:.2f}x (target <= {TARGET}: {verdict}); "
           f"max diff from the numpy backend (float64 network) {r['diff']:.1e}; "
           f"{r['ood']} out-of-distribution calls")
+    sh = shipped_run(T, args.repeat)
+    k_us = sh["share"]["net-const-k"] - sh["share"]["net-const-0"]
+    e_us = sh["share"]["exact-k"] - sh["share"]["exact-0"]
+    print(f"\nshipped paper-2x2-loop (scaled, linear prior), N = 20, T = {T:g} s, the "
+          f"scenario's adaptation from zero estimates:\n")
+    print("| loop | us/step | / exact compiled |")
+    print("|---|---|---|")
+    for name, key in (("exact kernels, compiled", "exact"),
+                      ("paper-2x2-loop in the compiled step", "net"),
+                      ("paper-2x2-loop called from Python (torch)", "python")):
+        print(f"| {name} | {sh[key]:.1f} | {sh[key] / sh['exact']:.2f}x |")
+    bw, bc, bt = sh["build"]
+    print(f"\nbuild of its step with an empty cache: {bw:.1f} s wall, {bc:.1f} s CPU of this "
+          f"process (simulate's 'build' timing {bt:.1f} s; gcc runs in a child process); "
+          f"the model's cost inside the compiled step: {k_us:.1f} us per kernel update (exact "
+          f"kernel scheme: {e_us:.1f} us); max diff from the numpy backend (float64 model) "
+          f"{sh['diff']:.1e}; {sh['calls']} model calls, {sh['ood']} out of distribution")
     mon = monitored_run(T, max(1, args.repeat // 2), epochs)
     print(f"\nMonitoredKernels(every=10) in the compiled backend, N = 20, T = {T:g} s "
           f"(network compiled alone: {mon['net']:.1f} us/step):\n")
