@@ -84,8 +84,9 @@ def simulate(plant: Plant2x2, controller: Controller, *, T: float, dt: float, N:
         :func:`~._driver.run_loop`, for every controller and any ``delay``. ``"compiled"``:
         :func:`~._compiled_loop.simulate_compiled`, the whole step (plant, identifier, update
         laws with projection and, for :class:`ExactKernels` on the run's grid, the kernel
-        scheme) as generated C, many steps per call (compiled once per ``lam, mu, N, scheme``
-        and cached on disk; a few seconds the first time). It runs exactly
+        scheme, and for a provider offering ``gain_network()``, its network) as generated C,
+        many steps per call (compiled once per ``lam, mu, N, scheme`` and cached on disk; a
+        few seconds the first time). It runs exactly
         :class:`OpenLoop`, :class:`Backstepping` and :class:`AdaptiveBackstepping` (another
         kernel provider is called from Python at each kernel update) with ``delay = 0``; any
         other controller (e.g. :class:`~._controllers.HeldPolicy`, a subclass) or a delay

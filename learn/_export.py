@@ -72,8 +72,9 @@ def affine_maps(model: KernelOperator
         why = {"paper": "its conv branch on the 2-D grid has no export",
                "scaled": "its output is a normalized shape times an exponential; "
                          "scaled_spec writes it"}.get(preset, "it has no export")
-        raise ExportError(f"only the gain-only preset 'gain' can be exported to C; this model is "
-                          f"{preset!r} ({why}).")
+        raise ExportError(f"only the gain-only preset 'gain' (and 'scaled' without a coarse "
+                          f"prior, scaled_spec) can be exported to C; this model is {preset!r} "
+                          f"({why}).")
     cfg = model.config
     model = copy.deepcopy(model).double().eval()  # products of weights (the readout) in float64
     lin = [m for m in model.body if isinstance(m, torch.nn.Linear)]

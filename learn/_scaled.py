@@ -46,8 +46,11 @@ coefficients); two linear heads give :math:`h_\ell` and the POD coefficients :ma
 **The loss** is :meth:`ScaledGainNet.training_errors`, a log-relative error, which the
 :class:`~hyperno.learn.Trainer` asks the model for: the plain relative error stalls (see there).
 
-In the loop (:class:`~hyperno.learn.NetworkKernels`) every call runs the coarse compiled solve
-and the torch forward; at ``N = 20`` that is slower than the exact gains themselves.
+In the loop (:class:`~hyperno.learn.NetworkKernels`) every call with a coarse prior runs the
+coarse compiled solve and the torch forward; at ``N = 20`` that is slower than the exact gains
+themselves. Without a coarse prior (with or without the linear prior) the model is fixed layers
+(:func:`hyperno.learn._export.scaled_folded`): exportable to C and built into the compiled
+adaptive step (:class:`~hyperno.symbolic.ScaledMLPSpec`).
 """
 
 from __future__ import annotations

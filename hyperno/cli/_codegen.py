@@ -156,7 +156,8 @@ def export_network_c(out: Path, model_path: str | Path, *, name: str = "hyperno_
     CheckpointError
         The checkpoint is missing, truncated, of another format or hyperno version.
     ExportError
-        The checkpoint's preset cannot be exported (only ``gain``).
+        The checkpoint's preset cannot be exported (only ``gain``, and ``scaled`` without a
+        coarse prior, such as the shipped ``paper-2x2-loop``).
     """
     from hyperno.learn._export import network_gain_function
     from hyperno.learn._train import load_checkpoint
