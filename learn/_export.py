@@ -59,7 +59,11 @@ def _f64(t: torch.Tensor) -> NDArray[np.float64]:
 
 
 def multiply_adds(model: KernelOperator) -> int:
-    """Multiply-adds of one evaluation of :func:`network_gain_function` (the chosen forms)."""
+    """Multiply-adds of one evaluation of :func:`network_gain_function` (the chosen forms; for
+    a ``scaled`` model its folded MLP and the linear prior :math:`J x`)."""
+    if isinstance(model, ScaledGainNet):
+        spec = scaled_spec(model)
+        return sum(a.size for a, _ in spec.mlp.maps) + (0 if spec.J is None else spec.J.size)
     return sum(a.size for a, _ in affine_maps(model)[0])
 
 
