@@ -100,9 +100,7 @@ class MLPSpec:
 
     def key(self) -> str:
         """SHA-256 (hex) of the architecture and every weight."""
-        h = hashlib.sha256(repr(self.shape_key()).encode())
-        h.update(np.ascontiguousarray(self.weight_vector()).tobytes())
-        return h.hexdigest()
+        return _spec_key(self)
 
     def evaluate(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """The network on ``x`` (n_in,) or (B, n_in), in float64 numpy: the reference of the
@@ -113,6 +111,13 @@ class MLPSpec:
             if a:
                 h = _activate_np(h, self.activation)
         return h
+
+
+def _spec_key(spec: MLPSpec | ScaledMLPSpec) -> str:
+    """SHA-256 (hex) of ``spec.shape_key()`` and ``spec.weight_vector()``."""
+    h = hashlib.sha256(repr(spec.shape_key()).encode())
+    h.update(np.ascontiguousarray(spec.weight_vector()).tobytes())
+    return h.hexdigest()
 
 
 def _activate_np(h: NDArray[np.float64], name: str) -> NDArray[np.float64]:
@@ -244,13 +249,12 @@ class ScaledMLPSpec:
                                [self.q_min]])
 
     def shape_key(self) -> tuple:
+        """What a library with the weights as an input depends on."""
         return ("scaled", self.mlp.shape_key(), self.J is not None, self.q_floor)
 
     def key(self) -> str:
         """SHA-256 (hex) of the architecture and every weight."""
-        h = hashlib.sha256(repr(self.shape_key()).encode())
-        h.update(np.ascontiguousarray(self.weight_vector()).tobytes())
-        return h.hexdigest()
+        return _spec_key(self)
 
     def evaluate(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """The gains on ``x`` (n_in,) or (B, n_in), in float64 numpy: the reference of the
