@@ -59,11 +59,14 @@ SEED_TABLE2 = {"exact": (1.51, 0.0, 0.0), "network": (0.043, 0.021, 0.011)}
 """The seed's Table 2: computation time (s), MSE % of rho and of v."""
 
 
-PPO_BUDGET: dict[str, Any] = {"timesteps": 200_000}
-"""``PPOConfig`` fields of the ``--retrain`` PPO run (one seed, trained at omega_0 = 2)."""
+PPO_BUDGET: dict[str, Any] = {"timesteps": 600_000}
+"""Overrides of the tuned PPO configuration (``hyperno.rl._search.tuned_config``: VecNormalize,
+8 environments, the best of the 2026-12-22 search) for the ``--retrain`` run (one seed,
+trained at omega_0 = 2)."""
 PPO_SECONDS = 1200.0
-"""Wall-clock cap of that run (s): at about 1,000 steps/s alone (benchmarks/RESULTS.md), 200 k
-steps take 3-4 min on a quiet machine; the cap keeps a loaded one inside the hour."""
+"""Wall-clock cap of that run (s): the tuned configuration ran 1,000-2,000 steps/s on the
+loaded 2-core VM (benchmarks/RESULTS.md), so 600 k steps take 5-10 min; the cap keeps a loaded
+machine inside the hour."""
 
 
 class ReproduceError(HypernoError, ValueError):
@@ -678,7 +681,8 @@ def make_fig7(ctx: Context) -> Done:
                  f"x) (the paper's Fig. 7); model {name}")
     if not ppo:
         fig.text(0.5, 0.01, "PPO not trained in this run (hyperno reproduce --retrain trains "
-                 "it; ERRATA 13: untuned PPO blew up at omega_0 = 2 and 10 in our runs); the "
+                 "it; ERRATA 13: untuned PPO blew up at omega_0 = 2 and 10 in our runs, tuned "
+                 "PPO was bounded for one seed of two); the "
                  "middle column is the exact-kernel adaptive loop", ha="center", fontsize=9,
                  style="italic")
     fig.tight_layout(rect=(0, 0.03, 1, 1))
@@ -687,18 +691,20 @@ def make_fig7(ctx: Context) -> Done:
 
 
 def _ppo_runs(ctx: Context, *, T: float, N: int) -> dict[float, Any] | None:
-    """PPO trained at omega_0 = 2 (seed 0) with the quick budget, rolled out at 2 and 10; only
-    with ``--retrain`` (needs ``hyperno[rl]``)."""
+    """The tuned PPO (``tuned_config``, VecNormalize statistics frozen at evaluation) trained
+    at omega_0 = 2 (seed 0) with :data:`PPO_BUDGET`, rolled out at 2 and 10 (the rollout of
+    ``benchmarks/ppo_compare.py``); only with ``--retrain`` (needs ``hyperno[rl]``)."""
     if not ctx.options.retrain:
         return None
     try:
         from hyperno.envs import Hyperbolic2x2Options
-        from hyperno.rl._ppo import PPOConfig, rollout_ppo, train_seed
+        from hyperno.rl._ppo import rollout_ppo, train_seed
+        from hyperno.rl._search import tuned_config
     except ImportError as exc:  # stable-baselines3 or gymnasium missing
         log.warning("PPO not trained: %s (pip install 'hyperno[rl]')", exc)
         return None
     out = ctx.out / ".cache" / "ppo"
-    cfg = PPOConfig(**PPO_BUDGET)
+    cfg = tuned_config(**PPO_BUDGET)
     train_seed(out, 0, cfg, resume=(out / "seed0" / "state.json").is_file(),
                max_seconds=PPO_SECONDS)
     opts = Hyperbolic2x2Options(N=cfg.N, T=T, scheme=cfg.scheme)
@@ -819,7 +825,8 @@ def make_certificate(ctx: Context) -> Done:
         "available": True, "model": GAIN_MODEL, "N": net.N,
         "delta_c_test_point": m.delta_c, "relative_c_test_point": m.relative_c,
         "gain_error_test_point": err, "margin_over_error_test_point": m.delta_c / err,
-        "verdict": cert.verdict, "certified_fraction": cert.certified_fraction,
+        "verdict": cert.verdict, "proved_fraction": cert.proved_fraction,
+        "certified_fraction": cert.certified_fraction,
         "smallest_ratio": cert.smallest_ratio,
         "sampled_proved_fraction": cert.sampled["proved_fraction"],
         "adversarial_max_ratio": cert.adversarial["max_ratio"],
@@ -1072,8 +1079,11 @@ DIFFERENCES = {
     "fig5": "ERRATA 12: a model trained on direct draws of the family is out of distribution at "
             "every step of the adaptive loop; the loop-trained model is used when shipped.",
     "fig6": "The identifier uses the corrected boundary condition (ERRATA 2).",
-    "fig7": "Untuned stable-baselines3 PPO does not reproduce the paper's 'PPO works at "
-            "omega_0 = 2' (ERRATA 13; benchmarks/RESULTS.md).",
+    "fig7": "Untuned stable-baselines3 PPO blew up at omega_0 = 2 and 10; tuned (VecNormalize, "
+            "the best of a search over 8 configurations, 0.6-0.7 M steps) one seed of two "
+            "blew up and one held the norm near 0.07 at both frequencies without converging, "
+            "so 'works at 2, fails at 10' is not reproduced (ERRATA 13; benchmarks/RESULTS.md, "
+            "benchmarks/ppo_compare.py).",
     "fig8": "r0 uses V'(rho*) (ERRATA 3) and v* = 10 m/s from the fundamental diagram (ERRATA 4); "
             "the open loop decays (ERRATA 10).",
     "fig9": "As Table 2.",

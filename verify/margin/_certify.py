@@ -8,18 +8,25 @@ The error is compared with the margin three ways, each labelled:
 
 * **sampled**: held-out Latin-hypercube points; at each one both numbers are computed, so the
   comparison is a proof *for that point* (floating point, certified Hamiltonian test);
-* **adversarial**: bounded Nelder-Mead ascent of :math:`\|e\| / \delta_c` from several starts
-  (derivative-free, not gradient ascent): the largest ratio found is a *lower bound* on the sup;
-  a ratio >= 1 refutes the certificate (the point is saved);
-* **over cells**: the box is split into cells (in r and sigma_1 first). On each cell the
-  network's output comes from interval bound propagation (:func:`network_interval`) and from
-  affine arithmetic in the 5 parameters (:func:`network_affine`: it keeps the correlation of
-  the 4(N+1) inputs), both **sound** for the float32 network, rounding included, over the
-  exact ranges / Taylor forms of the paper's coefficient functions on the cell; the exact
-  gains' linearization (central differences) and variation over the cell and the margin's
-  minimum over the cell are taken from the cell's corners, centre and random points (an
-  **ESTIMATE**, not a bound: no derivative bound of the kernel map enters). A cell is
-  *certified* when the error bound is below the margin there.
+* **adversarial**: bounded Nelder-Mead ascent of :math:`\|e\| / \delta_c` from several starts,
+  then projected gradient ascent (:mod:`._adversarial`: the network by torch autograd, the
+  exact gains and the margin by central differences) from the worst samples and the
+  Nelder-Mead winner; the larger ratio found is a *lower bound* on the sup; a ratio >= 1
+  refutes the certificate (the point is saved);
+* **over cells, sound** (the verdict): branch and bound over cells of the box
+  (:func:`~hyperno.verify.margin._cell.refine_cells`); on each cell the small-gain certificate
+  of :mod:`._cell` (the loop at the centre with its exact gains, closed by the coefficient,
+  boundary and gain perturbations with sound bounds over the cell; the network's range from
+  interval bound propagation, :func:`network_interval`, and affine arithmetic in the 5
+  parameters, :func:`network_affine`, float32 rounding included) proves every frozen loop of
+  the cell stable, or not; unproved cells are bisected along the dimension of the largest
+  contribution while the budget lasts;
+* **over cells, estimated** (beside it, labelled): the exact gains' linearization (central
+  differences) and variation over the cell and the margin's minimum over the cell taken from
+  the cell's corners, centre and random points (an **ESTIMATE**, not a bound).
+
+Verdict: *certified* when every sound cell is proved, *refuted* by an adversarial
+counterexample, else *undecided* with the proved fraction of the box.
 """
 
 from __future__ import annotations
@@ -33,9 +40,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno._validation import HypernoError, ParameterError
+from hyperno._validation import HypernoError, ParameterError, check_int
 
+from ._adversarial import gradient_ascent, network_jacobian
 from ._box import PAPER_BOX
+from ._cell import (
+    SPLITS,
+    CellCertificate,
+    SoundCells,
+    cell_certificate,
+    coefficient_deviation,
+    refine_cells,
+)
 from ._margin import UnstableLoopError, complex_radius, gain_norm, stability_margin
 
 logger = logging.getLogger(__name__)
@@ -300,6 +316,15 @@ class Certificate:
     seconds: float
     epsilon0_log10: float | None = None
     notes: list[str] = field(default_factory=list)
+    sound: SoundCells | None = None
+    """The sound cells (:func:`~hyperno.verify.margin._cell.refine_cells`): the verdict."""
+    proved_fraction: float = 0.0
+    """Volume fraction of the box whose cells are proved (every frozen loop stable)."""
+    sound_smallest_ratio: float = 0.0
+    """Smallest ``delta_allowed / delta`` over the sound cells (> 1: proved)."""
+    sound_smallest_ratio_at: list[float] = field(default_factory=list)
+    epsilon0: dict | None = None
+    """Where epsilon_0 came from (``source``, ``young_weight``)."""
 
     def statements(self) -> list[str]:
         """One sentence each on what is proved and what is not."""
@@ -307,24 +332,54 @@ class Certificate:
             "Proved (floating point): at each sampled point the loop with the network's gains "
             "has its gain error below the certified margin delta_c, so it is stable there; the "
             "margin is exact for the discretized loop with frozen parameters.",
-            "Proved: the network's output range on each cell (interval bound propagation and "
-            "affine arithmetic over the exact coefficient ranges, float32 rounding included).",
-            "Estimated, not proved: the exact gains' variation and the margin's minimum over "
-            "each cell (sampled at corners, centre and random points), so a certified cell is a "
-            "strong estimate, not a proof.",
-            "The adversarial search gives a lower bound on the worst error/margin ratio only.",
+            "Proved (floating point): on each proved cell every frozen loop, at every "
+            "parameter point of the cell with the network's gains there, is stable: the loop "
+            "at the centre with its exact gains closed by the coefficient, boundary and gain "
+            "perturbations, each soundly bounded over the cell (the network's change by its "
+            "affine form, linear part by direction and remainder by norm, or by interval "
+            "bounds; float32 rounding included), passes the matrix small-gain test rho < 1 "
+            "with certified H-infinity norms.",
+            "Estimated, not proved: the estimated cell verdict beside it (the exact gains' "
+            "variation and the margin's minimum over each cell sampled at corners, centre and "
+            "random points).",
+            "The adversarial search (Nelder-Mead and projected gradient ascent) gives a lower "
+            "bound on the worst error/margin ratio only.",
+            "epsilon_0 is Theorem 3's number (from the upper estimates of its constants: a "
+            "certificate for the adaptive PDE loop, but of a size no network reaches).",
             "The claim for the PDE rests on the grid convergence of the margin "
             "(docs/certificate.md); the adaptive loop (moving estimates) is not covered by a "
             "frozen-parameter margin: see MonitoredKernels.",
         ]
 
+    def _eps_text(self) -> str:
+        if self.epsilon0_log10 is None:
+            why = (self.epsilon0 or {}).get("source", "not computed")
+            return f"epsilon_0 (Theorem 3's number): {why}"
+        src = self.epsilon0 or {}
+        nu = src.get("young_weight")
+        return (f"epsilon_0 (Theorem 3's number, from "
+                f"{src.get('source', 'the bounds JSON')}"
+                + (f", Young weight {nu:g}" if nu is not None else "")
+                + f") = 10^{self.epsilon0_log10:.1f}")
+
     def summary(self) -> str:
-        eps = ("epsilon_0 (Theorem 3) " + (f"10^{self.epsilon0_log10:.1f}"
-               if self.epsilon0_log10 is not None else "not given (--bounds-json)"))
+        eps = self._eps_text()
         s = self.sampled
-        return (f"verdict: {self.verdict.upper()} (N = {self.N}); certified fraction of the box "
+        where = ", ".join(f"{k} = {v:.4g}" for k, v in zip(self.box, self.sound_smallest_ratio_at,
+                                                          strict=False))
+        sound = ""
+        if self.sound is not None:
+            n_p = sum(c.proved for c in self.sound.certificates)
+            sound = (f"PROVED fraction of the box {100 * self.proved_fraction:.3g} % ({n_p} of "
+                     f"{len(self.sound.certificates)} cells, {self.sound.evaluated} examined; "
+                     f"sound small-gain cells); smallest allowed/actual gain deviation "
+                     f"{self.sound_smallest_ratio:.3g}"
+                     + (" (a cell where the plant variation alone fails the small-gain test)"
+                        if self.sound_smallest_ratio == 0 else "") + f" at {where}; ")
+        return (f"verdict: {self.verdict.upper()} (N = {self.N}); " + sound
+                + f"ESTIMATED cell verdict (sampled, not a proof): "
                 f"{100 * self.certified_fraction:.1f} % ({sum(c.certified for c in self.cells)}"
-                f" of {len(self.cells)} cells); smallest margin/error ratio "
+                f" of {len(self.cells)} cells), smallest margin/error ratio "
                 f"{self.smallest_ratio:.3g} at " + ", ".join(
                     f"{k} = {v:.4g}" for k, v in zip(self.box, self.smallest_ratio_at,
                                                      strict=True))
@@ -347,15 +402,34 @@ class Certificate:
                 "smallest_ratio": self.smallest_ratio,
                 "smallest_ratio_at": self.smallest_ratio_at,
                 "counterexample": self.counterexample, "seconds": self.seconds,
-                "epsilon0_log10": self.epsilon0_log10, "statements": self.statements(),
-                "notes": self.notes}
+                "epsilon0_log10": self.epsilon0_log10, "epsilon0": self.epsilon0,
+                "proved_fraction": self.proved_fraction,
+                "sound_smallest_ratio": self.sound_smallest_ratio,
+                "sound_smallest_ratio_at": self.sound_smallest_ratio_at,
+                "sound_cells": [] if self.sound is None else [
+                    {**c.to_dict(), "lower": a.tolist(), "upper": b.tolist(),
+                     "examined": ex, "kind": "sound (small-gain, floating point)"}
+                    for a, b, c, ex in zip(self.sound.lower, self.sound.upper,
+                                           self.sound.certificates, self.sound.examined,
+                                           strict=True)],
+                "statements": self.statements(), "notes": self.notes}
 
     def report(self) -> str:
         """A markdown report."""
         lines = ["# Gain-network certificate", "", self.summary(), "", "## What is proved", ""]
         lines += [f"- {s}" for s in self.statements()]
-        lines += ["", "## Cells", "", "| cell (lower .. upper) | error bound | margin (est.) | "
-                  "certified |", "|---|---|---|---|"]
+        if self.sound is not None:
+            lines += ["", "## Sound cells (the verdict)", "",
+                      "| cell (lower .. upper) | delta (sound) | allowed | rho | proved |",
+                      "|---|---|---|---|---|"]
+            for a, b, c in zip(self.sound.lower, self.sound.upper, self.sound.certificates,
+                               strict=True):
+                rng = "; ".join(f"{x:.4g}..{y:.4g}" for x, y in zip(a, b, strict=True))
+                lines.append(f"| {rng} | {c.delta:.3g} | {c.delta_allowed:.3g} | {c.rho:.3g} | "
+                             f"{c.proved} |")
+        lines += ["", "## Cells, estimated (sampled: not a proof)", "",
+                  "| cell (lower .. upper) | error bound | margin (est.) | "
+                  "certified (est.) |", "|---|---|---|---|"]
         for c in self.cells:
             rng = "; ".join(f"{a:.3g}..{b:.3g}" for a, b in zip(c.lower, c.upper, strict=True))
             lines.append(f"| {rng} | {c.error_bound:.3g} | {c.margin_estimate:.3g} | "
@@ -382,6 +456,8 @@ class _Evaluator:
         self.exact = ExactKernels.for_grid(1.0, 1.0, N)
         self.x = np.arange(N + 1) / N
         self.cache: dict[tuple, tuple] = {}
+        self.exact_cache: dict[tuple, NDArray] = {}
+        self.span = np.ones(5)
 
     def __call__(self, p: NDArray) -> tuple[NDArray, NDArray, float]:
         key = tuple(np.round(p, 14))
@@ -397,6 +473,16 @@ class _Evaluator:
             self.cache[key] = (k, kh, dlow)
         return self.cache[key]
 
+    def exact_gains(self, p: NDArray) -> NDArray[np.float64]:
+        """The exact gains at ``p`` (no margin), cached."""
+        key = tuple(np.round(p, 14))
+        if key in self.cache:
+            return self.cache[key][0]
+        if key not in self.exact_cache:
+            pl = _plant(p)
+            self.exact_cache[key] = np.concatenate(self.exact.gains(pl.sample(self.x), pl.r))
+        return self.exact_cache[key]
+
     def error(self, p: NDArray) -> tuple[float, float]:
         k, kh, d = self(p)
         e = kh - k
@@ -407,7 +493,10 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                     samples: int = 32, starts: int = 4, max_evals: int = 40,
                     cells: tuple[int, int] = (4, 2), cell_samples: int = 6,
                     budget: float = 240.0, seed: int = 0,
-                    epsilon0_log10: float | None = None, interval: Any = None) -> Certificate:
+                    epsilon0_log10: float | None = None, interval: Any = None,
+                    gradient_steps: int = 8, split: str = "combined",
+                    estimate_share: float = 0.25, epsilon0: dict | None = None,
+                    directional: bool = True) -> Certificate:
     """Certify a ``gain``-preset network over the paper's box (see the module text).
 
     Parameters
@@ -426,9 +515,25 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     cell_samples : int
         Random points per cell, besides its corners in (r, sigma_1) and its centre.
     budget : float
-        Seconds; the cell refinement stops when it is spent (cells left undecided).
+        Seconds for both cell refinements: the sound one (:func:`~hyperno.verify.margin.
+        _cell.refine_cells`, the verdict) and, with ``estimate_share`` of it, the sampled
+        estimate beside it; cells left are undecided.
     epsilon0_log10 : float, optional
         Theorem 3's epsilon_0 (log10), reported beside the margin.
+    gradient_steps : int
+        Steps of the projected gradient ascent from each start (0: Nelder-Mead only).
+    split : {"combined", "per-coefficient"}
+        The coefficient perturbation as one block or one per coefficient
+        (:func:`~hyperno.verify.margin._cell.centre_channels`).
+    estimate_share : float
+        Fraction of ``budget`` for the sampled (estimated) cell verdict.
+    epsilon0 : dict, optional
+        Where epsilon_0 came from and its Young weight (reported with it).
+    directional : bool
+        Where the norm bound does not prove a cell, try the network's linear part over it by
+        direction, one scalar block per parameter
+        (:func:`~hyperno.verify.margin._cell.directional_channels`), the gain block bounding the
+        remainder only; False: the norm bound alone.
     interval : callable, optional
         ``interval(c_lo, c_hi, r_lo, r_hi) -> (lo, hi)``, sound bounds on the network's output
         over an input box; default :func:`network_interval` of ``net`` (and then also the
@@ -441,8 +546,15 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         raise ParameterError(name="box", value=sorted(box), allowed=f"the keys {list(names)}")
     lo = np.array([box[k][0] for k in names], float)
     hi = np.array([box[k][1] for k in names], float)
+    if split not in SPLITS:
+        raise ParameterError(name="split", value=split, allowed=f"one of {SPLITS}")
+    if not 0.0 <= estimate_share <= 1.0:
+        raise ParameterError(name="estimate_share", value=estimate_share,
+                             allowed="0 <= estimate_share <= 1")
+    gradient_steps = check_int("gradient_steps", gradient_steps, low=0)
     N = int(net.N)
     ev = _Evaluator(net, N)
+    ev.span = hi - lo
     aff = None
     if interval is None:
         def interval(c_lo, c_hi, r_lo, r_hi):  # noqa: ANN001, ANN202
@@ -485,9 +597,23 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         r = errs[i, 0] / errs[i, 1] if errs[i, 1] > 0 else np.inf
         if r > best["ratio"]:
             best.update(ratio=r, p=p.copy())
+    nm_ratio, nm_at = float(best["ratio"]), best["p"].copy()
+    grad = {"max_ratio": None, "at": None, "starts": 0}
+    if gradient_steps > 0 and starts > 0:
+        seeds = [pts[k] for k in np.argsort(ratios)[:starts]] + [nm_at]
+        g_best, g_at, _ = gradient_ascent(
+            lambda p: _ratio(ev, p), lambda p, h: _grad_parts(ev, net, p, h), lo, hi, seeds,
+            steps=gradient_steps)
+        grad = {"max_ratio": g_best, "at": g_at.tolist(), "starts": len(seeds)}
+        if g_best > best["ratio"]:
+            best.update(ratio=g_best, p=g_at.copy())
     adversarial = {"max_ratio": float(best["ratio"]), "at": best["p"].tolist(),
-                   "starts": starts, "kind": "lower bound on the sup (Nelder-Mead, "
-                   "derivative-free)"}
+                   "starts": starts, "nelder_mead": {"max_ratio": nm_ratio,
+                                                     "at": nm_at.tolist()},
+                   "gradient": grad,
+                   "kind": "lower bound on the sup (the better of Nelder-Mead and projected "
+                   "gradient ascent: network by torch autograd, exact gains and delta_c by "
+                   "central differences)"}
     counter = None
     if best["ratio"] >= 1.0:
         p = best["p"]
@@ -503,14 +629,22 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                    "error_norm": float(ev.error(p)[0]), "delta_c": float(d),
                    "network_gains": kh.tolist(), "exact_gains": k.tolist(),
                    "network_loop_stable": stable, "network_loop_instability": absc}
-    # cells
+    # cells, sound: the verdict
+    span = hi - lo
+    t_cells = time.perf_counter()
+    sound = refine_cells(_sound_cell_fn(ev, interval, aff, split, directional),
+                         _initial_cells(lo, hi, cells),
+                         budget=max(budget * (1.0 - estimate_share)
+                                    - (t_cells - t0), 0.0) + 1e-9, span=span)
+    t_est = time.perf_counter()
+    # cells, estimated (sampled), beside it
     c_list = _initial_cells(lo, hi, cells)
     done: list[Cell] = []
-    span = hi - lo
     while c_list:
         clo, chi = c_list.pop(0)
         cell = _cell_verdict(ev, interval, clo, chi, cell_samples, rng, aff)
-        if cell.certified or time.perf_counter() - t0 > budget or counter is not None:
+        if (cell.certified or time.perf_counter() - t_est > budget * estimate_share
+                or counter is not None):
             done.append(cell)
             continue
         if np.max((chi - clo) / np.where(span > 0, span, 1)) < 1 / 64:
@@ -522,16 +656,23 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
         a_hi[j], b_lo[j] = mid, mid
         c_list += [(clo, a_hi), (b_lo, chi)]
     if c_list:
-        notes.append(f"{len(c_list)} cells not examined (budget)")
+        notes.append(f"{len(c_list)} estimated cells not examined (budget)")
+    n_left = sum(not e for e in sound.examined)
+    if n_left:
+        notes.append(f"{n_left} sound cells not examined within the budget (their enclosing "
+                     "cell's bound is reported)")
     vol = np.prod(np.where(span > 0, span, 1))
     frac = sum(np.prod(np.where(span > 0, c.upper - c.lower, 1)) / vol
                for c in done if c.certified)
     ratio_all = [(c.margin_estimate / c.error_bound if c.error_bound > 0 else np.inf,
                   0.5 * (c.lower + c.upper)) for c in done]
     rmin, at = min(ratio_all, key=lambda t: t[0])
+    s_ratio = [(c.ratio, 0.5 * (a + b)) for a, b, c in
+               zip(sound.lower, sound.upper, sound.certificates, strict=True)]
+    s_min, s_at = min(s_ratio, key=lambda t: t[0])
     if counter is not None:
         verdict = "refuted"
-    elif all(c.certified for c in done) and not c_list:
+    elif all(c.proved for c in sound.certificates):
         verdict = "certified"
     else:
         verdict = "undecided"
@@ -539,9 +680,101 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                       cells=done, certified_fraction=float(frac), smallest_ratio=float(rmin),
                       smallest_ratio_at=[float(v) for v in at], counterexample=counter,
                       seconds=time.perf_counter() - t0, epsilon0_log10=epsilon0_log10,
-                      notes=notes)
+                      notes=notes, sound=sound, proved_fraction=sound.proved_fraction(span),
+                      sound_smallest_ratio=float(s_min),
+                      sound_smallest_ratio_at=[float(v) for v in s_at], epsilon0=epsilon0)
     logger.debug("%s", out.summary())
     return out
+
+
+def _ratio(ev: _Evaluator, p: NDArray) -> tuple[float, NDArray, float]:
+    """``(||e|| / delta_c, e, delta_c)`` at ``p`` (inf where the loop has no margin)."""
+    k, kh, d = ev(p)
+    e = kh - k
+    n_e = gain_norm(e[:ev.N + 1], e[ev.N + 1:])
+    return (n_e / d if d > 0 else np.inf), e, d
+
+
+def _grad_parts(ev: _Evaluator, net: Any, p: NDArray, h: float
+                ) -> tuple[NDArray, NDArray, NDArray]:
+    """The Jacobians of the network's gains (torch autograd, else central differences) and of
+    the exact gains (central differences of the compiled solver), and delta_c's gradient
+    (central differences), at ``p`` with relative step ``h`` of the box."""
+    span = ev.span
+    Jh = network_jacobian(net, p, ev.x)
+    Jk = np.zeros((2 * (ev.N + 1), 5))
+    Jn = np.zeros_like(Jk)
+    dd = np.zeros(5)
+    for i in range(5):
+        step = np.zeros(5)
+        step[i] = h * span[i]
+        if step[i] == 0:
+            continue
+        kp, khp, dp = ev(p + step)
+        km, khm, dm = ev(p - step)
+        Jk[:, i] = (kp - km) / (2 * step[i])
+        Jn[:, i] = (khp - khm) / (2 * step[i])
+        dd[i] = (dp - dm) / (2 * step[i])
+    return (Jn if Jh is None else Jh), Jk, dd
+
+
+def _network_deviation(interval: Any, aff: Any, lo: NDArray, hi: NDArray, x: NDArray,
+                       kc: NDArray) -> tuple[NDArray, NDArray | None, NDArray | None]:
+    """Sound componentwise bounds on ``|g(p) - kc|`` over the cell (the smaller of the interval
+    and the affine bound), the affine form's linear part ``G`` (2(N+1), 5) and the bound
+    ``|z0 - kc| + rho`` on its remainder ``|g(p) - kc - G eps|`` (None without a form)."""
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, x)
+    g_lo, g_hi = interval(c_lo, c_hi, lo[4], hi[4])
+    dev = np.maximum(g_hi - kc, kc - g_lo)
+    if aff is None:
+        return dev, None, None
+    z0, G, rho = aff(lo, hi)
+    rem = np.abs(z0 - kc) + rho
+    return np.minimum(dev, rem + np.abs(G).sum(axis=1)), G, rem
+
+
+def _sound_cell_fn(ev: _Evaluator, interval: Any, aff: Any, split: str,  # noqa: ANN202
+                   directional: bool = True):
+    """The cell function of :func:`refine_cells`: the sound certificate of a cell and each
+    dimension's share of its rho (the plant blocks' and the network's variation)."""
+
+    def cell_fn(lo: NDArray, hi: NDArray) -> tuple[CellCertificate, NDArray]:
+        p0 = 0.5 * (lo + hi)
+        kc = ev.exact_gains(p0)
+        N = ev.N
+        c_lo, c_hi = paper_coefficient_ranges(lo, hi, ev.x)
+        dev, G, rho = _network_deviation(interval, aff, lo, hi, ev.x, kc)
+        pl = _plant(p0)
+        kw = {"plant_centre": pl, "gains_centre": (kc[:N + 1], kc[N + 1:]), "c_lo": c_lo,
+              "c_hi": c_hi, "split": split}
+        if G is not None and directional:
+            # the norm route, then the network's linear part by direction
+            cert = cell_certificate(lo, hi, g_dev=dev, g_linear=G, g_remainder=rho, **kw)
+        else:
+            cert = cell_certificate(lo, hi, g_dev=dev, **kw)
+        nm = cert.norms
+        if not np.all(np.isfinite(nm)):
+            return cert, (hi - lo) / np.where(ev.span > 0, ev.span, 1.0)
+        per = coefficient_deviation(c_lo, c_hi, pl.sample(ev.x), split="per-coefficient")
+        at = {b: i for i, b in enumerate(cert.blocks)}
+        g_coef = (nm[at["coef"], at["coef"]] if "coef" in at else
+                  np.array([nm[at[f"c{i}"], at[f"c{i}"]] for i in range(1, 5)]))
+        g_r, g_g = nm[at["r"], at["r"]], nm[-1, -1]
+        scores = np.zeros(5)
+        scores[:4] = per * g_coef
+        scores[4] = 0.5 * (hi[4] - lo[4]) * g_r
+        n = N + 1
+        if "g1" in at:  # the scalar blocks' loop gains
+            scores += np.array([nm[at[f"g{i + 1}"], -1] for i in range(5)])
+        elif G is not None:
+            scores += g_g * np.array([gain_norm(np.abs(G[:n, i]), np.abs(G[n:, i]))
+                                      for i in range(5)])
+        if G is not None:
+            w = ((hi - lo) / np.where(ev.span > 0, ev.span, 1.0)) ** 2
+            scores += g_g * gain_norm(rho[:n], rho[n:]) * w / max(float(w.sum()), 1e-300)
+        return cert, scores
+
+    return cell_fn
 
 
 def _initial_cells(lo: NDArray, hi: NDArray, cells: tuple[int, int]
@@ -597,17 +830,26 @@ def _cell_verdict(ev: _Evaluator, interval: Any, lo: NDArray, hi: NDArray, n_ran
                 certified=bool(bound < margin and margin > 0))
 
 
+def best_epsilon0(eps: dict | None) -> tuple[float, float] | None:
+    """``(log10 epsilon_0, Young weight)``: the largest of the upper estimates' values (each a
+    certificate of Theorem 3) in ``hyperno bounds --json``'s ``"epsilon0"``; None without."""
+    up = [u for u in ((eps or {}).get("upper") or []) if u and u.get("converged", True)]
+    if not up:
+        return None
+    u = max(up, key=lambda u: u["log10_epsilon0"])
+    return float(u["log10_epsilon0"]), float(u["young_weight"])
+
+
 def read_epsilon0(path: str) -> float | None:
-    """``log10 epsilon_0`` (upper estimates, Young weight 1) from ``hyperno bounds --json``."""
+    """``log10 epsilon_0`` (the best of the upper estimates over the Young weights, see
+    :func:`best_epsilon0`) from the JSON of ``hyperno bounds --json``."""
     import json
 
     data = json.loads(open(path).read())  # noqa: SIM115
-    up = (data.get("epsilon0") or {}).get("upper")
-    if not up:
-        return None
-    return float(up[0]["log10_epsilon0"])
+    best = best_epsilon0(data.get("epsilon0"))
+    return None if best is None else best[0]
 
 
 __all__ = ["Certificate", "CertifyError", "certify_network", "network_affine",
            "network_interval", "paper_coefficient_affine",
-           "paper_coefficient_ranges", "read_epsilon0", "VERDICTS"]
+           "paper_coefficient_ranges", "read_epsilon0", "best_epsilon0", "VERDICTS"]
