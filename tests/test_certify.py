@@ -139,8 +139,9 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
         rc = main(["certify", "--model", str(ckpt), "--scenario", "paper-2x2", "--samples", "4",
                    "--starts", "1", "--cells", "1", "1", "--budget", "5", "--no-epsilon0",
                    "--gradient-steps", "2",
-                   "--json", str(tmp_path / "c.json"), "--report", str(tmp_path / "c.md")])
-    data = json.loads((tmp_path / "c.json").read_text())
+                   "--json", str(tmp_path / "new" / "dir" / "c.json"),  # folders created
+                   "--report", str(tmp_path / "c.md")])
+    data = json.loads((tmp_path / "new" / "dir" / "c.json").read_text())
     assert rc == {"certified": 0, "refuted": 4, "undecided": 5}[data["verdict"]]
     assert "verdict:" in out.getvalue() and (tmp_path / "c.md").read_text().startswith("#")
     assert "PROVED fraction of the box" in out.getvalue() and data["sound_cells"]
@@ -155,8 +156,12 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
                      "--scenario", "paper-2x2"]) == 2
         assert main(["certify", "--model", str(coarse), "--scenario", "paper-2x2"]) == 2
         assert main(["certify", "--model", str(other), "--scenario", "paper-2x2"]) == 2
+        # an existing output is refused before any work (the one overwrite policy)
+        assert main(["certify", "--model", str(ckpt), "--scenario", "paper-2x2",
+                     "--report", str(tmp_path / "c.md")]) == 2
     lines = [s for s in err.getvalue().splitlines() if s.startswith("hyperno: error")]
-    assert len(lines) == 4 and "paper-arz" in lines[0]
+    assert len(lines) == 5 and "paper-arz" in lines[0]
+    assert "c.md exists; pass --overwrite" in lines[4]
     # a missing file is read as a shipped model's name too, and the line lists the shipped ones
     assert "paper-2x2-gain" in lines[1] and "none.pt" in lines[1]
     assert "spectral abscissa" in lines[2] and "N = 6" in lines[2]

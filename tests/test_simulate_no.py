@@ -52,7 +52,8 @@ def test_simulate_adaptive_no_2x2(ckpt: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "figs"
     assert main(["simulate", "--scenario", "paper-2x2", "--controller", "adaptive-no",
                  "--model", str(ckpt), "--N", str(N), "--T", "3", "--plot", str(out)]) == 0
-    printed = capsys.readouterr().out
+    cap = capsys.readouterr()
+    printed = cap.out
     norms = dict(re.findall(r"(\S+): \|\|\(u, m\)\|\| \S+ at t = 0 -> (\S+) at t = 3 s", printed))
     assert set(norms) == {"adaptive", "adaptive-no"}, printed
     # the network's loop stays bounded and near the exact loop (zero gains blow up here)
@@ -62,6 +63,8 @@ def test_simulate_adaptive_no_2x2(ckpt: Path, tmp_path: Path, capsys) -> None:
     assert m, printed
     ood, calls, rel = int(m[1]), int(m[2]), float(m[3])
     assert calls == 601 and 0 <= ood <= calls
+    # out-of-distribution inputs are warned about on stderr, and only then
+    assert ("outside the model's training distribution" in cap.err) == (ood > 0), cap.err
     assert 0 < rel < np.inf  # its value: test_gain_error_is_the_exact_gains_of_the_estimates
     names = sorted(f.name for f in out.iterdir())
     assert names == [f"paper-2x2_adaptive-no_{k}.png" for k in ("estimates", "kernels", "states")]
@@ -156,7 +159,8 @@ def test_bad_model_input(ckpt: Path, tmp_path: Path, capsys) -> None:
     assert main([*base, "--controller", "adaptive-no", "--model", str(ckpt)]) == 2
     _one_line_error(capsys, str(ckpt), "N = 20", "N = 80", "--N 20")
     # another plant: the 2x2 model in the ARZ loop (other transport speeds)
-    assert main(["simulate", "--scenario", "paper-arz", "--T", "1", "--N", str(N),
+    # (checked before the grid: no '--N' advice that would then fail on the plant)
+    assert main(["simulate", "--scenario", "paper-arz", "--T", "1",
                  "--controller", "adaptive-no", "--model", str(ckpt)]) == 2
     _one_line_error(capsys, str(ckpt), "lam = 1", "paper-arz")
     # another hyperno version

@@ -282,10 +282,13 @@ def test_train_cli_trains_resumes_and_reports_bad_input(data, tmp_path, monkeypa
     assert f"resuming {ck} at step {first.step} of {again.step}" in capsys.readouterr().out
     # resuming a finished checkpoint says so and keeps it; a shorter schedule is refused
     args = _train_parser().parse_args(argv[:7] + ["--resume", "--no-progress"])
-    before = ck.read_bytes(), ck.stat().st_mtime_ns
+    png = tmp_path / "m.loss.png"
+    before = [(f.read_bytes(), f.stat().st_mtime_ns) for f in (ck, png)]
     assert args.func(args) == 0 and load_checkpoint(ck).step == again.step
-    assert (ck.read_bytes(), ck.stat().st_mtime_ns) == before  # not rewritten
-    assert "has finished its 4 epochs; nothing to train" in capsys.readouterr().out
+    # neither the checkpoint nor its figure is rewritten, and no "wrote" is claimed
+    assert [(f.read_bytes(), f.stat().st_mtime_ns) for f in (ck, png)] == before
+    said = capsys.readouterr().out
+    assert "has finished its 4 epochs; nothing to train" in said and "wrote" not in said
     # bad input: one line naming the problem from the CLI's entry point, exit status 2
     from hyperno.cli import main
 

@@ -168,6 +168,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
               f"max absolute {errors['abs'].max():.3e}")
         if monitor is not None:
             print(monitor.summary())
+        if net.ood_count and args.on_ood == "count":
+            log.warning("%d of %d network evaluations (%.0f %%) were outside the model's "
+                        "training distribution: its gains there are extrapolations and the run "
+                        "above is not a test of the model; --on-ood fallback uses the exact "
+                        "gains there", net.ood_count, net.calls, 100 * net.ood_count / net.calls)
     if out is not None:
         with progress("writing the figures"):
             files = (_write_figures(args, sc, runs, out, _plots) if net is None else

@@ -66,13 +66,14 @@ def network_provider(path: str, *, N: int, lam: float, mu: float, scenario: str,
     # missing, truncated, another format or version: CheckpointError
     ck = load_checkpoint(file, check_version=not shipped)
     g = ck.grid
-    if int(g["N"]) != N:
-        raise CLIError(f"--model {path} was trained on a grid of N = {g['N']} intervals; this run "
-                       f"uses N = {N}. Pass --N {g['N']}, or train a model on N = {N}.")
+    # the plant first: a model of another plant is not fixed by another --N
     for name, want in (("lam", lam), ("mu", mu)):
         if not np.isclose(float(g[name]), want, rtol=1e-9, atol=0.0):
             raise CLIError(f"--model {path} was trained for {name} = {g[name]:g}; scenario "
                            f"{scenario} has {name} = {want:g} (a model of another plant).")
+    if int(g["N"]) != N:
+        raise CLIError(f"--model {path} was trained on a grid of N = {g['N']} intervals; this run "
+                       f"uses N = {N}. Pass --N {g['N']}, or train a model on N = {N}.")
     torch.set_num_threads(1)
     return NetworkKernels(ck.model, on_ood=on_ood, name=path if shipped else str(file),
                           lam=float(g["lam"]), mu=float(g["mu"]))

@@ -140,9 +140,11 @@ def run_train(args: argparse.Namespace) -> int:
                 raise CLIError(f"--epochs {args.epochs}: the checkpoint {out} has already "
                                f"trained {done // trainer.steps_per_epoch} epochs; give at "
                                "least that many.")
-            print(f"resuming {out} at step {done} of {total}" if done < total else
-                  f"{out} has finished its {total // trainer.steps_per_epoch} epochs; nothing "
-                  "to train (give a larger --epochs to extend the schedule)")
+            if done == total:  # nothing written: the checkpoint and its figure stay as they are
+                print(f"{out} has finished its {total // trainer.steps_per_epoch} epochs; "
+                      "nothing to train (give a larger --epochs to extend the schedule)")
+                return 0
+            print(f"resuming {out} at step {done} of {total}")
         else:
             preset = args.preset or "gain"
             size = {k: v for k, v in (("width", args.width), ("depth", args.depth),

@@ -22,6 +22,7 @@ CERTIFY_SCENARIOS = ("paper-2x2",)
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``certify`` on ``subparsers``; returns its parser."""
     from .._common import _int_at_least, _positive_float
+    from .._outputs import add_overwrite
 
     c = subparsers.add_parser(
         "certify", help="certify a trained gain network against the loop's stability margin",
@@ -67,6 +68,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                         "Nelder-Mead only)")
     c.add_argument("--seed", type=_int_at_least(0), default=0,
                    help="seed of the held-out sample and the cells' random points")
+    add_overwrite(c, "--json, --report and --counterexample")
     c.set_defaults(func=run_certify)
     return c
 
@@ -83,7 +85,7 @@ def run_certify(args: argparse.Namespace) -> int:
     from hyperno.verify.margin._certify import CertifyError, certify_network
 
     from .._common import CLIError
-    from .._outputs import check_output_file
+    from .._outputs import check_output_file, refuse_existing
 
     torch.set_num_threads(1)
     if args.scenario not in CERTIFY_SCENARIOS:
@@ -92,6 +94,8 @@ def run_certify(args: argparse.Namespace) -> int:
     for what in ("json", "report", "counterexample"):
         if getattr(args, what) is not None:
             check_output_file(getattr(args, what), what=f"--{what}")
+            # before any work: an existing file is refused (the one overwrite policy)
+            refuse_existing([getattr(args, what)], what=f"--{what}", overwrite=args.overwrite)
     ck = load_checkpoint(resolve_model(args.model))
     if ck.config.preset != "gain":
         raise CertifyError(f"--model {args.model} is a {ck.config.preset!r} model; certify "
@@ -121,6 +125,9 @@ def run_certify(args: argparse.Namespace) -> int:
     print(cert.summary())
     for s in cert.statements():
         print(f"  - {s}")
+    for n in cert.notes:
+        if n != note:  # printed above
+            print(f"note: {n}")
     if cert.counterexample is not None:
         path = args.counterexample or Path(args.model).with_suffix(".counterexample.json")
         check_output_file(path, what="the counterexample")
@@ -198,6 +205,8 @@ def _family_note(net, args: argparse.Namespace) -> str | None:
 
 
 def _write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically, creating its folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(str(path) + ".tmp")
     tmp.write_text(text)
     tmp.replace(path)
