@@ -30,6 +30,7 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
         refuse_existing([plot], what="--plot", overwrite=args.overwrite)
     check_kernel_memory(args.N, plot=plot is not None, available=available_memory())
     plant = PRESETS[args.preset]()
+    t0 = time.perf_counter()  # the first solve's time includes any build below
     if args.backend == "compiled":
         from hyperno.discretize.kernels._march import c_march_available
 
@@ -37,7 +38,6 @@ def _cmd_kernel(args: argparse.Namespace) -> int:
         # build; the per-grid CasADi library (announced here) only where the march can't build
         if not c_march_available():
             _announce_compile(args.N)
-    t0 = time.perf_counter()
     with progress("building (or loading) and running the kernel solver"
                   if args.backend == "compiled" else "solving the kernels"):
         sol = solve_kernels(plant, args.N, kernel_form=args.kernel_form, backend=args.backend)
