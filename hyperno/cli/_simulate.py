@@ -114,6 +114,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
           + f", dt = {dt:g} s, N = {N}, T = {T:g} s"
           + ("" if args.controller == "open-loop" else f", {args.backend} kernel solver"))
     if built is not None:
+        if no.NO in names:
+            built += ("; the network's loop is built (or loaded) in its run" if monitor is None
+                      else "; the monitored network is called from Python at each kernel "
+                      "update (the monitor's checks run outside the C step)")
         print(built)
     runs = {}
     blew_up: list[str] = []
