@@ -367,27 +367,29 @@ class Certificate:
         s = self.sampled
         where = ", ".join(f"{k} = {v:.4g}" for k, v in zip(self.box, self.sound_smallest_ratio_at,
                                                           strict=False))
-        sound = ""
+        lines = [f"verdict: {self.verdict.upper()} (N = {self.N}, {self.seconds:.0f} s)"]
         if self.sound is not None:
             n_p = sum(c.proved for c in self.sound.certificates)
-            sound = (f"PROVED fraction of the box {100 * self.proved_fraction:.3g} % ({n_p} of "
-                     f"{len(self.sound.certificates)} cells, {self.sound.evaluated} examined; "
-                     f"sound small-gain cells); smallest allowed/actual gain deviation "
-                     f"{self.sound_smallest_ratio:.3g}"
-                     + (" (a cell where the plant variation alone fails the small-gain test)"
-                        if self.sound_smallest_ratio == 0 else "") + f" at {where}; ")
-        return (f"verdict: {self.verdict.upper()} (N = {self.N}); " + sound
-                + f"ESTIMATED cell verdict (sampled, not a proof): "
-                f"{100 * self.certified_fraction:.1f} % ({sum(c.certified for c in self.cells)}"
-                f" of {len(self.cells)} cells), smallest margin/error ratio "
-                f"{self.smallest_ratio:.3g} at " + ", ".join(
-                    f"{k} = {v:.4g}" for k, v in zip(self.box, self.smallest_ratio_at,
-                                                     strict=True))
-                + f"; sampled ({s['n']} held-out points, {100 * s['proved_fraction']:.0f} % "
-                f"proved stable): max ||e|| = {s['max_error']:.3g}, "
-                f"min delta_c = {s['min_margin']:.3g}, min ratio {s['min_ratio']:.3g}; "
-                f"adversarial max error/margin {self.adversarial['max_ratio']:.3g} (a lower "
-                f"bound on the sup); {eps}; {self.seconds:.0f} s")
+            lines.append(
+                f"PROVED fraction of the box {100 * self.proved_fraction:.3g} % ({n_p} of "
+                f"{len(self.sound.certificates)} cells, {self.sound.evaluated} examined; sound "
+                f"small-gain cells); smallest allowed/actual gain deviation "
+                f"{self.sound_smallest_ratio:.3g}"
+                + (" (a cell where the plant variation alone fails the small-gain test)"
+                   if self.sound_smallest_ratio == 0 else "") + f" at {where}")
+        lines.append(
+            f"ESTIMATED cell verdict (sampled, not a proof): {100 * self.certified_fraction:.1f}"
+            f" % ({sum(c.certified for c in self.cells)} of {len(self.cells)} cells), smallest "
+            f"margin/error ratio {self.smallest_ratio:.3g} at " + ", ".join(
+                f"{k} = {v:.4g}" for k, v in zip(self.box, self.smallest_ratio_at, strict=True)))
+        lines.append(f"sampled ({s['n']} held-out points, {100 * s['proved_fraction']:.0f} % "
+                     f"proved stable): max ||e|| = {s['max_error']:.3g}, min delta_c = "
+                     f"{s['min_margin']:.3g}, min ratio {s['min_ratio']:.3g}")
+        lines.append(f"adversarial max error/margin {self.adversarial['max_ratio']:.3g} (a lower "
+                     "bound on the sup)")
+        lines.append(eps)
+        # one labelled line per comparison (a terminal and the report's markdown alike)
+        return "\n".join(lines[:1] + [f"  {ln}" for ln in lines[1:]])
 
     def to_dict(self) -> dict[str, Any]:
         return {"verdict": self.verdict, "N": self.N, "box": self.box,
@@ -416,7 +418,9 @@ class Certificate:
 
     def report(self) -> str:
         """A markdown report."""
-        lines = ["# Gain-network certificate", "", self.summary(), "", "## What is proved", ""]
+        lines = ["# Gain-network certificate", "",
+                 *(f"- {ln.strip()}" for ln in self.summary().splitlines()), "",
+                 "## What is proved", ""]
         lines += [f"- {s}" for s in self.statements()]
         if self.sound is not None:
             lines += ["", "## Sound cells (the verdict)", "",

@@ -84,7 +84,7 @@ def run_certify(args: argparse.Namespace) -> int:
     from hyperno.verify import PAPER_BOX, UnstableLoopError, stability_margin
     from hyperno.verify.margin._certify import CertifyError, certify_network
 
-    from .._common import CLIError
+    from .._common import CLIError, progress
     from .._outputs import check_output_file, refuse_existing
 
     torch.set_num_threads(1)
@@ -115,10 +115,12 @@ def run_certify(args: argparse.Namespace) -> int:
     except UnstableLoopError as exc:
         raise CLIError(f"{args.scenario} on the model's grid N = {N}: {exc}") from exc
     eps, eps_src = _epsilon0(args)
-    cert = certify_network(net, box=dict(PAPER_BOX), samples=args.samples,
-                           starts=args.starts, cells=tuple(args.cells), budget=args.budget,
-                           seed=args.seed, epsilon0_log10=eps, epsilon0=eps_src,
-                           gradient_steps=args.gradient_steps)
+    with progress(f"certifying {args.model} over the {args.scenario} box (cells: "
+                  f"{args.budget:g} s budget)"):
+        cert = certify_network(net, box=dict(PAPER_BOX), samples=args.samples,
+                               starts=args.starts, cells=tuple(args.cells),
+                               budget=args.budget, seed=args.seed, epsilon0_log10=eps,
+                               epsilon0=eps_src, gradient_steps=args.gradient_steps)
     if note is not None:
         cert.notes.append(note)
         print(f"note: {note}")
