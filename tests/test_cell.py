@@ -297,3 +297,113 @@ def test_network_jacobian_against_central_differences(net):
         fd = (gp - gm) / (2 * h)
         # the float32 weights' values in float64 both ways: agreement to the step's O(h^2)
         assert np.max(np.abs(J[:, i] - fd)) < 1e-5 * max(1.0, np.max(np.abs(J[:, i])))
+
+
+# --- cell_certificate checks its input up front (one ParameterError naming the argument) ---
+
+def _valid_cell_kwargs() -> dict:
+    """A small valid cell around the box's centre with no gain deviation."""
+    pc = 0.5 * (LO + HI)
+    lo, hi = pc - 0.001 * (HI - LO), pc + 0.001 * (HI - LO)
+    c_lo, c_hi = paper_coefficient_ranges(lo, hi, X)
+    return {"lo": lo, "hi": hi, "plant_centre": _plant(pc),
+            "gains_centre": tuple(np.split(_exact(pc), 2)), "c_lo": c_lo, "c_hi": c_hi,
+            "g_dev": np.zeros(2 * N + 2)}
+
+
+def _swap(v: np.ndarray, i: tuple, value: float) -> np.ndarray:
+    out = np.array(v, dtype=float)
+    out[i] = value
+    return out
+
+
+def test_valid_cell_input_is_accepted_and_proved():
+    """The checks refuse nothing valid: the small central cell with the exact gains (no gain
+    deviation) is proved, with an infinite g_dev bound too (the norm route disabled)."""
+    cert = cell_certificate(**_valid_cell_kwargs())
+    assert cert.proved and cert.delta == 0.0
+    kw = _valid_cell_kwargs()
+    kw["lo"] = kw["hi"].copy()  # a degenerate cell (lo == hi) is a valid cell
+    assert cell_certificate(**kw).proved
+    kw = {**_valid_cell_kwargs(), "g_dev": np.full(2 * N + 2, np.inf)}
+    assert not cell_certificate(**kw).proved
+
+
+def _gains(kw: dict, i: int, value: object) -> tuple:
+    g = list(kw["gains_centre"])
+    g[i] = value
+    return tuple(g)
+
+
+BAD_CELL_INPUT = [
+    ("lo", lambda kw: kw["lo"][:4], "shape (5,)"),
+    ("hi", lambda kw: np.append(kw["hi"], 1.0), "shape (5,)"),
+    ("lo", lambda kw: _swap(kw["lo"], (2,), np.nan), "finite"),
+    ("hi", lambda kw: _swap(kw["hi"], (4,), np.inf), "finite"),
+    ("lo", lambda kw: _swap(kw["lo"], (4,), kw["hi"][4] + 0.1), "lo <= hi"),
+    ("gains_centre[1]", lambda kw: _gains(kw, 1, kw["gains_centre"][1][:-1]), "(21,)"),
+    ("gains_centre[0]", lambda kw: _gains(kw, 0, _swap(kw["gains_centre"][0], (3,), np.nan)),
+     "finite"),
+    ("gains_centre", lambda kw: (np.zeros(2), np.zeros(2)), "N >= 2"),
+    ("gains_centre", lambda kw: kw["gains_centre"][0], "pair"),
+    ("c_lo", lambda kw: kw["c_lo"][:, :-1], "(4, 21)"),
+    ("c_hi", lambda kw: kw["c_hi"][:3], "(4, 21)"),
+    ("c_hi", lambda kw: _swap(kw["c_hi"], (0, 0), np.nan), "finite"),
+    ("c_lo", lambda kw: _swap(kw["c_lo"], (1, 5), kw["c_hi"][1, 5] + 1.0), "c_lo <= c_hi"),
+    ("g_dev", lambda kw: np.zeros(2 * N + 1), "(42,)"),
+    ("g_dev", lambda kw: np.zeros(N + 1), "(42,)"),
+    ("g_dev", lambda kw: _swap(kw["g_dev"], (7,), -1e-3), ">= 0"),
+    ("g_dev", lambda kw: _swap(kw["g_dev"], (0,), np.nan), ">= 0"),
+]
+
+
+@pytest.mark.parametrize(("name", "bad", "allowed"), BAD_CELL_INPUT,
+                         ids=[f"{n}-{i}" for i, (n, _, _) in enumerate(BAD_CELL_INPUT)])
+def test_bad_cell_input_names_the_argument(monkeypatch, name, bad, allowed):
+    """Each rule: one ParameterError naming the argument and what is allowed, raised before
+    the centre loop is assembled (``centre_channels`` is not reached)."""
+    from hyperno._validation import ParameterError
+    from hyperno.verify.margin import _cell
+
+    kw = _valid_cell_kwargs()
+    key = name.split("[")[0]
+    kw[key] = bad(kw)
+
+    def no_work(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise AssertionError("centre_channels reached before the input was checked")
+
+    monkeypatch.setattr(_cell, "centre_channels", no_work)
+    with pytest.raises(ParameterError) as exc:
+        _cell.cell_certificate(**kw)
+    assert exc.value.name == name
+    msg = str(exc.value)
+    assert name in msg and allowed in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize(("extra", "name", "allowed"), [
+    ({"g_linear": np.zeros((2 * N + 2, 5))}, "g_remainder", "g_linear"),
+    ({"g_remainder": np.zeros(2 * N + 2)}, "g_linear", "g_remainder"),
+    ({"g_linear": np.zeros((2 * N + 1, 5)), "g_remainder": np.zeros(2 * N + 2)}, "g_linear",
+     "(42, m)"),
+    ({"g_linear": np.full((2 * N + 2, 5), np.nan), "g_remainder": np.zeros(2 * N + 2)},
+     "g_linear", "finite"),
+    ({"g_linear": np.zeros((2 * N + 2, 5)), "g_remainder": -np.ones(2 * N + 2)},
+     "g_remainder", ">= 0"),
+    ({"scheme": "upwind9"}, "scheme", "upwind2"),
+    ({"split": "blocks"}, "split", "combined"),
+    ({"tol": 0.0}, "tol", "> 0"),
+    ({"tol": 1.5}, "tol", "< 1"),
+    ({"plant_centre": "paper-2x2"}, "plant_centre", "Plant2x2"),
+])
+def test_bad_cell_options_name_the_argument(monkeypatch, extra, name, allowed):
+    from hyperno._validation import ParameterError
+    from hyperno.verify.margin import _cell
+
+    def no_work(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise AssertionError("centre_channels reached before the input was checked")
+
+    monkeypatch.setattr(_cell, "centre_channels", no_work)
+    with pytest.raises(ParameterError) as exc:
+        _cell.cell_certificate(**{**_valid_cell_kwargs(), **extra})
+    assert exc.value.name == name
+    assert name in str(exc.value) and allowed in str(exc.value)

@@ -46,7 +46,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hyperno._validation import ParameterError
+from hyperno._validation import (
+    ParameterError,
+    ParameterTypeError,
+    check_choice,
+    check_real,
+)
 from hyperno.symbolic import Plant2x2
 
 from ._hinf import hinf_norm, seed_grid
@@ -318,14 +323,29 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
         (``method``).
     scheme, split : str
     tol : float
-        Slack of the Hamiltonian certificates.
+        Slack of the Hamiltonian certificates (0 < tol < 1).
 
     Returns
     -------
     CellCertificate
+
+    Raises
+    ------
+    ParameterError
+        Before any work, naming the argument: ``lo``, ``hi`` not finite of shape (5,) or
+        ``lo > hi`` somewhere; ``gains_centre`` not two finite arrays of one shape (N+1,),
+        N >= 2; ``c_lo``, ``c_hi`` not finite of shape (4, N+1) or ``c_lo > c_hi``;
+        ``g_dev`` (and ``g_remainder``) not of shape (2N+2,) with values >= 0 (``inf``: no
+        bound); ``g_linear`` not finite of shape (2N+2, m), or given without ``g_remainder``
+        (or the reverse); ``scheme``, ``split`` unknown; ``tol`` outside (0, 1).
+    ParameterTypeError
+        ``plant_centre`` is not a :class:`~hyperno.symbolic.Plant2x2`.
     """
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    Ku, Km = (np.asarray(g, float) for g in gains_centre)
+    lo, hi, Ku, Km, c_lo, c_hi, g_dev, g_linear, g_remainder = _check_cell_inputs(
+        lo, hi, plant_centre, gains_centre, c_lo, c_hi, g_dev, g_linear, g_remainder)
+    scheme = check_choice("scheme", scheme, _schemes())
+    split = check_choice("split", split, SPLITS)
+    tol = check_real("tol", tol, low=0.0, high=1.0, low_open=True, high_open=True)
     N = Ku.size - 1
     ch = centre_channels(plant_centre, N, Ku, Km, scheme=scheme, split=split)
     x = np.arange(N + 1) / N
@@ -364,6 +384,92 @@ def cell_certificate(lo: NDArray, hi: NDArray, *, plant_centre: Plant2x2,
     dirc = _verdict(lo, hi, chd.names, ad, gain_deviation(g_remainder), nd, okd, absc,
                     "directional")
     return dirc if (dirc.proved or dirc.rho < out.rho) else out
+
+
+def _schemes() -> tuple[str, ...]:
+    from hyperno.discretize.plants._transport import SCHEMES as schemes
+
+    return tuple(schemes)
+
+
+def _array(name: str, value: object, shape: tuple[int | None, ...], what: str, *,
+           bound: bool = False) -> NDArray[np.float64]:
+    """``value`` as a float array of ``shape`` (None: any length >= 1), finite, or for a
+    ``bound`` >= 0 with ``inf`` allowed; else :class:`ParameterError` naming ``name``."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a numeric array of shape {what}; got "
+                             f"{type(value).__name__}.", name=name, value=value,
+                             allowed=f"an array of shape {what}") from None
+    if arr.ndim != len(shape) or any(n is not None and m != n for m, n in
+                                     zip(arr.shape, shape, strict=True)) or arr.size == 0:
+        raise ParameterError(f"{name} must have shape {what}; got shape {arr.shape}.",
+                             name=name, value=arr.shape, allowed=f"shape {what}")
+    if bound:
+        if np.any(np.isnan(arr)) or np.any(arr < 0):
+            bad = arr[np.isnan(arr) | (arr < 0)][0]
+            raise ParameterError(f"{name} holds {bad!r}; allowed: bounds >= 0 (inf: no bound).",
+                                 name=name, value=float(bad), allowed=">= 0 (inf: no bound)")
+    elif not np.all(np.isfinite(arr)):
+        bad = arr[~np.isfinite(arr)][0]
+        raise ParameterError(f"{name} holds {bad!r}; allowed: finite values.", name=name,
+                             value=float(bad), allowed="finite values")
+    return arr
+
+
+def _ordered(names: tuple[str, str], low: NDArray, high: NDArray) -> None:
+    """``low <= high`` elementwise, else :class:`ParameterError` naming the first index."""
+    bad = np.argwhere(low > high)
+    if bad.size:
+        i = tuple(int(k) for k in bad[0])
+        idx = i[0] if len(i) == 1 else i
+        raise ParameterError(f"{names[0]}[{idx}] = {low[i]:g} > {names[1]}[{idx}] = "
+                             f"{high[i]:g}; allowed: {names[0]} <= {names[1]} elementwise.",
+                             name=names[0], value=float(low[i]),
+                             allowed=f"<= {names[1]} elementwise")
+
+
+def _check_cell_inputs(lo: object, hi: object, plant_centre: object, gains_centre: object,
+                       c_lo: object, c_hi: object, g_dev: object, g_linear: object,
+                       g_remainder: object) -> tuple:
+    """The arrays of :func:`cell_certificate`, checked (see its Raises)."""
+    lo = _array("lo", lo, (5,), "(5,)")
+    hi = _array("hi", hi, (5,), "(5,)")
+    _ordered(("lo", "hi"), lo, hi)
+    if not isinstance(plant_centre, Plant2x2):
+        raise ParameterTypeError(f"plant_centre must be a Plant2x2; got "
+                                 f"{type(plant_centre).__name__}.", name="plant_centre",
+                                 value=plant_centre, allowed="a Plant2x2")
+    try:
+        Ku, Km = gains_centre  # type: ignore[misc]
+    except (TypeError, ValueError):
+        raise ParameterError("gains_centre must be a pair (Ku, Km) of arrays of shape (N+1,).",
+                             name="gains_centre", value=gains_centre,
+                             allowed="a pair (Ku, Km)") from None
+    Ku = _array("gains_centre[0]", Ku, (None,), "(N+1,)")
+    if Ku.size < 3:
+        raise ParameterError(f"gains_centre has {Ku.size} nodes, so N = {Ku.size - 1}; "
+                             "allowed: N >= 2 (arrays of shape (N+1,)).", name="gains_centre",
+                             value=Ku.size - 1, allowed="N >= 2")
+    N = Ku.size - 1
+    Km = _array("gains_centre[1]", Km, (N + 1,), f"({N + 1},) like gains_centre[0]")
+    c_lo = _array("c_lo", c_lo, (4, N + 1), f"(4, {N + 1}) (4, N+1)")
+    c_hi = _array("c_hi", c_hi, (4, N + 1), f"(4, {N + 1}) (4, N+1)")
+    _ordered(("c_lo", "c_hi"), c_lo, c_hi)
+    n2 = 2 * N + 2
+    g_dev = _array("g_dev", g_dev, (n2,), f"({n2},) (2N+2,)", bound=True)
+    if (g_linear is None) != (g_remainder is None):
+        given, missing = ("g_linear", "g_remainder") if g_remainder is None else \
+            ("g_remainder", "g_linear")
+        raise ParameterError(f"{given} was given without {missing}; the directional route "
+                             "needs both (or neither).", name=missing, value=None,
+                             allowed=f"an array, as {given} is given")
+    if g_linear is not None:
+        g_linear = _array("g_linear", g_linear, (n2, None), f"({n2}, m) (2N+2, m)")
+        g_remainder = _array("g_remainder", g_remainder, (n2,), f"({n2},) (2N+2,)",
+                             bound=True)
+    return lo, hi, Ku, Km, c_lo, c_hi, g_dev, g_linear, g_remainder
 
 
 def _verdict(lo: NDArray, hi: NDArray, names: tuple[str, ...], a: NDArray, delta: float,
