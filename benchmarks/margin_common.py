@@ -22,13 +22,16 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import sys
 import time
 
 import numpy as np
 
 from hyperno import paper_2x2_plant
+from hyperno._validation import MissingExtraError
 from hyperno.verify import PAPER_BOX, stability_margin
 from hyperno.verify.margin._common import (
+    _require_lmi,
     bounded_real_lmi,
     common_margin,
     hull_obstruction,
@@ -48,16 +51,21 @@ def plant(p: np.ndarray):  # noqa: ANN201
     return paper_2x2_plant(tuple(p[:4]), float(p[4]))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[20, 40])
     ap.add_argument("--widths", type=float, nargs="+",
                     default=[0.125, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5])
     ap.add_argument("--window-N", type=int, default=20)
     ap.add_argument("--smoke", action="store_true", help="CI: N = 12, one window")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     if args.smoke:
         args.sizes, args.widths, args.window_N = [12], [0.25], 12
+    try:
+        _require_lmi("CLARABEL")  # before any table: one line, exit 2, no traceback
+    except MissingExtraError as exc:
+        print(f"margin_common: {exc}", file=sys.stderr)
+        return 2
 
     print("## one loop (paper-2x2)\n")
     print("| N | delta_c | delta_common | ratio | LMI max eig | lambda_min(P) | verified "
@@ -146,5 +154,8 @@ def main() -> None:
                   f"| {t:.1f} s |")
 
 
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -12,11 +12,13 @@ exception type and every message has one shape::
     <name> = <value> is out of range; allowed: <range>.
     <name> must be <kind>; got <value> of type <type>.
 
-This module imports nothing of hyperno and nothing heavier than ``math`` and ``numbers``.
+This module imports nothing of hyperno and nothing heavier than ``math``, ``numbers`` and
+``importlib`` (:func:`require_extra` imports only the modules it is asked for).
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 import numbers
 from collections.abc import Callable, Iterable, Sequence
@@ -24,6 +26,7 @@ from typing import TypeVar
 
 __all__ = [
     "HypernoError",
+    "MissingExtraError",
     "ParameterError",
     "ParameterTypeError",
     "check_choice",
@@ -33,6 +36,7 @@ __all__ = [
     "check_positive",
     "check_real",
     "check_sequence",
+    "require_extra",
 ]
 
 
@@ -67,6 +71,11 @@ class ParameterError(HypernoError, ValueError):
 
 class ParameterTypeError(ParameterError, TypeError):
     """An input of the wrong type (also a ``TypeError``); the message names the field."""
+
+
+class MissingExtraError(HypernoError, ImportError):
+    """An optional extra of the package is not installed (also an ``ImportError``); the
+    message names the extra and the command that installs it."""
 
 
 E = TypeVar("E", bound=ParameterError)
@@ -191,3 +200,30 @@ def check_sequence(name: str, values: object, n: int, check: Callable[[str, obje
         raise error(f"{name} must have {n} values; got {len(items)}.", name=name, value=values,
                     allowed=f"{n} values")
     return tuple(check(f"{name}[{i}]", v) for i, v in enumerate(items))
+
+
+def require_extra(extra: str, *modules: str, what: str) -> None:
+    """Import ``modules`` or raise :class:`MissingExtraError` naming the optional ``extra``.
+
+    Parameters
+    ----------
+    extra : str
+        The extra of ``pyproject.toml`` that installs them (``"lmi"``, ``"rl"``, ...).
+    *modules : str
+        Top-level modules to import (``"cvxpy"``, ``"gymnasium"``, ...).
+    what : str
+        What needs them, as the message's subject (``"hyperno rl"``, ``"common_margin"``).
+
+    Raises
+    ------
+    MissingExtraError
+        One line: ``<what> needs the optional extra '<extra>' (<module> is not installed):
+        pip install -e '.[<extra>]' (or pip install 'hyperno[<extra>]').``
+    """
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            raise MissingExtraError(
+                f"{what} needs the optional extra '{extra}' ({module} is not installed): "
+                f"pip install -e '.[{extra}]' (or pip install 'hyperno[{extra}]').") from None

@@ -4,6 +4,10 @@ by the growth of the mixture's matrix exponential."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -149,3 +153,52 @@ def test_a_stable_hull_with_a_growing_switching_is_refuted_without_the_sdp():
     assert cm.status == "unstable switching" and cm.switching.unstable
     assert cm.switching.rho > 1.1 and cm.delta_common == 0.0
     assert "no storage function of any form" in str(cm)
+
+
+@pytest.mark.parametrize("missing", ["cvxpy", "clarabel"])
+def test_without_the_lmi_extra_the_sdp_says_so_in_one_line(monkeypatch, missing):
+    """cvxpy (or the solver) missing: one MissingExtraError (an ImportError) naming the extra,
+    not a ModuleNotFoundError from inside the solve."""
+    from hyperno._validation import MissingExtraError
+
+    monkeypatch.setitem(sys.modules, missing, None)  # `import missing` raises ImportError
+    with pytest.raises(MissingExtraError) as exc:
+        common_margin([hyperno.paper_2x2_plant()], 12)
+    msg = str(exc.value)
+    assert isinstance(exc.value, ImportError) and "\n" not in msg
+    assert "pip install -e '.[lmi]'" in msg and missing in msg and "common_margin" in msg
+
+
+def test_without_the_lmi_extra_nothing_is_assembled_when_the_sdp_is_certain(monkeypatch):
+    """hull and switching off: the SDP is certain, so the error comes before any loop is
+    assembled."""
+    from hyperno._validation import MissingExtraError
+    from hyperno.verify.margin import _common
+
+    def no_work(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise AssertionError("loops assembled before the extra was checked")
+
+    monkeypatch.setitem(sys.modules, "cvxpy", None)
+    monkeypatch.setattr(_common, "loop_set_matrices", no_work)
+    with pytest.raises(MissingExtraError, match=r"\.\[lmi\]"):
+        _common.common_margin([hyperno.paper_2x2_plant()], 12, hull=False, switching=False)
+
+
+def test_without_the_lmi_extra_the_hull_refutation_still_works(monkeypatch):
+    """The hull scan needs no cvxpy: r = 2 and 5 are still refuted without it."""
+    monkeypatch.setitem(sys.modules, "cvxpy", None)
+    plants = [hyperno.paper_2x2_plant(CENTRE, r) for r in (2.0, 5.0)]
+    assert common_margin(plants, 20).status == "infeasible"
+
+
+def test_margin_common_benchmark_without_the_extra_prints_one_line(monkeypatch, capsys):
+    """benchmarks/margin_common.py: exit 2 and one line on stderr before any table header."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "margin_common.py"
+    spec = importlib.util.spec_from_file_location("margin_common", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setitem(sys.modules, "cvxpy", None)
+    assert mod.main(["--smoke"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("margin_common: common_margin") and "pip install -e '.[lmi]'" in err

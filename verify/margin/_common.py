@@ -65,7 +65,13 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
 
-from hyperno._validation import ParameterError, check_choice, check_int, check_positive
+from hyperno._validation import (
+    ParameterError,
+    check_choice,
+    check_int,
+    check_positive,
+    require_extra,
+)
 
 from ._hinf import hinf_norm
 from ._margin import _loop_gains, loop_matrices
@@ -403,9 +409,18 @@ def common_margin(plants: list, N: int, *, scheme: str = "upwind2", eps: float =
     CommonMargin
         ``status == "verified"`` with ``delta_common > 0`` only when the returned ``P`` passed
         the float64 check.
+
+    Raises
+    ------
+    MissingExtraError
+        When the SDP is to be solved and cvxpy or the solver is not installed (the extra
+        ``lmi``): up front when ``hull`` and ``switching`` are both off, otherwise once the
+        scans (which need no cvxpy) have not refuted the set.
     """
     eps = check_positive("eps", eps)
     solver = check_choice("solver", solver, SOLVERS)
+    if not (hull or switching):
+        _require_lmi(solver)  # the SDP is certain: before any work
     if mats is None:
         if not plants:
             raise ParameterError(name="plants", value=plants, allowed="at least one plant")
@@ -426,6 +441,7 @@ def common_margin(plants: list, N: int, *, scheme: str = "upwind2", eps: float =
         return CommonMargin(delta_common=0.0, status="unstable switching", points=points, N=N,
                             max_eig=float("nan"), hull=obstruction, switching=sw,
                             solver=solver)
+    _require_lmi(solver)  # one line naming the extra, not a ModuleNotFoundError mid-solve
     scale = 1.0  # (outputs divided by the largest loop norm made Clarabel fail at N = 10)
     t0 = time.perf_counter()
     result = _solve(mats, None, scale, eps, solver)
@@ -443,6 +459,11 @@ def common_margin(plants: list, N: int, *, scheme: str = "upwind2", eps: float =
             best = replace(second, switching=sw)
     logger.info("%s", best)
     return best
+
+
+def _require_lmi(solver: str) -> None:
+    """cvxpy and ``solver``'s package importable, or :class:`MissingExtraError` (extra lmi)."""
+    require_extra("lmi", "cvxpy", solver.lower(), what=f"common_margin (solver {solver})")
 
 
 def _solve(mats: list[Loop], T: tuple[NDArray, NDArray] | None, scale: float, eps: float,
