@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -56,6 +57,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="folder of the table and the figure")
     p.add_argument("--smoke", action="store_true")
     args = p.parse_args(argv)
+    from hyperno._validation import MissingExtraError
+    from hyperno.rl import require_rl
+
+    try:
+        require_rl("benchmarks/ppo_compare.py")  # the check of `hyperno rl`: one line, exit 2
+    except MissingExtraError as exc:
+        print(f"ppo_compare: {exc}", file=sys.stderr)
+        return 2
 
     from hyperno.rl._compare import compare, figure, table
 
@@ -79,8 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         text = table(rows)
         figures.mkdir(parents=True, exist_ok=True)
         (figures / "comparison.md").write_text(
-            text + f"\n\nT = {T:g} s, N = 20, dt = 0.005 s; load {load0:.1f} -> "
-            f"{os.getloadavg()[0]:.1f}.\n")
+            text + f"\n\nLoad {load0:.1f} -> {os.getloadavg()[0]:.1f}.\n")
         fig = figure(rows, figures / "ppo_compare.png",
                      title=f"paper-2x2, N = 20, T = {T:g} s: adaptive (exact, network "
                            f"{Path(args.model).name}) against PPO")

@@ -7,6 +7,7 @@ import dataclasses
 import importlib.util
 import json
 import pickle
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -157,6 +158,8 @@ def test_comparison_smoke_runs(capsys: pytest.CaptureFixture) -> None:
     for label in ("adaptive, exact kernels", "adaptive, network paper-2x2-loop", "PPO (smoke)"):
         assert out.count(f"| {label} |") == 2  # omega0 = 2 and 10
     assert "0 of 101" in out  # the network's out-of-distribution count, 101 calls at T = 0.5
+    # the caption gives the T of "final norm at T", with dt and N
+    assert "paper-2x2, final norm at T = 0.5 s, dt = 0.005 s, N = 20:" in out
 
 
 def test_comparison_rows_against_the_environment(tmp_path: Path) -> None:
@@ -175,7 +178,9 @@ def test_comparison_rows_against_the_environment(tmp_path: Path) -> None:
     assert n["final_norm"] == pytest.approx(ref.norm()[-1], rel=1e-12)
     assert n["effort"] == pytest.approx(np.sqrt(np.trapezoid(ref.U ** 2, ref.t)), rel=1e-12)
     assert n["effort"] > 0 and n["blowup_t"] is None
-    assert "| 2 | adaptive, exact kernels |" in table(rows)
+    text = table(rows)
+    assert "| 2 | adaptive, exact kernels |" in text
+    assert text.splitlines()[0] == "paper-2x2, final norm at T = 0.25 s, dt = 0.005 s, N = 20:"
     json.dumps(n)
 
 
@@ -199,3 +204,35 @@ def test_rl_train_takes_a_search_config(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["rl", "train", "--out", str(tmp_path / "rl2"), "--config", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--config" in err[0] and "fields" in err[0]
+
+
+@pytest.mark.parametrize("name", ["ppo_compare", "ppo_search"])
+@pytest.mark.parametrize("missing", ["gymnasium", "stable_baselines3"])
+def test_benchmark_without_the_rl_extra_says_so_in_one_line(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture, name: str,
+        missing: str) -> None:
+    """Without gymnasium or stable-baselines3 (an import that fails): exit 2, one line on
+    stderr naming the extra, nothing on stdout (no table header, no traceback)."""
+    monkeypatch.setitem(sys.modules, missing, None)  # `import missing` raises ImportError
+    assert _load_benchmark(name).main(["--smoke"]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith(f"{name}: benchmarks/{name}.py needs")
+    assert "pip install -e '.[rl]'" in err and missing in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", [["train"], ["evaluate"]])
+def test_hyperno_rl_without_the_extra_says_so_in_one_line(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture, tmp_path: Path,
+        command: list[str]) -> None:
+    """``hyperno rl`` uses the same check (:func:`hyperno.rl.require_rl`): exit 2 (an input
+    error, not the internal error's 3), one line, before --out is touched."""
+    from hyperno.cli import main
+
+    monkeypatch.setitem(sys.modules, "gymnasium", None)
+    out = tmp_path / "rl"
+    assert main(["rl", *command, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"hyperno rl {command[0]} needs the optional extra 'rl'" \
+        in err and "pip install -e '.[rl]'" in err
+    assert not out.exists()

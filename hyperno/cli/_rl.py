@@ -112,6 +112,10 @@ def run_train(args: argparse.Namespace) -> int:
     """Run ``hyperno rl train``."""
     from pathlib import Path
 
+    from hyperno.rl import require_rl
+
+    require_rl("hyperno rl train")  # one line naming the extra, before any work
+
     from ._common import CLIError
     from ._outputs import check_output_dir
 
@@ -134,6 +138,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     """Run ``hyperno rl evaluate``."""
     from pathlib import Path
 
+    from hyperno.rl import require_rl
+
+    require_rl("hyperno rl evaluate")  # one line naming the extra, before any work
     from hyperno.rl._ppo import (
         comparison_table,
         evaluate,

@@ -132,9 +132,21 @@ def _fmt(v: float | None) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{v:.3g}"
 
 
+def caption(rows: list[Row]) -> str:
+    """The table's caption line: the horizon ``T`` of "final norm at T", ``dt`` and ``N`` of
+    the rows' runs (each distinct value, should the rows differ)."""
+    def values(field: str) -> str:
+        seen = dict.fromkeys(f"{getattr(r.run.options, field):g}" for r in rows)
+        return " / ".join(seen) if seen else "-"
+
+    return (f"paper-2x2, final norm at T = {values('T')} s, dt = {values('dt')} s, "
+            f"N = {values('N')}:")
+
+
 def table(rows: list[Row]) -> str:
-    """The markdown table of the rows."""
-    lines = ["| omega0 | controller | final norm at T | peak norm | blow-up t (s) | control "
+    """The markdown table of the rows, after its :func:`caption` line."""
+    lines = [caption(rows), "",
+             "| omega0 | controller | final norm at T | peak norm | blow-up t (s) | control "
              "effort (int U^2 dt)^1/2 | out of distribution | wall s | CPU s | budget / "
              "model |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
