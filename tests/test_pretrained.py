@@ -88,6 +88,8 @@ def test_simulate_accepts_a_shipped_name(capsys: pytest.CaptureFixture) -> None:
                    "--model", "paper-2x2-gain", "--N", "20", "--T", "0.2"])
     assert rc == 0
     assert "paper-2x2-gain" in out.getvalue()
+    # the family-trained gain model is out of its distribution in the adaptive loop: said
+    assert "outside the model's training distribution" in capsys.readouterr().err
     assert main(["simulate", "--scenario", "paper-2x2", "--controller", "adaptive-no",
                  "--model", "no-such-model", "--N", "20", "--T", "0.2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
