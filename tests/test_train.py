@@ -366,3 +366,32 @@ def test_normalization_statistics_come_from_the_training_split_only(data) -> Non
     c_test = np.asarray(t.test_data.c, dtype=np.float64)
     assert np.any(c_test > c_train.max(axis=0) + 1e-9) or np.any(
         c_test < c_train.min(axis=0) - 1e-9)
+
+
+def test_an_interrupted_train_says_what_was_saved(data, tmp_path, monkeypatch, capsys) -> None:
+    """Ctrl-C during 'hyperno train': exit 130, and stderr says which step the checkpoint holds
+    (the last finished epoch) and that --resume continues from there."""
+    import hyperno.learn
+    from hyperno.cli import main
+    from hyperno.learn._train import Trainer
+
+    monkeypatch.setattr(hyperno.learn, "load_dataset", lambda path: data, raising=False)
+    (tmp_path / "ds").mkdir()
+    ck = tmp_path / "m.pt"
+    end_epoch, ends = Trainer._end_epoch, []
+
+    def interrupt_in_the_second_epoch_end(self):  # Ctrl-C inside the loop, as a user's would
+        ends.append(self.step)
+        if len(ends) == 2:
+            raise KeyboardInterrupt
+        end_epoch(self)
+
+    monkeypatch.setattr(Trainer, "_end_epoch", interrupt_in_the_second_epoch_end)
+    argv = ["train", "--data", str(tmp_path / "ds"), "--preset", "gain", "--out", str(ck),
+            "--epochs", "3", "--no-progress"]
+    assert main(argv) == 130
+    err = capsys.readouterr().err
+    spe = load_checkpoint(ck).step  # the checkpoint holds the first epoch, not the second
+    assert ends == [spe, 2 * spe]
+    assert f"interrupted at step {2 * spe} of {3 * spe}; {ck} holds step {spe} (epoch 1)" in err
+    assert "--resume" in err and "hyperno: interrupted" in err

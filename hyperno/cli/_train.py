@@ -170,7 +170,11 @@ def run_train(args: argparse.Namespace) -> int:
             trainer = Trainer(config=config, data=data, options=options, device=args.device,
                               progress=not args.no_progress)
         # a checkpoint after every epoch: a killed run resumes with --resume
-        trainer.fit(checkpoint=out, checkpoint_every=trainer.steps_per_epoch)
+        try:
+            trainer.fit(checkpoint=out, checkpoint_every=trainer.steps_per_epoch)
+        except KeyboardInterrupt:
+            _say_what_was_saved(trainer, out)
+            raise
         trainer.plot_losses(plot)
     h = trainer.history
     print(f"trained {trainer.config.preset!r} on N = {data.N}: {trainer.step} steps, "
@@ -186,6 +190,22 @@ def run_train(args: argparse.Namespace) -> int:
             print(f"held-out {name.replace('_', ' ')} ({np.unique(held[name].group).size} "
                   f"runs): relative gain error median {np.median(e):.3e}, max {e.max():.3e}")
     return 0
+
+
+def _say_what_was_saved(trainer: object, out: Path) -> None:
+    """After an interrupt: the step reached, and what the checkpoint ``out`` holds (the last
+    finished epoch), so that the user knows what ``--resume`` continues from."""
+    from hyperno.learn._train import load_checkpoint
+
+    step, spe = trainer.step, trainer.steps_per_epoch  # type: ignore[attr-defined]
+    total = trainer.total_steps  # type: ignore[attr-defined]
+    if not out.is_file():
+        log.info("interrupted at step %d of %d, before the first epoch ended: nothing was "
+                 "saved", step, total)
+        return
+    saved = load_checkpoint(out, check_version=False).step
+    log.info("interrupted at step %d of %d; %s holds step %d (epoch %d): run the same command "
+             "with --resume to continue from there", step, total, out, saved, saved // spe)
 
 
 def _check_resume_options(args: argparse.Namespace, ck: object) -> None:
