@@ -225,12 +225,12 @@ void hyperno_march(MARCH_ARGS, double *outu, double *outm, int pad, double *last
 }
 
 /* The extrapolated triangle (M <= 2 classes) in one pass: the marches of grid N (the
-   arguments) and N/2 (the h-prefixed per-call vectors) in lockstep, each pair of fine rows
-   corrected in place (hyperno_extrapolate's x_rows) as soon as the rows it reads exist, while
-   they are still in cache. outu, outm: n * n each (as hyperno_march); hu, hm: a ring of 8
-   coarse rows each (8 mh, scratch); lastu, lastm and hlastu, hlastm: the unextrapolated last
-   rows of both grids (for the caller's finiteness check). work: 4 (n + m + 3) + 4 (m + m + 3)
-   + 2 (6 m + 2 n) doubles. */
+   arguments) and N/2 (the h-prefixed per-call vectors) in lockstep, and each pair of fine
+   rows 2a - 1, 2a extrapolated in place (hyperno_extrapolate's x_row) as soon as the march
+   made them, while they are still in cache. outu, outm: n * n each (as hyperno_march); hu, hm:
+   a ring of 8 coarse rows each (8 (mh + XPAD), scratch); lastu, lastm and hlastu, hlastm: the
+   unextrapolated last rows of both grids (for the caller's finiteness check). work:
+   4 (n + m + 3) + 4 (mh + m + 3) + 2 x_doubles(N) doubles. */
 void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2,
                                 const double *hQ3, const double *hQ4, const double *hA21,
                                 const double *hZ, const double *hQR, int hnk, int M,
@@ -246,26 +246,28 @@ void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2
     w += 4 * (mh + m + 3);
     xrows xu, xm;
     x_init(&xu, N, w);
-    x_init(&xm, N, w + 6 * mh + 2 * n);
+    x_init(&xm, N, w + x_doubles(N));
     int fi = 0, ci = 0;  /* the next rows to march */
-    /* coarse row a in a ring of 8 rows (the pass reads rows a and a + 1, and 3 at the start;
-       the march runs at most 4 rows ahead) */
-#define HROW(H, a) ((H) + (long)((a) & 7) * mh)
+    /* coarse row a in a ring of 8 rows (the pass reads row a, and 3 at the start; the march
+       runs at most 3 rows ahead), zeros for XPAD past its end (read by whole blocks) */
+#define HROW(H, a) ((H) + (long)((a) & 7) * (mh + XPAD))
 #define UPTO(fr, cr) do { \
         for (; fi <= (fr) && fi < n; fi++) { \
             double *ru = outu + (long)fi * n, *rm = outm + (long)fi * n; \
             march_row(&fine, fi, ru, rm); \
             if (pad) for (int k = fi + 1; k < n; k++) { ru[k] = NAN; rm[k] = NAN; } \
         } \
-        for (; ci <= (cr) && ci < mh; ci++) \
+        for (; ci <= (cr) && ci < mh; ci++) { \
             march_row(&coarse, ci, HROW(hu, ci), HROW(hm, ci)); \
+            for (int k = ci + 1; k <= ci + XPAD; k++) \
+                HROW(hu, ci)[k] = HROW(hm, ci)[k] = 0.0; \
+        } \
     } while (0)
     UPTO(M == 2 ? 6 : 0, M == 2 ? 3 : 0);
-    for (int k = 0; k < n; k++) { lastu[k] = NAN; lastm[k] = NAN; }
     x_start(&xu, N, M, outu, HROW(hu, 0), HROW(hu, 3));
     x_start(&xm, N, M, outm, HROW(hm, 0), HROW(hm, 3));
-    for (int a = 0; a < mh; a++) {
-        UPTO(2 * a + 2, a + 1);
+    for (int a = 1; a < mh; a++) {
+        UPTO(2 * a, a);
         if (a == mh - 1) {  /* the raw last rows, before the last fine row is corrected */
             for (int k = 0; k < n; k++) {
                 lastu[k] = outu[(long)N * n + k];
@@ -276,8 +278,8 @@ void hyperno_march_extrapolated(MARCH_ARGS, const double *hQ1, const double *hQ2
                 hlastm[k] = HROW(hm, Nh)[k];
             }
         }
-        x_rows(&xu, N, M, outu, HROW(hu, a + 1), outu, 1, a);
-        x_rows(&xm, N, M, outm, HROW(hm, a + 1), outm, 1, a);
+        x_row(&xu, N, M, outu, HROW(hu, a), a);
+        x_row(&xm, N, M, outm, HROW(hm, a), a);
     }
 #undef UPTO
 #undef HROW
@@ -335,9 +337,16 @@ long hyperno_solve(const grid_t *g, const double *c, double *outu, double *outm,
 long hyperno_solve_doubles(int N, int nk, int m) { return grid_doubles(N, nk, m); }
 
 /* extrapolate=True: grids f (N) and h (N/2, c's every second sample) in one pass; buf:
-   grid_doubles of both, then 2 x 8 mh (the coarse rows' rings), then 2 (6 mh + 2 n)
-   + 4 (n + m + 3) + 4 (mh + m + 3) (work). Returns the offsets of the fine and the coarse
-   last rows (raw). */
+   grid_doubles of both, then 2 x 8 (mh + XPAD) (the coarse rows' rings), then the work of
+   hyperno_march_extrapolated: hyperno_solve_extrapolated_doubles in all. Returns the offsets of
+   the fine and the coarse last rows (raw). */
+long hyperno_solve_extrapolated_doubles(const grid_t *f, const grid_t *h) {
+    const long n = f->N + 1, mh = h->N + 1;
+    return grid_doubles(f->N, f->nk, f->m) + grid_doubles(h->N, h->nk, h->m)
+           + 2 * 8 * (mh + XPAD) + 4 * (n + f->m + 3) + 4 * (mh + f->m + 3)
+           + 2 * x_doubles(f->N);
+}
+
 void hyperno_solve_extrapolated(const grid_t *f, const grid_t *h, int M, const double *c,
                                 double *outu, double *outm, int pad, double *buf,
                                 long *last_at) {
@@ -347,11 +356,11 @@ void hyperno_solve_extrapolated(const grid_t *f, const grid_t *h, int M, const d
     double *hw = grid_prepare(h, c, 2, (int)n, hb);
     double *flast = fw + 4 * (n + f->m + 3), *hlast = hw + 4 * (mh + h->m + 3);
     double *coarse = hb + grid_doubles(h->N, h->nk, h->m);
-    double *work = coarse + 2 * 8 * mh;
+    double *work = coarse + 2 * 8 * (mh + XPAD);
     hyperno_march_extrapolated(GRID_MARCH_ARGS(f, fb), hb, hb + 2 * mh, hb + 4 * mh, hb + 6 * mh,
                                hb + 8 * mh, hb + 10 * mh, h->QR, h->nk, M, outu, outm, pad,
-                               coarse, coarse + 8 * mh, flast, flast + n, hlast, hlast + mh,
-                               work);
+                               coarse, coarse + 8 * (mh + XPAD), flast, flast + n, hlast,
+                               hlast + mh, work);
     last_at[0] = flast - buf;
     last_at[1] = hlast - buf;
 }
@@ -388,6 +397,8 @@ def _library() -> ctypes.CDLL | None:
     for name, args, res in (("hyperno_solve", [g, p, p, p, i, p], ctypes.c_long),
                             ("hyperno_solve_extrapolated", [g, g, i, p, p, p, i, p, p], None),
                             ("hyperno_solve_doubles", [i, i, i], ctypes.c_long),
+                            ("hyperno_solve_extrapolated_doubles", [g, g], ctypes.c_long),
+                            ("hyperno_extrapolate_doubles", [i], ctypes.c_long),
                             ("hyperno_extrapolate_last", [i, i, p, p, p, p], None)):
         fn = getattr(dll, name)
         fn.argtypes = args
@@ -411,6 +422,7 @@ class _Plan:
 
 
 _PLANS: dict[tuple[float, float, int, str], _Plan] = {}
+_PAIR_DOUBLES: dict[tuple[float, float, int, str], int] = {}  # march_extrapolated's work
 
 
 def _plan(scheme: GoursatScheme, lib: ctypes.CDLL) -> _Plan:
@@ -511,11 +523,15 @@ def march_extrapolated(fine: GoursatScheme, half: GoursatScheme, c: NDArray[np.f
     N, n, mh = fine.N, fine.n, half.n
     pf, ph = _plan(fine, lib), _plan(half, lib)
     c = np.ascontiguousarray(c, dtype=np.float64)
-    buf = np.empty(pf.doubles + ph.doubles + 2 * 8 * mh + 2 * (6 * mh + 2 * n)
-                   + 4 * (n + fine.m + 3) + 4 * (mh + fine.m + 3))
+    gf, gh = _grid(pf, fine, r), _grid(ph, half, r)
+    key = (fine.lam, fine.mu, fine.N, fine.form)
+    size = _PAIR_DOUBLES.get(key)
+    if size is None:
+        size = _PAIR_DOUBLES.setdefault(key, int(lib.hyperno_solve_extrapolated_doubles(
+            ctypes.byref(gf), ctypes.byref(gh))))
+    buf = np.empty(size)
     at = (ctypes.c_long * 2)()
-    lib.hyperno_solve_extrapolated(ctypes.byref(_grid(pf, fine, r)),
-                                   ctypes.byref(_grid(ph, half, r)), M, c.ctypes.data,
+    lib.hyperno_solve_extrapolated(ctypes.byref(gf), ctypes.byref(gh), M, c.ctypes.data,
                                    out[0].ctypes.data + 8 * N, out[1].ctypes.data + 8 * N,
                                    int(pad), buf.ctypes.data, at)
     f, h = at[0], at[1]
@@ -531,9 +547,8 @@ def extrapolate_last_row(N: int, M: int, f: NDArray[np.float64], h: NDArray[np.f
     lib = _library()
     if lib is None:
         return None
-    m = N // 2 + 1
     out = np.empty(N + 1)
-    work = np.empty(6 * m + 2 * (N + 1))
+    work = np.empty(lib.hyperno_extrapolate_doubles(N))
     f = np.ascontiguousarray(f, dtype=np.float64)
     h = np.ascontiguousarray(h, dtype=np.float64)
     lib.hyperno_extrapolate_last(N, M, f.ctypes.data, h.ctypes.data, out.ctypes.data,
