@@ -103,9 +103,9 @@ static inline __attribute__((always_inline)) double fused_row(
             /* (-1)^(b+1) (D - (D[b-1] + D[b+1]) / 2) / 8 inside the row; from b = 1 (odd) four
                at a time: lanes odd, even, odd, even */
             const v4d sg = {1.0 / 8.0, -1.0 / 8.0, 1.0 / 8.0, -1.0 / 8.0};
+            e[0] = (d[0] - 1.5 * d[1] + 0.5 * d[3]) * (-1.0 / 8.0);
             for (b = 1; b < a; b += 4)
                 st4(e + b, (ld4(d + b) + (-0.5 * (ld4(d + b - 1) + ld4(d + b + 1)))) * sg);
-                    e[0] = (d[0] - 1.5 * d[1] + 0.5 * d[3]) * (-1.0 / 8.0);
             e[a] = (d[a] - 1.5 * d[a - 1] + 0.5 * d[a - 3])
                    * ((a & 1) ? (1.0 / 8.0) : (-1.0 / 8.0));
         }

@@ -522,13 +522,17 @@ def richardson_solution(plant: Plant2x2, N: int, *, kernel_form: str, backend: B
                                     extrapolated=extrapolate, error_estimate=estimate)
 
 
-def _checked_pair(fine: KernelSolver, half: KernelSolver, c: NDArray[np.float64], r: float
-                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _checked_pair(fine: KernelSolver, half: KernelSolver, c: NDArray[np.float64], r: float,
+                  *, copy: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``c`` checked for grid ``N`` (shapes, finiteness, the overflow bound) and its every
     second sample for grid ``N/2``, whose overflow bound (a larger step) is checked with the
-    fine grid's sum of squares (the coarse samples are a subset of them)."""
+    fine grid's sum of squares (the coarse samples are a subset of them). ``copy=False``: the
+    coarse samples as a strided view (for the checks and messages only; the one-pass C takes
+    them from ``c`` itself)."""
     c, _ = fine._check_inputs(c, r, None, 0.0)
-    ch = np.ascontiguousarray(c[:, ::2])
+    ch = c[:, ::2]
+    if copy:
+        ch = np.ascontiguousarray(ch)
     flat = c.ravel()
     half._check_scale(float(np.vdot(flat, flat)), r, ch, None, 0.0)
     return c, ch
@@ -544,7 +548,8 @@ def _one_pass(plant: Plant2x2, N: int, kernel_form: str, cache_dir: str | Path |
         return None
     fine = _solver(plant, N, kernel_form, "compiled", cache_dir)
     half = _solver(plant, N // 2, kernel_form, "compiled", cache_dir)
-    c, ch = _checked_pair(fine, half, plant.sample(fine.x), plant.r)
+    x = fine.x
+    c, ch = _checked_pair(fine, half, plant.sample(x), plant.r, copy=False)
     pool = shared_pool(N)
     out = pool.take(2) if pool is not None else flat_buffers(N, 2)
     pad = pool is None or not all(pool.padded(o) for o in out)
@@ -557,7 +562,7 @@ def _one_pass(plant: Plant2x2, N: int, kernel_form: str, cache_dir: str | Path |
     last, hlast = res
     fine._check_finite(last, c, plant.r, None, 0.0)  # the unextrapolated rows, as the solves
     half._check_finite(hlast, ch, plant.r, None, 0.0)
-    return RichardsonKernelSolution(x=fine.x, Ku=triangle_view(out[0], N),
+    return RichardsonKernelSolution(x=x, Ku=triangle_view(out[0], N),
                                     Km=triangle_view(out[1], N), plant=plant,
                                     kernel_form=kernel_form, backend="compiled",
                                     extrapolated=True, error_estimate=None)
