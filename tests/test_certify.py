@@ -130,6 +130,48 @@ def test_verdict_is_refuted_for_an_error_above_the_margin():
     assert ce["error_norm"] == pytest.approx(1.0, rel=1e-9) and ce["error_norm"] > ce["delta_c"]
 
 
+def test_no_cells_examined_is_said_not_printed_as_a_ratio_of_zero():
+    """A budget spent before the first sound cell: the summary says so instead of a smallest
+    allowed/actual deviation of 0 (the placeholder of a cell never examined), the JSON has no
+    ratio and the report marks the cell as not examined."""
+    kw = {"samples": 4, "starts": 1, "max_evals": 6, "cells": (1, 2), "budget": 1e-6,
+          "interval": _no_interval, "gradient_steps": 0}
+    cert = certify_network(_Injected(0.01), **kw)
+    assert cert.sound.evaluated == 0 and not any(c.evaluated for c in cert.sound.certificates)
+    text = cert.summary()
+    assert "no cells examined" in text and "allowed/actual" not in text
+    d = cert.to_dict()
+    assert d["sound_smallest_ratio"] is None and d["sound_smallest_ratio_at"] == []
+    assert cert.report().count("| no (budget) |") == 2
+
+
+def test_smallest_sound_ratio_skips_cells_never_examined():
+    """Among a computed certificate and a never-examined placeholder (ratio 0 by its stand-in
+    numbers) the smallest ratio is the computed one's, at its cell's centre."""
+    from hyperno.verify.margin._cell import CellCertificate, SoundCells
+    from hyperno.verify.margin._certify import _smallest_sound_ratio
+
+    def cert(lo, hi, blocks, delta, allowed):
+        return CellCertificate(lower=lo, upper=hi, blocks=blocks, a=np.zeros(len(blocks)),
+                               delta=delta, norms=np.zeros((1, 1)), rho=delta / allowed,
+                               delta_allowed=allowed, centre_abscissa=-1.0,
+                               certified_norms=True, proved=delta < allowed)
+
+    mid = 0.5 * (LO + HI)
+    real = cert(LO, mid, ("coef", "r", "gain"), 0.02, 0.05)
+    never = CellCertificate(lower=mid, upper=HI, blocks=(), a=np.zeros(0), delta=np.inf,
+                            norms=np.full((1, 1), np.nan), rho=np.inf, delta_allowed=0.0,
+                            centre_abscissa=np.nan, certified_norms=False, proved=False)
+    sound = SoundCells(lower=[LO, mid], upper=[mid, HI], certificates=[real, never],
+                       examined=[True, False], evaluated=1, seconds=0.0)
+    ratio, at = _smallest_sound_ratio(sound)
+    assert ratio == pytest.approx(2.5) and np.allclose(at, 0.5 * (LO + mid))
+    empty = SoundCells(lower=[mid], upper=[HI], certificates=[never], examined=[False],
+                       evaluated=0, seconds=0.0)
+    ratio, at = _smallest_sound_ratio(empty)
+    assert np.isnan(ratio) and at == []
+
+
 def test_cli_certify_verdict_and_bad_input(tmp_path):
     torch.set_num_threads(1)
     ckpt = tmp_path / "g.pt"
@@ -146,6 +188,16 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
     assert "verdict:" in out.getvalue() and (tmp_path / "c.md").read_text().startswith("#")
     assert "PROVED fraction of the box" in out.getvalue() and data["sound_cells"]
     assert "skipped (--no-epsilon0)" in out.getvalue() and data["epsilon0_log10"] is None
+    # a budget spent before the first sound cell: said in words, not as a ratio of 0
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = main(["certify", "--model", str(ckpt), "--scenario", "paper-2x2", "--samples", "4",
+                   "--starts", "1", "--cells", "1", "1", "--budget", "1e-9", "--no-epsilon0",
+                   "--gradient-steps", "0"])
+    assert rc in (4, 5)
+    proved = [ln for ln in out.getvalue().splitlines() if "PROVED fraction" in ln]
+    assert len(proved) == 1 and "no cells examined" in proved[0]
+    assert "allowed/actual" not in proved[0]
     coarse, other = tmp_path / "n6.pt", tmp_path / "other.pt"
     _model("silu", out=coarse, n=6)                   # paper-2x2 is unstable at N = 6
     _model("silu", out=other, r_range=(8.0, 9.0))     # another family: r outside the box

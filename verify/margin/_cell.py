@@ -280,6 +280,12 @@ class CellCertificate:
     linear part by scalar blocks, ``delta`` its remainder."""
 
     @property
+    def evaluated(self) -> bool:
+        """False for the placeholder of a cell never examined (no blocks, every number a
+        stand-in: ``delta`` inf, ``delta_allowed`` 0); True for a computed certificate."""
+        return len(self.blocks) > 0
+
+    @property
     def ratio(self) -> float:
         """``delta_allowed / delta``: > 1 proves the cell."""
         return math.inf if self.delta <= 0 else self.delta_allowed / self.delta

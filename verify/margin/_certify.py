@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -321,7 +322,8 @@ class Certificate:
     proved_fraction: float = 0.0
     """Volume fraction of the box whose cells are proved (every frozen loop stable)."""
     sound_smallest_ratio: float = 0.0
-    """Smallest ``delta_allowed / delta`` over the sound cells (> 1: proved)."""
+    """Smallest ``delta_allowed / delta`` over the sound cells with a certificate (> 1:
+    proved); nan when no cell was examined (``null`` in :meth:`to_dict`)."""
     sound_smallest_ratio_at: list[float] = field(default_factory=list)
     epsilon0: dict | None = None
     """Where epsilon_0 came from (``source``, ``young_weight``)."""
@@ -362,6 +364,28 @@ class Certificate:
                 + (f", Young weight {nu:g}" if nu is not None else "")
                 + f") = 10^{self.epsilon0_log10:.1f}")
 
+    def _sound_text(self, where: str) -> str:
+        """The summary's line on the sound cells (the verdict)."""
+        sound = self.sound
+        n_p = sum(c.proved for c in sound.certificates)
+        head = (f"PROVED fraction of the box {100 * self.proved_fraction:.3g} % ({n_p} of "
+                f"{len(sound.certificates)} cells")
+        worst = _worst_sound_cell(sound)
+        if sound.evaluated == 0 or worst is None:
+            return (head + "; sound small-gain cells): no cells examined (the budget was spent "
+                    "before the first cell; a larger budget examines them)")
+        c = worst[1]
+        if c.centre_abscissa >= 0:
+            why = " (a cell whose centre loop is itself unstable)"
+        elif c.delta_allowed == 0:
+            why = " (a cell where the plant variation alone fails the small-gain test)"
+        elif not math.isfinite(c.delta):
+            why = " (no finite bound on the network's deviation over the cell)"
+        else:
+            why = ""
+        return (head + f", {sound.evaluated} examined; sound small-gain cells); smallest "
+                f"allowed/actual gain deviation {c.ratio:.3g}{why} at {where}")
+
     def summary(self) -> str:
         eps = self._eps_text()
         s = self.sampled
@@ -369,14 +393,7 @@ class Certificate:
                                                           strict=False))
         lines = [f"verdict: {self.verdict.upper()} (N = {self.N}, {self.seconds:.0f} s)"]
         if self.sound is not None:
-            n_p = sum(c.proved for c in self.sound.certificates)
-            lines.append(
-                f"PROVED fraction of the box {100 * self.proved_fraction:.3g} % ({n_p} of "
-                f"{len(self.sound.certificates)} cells, {self.sound.evaluated} examined; sound "
-                f"small-gain cells); smallest allowed/actual gain deviation "
-                f"{self.sound_smallest_ratio:.3g}"
-                + (" (a cell where the plant variation alone fails the small-gain test)"
-                   if self.sound_smallest_ratio == 0 else "") + f" at {where}")
+            lines.append(self._sound_text(where))
         lines.append(
             f"ESTIMATED cell verdict (sampled, not a proof): {100 * self.certified_fraction:.1f}"
             f" % ({sum(c.certified for c in self.cells)} of {len(self.cells)} cells), smallest "
@@ -406,7 +423,8 @@ class Certificate:
                 "counterexample": self.counterexample, "seconds": self.seconds,
                 "epsilon0_log10": self.epsilon0_log10, "epsilon0": self.epsilon0,
                 "proved_fraction": self.proved_fraction,
-                "sound_smallest_ratio": self.sound_smallest_ratio,
+                "sound_smallest_ratio": (None if math.isnan(self.sound_smallest_ratio)
+                                         else self.sound_smallest_ratio),
                 "sound_smallest_ratio_at": self.sound_smallest_ratio_at,
                 "sound_cells": [] if self.sound is None else [
                     {**c.to_dict(), "lower": a.tolist(), "upper": b.tolist(),
@@ -424,13 +442,16 @@ class Certificate:
         lines += [f"- {s}" for s in self.statements()]
         if self.sound is not None:
             lines += ["", "## Sound cells (the verdict)", "",
-                      "| cell (lower .. upper) | delta (sound) | allowed | rho | proved |",
-                      "|---|---|---|---|---|"]
-            for a, b, c in zip(self.sound.lower, self.sound.upper, self.sound.certificates,
-                               strict=True):
+                      "| cell (lower .. upper) | delta (sound) | allowed | rho | proved | "
+                      "examined |", "|---|---|---|---|---|---|"]
+            for a, b, c, ex in zip(self.sound.lower, self.sound.upper,
+                                   self.sound.certificates, self.sound.examined, strict=True):
                 rng = "; ".join(f"{x:.4g}..{y:.4g}" for x, y in zip(a, b, strict=True))
+                if not c.evaluated:
+                    lines.append(f"| {rng} | - | - | - | {c.proved} | no (budget) |")
+                    continue
                 lines.append(f"| {rng} | {c.delta:.3g} | {c.delta_allowed:.3g} | {c.rho:.3g} | "
-                             f"{c.proved} |")
+                             f"{c.proved} | {'yes' if ex else 'no: the enclosing cell'} |")
         lines += ["", "## Cells, estimated (sampled: not a proof)", "",
                   "| cell (lower .. upper) | error bound | margin (est.) | "
                   "certified (est.) |", "|---|---|---|---|"]
@@ -671,9 +692,7 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
     ratio_all = [(c.margin_estimate / c.error_bound if c.error_bound > 0 else np.inf,
                   0.5 * (c.lower + c.upper)) for c in done]
     rmin, at = min(ratio_all, key=lambda t: t[0])
-    s_ratio = [(c.ratio, 0.5 * (a + b)) for a, b, c in
-               zip(sound.lower, sound.upper, sound.certificates, strict=True)]
-    s_min, s_at = min(s_ratio, key=lambda t: t[0])
+    s_min, s_at = _smallest_sound_ratio(sound)
     if counter is not None:
         verdict = "refuted"
     elif all(c.proved for c in sound.certificates):
@@ -689,6 +708,24 @@ def certify_network(net: Any, *, box: dict[str, tuple[float, float]] | None = No
                       sound_smallest_ratio_at=[float(v) for v in s_at], epsilon0=epsilon0)
     logger.debug("%s", out.summary())
     return out
+
+
+def _smallest_sound_ratio(sound: SoundCells) -> tuple[float, NDArray | list]:
+    """The smallest ``delta_allowed / delta`` over the sound cells that have a certificate
+    (their own, or their enclosing cell's) and the centre of that cell; ``(nan, [])`` when no
+    cell was examined (the placeholders of cells never examined carry no number)."""
+    worst = _worst_sound_cell(sound)
+    if worst is None:
+        return math.nan, []
+    i, c = worst
+    return c.ratio, 0.5 * (sound.lower[i] + sound.upper[i])
+
+
+def _worst_sound_cell(sound: SoundCells) -> tuple[int, CellCertificate] | None:
+    """Index and certificate of the sound cell of the smallest ratio, among the cells with a
+    computed certificate; None when there is none."""
+    done = [(i, c) for i, c in enumerate(sound.certificates) if c.evaluated]
+    return min(done, key=lambda t: t[1].ratio) if done else None
 
 
 def _ratio(ev: _Evaluator, p: NDArray) -> tuple[float, NDArray, float]:
