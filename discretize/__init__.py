@@ -2,6 +2,7 @@
 compiled evaluation, the public kernel solvers; the steppable plants (2x2 method of lines, ARZ
 finite volumes), the controllers and the one closed-loop driver."""
 
+from ._extrapolated import extrapolated_gains as extrapolated_gains
 from ._simulate import LOOP_BACKENDS as LOOP_BACKENDS
 from ._simulate import simulate as simulate
 from .compiled._casadi_step import adaptive_parameters as adaptive_parameters
@@ -21,7 +22,6 @@ from .kernels._goursat import lagrange_weights as lagrange_weights
 from .kernels._goursat import march_numpy as march_numpy
 from .kernels._richardson import KernelErrorEstimate as KernelErrorEstimate
 from .kernels._richardson import RichardsonKernelSolution as RichardsonKernelSolution
-from .kernels._richardson import extrapolated_gains as extrapolated_gains
 from .kernels._richardson import interpolate_correction as interpolate_correction
 from .kernels._solve import solve_kernels as solve_kernels
 from .kernels._solver import BACKENDS as BACKENDS

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from hyperno._validation import ParameterError, check_int
 
-from ..kernels._richardson import extrapolated_gains
+from .._extrapolated import check_extrapolation_solver, extrapolated_gains
 from ..kernels._solver import KernelSolver
 from ..plants._transport import trapezoid
 from ._loop_api import Controller, ControllerRecord, LoopContext, Measurement
@@ -59,9 +59,21 @@ class ExtrapolatedKernels:
     as a :class:`KernelProvider`: :func:`~hyperno.discretize.extrapolated_gains`, the last row
     of ``solve_kernels(..., extrapolate=True)`` at about 1.25 gain solves. The compiled loop
     calls it from Python at each kernel update (only :class:`ExactKernels` is composed into
-    the generated step)."""
+    the generated step).
+
+    Raises
+    ------
+    ParameterTypeError
+        On construction: ``solver`` is not a :class:`KernelSolver`.
+    GridError
+        On construction: ``N`` odd or below 4 (the message gives the nearest grid that works).
+        ``gains(c, r)`` checks ``c`` and ``r`` as :func:`~hyperno.discretize.extrapolated_gains`.
+    """
 
     solver: KernelSolver
+
+    def __post_init__(self) -> None:
+        check_extrapolation_solver(self.solver)
 
     @classmethod
     def for_grid(cls, lam: float, mu: float, N: int, *, kernel_form: str = "corrected",
