@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 import torch
 
+from hyperno._bench import best_block_seconds
 from hyperno.learn import (
     INPUT_NAMES,
     NetworkKernels,
@@ -143,15 +144,9 @@ FORMS = ("columns, constant weights", "columns, weights as inputs", "mtimes, con
 
 def best_call_us(f, reps: int, blocks: int = 201) -> float:
     """Time of one call of ``f`` (us): the best of ``blocks`` blocks of ``reps`` calls, as the C
-    harness measures (on a shared machine the median of long blocks measures the neighbours)."""
-    f()
-    best = float("inf")
-    for _ in range(blocks):
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            f()
-        best = min(best, (time.perf_counter() - t0) / reps)
-    return 1e6 * best
+    harness measures (on a shared machine the median of long blocks measures the neighbours;
+    :func:`hyperno._bench.best_block_seconds`)."""
+    return 1e6 * best_block_seconds(f, reps=reps, blocks=blocks)
 
 
 def torch_us(model, c, r, reps: int) -> float:

@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import sys
 import time
 
 import numpy as np
 
 from hyperno import paper_2x2_plant
-from hyperno._validation import MissingExtraError
+from hyperno._bench import missing_extra_exit
 from hyperno.verify import PAPER_BOX, stability_margin
 from hyperno.verify.margin._common import (
     _require_lmi,
@@ -61,11 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.smoke:
         args.sizes, args.widths, args.window_N = [12], [0.25], 12
-    try:
-        _require_lmi("CLARABEL")  # before any table: one line, exit 2, no traceback
-    except MissingExtraError as exc:
-        print(f"margin_common: {exc}", file=sys.stderr)
-        return 2
+    rc = missing_extra_exit("margin_common", _require_lmi, "CLARABEL")
+    if rc is not None:  # before any table: one line, exit 2, no traceback
+        return rc
 
     print("## one loop (paper-2x2)\n")
     print("| N | delta_c | delta_common | ratio | LMI max eig | lambda_min(P) | verified "

@@ -49,10 +49,11 @@ import numpy as np
 import torch
 
 # the sibling benchmark scripts (benchmarks/ is on sys.path when this file runs)
-from deeponet_c import best_call_us, c_time_us
+from deeponet_c import c_time_us
 from kernels import cpu_name
 
 from hyperno import KernelSolver, paper_2x2_plant
+from hyperno._bench import best_block_seconds
 from hyperno.discretize import trapezoid
 from hyperno.learn import (
     NetworkKernels,
@@ -93,14 +94,10 @@ convolution fit in 1 GiB (this VM is shared by six sessions)."""
 
 
 def timed_us(f, budget_s: float = 0.6) -> float:
-    """One call of ``f`` in microseconds: :func:`deeponet_c.best_call_us` with its number of
-    calls per block and of blocks sized to ``budget_s`` seconds (at least 3 blocks)."""
-    t0 = time.perf_counter()
-    f()
-    t1 = max(time.perf_counter() - t0, 1e-7)
-    reps = max(1, int(2e-3 / t1))
-    blocks = int(min(201, max(3, budget_s / (reps * t1))))
-    return best_call_us(f, reps, blocks)
+    """One call of ``f`` in microseconds: the best block of calls (about 2 ms each, at least 3
+    and at most 201 blocks in ``budget_s`` seconds), :func:`hyperno._bench.best_block_seconds`
+    as :func:`deeponet_c.best_call_us` measures."""
+    return 1e6 * best_block_seconds(f, budget=budget_s, max_blocks=201)
 
 
 def fmt_s(us: float | None) -> str:

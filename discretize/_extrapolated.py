@@ -69,14 +69,11 @@ def check_extrapolation_inputs(solver: object, c: object, r: object
 
 def extrapolated_gains(solver: KernelSolver, c: NDArray[np.float64], r: float
                        ) -> list[NDArray[np.float64]]:
-    r"""Richardson-extrapolated control gains ``K(1, xi_j)`` from grids ``N`` and ``N/2``: the
-    last row of ``solve_kernels(..., extrapolate=True)`` (equal to it bit for bit) without the
-    triangles.
-
-    For at most two characteristic classes (``lam = mu`` or a fractional ``lam/mu``) with the
-    compiled backend, both grids are marched storing only their last rows and the last row is
-    corrected: about 1.25 gain solves. Otherwise (more classes, the numpy backend, no C
-    compiler) the full triangles are extrapolated and their last rows returned.
+    r"""The gains :math:`K(1, \xi_j)` Richardson-extrapolated from grids ``N`` and ``N/2``,
+    bit for bit the last row of ``solve_kernels(..., extrapolate=True)``, at about 1.25 gain
+    solves where the compiled backend has at most two characteristic classes (the method:
+    :func:`hyperno.discretize.kernels._richardson.extrapolated_gains`), the inputs checked
+    first.
 
     Parameters
     ----------

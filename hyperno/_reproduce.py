@@ -297,19 +297,10 @@ def _family_draws(ctx: Context, N: int, n: int, *, seed: int) -> Any:
 
 def _timed(f: Callable[[], Any], budget: float) -> float:
     """Seconds per call of ``f``: the best of short blocks (the least disturbed on a shared
-    machine), about ``budget`` seconds in all."""
-    t0 = time.perf_counter()
-    f()
-    one = max(time.perf_counter() - t0, 1e-7)
-    reps = max(1, int(2e-3 / one))
-    blocks = int(min(101, max(3, budget / (reps * one))))
-    best = float("inf")
-    for _ in range(blocks):
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            f()
-        best = min(best, (time.perf_counter() - t0) / reps)
-    return best
+    machine), about ``budget`` seconds in all (:func:`hyperno._bench.best_block_seconds`)."""
+    from hyperno._bench import best_block_seconds
+
+    return best_block_seconds(f, budget=budget)
 
 
 def _arz_setup(ctx: Context) -> tuple[Any, Any]:

@@ -6,7 +6,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hyperno import AdaptationOptions, AdaptiveBackstepping, paper_2x2_plant, simulate  # noqa: E402
+from _loops import record_difference, run_network_loop  # noqa: E402
+
+from hyperno import AdaptationOptions, paper_2x2_plant  # noqa: E402
 from hyperno._scenarios import PAPER_SIGMA  # noqa: E402
 from hyperno.discretize.compiled._compiled_loop import (  # noqa: E402
     CHUNKS,
@@ -20,7 +22,6 @@ from hyperno.learn._train import TrainOptions, sample_paper_family, train  # noq
 
 N = 20
 X = np.arange(N + 1) / N
-FIELDS = ("u", "m", "U", "u_hat", "m_hat", "c_hat", "r_hat", "Ku1", "Km1", "V1")
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -40,15 +41,7 @@ def _run(model, backend: str, provider_backend: str = "torch", T: float = 2.0, *
     plant = paper_2x2_plant()
     opt = AdaptationOptions(c_bounds=(3.0,) * 4, r_bound=6.0, c_hat0=tuple(plant.sample(X)),
                             adapt=(False,) * 4 + (True,))
-    prov = NetworkKernels(model, backend=provider_backend, **kw)
-    ctrl = AdaptiveBackstepping(provider=prov, options=opt, kernel_every=2)
-    res = simulate(plant, ctrl, T=T, dt=0.005, N=N, u0=lambda x: np.sin(2 * np.pi * x),
-                   m0=lambda x: x, record_every=5, backend=backend)
-    return res, prov
-
-
-def _diff(a, b) -> float:
-    return max(float(np.max(np.abs(getattr(a, f) - getattr(b, f)))) for f in FIELDS)
+    return run_network_loop(model, backend, provider_backend, options=opt, T=T, N=N, **kw)
 
 
 def test_network_compiled_loop_equals_the_numpy_loop(gain_model, monkeypatch) -> None:
@@ -59,12 +52,12 @@ def test_network_compiled_loop_equals_the_numpy_loop(gain_model, monkeypatch) ->
     monkeypatch.setattr(NetworkKernels, "_evaluate", lambda *a: pytest.fail("called Python"))
     got, p_got = _run(gain_model, "compiled")
     monkeypatch.undo()
-    assert _diff(ref, got) < 1e-10
+    assert record_difference(ref, got) < 1e-10
     assert np.abs(got.Ku1).max() > 1.0  # a real feedback, not zeros
     assert p_got.calls == p_ref.calls == 201  # t = 0 and every second step of 400
     assert p_got.ood_count == p_ref.ood_count
     f32, _ = _run(gain_model, "numpy", "torch")
-    assert 1e-9 < _diff(f32, got) < 1e-2 * np.abs(got.Ku1).max()
+    assert 1e-9 < record_difference(f32, got) < 1e-2 * np.abs(got.Ku1).max()
 
 
 def test_network_spec_is_the_exported_function(gain_model) -> None:

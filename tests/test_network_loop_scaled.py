@@ -10,7 +10,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hyperno import AdaptationOptions, AdaptiveBackstepping, paper_2x2_plant, simulate  # noqa: E402
+from _loops import record_difference, run_network_loop  # noqa: E402
+
+from hyperno import AdaptationOptions  # noqa: E402
 from hyperno.discretize.compiled._compiled_loop import network_spec  # noqa: E402
 from hyperno.learn import pretrained  # noqa: E402
 from hyperno.learn._export import (  # noqa: E402
@@ -27,7 +29,6 @@ from hyperno.symbolic import ScaledMLPSpec, mlp_gain_function  # noqa: E402
 N = 20
 X = np.arange(N + 1) / N
 BOX = ((1.5, 1.5, 3.0, 1.5), 6.0)  # the paper-2x2 projection box (the shipped model's)
-FIELDS = ("u", "m", "U", "u_hat", "m_hat", "c_hat", "r_hat", "Ku1", "Km1", "V1")
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -125,17 +126,9 @@ def test_coarse_prior_has_no_network_spec(caplog) -> None:
 
 
 def _run(model, backend: str, provider_backend: str = "torch", T: float = 2.0, **kw):
-    plant = paper_2x2_plant()
     opt = AdaptationOptions(c_bounds=BOX[0], r_bound=BOX[1])  # zero initial estimates
-    prov = NetworkKernels(model, backend=provider_backend, box=BOX, **kw)
-    ctrl = AdaptiveBackstepping(provider=prov, options=opt, kernel_every=2)
-    res = simulate(plant, ctrl, T=T, dt=0.005, N=N, u0=lambda x: np.sin(2 * np.pi * x),
-                   m0=lambda x: x, record_every=5, backend=backend)
-    return res, prov
-
-
-def _diff(a, b) -> float:
-    return max(float(np.max(np.abs(getattr(a, f) - getattr(b, f)))) for f in FIELDS)
+    return run_network_loop(model, backend, provider_backend, options=opt, T=T, N=N, box=BOX,
+                            **kw)
 
 
 def _no_python(monkeypatch) -> None:
@@ -148,13 +141,13 @@ def _check_equal(model, monkeypatch, T: float, calls: int) -> None:
     _no_python(monkeypatch)
     got, p_got = _run(model, "compiled", T=T, on_ood="count")
     monkeypatch.undo()
-    assert _diff(ref, got) < 1e-10
+    assert record_difference(ref, got) < 1e-10
     assert np.abs(got.Ku1).max() > 1.0  # a real feedback, not zeros
     assert np.abs(got.r_hat).max() > 0.5  # the estimates moved: the network saw new inputs
     assert p_got.calls == p_ref.calls == calls
     assert p_got.ood_count == p_ref.ood_count
     f32, _ = _run(model, "numpy", "numpy", T=T, on_ood="count")  # the trained float32 path
-    assert 1e-12 < _diff(f32, got) < 1e-2 * np.abs(got.Ku1).max()
+    assert 1e-12 < record_difference(f32, got) < 1e-2 * np.abs(got.Ku1).max()
 
 
 def test_tiny_scaled_compiled_loop_equals_the_numpy_loop(tiny, monkeypatch) -> None:
