@@ -15,11 +15,33 @@ from hyperno.cli import _simulate
 
 
 def test_the_estimate_is_minutes_at_the_scenarios_grid() -> None:
-    # measured 245 s at N = 80 under load (benchmarks/compiled_loop.py)
+    # measured 144 s at N = 80 at load 5.8 (245 s at load 8-9, benchmarks/compiled_loop.py)
     est = _simulate.loop_compile_seconds(80, "adaptive-exact")
     assert 120 < est < 600
     assert _simulate.loop_compile_seconds(10, "adaptive-exact") < 30
     assert _simulate.loop_compile_seconds(80, "plant-input") < 30
+    # it grows with N, and the plant-only loop is the smaller build at every grid
+    sizes = (10, 20, 40, 80, 160)
+    for kind in ("adaptive-exact", "plant-input"):
+        times = [_simulate.loop_compile_seconds(n, kind) for n in sizes]
+        assert times == sorted(times) and len(set(times)) == len(times)
+    assert all(_simulate.loop_compile_seconds(n, "plant-input")
+               < _simulate.loop_compile_seconds(n, "adaptive-exact") for n in sizes)
+
+
+def test_the_compile_notices_give_the_idle_and_the_loaded_time(tmp_path, monkeypatch,
+                                                               caplog) -> None:
+    """Both notices (kernel solver, C loop) say the time depends on the machine: one estimate
+    for an idle 2-core machine and one for a loaded one, the loaded one the larger."""
+    from hyperno.cli import _common
+
+    monkeypatch.setenv("HYPERNO_CACHE_DIR", str(tmp_path))  # empty: nothing cached
+    with caplog.at_level("INFO", logger="hyperno"):
+        _common._announce_compile(1000)
+    said = " ".join(caplog.messages)
+    m = re.search(r"about (\d+) s on an idle 2-core machine, up to (\d+) s on one loaded", said)
+    assert m and int(m.group(1)) < int(m.group(2)), said
+    assert int(m.group(1)) == round(_common.compile_seconds(1000))
 
 
 def test_a_build_is_announced_with_its_estimate_and_reported_apart(tmp_path, monkeypatch,
@@ -36,7 +58,8 @@ def test_a_build_is_announced_with_its_estimate_and_reported_apart(tmp_path, mon
                                                ["open-loop", "adaptive"], exact=True)
     assert sorted(built) == [(80, "adaptive-exact"), (80, "plant-input")]
     said = " ".join(caplog.messages)
-    assert re.search(r"compiling the C closed loop for N = 80 .*about \d+ minutes", said), said
+    assert re.search(r"compiling the C closed loop for N = 80 .*about \d+ minutes on a 2-core "
+                     r"machine loaded by parallel work, \d+ (minutes|s) on an idle one", said), said
     assert "--loop numpy needs no compile" in said
     assert re.fullmatch(r"compiled loop for N = 80: built in \d+\.\d s \(apart from the run "
                         r"times below\)", line), line

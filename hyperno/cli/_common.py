@@ -55,8 +55,12 @@ step at N = 20 (benchmarks/closed_loop.py), about an hour."""
 
 # CPU time of building a compiled kernel solver (CasADi graph, C generation and gcc -O3) on the
 # 2-core dev VM, which is its wall time on an idle machine: 5.0 s at N = 200, 16.6 s at 1000,
-# 28.9 s at 2000, 76.6 s at 4000, fitted as a + b N + c N^2 (s).
+# 28.9 s at 2000, 76.6 s at 4000, fitted as a + b N + c N^2 (s). Wall time with an empty cache
+# under load 5-5.5 from parallel work (2026-12-22, the first KernelSolver.gain in a fresh
+# process): 1.6 s at N = 20, 9.1 s at 200, 31.6 s at 1000, i.e. up to COMPILE_LOAD_FACTOR times
+# the idle fit (which overstates small grids: its constant).
 COMPILE_S = (3.0, 0.01, 2.5e-6)
+COMPILE_LOAD_FACTOR = 2.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -276,9 +280,14 @@ def check_simulation_size(T: float, dt: float, N: int, *, arz: bool, runs: int,
 
 def compile_seconds(N: int) -> float:
     """Rough wall time (s) of building a compiled kernel solver for grid ``N`` on an idle
-    2-core machine."""
+    2-core machine (:data:`COMPILE_LOAD_FACTOR` times that on one loaded by parallel work)."""
     a, b, c = COMPILE_S
     return a + b * N + c * N**2
+
+
+def seconds_text(s: float) -> str:
+    """``"about 23 s"``, or ``"about 4 minutes"`` from 90 s on."""
+    return f"about {s / 60:.0f} minutes" if s >= 90 else f"about {s:.0f} s"
 
 
 CODEGEN_LOGGER = "hyperno.symbolic._codegen"
@@ -313,8 +322,10 @@ def _announce_compile(N: int) -> None:
         cached = False
     if not cached:
         est = compile_seconds(N)
-        log.info("compiling the kernel solver for N = %d (first time for this grid, ~%.0f s on "
-                 "an idle 2-core machine; cached afterwards)%s", N, est,
+        log.info("compiling the kernel solver for N = %d (first time for this grid, cached "
+                 "afterwards): %s on an idle 2-core machine, up to %s on one loaded by parallel "
+                 "work (it grows with N)%s", N, seconds_text(est),
+                 seconds_text(COMPILE_LOAD_FACTOR * est).removeprefix("about "),
                  "; --backend numpy needs no compile" if est > 60 else "")
         logging.getLogger(CODEGEN_LOGGER).addFilter(_SameCompileNotice(N))
 

@@ -26,6 +26,7 @@ from ._common import (
     log,
     progress,
     record_every,
+    seconds_text,
 )
 from ._outputs import add_overwrite
 
@@ -197,23 +198,26 @@ LOOP_KINDS = {"open-loop": "plant-input", "backstepping": "plant-gains",
 """The compiled loop library each controller of ``simulate --loop compiled`` runs (with the
 exact kernels: the network's loop, adaptive-no, calls its provider from Python)."""
 
-# Wall time of building one compiled closed loop (CasADi graph, C generation, gcc) for the
-# adaptive controller with the exact kernels composed in, measured with an empty cache on the
-# shared 2-core VM under load from parallel work (load 8-9): 11.6 s at N = 10 (this command),
-# 56 s at N = 20 and 245 s at N = 80 (benchmarks/compiled_loop.py, its first compiled call).
-# The C grows as N^2 (the kernel scheme's triangle): a + c N^2 through N = 10 and 80 (it gives
-# 23 s at N = 20, where the load was heavier). The plant-only loops (open loop, backstepping)
-# take a few seconds.
-LOOP_COMPILE_S = (7.9, 0.037)
-PLANT_LOOP_COMPILE_S = 5.0
+# Wall time of building one compiled closed loop (CasADi graph, C generation, gcc) with an
+# empty cache, each in a fresh process, on the shared 2-core dev VM under load 4.7-6.2 from
+# parallel work (2026-12-22, loop_functions' first call): the adaptive loop with the exact
+# kernels composed in 16.6 s at N = 10, 17.0 and 24.7 s at N = 20, 42.6 s at N = 40, 144 s at
+# N = 80; the plant-only loop (open loop, backstepping) 1.5 s at N = 20, 11.4 s at N = 80. The
+# C grows as N^2 (the kernel scheme's triangle): least squares a + c N^2 (s) below, within 25 %
+# of each of those builds. Earlier, at load 8-9, the adaptive loop took 56 s at N = 20 and 245 s
+# at N = 80: the time depends on the machine and its load as much as on N.
+# On an idle machine a build takes about its CPU time (gcc's and the process's): 8.7 s at
+# N = 20 and 25.9 s at N = 40 against 13.7 s and 46.7 s of wall time at load 6 in the same runs,
+# so LOOP_IDLE_FRACTION of the estimate.
+LOOP_COMPILE_S = (12.6, 0.0204)
+PLANT_LOOP_COMPILE_S = (0.9, 0.00164)
+LOOP_IDLE_FRACTION = 0.6
 
 
 def loop_compile_seconds(N: int, kind: str) -> float:
-    """Rough wall time (s) of building the compiled loop ``kind`` for grid ``N`` (see
-    :data:`LOOP_COMPILE_S`; a loaded machine takes longer, an idle one less)."""
-    if kind.startswith("plant"):
-        return PLANT_LOOP_COMPILE_S
-    a, c = LOOP_COMPILE_S
+    """Rough wall time (s) of building the compiled loop ``kind`` for grid ``N`` on the shared
+    2-core machine at load 5-6 (see :data:`LOOP_COMPILE_S`; an idle one takes less)."""
+    a, c = PLANT_LOOP_COMPILE_S if kind.startswith("plant") else LOOP_COMPILE_S
     return a + c * N**2
 
 
@@ -236,10 +240,11 @@ def _build_compiled_loops(plant, N: int, scheme: str, names: list[str], *, exact
     missing = [k for k in kinds if not cached(k)]
     if missing:
         est = sum(loop_compile_seconds(N, k) for k in missing)
-        when = f"about {est / 60:.0f} minutes" if est >= 90 else f"about {est:.0f} s"
-        log.info("compiling the C closed loop for N = %d (%s): %s on a 2-core machine, "
-                 "first time for this grid only (cached afterwards); --loop numpy needs no "
-                 "compile", N, ", ".join(missing), when)
+        log.info("compiling the C closed loop for N = %d (%s), first time for this grid only "
+                 "(cached afterwards): %s on a 2-core machine loaded by parallel work, %s on an "
+                 "idle one (it grows as N^2); --loop numpy needs no compile", N,
+                 ", ".join(missing), seconds_text(est),
+                 seconds_text(LOOP_IDLE_FRACTION * est).removeprefix("about "))
         for kind in missing:  # the library's own notice of the same build is left out
             logging.getLogger(CODEGEN_LOGGER).addFilter(
                 _SameCompileNotice(N, f"hyperno_loop_{kind.replace('-', '_')}"))
