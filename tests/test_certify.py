@@ -183,7 +183,11 @@ def test_cli_certify_verdict_and_bad_input(tmp_path):
                    "--gradient-steps", "2",
                    "--json", str(tmp_path / "new" / "dir" / "c.json"),  # folders created
                    "--report", str(tmp_path / "c.md")])
-    data = json.loads((tmp_path / "new" / "dir" / "c.json").read_text())
+    def _no_constants(name: str) -> None:  # NaN / Infinity are not JSON
+        raise AssertionError(f"non-standard JSON constant {name} in certify --json")
+
+    data = json.loads((tmp_path / "new" / "dir" / "c.json").read_text(),
+                      parse_constant=_no_constants)
     assert rc == {"certified": 0, "refuted": 4, "undecided": 5}[data["verdict"]]
     assert "verdict:" in out.getvalue() and (tmp_path / "c.md").read_text().startswith("#")
     assert "PROVED fraction of the box" in out.getvalue() and data["sound_cells"]

@@ -184,3 +184,24 @@ def refuse_existing(paths: list[Path], *, what: str, overwrite: bool) -> None:
         more = f" (and {len(there) - 1} more)" if len(there) > 1 else ""
         raise FileExistsError(f"{what}: {there[0]}{more} exists; pass --overwrite to replace "
                               "it, or choose another path.")
+
+
+def strict_json(data: object) -> str:
+    """``data`` as standard JSON text (indent 2): every non-finite float (NaN, +-inf, which
+    Python's :mod:`json` would write as the non-standard ``NaN`` / ``Infinity``) becomes
+    ``null``, so any JSON reader can load the file."""
+    import json
+    import math
+
+    def clean(x: object) -> object:
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        if hasattr(x, "tolist") and hasattr(x, "dtype"):  # numpy scalars and arrays
+            return clean(x.tolist())
+        return x
+
+    return json.dumps(clean(data), indent=2, allow_nan=False)

@@ -873,8 +873,10 @@ def _cell_verdict(ev: _Evaluator, interval: Any, lo: NDArray, hi: NDArray, n_ran
 
 def best_epsilon0(eps: dict | None) -> tuple[float, float] | None:
     """``(log10 epsilon_0, Young weight)``: the largest of the upper estimates' values (each a
-    certificate of Theorem 3) in ``hyperno bounds --json``'s ``"epsilon0"``; None without."""
-    up = [u for u in ((eps or {}).get("upper") or []) if u and u.get("converged", True)]
+    certificate of Theorem 3) in ``hyperno bounds --json``'s ``"epsilon0"``; None without (a value
+    written as ``null``, a non-finite one, is skipped)."""
+    up = [u for u in ((eps or {}).get("upper") or [])
+          if u and u.get("converged", True) and u.get("log10_epsilon0") is not None]
     if not up:
         return None
     u = max(up, key=lambda u: u["log10_epsilon0"])

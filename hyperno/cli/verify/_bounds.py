@@ -21,7 +21,7 @@ from hyperno.verify import (
 )
 
 from .._common import CLIError, _int_at_least
-from .._outputs import add_overwrite, check_output_file, refuse_existing
+from .._outputs import add_overwrite, check_output_file, refuse_existing, strict_json
 
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -100,7 +100,7 @@ def run_bounds(args: argparse.Namespace) -> int:
         data["M"] = [m.to_dict() for m in sens]
         data["epsilon0"] = eps["json"]
         data["total_seconds"] = total
-        args.json.write_text(json.dumps(data, indent=2))
+        args.json.write_text(strict_json(data))
     return 0
 
 

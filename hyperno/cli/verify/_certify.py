@@ -85,7 +85,7 @@ def run_certify(args: argparse.Namespace) -> int:
     from hyperno.verify.margin._certify import CertifyError, certify_network
 
     from .._common import CLIError, progress
-    from .._outputs import check_output_file, refuse_existing
+    from .._outputs import check_output_file, refuse_existing, strict_json
 
     torch.set_num_threads(1)
     if args.scenario not in CERTIFY_SCENARIOS:
@@ -133,14 +133,14 @@ def run_certify(args: argparse.Namespace) -> int:
     if cert.counterexample is not None:
         path = args.counterexample or Path(args.model).with_suffix(".counterexample.json")
         check_output_file(path, what="the counterexample")
-        _write(path, json.dumps(cert.counterexample, indent=2))
+        _write(path, strict_json(cert.counterexample))
         ce = cert.counterexample
         print(f"counterexample at {ce['point']}: ||e|| = {ce['error_norm']:.4g} >= delta_c = "
               f"{ce['delta_c']:.4g}; the loop with the network's gains there is "
               + ("stable (the small-gain certificate fails, not the loop)"
                  if ce["network_loop_stable"] else "UNSTABLE") + f"; wrote {path}")
     if args.json is not None:
-        _write(args.json, json.dumps(cert.to_dict(), indent=2))
+        _write(args.json, strict_json(cert.to_dict()))
     if args.report is not None:
         _write(args.report, cert.report())
     return {"certified": 0, "refuted": EXIT_REFUTED, "undecided": EXIT_UNDECIDED}[cert.verdict]
@@ -149,7 +149,6 @@ def run_certify(args: argparse.Namespace) -> int:
 def _epsilon0(args: argparse.Namespace) -> tuple[float | None, dict]:
     """Theorem 3's epsilon_0 (log10) and where it came from: ``--bounds-json``, skipped with
     ``--no-epsilon0``, else computed by ``hyperno bounds``' code (cached)."""
-    import json
 
     from hyperno.verify.margin._certify import CertifyError, best_epsilon0
 
