@@ -30,7 +30,10 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -73,8 +76,100 @@ _ACT_NP = {
 }
 
 
-def _scaled_fast_path(model: KernelOperator) -> tuple | None:
-    r"""The cached evaluation of a ``scaled`` model without a coarse prior, or None.
+_VERSION = operator.attrgetter("_version")
+
+
+def _version_sum(tensors: tuple[torch.Tensor, ...]) -> int:
+    """The sum of the tensors' version counters: every in-place change of one of them (an
+    optimizer step, ``load_state_dict``, ``copy_``) raises it (the counters only grow)."""
+    return sum(map(_VERSION, tensors))
+
+
+@dataclass(slots=True, kw_only=True)
+class _InferenceState:
+    """What :class:`NetworkKernels` caches for one version of its model's tensors.
+
+    ``lo, hi`` (4, N+1) and ``r_lo, r_hi``: the widened training ranges; ``lo_in, hi_in``,
+    ``r_in``: those intersected with the box (the ranges of the per-call check); ``mask``
+    (4, N+1): the check's scratch; ``run(c, r)``: the evaluation of the backend, the gains
+    (2 (N+1),) float64, a new array per call; ``kind``: ``"gain"``, ``"scaled"`` (no coarse
+    prior), ``"paper"``, ``"module"`` (the module's own ``gains``: a coarse prior, or a model
+    in training mode) or ``"spec"`` (``backend="float64"``); ``parts``: the folded float32
+    arrays of ``gain``/``scaled``; ``spec``: the float64 network, built on first use.
+    """
+
+    version: int
+    training: bool
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+    r_lo: float
+    r_hi: float
+    lo_in: NDArray[np.float64]
+    hi_in: NDArray[np.float64]
+    r_in: tuple[float, float]
+    mask: NDArray[np.bool_]
+    kind: str = "module"
+    run: Callable[[NDArray[np.float64], float], NDArray[np.float64]] | None = None
+    parts: dict | None = None
+    spec: MLPSpec | ScaledMLPSpec | None = None
+
+
+def _ood_ranges(model: KernelOperator, margin: float,
+                box: tuple[NDArray[np.float64], float] | None) -> dict:
+    """The out-of-distribution ranges of ``model`` (see the module doc), float64: the widened
+    statistics ``lo, hi`` (4, N+1), ``r_lo, r_hi``, and their intersections with the box
+    ``lo_in, hi_in``, ``r_in`` (the statistics' ranges where there is no box)."""
+    st = model.statistics()
+    rng_c = st["c_max"].max(axis=1) - st["c_min"].min(axis=1)  # (4,)
+    lo = st["c_min"] - margin * rng_c[:, None]
+    hi = st["c_max"] + margin * rng_c[:, None]
+    _, _, r_min, r_max = st["r_stats"]
+    r_lo = float(r_min - margin * (r_max - r_min))
+    r_hi = float(r_max + margin * (r_max - r_min))
+    lo_in, hi_in, r_in = lo.copy(), hi.copy(), (r_lo, r_hi)
+    if box is not None:
+        b = box[0][:, None]
+        lo_in, hi_in = np.maximum(lo, -b), np.minimum(hi, b)
+        r_in = (max(r_lo, -box[1]), min(r_hi, box[1]))
+    return {"lo": lo, "hi": hi, "r_lo": r_lo, "r_hi": r_hi, "lo_in": lo_in, "hi_in": hi_in,
+            "r_in": r_in, "mask": np.empty(lo.shape, dtype=bool)}
+
+
+def _mlp_torch(layers: list[tuple[torch.Tensor, torch.Tensor]], act: str,
+               readout: tuple[torch.Tensor, torch.Tensor], n_in: int
+               ) -> tuple[NDArray[np.float32], Callable[[], NDArray[np.float32]]]:
+    """The batch-1 torch evaluation of an MLP with a linear readout, on fixed buffers.
+
+    ``layers`` are ``(W (out, in), b)`` and ``readout`` ``(M (width, n_out), m0)`` in float32
+    (copied here, detached). Returns the input buffer ``x`` (n_in,) float32 and ``run()``,
+    which evaluates ``act(... act(W1 x + b1) ...) M + m0`` from what ``x`` holds and returns
+    its output buffer (n_out,) float32 (overwritten by the next call; a numpy view of the torch
+    output, no copy). One ``addmv`` per layer into a preallocated vector, the activation in
+    place: 2 torch operations per layer, no tensor created per call.
+    """
+    x = np.zeros(n_in, dtype=np.float32)
+    xt = torch.from_numpy(x)  # shares memory with x
+    f_act = _ACT_INPLACE[act]
+    mats = [(W.detach().float().contiguous().clone(), b.detach().float().clone(),
+             torch.empty(W.shape[0])) for W, b in layers]
+    M, m0 = readout
+    MT = M.detach().float().T.contiguous().clone()
+    m0 = m0.detach().float().clone()
+    y = torch.empty(MT.shape[0])
+    y_np = y.numpy()
+
+    def run() -> NDArray[np.float32]:
+        h = xt
+        for W, b, buf in mats:
+            h = f_act(torch.addmv(b, W, h, out=buf))
+        torch.addmv(m0, MT, h, out=y)
+        return y_np
+
+    return x, run
+
+
+def _scaled_parts(model: ScaledGainNet) -> dict:
+    r"""The cached evaluation of a ``scaled`` model without a coarse prior, float32 arrays.
 
     :func:`~hyperno.learn._export.scaled_folded`'s layers (folded in float64) in float32: a
     call is the input normalization, the MLP and one readout of the shape and the log-norm, as
@@ -82,22 +177,198 @@ def _scaled_fast_path(model: KernelOperator) -> tuple | None:
     normalized :math:`q = \log\|x\|^2` (its last column), and the call adds :math:`J x`
     (float64) to the residual.
     """
-    if not isinstance(model, ScaledGainNet) or model.prior is not None:
-        return None
     f = scaled_folded(model)
-    mean = f["mean"].float().numpy().copy()
-    std = f["std"].float().numpy().copy()
     linear = None
     if "J" in f:  # the q input is the last column of W1: normalized with q_stats
         qm, qs, qmin = (float(v) for v in f["q_stats"])
         linear = (f["J"].numpy().copy(), qm, qs, qmin)
-    act = _ACT_INPLACE[model.config.activation]
-    M = f["M"].float().contiguous()
-    m0 = f["m0"].float()
-    # the hidden layers and the output written into buffers kept with the weights
-    layers_out = [(w.T.float().contiguous(), b.float().clone(), torch.empty(1, w.shape[0]))
-                  for w, b in f["layers"]]
-    return mean, std, layers_out, act, (M, m0, torch.empty(1, M.shape[1])), linear
+    return {"mean": f["mean"].float().numpy().copy(), "std": f["std"].float().numpy().copy(),
+            "layers": [(W.float(), b.float()) for W, b in f["layers"]],
+            "M": f["M"].float().contiguous(), "m0": f["m0"].float(), "linear": linear,
+            "act": model.config.activation}
+
+
+def _scaled_recombine(y: NDArray[np.float32], lin: NDArray[np.float64] | None, q: float
+                      ) -> NDArray[np.float64]:
+    r""":math:`e^{\ell} S / \|S\|` from the readout ``y`` = (shape (2 (N+1),), log-norm), in
+    float64; with the linear prior (``lin`` = :math:`J x`, a new array, returned) times
+    :math:`e^q` and added to ``lin``."""
+    shape = y[:-1].astype(np.float64)
+    scale = math.exp(y[-1]) / max(math.sqrt(np.dot(shape, shape)), 1e-30)
+    if lin is None:
+        shape *= scale
+        return shape
+    lin += shape * (scale * math.exp(q))
+    return lin
+
+
+def _scaled_runner(parts: dict, backend: str) -> Callable[[NDArray[np.float64], float],
+                                                          NDArray[np.float64]]:
+    """``run(c, r)``: the gains (2 (N+1),) float64 of a ``scaled`` model without a coarse prior
+    (:func:`_scaled_parts`), in float32 with torch (``backend="torch"``) or numpy, the linear
+    prior :math:`J x` and :math:`q` in float64. Fixed buffers, a new output array per call."""
+    mean, std, linear = parts["mean"], parts["std"], parts["linear"]
+    n = mean.size
+    n_in = n + (linear is not None)
+    if backend == "torch":
+        x, mlp = _mlp_torch(parts["layers"], parts["act"], (parts["M"], parts["m0"]), n_in)
+    else:  # the same float32 weights, numpy's matrix-vector products
+        x = np.zeros(n_in, dtype=np.float32)
+        act_np = _ACT_NP[parts["act"]]
+        w_np = [(W.T.numpy().copy(), b.numpy().copy()) for W, b in parts["layers"]]
+        M_np, m0_np = parts["M"].numpy().copy(), parts["m0"].numpy().copy()
+
+        def mlp() -> NDArray[np.float32]:
+            h = x
+            for w, b in w_np:
+                h = act_np(h @ w + b)
+            return h @ M_np + m0_np
+    xv = x[:n]
+    xr = np.zeros(n)  # (c, r) in float64, for J x and q
+    J, qm, qs, qmin = linear if linear is not None else (None, 0.0, 1.0, 0.0)
+    dot = np.dot
+
+    def run(c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        lin, q = None, 0.0
+        if J is not None:  # J x in float64, q = log ||x||^2 (of the float64 inputs)
+            xr[:-1] = c.ravel()
+            xr[-1] = r
+            lin = dot(J, xr)
+            q = math.log(max(dot(xr, xr), _Q_FLOOR))
+            x[n] = (max(q, qmin) - qm) / qs
+            xv[:] = xr  # float32, as the trained model rounds its inputs
+        else:
+            xv[:-1] = c.ravel()
+            xv[-1] = r
+        np.divide(np.subtract(xv, mean, out=xv), std, out=xv)
+        return _scaled_recombine(mlp(), lin, q)
+
+    return run
+
+
+def _gain_parts(model: GainDeepONet) -> dict:
+    """The cached evaluation of a ``gain`` model: the float32 input statistics, the branch
+    layers ``(W (out, in), b)`` (an input PCA folded into the first, in float64 then float32)
+    and the readout ``M`` (width, 2 (N+1)), ``m0``: the POD trunk, the heads and the target
+    statistics folded into one matrix."""
+    W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
+    head, p = model.head, model.config.n_basis
+    blocks, offsets = [], []
+    for k in range(2):
+        A, a = head.weight[k * p:(k + 1) * p], head.bias[k * p:(k + 1) * p]
+        blocks.append(A.T.double() @ W[k].double())  # (hidden, N+1)
+        offsets.append(a.double() @ W[k].double() + w0[k].double())
+    M, m0 = torch.cat(blocks, dim=1).float(), torch.cat(offsets).float()
+    layers = [m for m in model.body if isinstance(m, torch.nn.Linear)]
+    std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).double()
+    mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).double()
+    W1, b1 = layers[0].weight.double(), layers[0].bias.double()
+    if model.config.input_modes is not None:  # the input PCA folds into layer 1
+        W1 = (W1 / model.in_scale.double()) @ model.in_basis.double()
+    # normalize in float32 as the trained model does, then the trained float32 layers (folding
+    # 1/std into float32 weights costs digits where std is floored)
+    out = [(W1.float(), b1.float())] + [(L.weight.float(), L.bias.float()) for L in layers[1:]]
+    return {"mean": mean.float().numpy().copy(), "std": std.float().numpy().copy(),
+            "layers": [(W.detach(), b.detach()) for W, b in out], "M": M.detach(),
+            "m0": m0.detach(), "act": model.config.activation}
+
+
+def _gain_runner(parts: dict, backend: str) -> Callable[[NDArray[np.float64], float],
+                                                        NDArray[np.float64]]:
+    """``run(c, r)``: the gains (2 (N+1),) float64 of a ``gain`` model (:func:`_gain_parts`), in
+    float32 with torch or numpy (the same weights and the same explicit normalization)."""
+    mean, std = parts["mean"], parts["std"]
+    if backend == "torch":
+        x, mlp = _mlp_torch(parts["layers"], parts["act"], (parts["M"], parts["m0"]), mean.size)
+    else:
+        x = np.zeros(mean.size, dtype=np.float32)
+        act_np = _ACT_NP[parts["act"]]
+        w_np = [(W.T.numpy().copy(), b.numpy().copy()) for W, b in parts["layers"]]
+        M_np, m0_np = parts["M"].numpy().copy(), parts["m0"].numpy().copy()
+
+        def mlp() -> NDArray[np.float32]:
+            h = x
+            for w, b in w_np:
+                h = act_np(h @ w + b)
+            return h @ M_np + m0_np
+
+    def run(c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        x[:-1] = c.ravel()
+        x[-1] = r
+        np.divide(np.subtract(x, mean, out=x), std, out=x)
+        return mlp().astype(np.float64)
+
+    return run
+
+
+def _paper_runner(model: PaperDeepONet) -> Callable[[NDArray[np.float64], float],
+                                                   NDArray[np.float64]]:
+    """``run(c, r)`` of a ``paper`` model: the conv branch in torch, then the cached readout
+    (the trunk on the last row, the two heads and the target statistics in one matrix)."""
+    W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
+    blocks, offsets = [], []
+    for k, head in enumerate((model.head_u, model.head_m)):
+        blocks.append(head.weight.T.double() @ W[k].double())  # (hidden, N+1)
+        offsets.append(head.bias.double() @ W[k].double() + w0[k].double())
+    M = torch.cat(blocks, dim=1).float().detach()
+    m0 = torch.cat(offsets).float().detach()
+    n1 = model.config.N + 1
+
+    @torch.no_grad()
+    def run(c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
+        rt = torch.tensor([r], dtype=torch.float32)
+        cn, rn = model.normalize_inputs(ct, rt)
+        img = torch.cat([cn.unsqueeze(2).expand(-1, 4, n1, n1),
+                         rn.reshape(-1, 1, 1, 1).expand(-1, 1, n1, n1)], dim=1)
+        return torch.addmm(m0, model.fc(model.conv(img)), M)[0].double().numpy()
+
+    return run
+
+
+def _module_runner(model: KernelOperator) -> Callable[[NDArray[np.float64], float],
+                                                     NDArray[np.float64]]:
+    """``run(c, r)`` through the module's own ``gains`` (a ``scaled`` model with a coarse prior,
+    or any model in training mode): nothing cached."""
+
+    @torch.no_grad()
+    def run(c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
+        rt = torch.tensor([r], dtype=torch.float32)
+        return model.gains(ct, rt)[0].flatten().double().numpy()
+
+    return run
+
+
+def _freeze(model: KernelOperator, backend: str, margin: float,
+            box: tuple[NDArray[np.float64], float] | None, version: int) -> _InferenceState:
+    """The provider's inference state for the model's tensors as they are now (``version``, their
+    :func:`_version_sum`): the out-of-distribution ranges and the evaluation of the backend
+    (in training mode the module's own ``gains``, nothing cached)."""
+    state = _InferenceState(version=version, training=model.training,
+                            **_ood_ranges(model, margin, box))
+    if backend == "float64":
+        state.kind = "spec"
+    elif model.training:
+        state.kind = "module"
+    elif isinstance(model, GainDeepONet):
+        state.kind = "gain"
+    elif isinstance(model, ScaledGainNet) and model.prior is None:
+        state.kind = "scaled"
+    elif isinstance(model, PaperDeepONet):
+        state.kind = "paper"
+    with torch.no_grad():
+        if state.kind == "gain":
+            state.parts = _gain_parts(model)  # type: ignore[arg-type]
+            state.run = _gain_runner(state.parts, backend)
+        elif state.kind == "scaled":
+            state.parts = _scaled_parts(model)  # type: ignore[arg-type]
+            state.run = _scaled_runner(state.parts, backend)
+        elif state.kind == "paper":
+            state.run = _paper_runner(model)  # type: ignore[arg-type]
+        elif state.kind == "module":
+            state.run = _module_runner(model)
+    return state
 
 
 class NetworkKernels:
@@ -139,6 +410,17 @@ class NetworkKernels:
     calls, ood_count, fallback_count : int
         Evaluations so far, how many of them had an out-of-distribution input, and how many of
         those returned the exact gains (``on_ood="fallback"``).
+
+    Notes
+    -----
+    The evaluation is cached: the model's fixed linear parts folded into its layers, float32
+    copies of the weights and preallocated buffers (at batch 1 a call costs mostly per-operation
+    overhead). The cache is built on first use and rebuilt when it no longer matches the model:
+    every call compares the model's training flag and the version counters of its parameters and
+    buffers (raised by every in-place change: an optimizer step, ``load_state_dict``,
+    ``set_statistics``) with the cache's. A model in training mode is evaluated through its own
+    ``gains``, uncached. Changes that bypass the version counters (writes through ``.data``, a
+    parameter replaced by a new tensor) need :meth:`refresh`.
     """
 
     def __init__(self, model: KernelOperator, *, margin: float = 0.1, on_ood: str = "warn",
@@ -186,29 +468,17 @@ class NetworkKernels:
                             f"{type(fallback).__name__}.")
         self._fallback = fallback
         self._speeds = (check_positive("lam", lam), check_positive("mu", mu))
-        st = model.statistics()
-        rng_c = st["c_max"].max(axis=1) - st["c_min"].min(axis=1)  # (4,)
-        self._lo = st["c_min"] - margin * rng_c[:, None]
-        self._hi = st["c_max"] + margin * rng_c[:, None]
-        r_mean, r_std, r_min, r_max = st["r_stats"]
-        self._r_lo = r_min - margin * (r_max - r_min)
-        self._r_hi = r_max + margin * (r_max - r_min)
-        # one range per input: inside both the widened statistics and the box
-        self._lo_in, self._hi_in = self._lo.copy(), self._hi.copy()
-        self._r_in = (self._r_lo, self._r_hi)
-        if self.box is not None:
-            b = self.box[0][:, None]
-            self._lo_in, self._hi_in = np.maximum(self._lo, -b), np.minimum(self._hi, b)
-            self._r_in = (max(self._r_lo, -self.box[1]), min(self._r_hi, self.box[1]))
-        self._spec = None
-        self._build(model)
-        if backend == "float64":
-            self._spec = self._network_spec()
-            if self._spec is None:
-                raise ParameterError("backend = 'float64' supports the 'gain' preset and the "
-                                     "'scaled' preset without a coarse prior; this model is "
-                                     f"{cfg.preset!r}.", name="backend", value=backend,
-                                     allowed="'torch' for this model")
+        self._n1 = self.N + 1
+        self._shape = (4, self._n1)
+        # the tensors whose in-place changes invalidate the cache
+        self._tensors = tuple(self.model.parameters()) + tuple(self.model.buffers())
+        self._state: _InferenceState | None = None
+        self._live()  # built now: a model the backend cannot take fails here
+        if backend == "float64" and self._network_spec() is None:
+            raise ParameterError("backend = 'float64' supports the 'gain' preset and the "
+                                 "'scaled' preset without a coarse prior; this model is "
+                                 f"{cfg.preset!r}.", name="backend", value=backend,
+                                 allowed="'torch' for this model")
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, *, N: int | None = None, **kwargs: object
@@ -222,87 +492,102 @@ class NetworkKernels:
         return cls(ck.model, name=str(path), **kwargs)  # type: ignore[arg-type]
 
     # -- the cached evaluation ------------------------------------------------------------------
-    @torch.no_grad()
-    def _build(self, model: KernelOperator) -> None:
-        self._n1 = self.N + 1
-        self._scaled = _scaled_fast_path(model)
-        self._generic = not isinstance(model, GainDeepONet | PaperDeepONet)
-        if self._generic:  # no linear readout to cache (the 'scaled' preset): model.gains,
-            if self._scaled is not None:  # or, without a coarse prior, the folded layers
-                n_x = 4 * self._n1 + 1 + (self._scaled[-1] is not None)
-                self._x = np.zeros(n_x, dtype=np.float32)  # (+ q with the linear prior)
-                self._xt = torch.from_numpy(self._x).unsqueeze(0)
-                _, _, layers, _, (M, m0, _), _ = self._scaled
-                self._scaled_np = ([(w.numpy(), b.numpy()) for w, b, _ in layers], M.numpy(),
-                                   m0.numpy())
-            return
-        W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
-        n1 = self.N + 1
-        if isinstance(model, GainDeepONet):
-            head, p = model.head, model.config.n_basis
-        else:
-            head, p = None, W.shape[1]
-        heads = [model.head_u, model.head_m] if isinstance(model, PaperDeepONet) else None
-        blocks, offsets = [], []
-        for k in range(2):
-            if head is not None:
-                A, a = head.weight[k * p:(k + 1) * p], head.bias[k * p:(k + 1) * p]
-            else:
-                A, a = heads[k].weight, heads[k].bias  # type: ignore[index]
-            blocks.append(A.T.double() @ W[k].double())  # (hidden, N+1)
-            offsets.append(a.double() @ W[k].double() + w0[k].double())
-        M = torch.cat(blocks, dim=1)  # (hidden, 2 (N+1))
-        m0 = torch.cat(offsets)
-        self._readout = (M.float(), m0.float())
-        self._n1 = n1
-        if isinstance(model, GainDeepONet):
-            layers = [m for m in model.body if isinstance(m, torch.nn.Linear)]
-            std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).double()
-            mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).double()
-            W1, b1 = layers[0].weight.double(), layers[0].bias.double()
-            if model.config.input_modes is not None:  # the input PCA folds into layer 1
-                W1 = (W1 / model.in_scale.double()) @ model.in_basis.double()
-            first = (W1, b1)
-            self._act = model.config.activation
-            self._readout_np = (M.float().numpy().copy(), m0.float().numpy().copy())
-            # torch: normalize in float32 as the trained model does, into the input buffer, then
-            # the trained float32 layers (folding 1/std into float32 weights costs digits where
-            # std is floored)
-            self._mean32 = mean.float().numpy().copy()
-            self._std32 = std.float().numpy().copy()
-            self._layers = [(first[0].T.float().contiguous(), first[1].float())]
-            self._layers += [(L.weight.T.float().contiguous(), L.bias.float())
-                             for L in layers[1:]]
-            # numpy: the same float32 weights and the same explicit normalization (float64
-            # doubles the bytes that stream through the cache per call for no digits the
-            # training gave; folding 1/std into float32 weights would lose digits)
-            self._layers_np = [(w.numpy().copy(), b.numpy().copy()) for w, b in self._layers]
-            self._act_t = {"relu": torch.relu, "tanh": torch.tanh,
-                           "silu": torch.nn.functional.silu,
-                           "gelu": torch.nn.functional.gelu}[self._act]
-            self._x = np.zeros(4 * n1 + 1, dtype=np.float32)
-            self._xt = torch.from_numpy(self._x).unsqueeze(0)  # shares memory with _x
-            self._x_np = np.zeros(4 * n1 + 1, dtype=np.float32)
+    def _live(self) -> _InferenceState:
+        """The cached inference state, rebuilt first if the model changed since it was built
+        (its training flag, or the version counter of one of its parameters or buffers)."""
+        st = self._state
+        if (st is None or self.model.training is not st.training
+                or _version_sum(self._tensors) != st.version):
+            st = self._rebuild()
+        return st
 
-    def _branch_torch(self, c: NDArray[np.float64], r: float) -> torch.Tensor:
-        if isinstance(self.model, GainDeepONet):
-            x = self._x
-            x[:-1] = c.ravel()
-            x[-1] = r
-            np.divide(np.subtract(x, self._mean32, out=x), self._std32, out=x)
-            h = self._xt
-            act = self._act_t
-            for w, b in self._layers:
-                h = act(torch.addmm(b, h, w))
-            return h
-        m = self.model
-        ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
-        rt = torch.tensor([r], dtype=torch.float32)
-        cn, rn = m.normalize_inputs(ct, rt)
-        n1 = self._n1
-        img = torch.cat([cn.unsqueeze(2).expand(-1, 4, n1, n1),
-                         rn.reshape(-1, 1, 1, 1).expand(-1, 1, n1, n1)], dim=1)
-        return m.fc(m.conv(img))
+    def refresh(self) -> None:
+        """Rebuild the cached evaluation and the out-of-distribution ranges from the model as
+        it is now. Calls do this by themselves after in-place changes of the model's tensors
+        and after a mode switch (see the class notes); call it after changes the version
+        counters do not see (writes through ``.data``, a parameter replaced)."""
+        self._rebuild()
+
+    def _rebuild(self) -> _InferenceState:
+        self._tensors = tuple(self.model.parameters()) + tuple(self.model.buffers())
+        st = _freeze(self.model, self.backend, self.margin, self.box,
+                     _version_sum(self._tensors))
+        if st.kind == "spec":
+            st.run = self._spec_run
+        self._state = st
+        return st
+
+    def _spec_run(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        spec = self._network_spec()
+        return spec.evaluate(np.concatenate([c.ravel(), [r]]))  # type: ignore[union-attr]
+
+    # the cached parts under the names other modules read (the interval bounds of
+    # verify.margin and the training-range check of `hyperno certify` read the gain preset's
+    # float32 layers and the ranges)
+    @property
+    def _lo(self) -> NDArray[np.float64]:
+        return self._live().lo
+
+    @property
+    def _hi(self) -> NDArray[np.float64]:
+        return self._live().hi
+
+    @property
+    def _r_lo(self) -> float:
+        return self._live().r_lo
+
+    @property
+    def _r_hi(self) -> float:
+        return self._live().r_hi
+
+    @property
+    def _lo_in(self) -> NDArray[np.float64]:
+        return self._live().lo_in
+
+    @property
+    def _hi_in(self) -> NDArray[np.float64]:
+        return self._live().hi_in
+
+    @property
+    def _r_in(self) -> tuple[float, float]:
+        return self._live().r_in
+
+    def _gain_part(self, key: str) -> object:
+        st = self._live()
+        if st.kind != "gain" or st.parts is None:
+            raise AttributeError(f"{self.name} is not a 'gain'-preset model: no {key}")
+        return st.parts[key]
+
+    @property
+    def _act(self) -> str:
+        """The hidden layers' activation of a ``gain`` model (AttributeError otherwise)."""
+        return self._gain_part("act")  # type: ignore[return-value]
+
+    @property
+    def _mean32(self) -> NDArray[np.float32]:
+        return self._gain_part("mean")  # type: ignore[return-value]
+
+    @property
+    def _std32(self) -> NDArray[np.float32]:
+        return self._gain_part("std")  # type: ignore[return-value]
+
+    @property
+    def _layers_np(self) -> list[tuple[NDArray[np.float32], NDArray[np.float32]]]:
+        """The float32 branch layers of a ``gain`` model as ``(W (in, out), b)`` arrays."""
+        layers = self._gain_part("layers")
+        return [(W.T.numpy().copy(), b.numpy().copy()) for W, b in layers]  # type: ignore
+
+    @property
+    def _readout_np(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        return (self._gain_part("M").numpy().copy(),  # type: ignore[attr-defined]
+                self._gain_part("m0").numpy().copy())  # type: ignore[attr-defined]
+
+    @property
+    def _scaled(self) -> dict | None:
+        """The folded float32 parts of a ``scaled`` model without a coarse prior (keys
+        ``mean, std, layers, M, m0, linear, act``), else None."""
+        st = self._live()
+        return st.parts if st.kind == "scaled" else None
 
     def gain_network(self) -> MLPSpec | ScaledMLPSpec | None:
         """The network in float64 numpy, for the ``gain`` preset an
@@ -325,72 +610,28 @@ class NetworkKernels:
         return spec
 
     def _network_spec(self) -> MLPSpec | ScaledMLPSpec | None:
-        if self._spec is None and isinstance(self.model, GainDeepONet | ScaledGainNet):
+        st = self._live()
+        if st.spec is None and isinstance(self.model, GainDeepONet | ScaledGainNet):
             try:
-                self._spec = network_spec_of(self.model)
+                st.spec = network_spec_of(self.model)
             except ExportError:
                 return None
-        return self._spec
+        return st.spec
 
-    @torch.no_grad()
-    def _evaluate(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
-        if self.backend == "float64":
-            x = np.concatenate([c.ravel(), [r]])
-            return self._spec.evaluate(x)  # type: ignore[union-attr]
-        if self.backend == "numpy" and self._scaled is not None:
-            return self._evaluate_scaled(c, r)
-        if self.backend == "numpy":
-            h = self._x_np
-            h[:-1] = c.ravel()
-            h[-1] = r
-            np.divide(np.subtract(h, self._mean32, out=h), self._std32, out=h)
-            act = _ACT_NP[self._act]
-            for w, b in self._layers_np:
-                h = act(h @ w + b)
-            M, m0 = self._readout_np
-            return (h @ M + m0).astype(np.float64)
-        if self._scaled is not None:
-            return self._evaluate_scaled(c, r)
-        if self._generic:
-            ct = torch.as_tensor(c, dtype=torch.float32).unsqueeze(0)
-            rt = torch.tensor([r], dtype=torch.float32)
-            return self.model.gains(ct, rt)[0].flatten().double().numpy()
-        M, m0 = self._readout
-        return torch.addmm(m0, self._branch_torch(c, r), M)[0].double().numpy()
+    def _evaluate(self, c: NDArray[np.float64], r: float,
+                  state: _InferenceState | None = None) -> NDArray[np.float64]:
+        """The gains (2 (N+1),) of ``c`` (4, N+1) float64 and ``r``, on the cached path of the
+        backend (``state``: the live state, if the caller has it)."""
+        return (state or self._live()).run(c, r)  # type: ignore[misc]
 
     def _evaluate_scaled(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
-        """The ``scaled`` preset without a prior: normalized inputs, the MLP (growth features
-        folded into its first layer), then :math:`e^{\\ell} S / \\|S\\|` with the log-norm
-        and the shape both linear in the last hidden layer."""
-        mean, std, layers, act, (M, m0, out), linear = self._scaled
-        x = self._x
-        n = mean.size
-        x[:n - 1] = c.ravel()
-        x[n - 1] = r
-        if linear is not None:  # J x in float64, q = log ||x||^2 (of the float64 inputs)
-            J, qm, qs, qmin = linear
-            xr = np.append(c.ravel(), r)
-            lin = J @ xr
-            q = math.log(max(float(xr @ xr), _Q_FLOOR))
-            x[n] = (max(q, qmin) - qm) / qs
-        xv = x[:n]
-        np.divide(np.subtract(xv, mean, out=xv), std, out=xv)
-        if self.backend == "numpy":  # the same float32 weights, numpy's matrix-vector products
-            act_np = _ACT_NP[self.model.config.activation]
-            h_np = x
-            for w, b in self._scaled_np[0]:
-                h_np = act_np(h_np @ w + b)
-            y = h_np @ self._scaled_np[1] + self._scaled_np[2]
-        else:
-            h = self._xt
-            for w, b, buf in layers:
-                h = act(torch.addmm(b, h, w, out=buf))
-            y = torch.addmm(m0, h, M, out=out)[0].numpy()  # (shape, log-norm), float32
-        shape = y[:-1].astype(np.float64)
-        scale = math.exp(float(y[-1])) / max(math.sqrt(float(shape @ shape)), 1e-30)
-        if linear is None:
-            return shape * scale
-        return lin + shape * (scale * math.exp(q))
+        """The ``scaled`` preset without a coarse prior: normalized inputs, the MLP (growth
+        features folded into its first layer), then :math:`e^{\\ell} S / \\|S\\|` with the
+        log-norm and the shape both linear in the last hidden layer (:func:`_scaled_runner`)."""
+        st = self._live()
+        if st.kind != "scaled":
+            raise TypeError(f"{self.name} is not a 'scaled' model without a coarse prior.")
+        return st.run(c, r)  # type: ignore[misc]
 
     # -- the KernelProvider protocol ------------------------------------------------------------
     def is_out_of_distribution(self, c: NDArray[np.float64], r: float) -> bool:
@@ -403,13 +644,23 @@ class NetworkKernels:
 
         An input is inside when it lies in the widened training range *and* (with ``box``) in
         the box: in the intersection of the two, precomputed."""
-        ood = ((c < self._lo_in) | (c > self._hi_in)).any(axis=(1, 2))
-        return ood | ~((self._r_in[0] <= r) & (r <= self._r_in[1]))
+        st = self._live()
+        ood = ((c < st.lo_in) | (c > st.hi_in)).any(axis=(1, 2))
+        return ood | ~((st.r_in[0] <= r) & (r <= st.r_in[1]))
 
     def _ood_one(self, c: NDArray[np.float64], r: float) -> bool:
         """:meth:`_ood_mask` of one input ``c`` (4, N+1), ``r`` (the per-call check)."""
-        return (not self._r_in[0] <= r <= self._r_in[1]) or bool(
-            (c < self._lo_in).any() or (c > self._hi_in).any())
+        return self._ood_in(self._live(), c, r)
+
+    @staticmethod
+    def _ood_in(st: _InferenceState, c: NDArray[np.float64], r: float) -> bool:
+        """The per-call check on the ranges of ``st``: two comparisons into a kept mask,
+        counted (no temporary arrays)."""
+        if not st.r_in[0] <= r <= st.r_in[1]:
+            return True
+        m = st.mask
+        return bool(np.count_nonzero(np.less(c, st.lo_in, out=m))
+                    or np.count_nonzero(np.greater(c, st.hi_in, out=m)))
 
     def _exact(self) -> object:
         if self._fallback is None:
@@ -422,13 +673,20 @@ class NetworkKernels:
               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Ku(1, xi_j), Km(1, xi_j))``, each (N+1,), from ``c`` (4, N+1) and ``r``."""
         c = np.asarray(c, dtype=np.float64)
-        if c.shape != (4, self.N + 1):
+        if c.shape != self._shape:
             raise ParameterError(f"c has shape {c.shape}; the network {self.name} was trained on "
                                  f"a grid of N = {self.N} intervals and takes shape "
                                  f"(4, {self.N + 1}).", name="c", value=c.shape,
                                  allowed=f"shape (4, {self.N + 1})")
         r = float(r)
-        if not self.is_out_of_distribution(c, r):
+        state = self._live()
+        # the rule of is_out_of_distribution (called through it where a subclass or a test
+        # replaced it; else on the state just checked)
+        if type(self).is_out_of_distribution is _IS_OOD:
+            ood = self._ood_in(state, c, r)
+        else:
+            ood = self.is_out_of_distribution(c, r)
+        if not ood:
             self.calls += 1
         elif self.on_ood == "fallback":
             self.calls += 1
@@ -438,10 +696,7 @@ class NetworkKernels:
             return np.asarray(Ku, dtype=np.float64), np.asarray(Km, dtype=np.float64)
         else:  # count, warn once or raise
             self.record_calls(c[None], np.array([r]), stacklevel=3)
-        if self._scaled is not None and self.backend != "float64":
-            out = self._evaluate_scaled(c, r)  # no autograd state: no grad-mode switch needed
-        else:
-            out = self._evaluate(c, r)
+        out = self._evaluate(c, r, state)
         n1 = self._n1
         return out[:n1], out[n1:]
 
@@ -484,3 +739,6 @@ class NetworkKernels:
         return (f"NetworkKernels({self.name!r}, N={self.N}, preset={self.model.config.preset!r}, "
                 f"calls={self.calls}, ood_count={self.ood_count}, "
                 f"fallback_count={self.fallback_count})")
+
+
+_IS_OOD = NetworkKernels.is_out_of_distribution

@@ -123,7 +123,7 @@ def test_provider_cached_path_equals_the_module(trained, data) -> None:
     t, _ = trained
     model = t.model.eval()
     net = NetworkKernels(model, on_ood="count")
-    assert net._scaled is not None and net._scaled[-1] is not None  # the fast path is used
+    assert net._scaled is not None and net._scaled["linear"] is not None  # the fast path is used
     for i in (0, 5, 50, 100):
         ku, km = net.gains(data.c[i], float(data.r[i]))
         with torch.no_grad():
