@@ -111,7 +111,9 @@ def build_models(smoke: bool) -> dict[str, tuple[object, str, dict]]:
         m = load_checkpoint(pretrained_path(name), check_version=False).model
         kw = {"box": (a.c_bounds, a.r_bound)} if name == "paper-2x2-loop" else {}
         out[name] = (m, "loop" if name == "paper-2x2-loop" else "family", kw)
-    data, _ = family_inputs(40)
+    from hyperno.learn._train import sample_paper_family
+
+    data = sample_paper_family(40, N, rng=np.random.default_rng(3), full=True)
     presets = [("gain 128x3 (untrained)", "gain", {"width": 128, "depth": 3})]
     if not smoke:
         presets += [("scaled 128x3, no prior (untrained)", "scaled",

@@ -11,7 +11,15 @@ vector :math:`m_0`,
 
 with :math:`h` the last hidden layer of the branch. For the ``gain`` preset one evaluation is
 the input normalization, the branch MLP (an input PCA, if the model has one, folds into its
-first layer) and one matrix product.
+first layer) and one matrix product; for the ``scaled`` preset without a coarse prior the same,
+then the log-norm/shape recombination (and :math:`J x` in float64 with the linear prior).
+
+At batch 1 a call costs mostly per-operation overhead, so the cached path creates no tensor per
+call: float32 copies of the folded weights, preallocated input, hidden and output vectors (the
+input a numpy array shared with its tensor, the output read through a numpy view), one
+``addmv`` and one in-place activation per layer. The cache is rebuilt when it no longer matches
+the model (its training flag, or the version counter of one of its parameters or buffers;
+:meth:`NetworkKernels.refresh` for changes those do not see).
 
 Inputs outside the training statistics are not silently accepted: a call is *out of
 distribution* when some :math:`\hat c_k(x_i)` leaves
