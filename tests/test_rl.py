@@ -235,3 +235,71 @@ def test_resume_without_a_run_says_so_and_trains_from_scratch(
     assert "256 steps in all, not 200" in text
     # the last rollout's checkpoint is the final one: written and reported once
     assert text.count("checkpoint at 256 steps") == 1 and text.count("checkpoint at 128") == 1
+
+
+class _FakeClock:
+    """``time`` for ``hyperno.rl._ppo`` whose CPU clock advances 0.25 s per reading (exact
+    in binary) and whose wall clock is the real one: the CPU cap alone decides when to stop."""
+
+    def __init__(self) -> None:
+        import time
+
+        self.cpu, self.perf_counter = 0.0, time.perf_counter
+
+    def process_time(self) -> float:
+        self.cpu += 0.25
+        return self.cpu
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_cpu_time_cap_stops_at_the_cap_and_resumes_with_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hyperno.rl import _ppo
+
+    cfg = PPOConfig(timesteps=10_000, **TINY)  # the step budget is far off: the cap stops it
+    monkeypatch.setattr(_ppo, "time", _FakeClock())
+    # one reading at the start, one per environment step: at step k the run has used
+    # 0.25 k CPU-s, so a 10 s cap stops it at step 40; the checkpoint reads the clock once more
+    s = train_seed(tmp_path, 0, cfg, max_cpu_seconds=10.0, max_seconds=3600.0)
+    assert s.timesteps == 40 and s.cpu_seconds == 10.25
+    state = json.loads((tmp_path / "seed0" / "state.json").read_text())
+    assert state["cpu_seconds"] == 10.25 and state["timesteps"] == 40
+    curve = read_curve(tmp_path, 0)["timesteps"]
+    # resumed under the same cap: nothing left to train, nothing changes
+    monkeypatch.setattr(_ppo, "time", _FakeClock())
+    again = train_seed(tmp_path, 0, cfg, resume=True, max_cpu_seconds=10.0)
+    assert (again.timesteps, again.cpu_seconds) == (40, 10.25)
+    np.testing.assert_array_equal(read_curve(tmp_path, 0)["timesteps"], curve)
+    # a larger cap continues from the saved CPU time (10.25 s), not from zero: 39 more steps
+    monkeypatch.setattr(_ppo, "time", _FakeClock())
+    more = train_seed(tmp_path, 0, cfg, resume=True, max_cpu_seconds=20.0)
+    assert (more.timesteps, more.cpu_seconds) == (79, 20.25)
+    assert more.seconds > s.seconds  # the wall clock still adds up over the sessions
+    with pytest.raises(EnvOptionError, match="max_cpu_seconds"):
+        train_seed(tmp_path / "bad", 0, cfg, max_cpu_seconds=0.0)
+
+
+def test_a_state_without_cpu_time_counts_its_wall_seconds() -> None:
+    from hyperno.rl._ppo import cpu_seconds_of
+
+    assert cpu_seconds_of({"seconds": 12.5}) == 12.5  # written before CPU time was recorded
+    assert cpu_seconds_of({"seconds": 12.5, "cpu_seconds": 7.0}) == 7.0
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_rl_train_max_cpu_minutes_caps_the_real_cpu_time(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import time
+
+    out = tmp_path / "rl"
+    c0 = time.process_time()
+    assert main(["rl", "train", "--out", str(out), "--seeds", "0", "--timesteps", "1000000",
+                 "--n-steps", "128", "--batch-size", "32", "--T", "0.5",
+                 "--max-cpu-minutes", "0.02"]) == 0
+    used = time.process_time() - c0
+    state = json.loads((out / "seed0" / "state.json").read_text())
+    # stopped by the 1.2 CPU-s cap (just past it), far short of the step budget; the training's
+    # CPU time is part of the command's own
+    assert 1.2 <= state["cpu_seconds"] < 1.2 + 0.5 and state["cpu_seconds"] <= used
+    assert 0 < state["timesteps"] < 1_000_000
+    assert "CPU-min" in capsys.readouterr().out

@@ -43,7 +43,13 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
     t.add_argument("--checkpoint-every", type=_int_at_least(1), default=20_480,
                    help="checkpoint after the rollout passing every this many steps")
     t.add_argument("--max-minutes", type=_positive_float, default=None,
-                   help="stop a seed (with a checkpoint) after this much training time")
+                   help="stop a seed (with a checkpoint) after this much training time "
+                        "(wall clock, over all sessions)")
+    t.add_argument("--max-cpu-minutes", type=_positive_float, default=None,
+                   help="stop a seed (with a checkpoint) after this much training CPU time "
+                        "(the process's CPU time, over all sessions; the fair budget on a "
+                        "shared machine, where wall time counts waiting); with --max-minutes "
+                        "too, whichever comes first")
     t.add_argument("--config", metavar="JSON", default=None,
                    help="PPO settings from a file of benchmarks/ppo_search.py (cfg<k>.json or "
                         "final/best.json: VecNormalize, environments, learning rate, ...); "
@@ -127,9 +133,10 @@ def run_train(args: argparse.Namespace) -> int:
     from hyperno.rl._ppo import train_seed
 
     max_s = None if args.max_minutes is None else 60.0 * args.max_minutes
+    max_cpu = None if args.max_cpu_minutes is None else 60.0 * args.max_cpu_minutes
     for seed in args.seeds:
         summary = train_seed(args.out, seed, config, resume=args.resume, max_seconds=max_s,
-                             threads=args.threads)
+                             threads=args.threads, max_cpu_seconds=max_cpu)
         print(f"trained {summary}")
     return 0
 

@@ -11,6 +11,8 @@ Layout of a training directory ``out``::
     out/seed<k>/vecnormalize.pkl  the observation/reward statistics of that checkpoint
                               (``PPOConfig(normalize=True)`` only; frozen at evaluation)
     out/seed<k>/state.json    format version, config, timesteps done, training seconds
+                              (wall) and training CPU seconds (``cpu_seconds``, this
+                              process's CPU time inside ``learn``, summed over sessions)
     out/seed<k>/curve.csv     one row per finished training episode (the training curve)
 
 stable-baselines3 and torch are imported only by the functions that need them
@@ -226,24 +228,37 @@ def _load_vecnormalize(path: str | Path, venv: Any, *, training: bool) -> Any:
 
 @dataclass(frozen=True)
 class TrainSummary:
-    """One seed's training: steps done, training seconds (all sessions) and where it is."""
+    """One seed's training: steps done, training seconds (wall, all sessions), where it is,
+    and its training CPU seconds (process CPU time, all sessions)."""
 
     seed: int
     timesteps: int
     seconds: float
     directory: Path
+    cpu_seconds: float = float("nan")
 
     def __str__(self) -> str:
-        return (f"seed {self.seed}: {self.timesteps} steps in {self.seconds:.0f} s "
-                f"({self.directory})")
+        return (f"seed {self.seed}: {self.timesteps} steps in {self.seconds:.0f} s wall, "
+                f"{self.cpu_seconds / 60:.1f} CPU-min ({self.directory})")
+
+
+def cpu_seconds_of(state: dict[str, Any]) -> float:
+    """The training CPU seconds of a ``state.json`` (all sessions).
+
+    A state written before CPU time was recorded has none; its wall seconds stand in (an upper
+    bound for a one-thread run, whose CPU time cannot exceed its wall time), so a CPU-time
+    cap on a resumed old run errs towards stopping early."""
+    return float(state.get("cpu_seconds", state["seconds"]))
 
 
 def _callback(curve: Path, t_prior: float, t_start: float, cfg: PPOConfig, save: Any,
-              max_seconds: float | None, episode0: int) -> Any:
+              max_seconds: float | None, episode0: int, *, cpu_prior: float = 0.0,
+              cpu_start: float = 0.0, max_cpu_seconds: float | None = None) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Curve(BaseCallback):
-        """Appends each finished episode to the curve, checkpoints, stops at the time cap."""
+        """Appends each finished episode to the curve, checkpoints, stops at the time caps
+        (wall and CPU, whichever comes first)."""
 
         def _on_training_start(self) -> None:
             self.ret = np.zeros(cfg.n_envs)
@@ -268,7 +283,10 @@ def _callback(curve: Path, t_prior: float, t_start: float, cfg: PPOConfig, save:
                 self.file.flush()
                 self.ret[i] = 0.0
             elapsed = t_prior + time.perf_counter() - t_start
-            return max_seconds is None or elapsed < max_seconds
+            if max_seconds is not None and elapsed >= max_seconds:
+                return False
+            cpu = cpu_prior + time.process_time() - cpu_start
+            return max_cpu_seconds is None or cpu < max_cpu_seconds
 
         def _on_rollout_end(self) -> None:
             if self.model.num_timesteps - self.last_ckpt >= cfg.checkpoint_every:
@@ -282,7 +300,8 @@ def _callback(curve: Path, t_prior: float, t_start: float, cfg: PPOConfig, save:
 
 
 def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = False,
-               max_seconds: float | None = None, threads: int = 1) -> TrainSummary:
+               max_seconds: float | None = None, threads: int = 1,
+               max_cpu_seconds: float | None = None) -> TrainSummary:
     """Train (or resume) PPO for one seed; checkpoints under ``out/seed<seed>``.
 
     Parameters
@@ -301,9 +320,18 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         same curve; it is not bit-identical to an uninterrupted run (the rollout in progress
         and the environment's generator are not saved).
     max_seconds : float, optional
-        Stop (with a checkpoint) once this seed has trained this long, over all sessions.
+        Stop (with a checkpoint) once this seed has trained this long (wall clock), over all
+        sessions.
     threads : int
         torch CPU threads.
+    max_cpu_seconds : float, optional
+        Stop (with a checkpoint) once this seed's training has used this much process CPU
+        time (``time.process_time``: user + system time of all the process's threads, inside
+        ``learn`` only), over all sessions. Unlike the wall clock it does not count the time
+        the process waits for a loaded machine, so it is the fair budget on a shared one.
+        With ``max_seconds`` too, whichever is reached first stops the run. The check runs at
+        every environment step; stopping drops the rollout in progress (PPO trains whole
+        rollouts), so the last rollout's CPU time is spent but not trained on.
 
     Returns
     -------
@@ -315,6 +343,8 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
     seed = check_int("seed", seed, low=0, error=EnvOptionError)
     if max_seconds is not None:
         check_positive("max_seconds", max_seconds, error=EnvOptionError)
+    if max_cpu_seconds is not None:
+        check_positive("max_cpu_seconds", max_cpu_seconds, error=EnvOptionError)
     torch.set_num_threads(check_int("threads", threads, low=1, error=EnvOptionError))
     d = Path(out) / f"seed{seed}"
     state_file, model_file, curve = d / "state.json", d / "model.zip", d / "curve.csv"
@@ -332,6 +362,7 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         env = make_vec_env(config, vecnormalize=vn_file if config.normalize else None)
         model = load_model(model_file, env)
         t_prior, episode0 = float(state["seconds"]), int(state["episodes"])
+        cpu_prior = cpu_seconds_of(state)
         done = int(model.num_timesteps)
         _truncate_curve(curve, done, episode0)
         # the continuation depends only on the checkpoint (not on what ran before in this
@@ -352,8 +383,8 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
                     **config.ppo_kwargs())
         with curve.open("w", newline="") as f:
             csv.writer(f).writerow(CURVE_FIELDS)
-        t_prior, episode0 = 0.0, 0
-    t_start = time.perf_counter()
+        t_prior, episode0, cpu_prior = 0.0, 0, 0.0
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     cb = None
     saved_at = [-1]  # the step count of the last checkpoint written by this call
 
@@ -368,6 +399,7 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         state = {"version": STATE_VERSION, "config": config.training_fields(),
                  "timesteps": int(model.num_timesteps),
                  "seconds": t_prior + time.perf_counter() - t_start,
+                 "cpu_seconds": cpu_prior + time.process_time() - cpu_start,
                  "episodes": cb.episode if cb is not None and hasattr(cb, "episode")
                  else episode0}
         tmp_state = d / "state.tmp.json"
@@ -377,13 +409,16 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         log.info("seed %d: checkpoint at %d steps", seed, model.num_timesteps)
 
     remaining = config.timesteps - int(model.num_timesteps)
-    if remaining > 0 and (max_seconds is None or t_prior < max_seconds):
+    if remaining > 0 and (max_seconds is None or t_prior < max_seconds) and (
+            max_cpu_seconds is None or cpu_prior < max_cpu_seconds):
         if remaining % config.rollout:
             log.info("seed %d: PPO trains whole rollouts of %s = %d: %d steps in all, not "
                      "%d", seed, "n_steps" if config.n_envs == 1 else "n_steps * n_envs",
                      config.rollout, int(model.num_timesteps)
                      + config.rollout * -(-remaining // config.rollout), config.timesteps)
-        cb = _callback(curve, t_prior, t_start, config, save, max_seconds, episode0)
+        cb = _callback(curve, t_prior, t_start, config, save, max_seconds, episode0,
+                       cpu_prior=cpu_prior, cpu_start=cpu_start,
+                       max_cpu_seconds=max_cpu_seconds)
         model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False)
         if int(model.num_timesteps) != saved_at[0]:  # not just written by the last rollout
             save()
@@ -391,7 +426,8 @@ def train_seed(out: str | Path, seed: int, config: PPOConfig, *, resume: bool = 
         save()
     state = read_state(state_file)
     env.close()
-    return TrainSummary(seed, int(state["timesteps"]), float(state["seconds"]), d)
+    return TrainSummary(seed, int(state["timesteps"]), float(state["seconds"]), d,
+                        cpu_seconds_of(state))
 
 
 def read_state(state_file: str | Path) -> dict[str, Any]:
