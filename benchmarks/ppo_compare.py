@@ -3,11 +3,14 @@ network-based adaptive loop and PPO at omega0 = 2 and 10, one table and one figu
 
 ``python benchmarks/ppo_compare.py --search DIR`` reads the search directory of
 ``benchmarks/ppo_search.py`` (the tuned PPO: ``DIR/final/seed<s>``, its configuration
-``DIR/final/best.json``); ``--untuned SEED_DIR`` adds the untuned stable-baselines3 defaults
+``DIR/final/best.json``; ``hyperno rl train --config best.json --out DIR/final`` writes the
+same layout); ``--untuned SEED_DIR`` adds the untuned stable-baselines3 defaults
 (a search's configuration 0, e.g. ``DIR/cfg0/seed1000``). Every controller runs from
 u0 = sin(omega0 pi x), m0 = x on paper-2x2 (N = 20, dt = 0.005 s, the same ``--T`` for all,
 the environment's blow-up rule: norm above 1e3 (1 + norm at t = 0)); the table is printed
-and written with the figure (norms and control inputs over time) into ``--figures``.
+and written with the figure (norms and control inputs over time) into ``--figures``. The
+budget column gives each PPO run's environment steps, training CPU minutes (process CPU time,
+the budget that is fair on a shared machine) and wall minutes.
 ``--model`` is the network (a shipped name or a checkpoint file; default
 ``paper-2x2-loop``). ``--smoke``: a tiny PPO trained on 0.5 s episodes in a temporary
 directory and T = 0.5 s (CI).
@@ -27,9 +30,16 @@ from pathlib import Path
 def _entry(label: str, d: Path) -> tuple[str, Path, str]:
     from hyperno.rl._ppo import read_state
 
-    st = read_state(d / "state.json")
-    return (label, d / "model.zip",
-            f"{st['timesteps']} steps, {st['seconds'] / 60:.1f} min training")
+    return (label, d / "model.zip", budget_note(read_state(d / "state.json")))
+
+
+def budget_note(state: dict) -> str:
+    """The budget column of a PPO row: steps, training CPU minutes and wall minutes (a state
+    written before CPU time was recorded says so and gives the wall minutes only)."""
+    wall = f"{state['seconds'] / 60:.1f} min wall"
+    if "cpu_seconds" not in state:
+        return f"{state['timesteps']} steps, {wall} (CPU time not recorded)"
+    return f"{state['timesteps']} steps, {state['cpu_seconds'] / 60:.1f} CPU-min ({wall})"
 
 
 def _ppo_entries(search: Path, seeds: list[int], untuned: Path | None
@@ -77,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = PPOConfig(T=0.5, n_steps=32, batch_size=32, n_envs=4, timesteps=256,
                             normalize=True)
             s = train_seed(tmp / "ppo", 0, cfg)
-            ppo = [("PPO (smoke)", s.directory / "model.zip", f"{s.timesteps} steps")]
+            ppo = [_entry("PPO (smoke)", s.directory)]
             T, figures = 0.5, tmp / "figures"
         else:
             ppo = _ppo_entries(Path(args.search), args.seeds,

@@ -59,14 +59,16 @@ SEED_TABLE2 = {"exact": (1.51, 0.0, 0.0), "network": (0.043, 0.021, 0.011)}
 """The seed's Table 2: computation time (s), MSE % of rho and of v."""
 
 
-PPO_BUDGET: dict[str, Any] = {"timesteps": 600_000}
+PPO_BUDGET: dict[str, Any] = {"timesteps": 100_000_000}
 """Overrides of the tuned PPO configuration (``hyperno.rl._search.tuned_config``: VecNormalize,
 8 environments, the best of the 2026-12-22 search) for the ``--retrain`` run (one seed,
-trained at omega_0 = 2)."""
-PPO_SECONDS = 1200.0
-"""Wall-clock cap of that run (s): the tuned configuration ran 1,000-2,000 steps/s on the
-loaded 2-core VM (benchmarks/RESULTS.md), so 600 k steps take 5-10 min; the cap keeps a loaded
-machine inside the hour."""
+trained at omega_0 = 2): a step count it does not reach, so :data:`PPO_CPU_SECONDS` ends it."""
+PPO_CPU_SECONDS = 1800.0
+"""Training CPU-time cap of that run (s of process CPU time, ``train_seed(max_cpu_seconds=)``):
+30 CPU-min, the budget of the tuned PPO row of ``benchmarks/ppo_compare.py``
+(benchmarks/RESULTS.md, docs/datasets.md). CPU time, not wall time, so that a loaded machine
+trains the same budget, only slower; a resumed run continues from the CPU time saved in its
+checkpoint."""
 
 
 class ReproduceError(HypernoError, ValueError):
@@ -692,8 +694,9 @@ def make_fig7(ctx: Context) -> Done:
 
 def _ppo_runs(ctx: Context, *, T: float, N: int) -> dict[float, Any] | None:
     """The tuned PPO (``tuned_config``, VecNormalize statistics frozen at evaluation) trained
-    at omega_0 = 2 (seed 0) with :data:`PPO_BUDGET`, rolled out at 2 and 10 (the rollout of
-    ``benchmarks/ppo_compare.py``); only with ``--retrain`` (needs ``hyperno[rl]``)."""
+    at omega_0 = 2 (seed 0) for :data:`PPO_CPU_SECONDS` of training CPU time, rolled out at 2
+    and 10 (the rollout of ``benchmarks/ppo_compare.py``); only with ``--retrain`` (needs
+    ``hyperno[rl]``)."""
     if not ctx.options.retrain:
         return None
     try:
@@ -706,7 +709,7 @@ def _ppo_runs(ctx: Context, *, T: float, N: int) -> dict[float, Any] | None:
     out = ctx.out / ".cache" / "ppo"
     cfg = tuned_config(**PPO_BUDGET)
     train_seed(out, 0, cfg, resume=(out / "seed0" / "state.json").is_file(),
-               max_seconds=PPO_SECONDS)
+               max_cpu_seconds=PPO_CPU_SECONDS)
     opts = Hyperbolic2x2Options(N=cfg.N, T=T, scheme=cfg.scheme)
     return {w: rollout_ppo(out / "seed0" / "model.zip", opts, w, seed=0) for w in (2.0, 10.0)}
 

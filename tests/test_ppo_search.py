@@ -160,6 +160,19 @@ def test_comparison_smoke_runs(capsys: pytest.CaptureFixture) -> None:
     assert "0 of 101" in out  # the network's out-of-distribution count, 101 calls at T = 0.5
     # the caption gives the T of "final norm at T", with dt and N
     assert "paper-2x2, final norm at T = 0.5 s, dt = 0.005 s, N = 20:" in out
+    # the budget column of a PPO row: steps, training CPU minutes and wall minutes
+    import re
+
+    assert len(re.findall(r"\| PPO \(smoke\) .*\| 256 steps, \d+\.\d CPU-min "
+                          r"\(\d+\.\d min wall\) \|$", out, flags=re.M)) == 2
+
+
+def test_comparison_budget_states_cpu_minutes_and_steps() -> None:
+    note = _load_benchmark("ppo_compare").budget_note
+    state = {"timesteps": 4096, "seconds": 150.0, "cpu_seconds": 90.0}
+    assert note(state) == "4096 steps, 1.5 CPU-min (2.5 min wall)"
+    del state["cpu_seconds"]  # a run trained before CPU time was recorded says so
+    assert note(state) == "4096 steps, 2.5 min wall (CPU time not recorded)"
 
 
 def test_comparison_rows_against_the_environment(tmp_path: Path) -> None:

@@ -303,3 +303,24 @@ def test_rl_train_max_cpu_minutes_caps_the_real_cpu_time(
     assert 1.2 <= state["cpu_seconds"] < 1.2 + 0.5 and state["cpu_seconds"] <= used
     assert 0 < state["timesteps"] < 1_000_000
     assert "CPU-min" in capsys.readouterr().out
+
+
+def test_reproduce_retrain_caps_ppo_by_cpu_time(tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hyperno reproduce --retrain`` trains PPO for the comparison row's budget definition:
+    30 min of training CPU time, no wall-clock cap, the step count out of reach."""
+    from types import SimpleNamespace
+
+    from hyperno import _reproduce
+    from hyperno.rl import _ppo
+
+    calls = []
+    monkeypatch.setattr(_ppo, "train_seed", lambda *a, **kw: calls.append((a, kw)))
+    monkeypatch.setattr(_ppo, "rollout_ppo", lambda *a, **kw: a[2])
+    ctx = SimpleNamespace(options=_reproduce.Options(retrain=True), out=tmp_path)
+    assert _reproduce._ppo_runs(ctx, T=1.0, N=20) == {2.0: 2.0, 10.0: 10.0}
+    (out, seed, cfg), kw = calls[0]
+    assert (seed, kw["max_cpu_seconds"], kw.get("max_seconds")) == (0, 1800.0, None)
+    assert cfg.timesteps >= 10_000_000 and cfg.normalize and cfg.n_envs == 8
+    ctx = SimpleNamespace(options=_reproduce.Options(retrain=False), out=tmp_path)
+    assert _reproduce._ppo_runs(ctx, T=1.0, N=20) is None

@@ -28,8 +28,10 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> argparse.ArgumentP
                    help="comma-separated items to make (with the items they read), e.g. "
                         "table1,fig5")
     r.add_argument("--retrain", action="store_true",
-                   help="also train what the quick run takes as given (PPO for fig7; needs "
-                        "hyperno[rl])")
+                   help="also train what the quick run takes as given (PPO for fig7: the "
+                        "tuned configuration, seed 0, for 30 min of training CPU time, not "
+                        "wall time, so a loaded machine trains the same budget, slower; "
+                        "needs hyperno[rl])")
     r.set_defaults(func=run_reproduce)
     return r
 
