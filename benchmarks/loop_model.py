@@ -74,6 +74,22 @@ VARIANTS: dict[str, dict] = {
     # lin with a wider branch
     "lin-wide": {"preset": "scaled", "config": {"width": 256, "depth": 3, "coarse_N": None,
                                                 "linear_prior": True}, "options": {}},
+    # with --extra-data (the names keep the results apart): lin-wide on the dense data, and
+    # the coarse exact prior (coarse_N = 10, no linear prior) on the dense data
+    "lin-wide-dense": {"preset": "scaled", "config": {"width": 256, "depth": 3,
+                                                      "coarse_N": None, "linear_prior": True},
+                       "options": {}},
+    "scaled-dense": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": 10},
+                     "options": {}},
+    # levers aimed at the early transient, on top of lin-dense (with --extra-data): the
+    # samples of the first 1 s (of both recordings) taken 3 times; the batch mean of the
+    # squared relative error (each sample weighted by its own error: the transient's)
+    "lin-dense-early": {"preset": "scaled", "config": {"width": 128, "depth": 3,
+                                                       "coarse_N": None, "linear_prior": True},
+                        "options": {}, "early": (1.0, 3)},
+    "lin-dense-sq": {"preset": "scaled", "config": {"width": 128, "depth": 3, "coarse_N": None,
+                                                    "linear_prior": True},
+                     "options": {"loss": "relative_l2_squared"}},
 }
 
 
@@ -153,18 +169,23 @@ def cmd_train(args: argparse.Namespace) -> dict:
     if args.stride > 1:  # every stride-th sample of the training runs
         keep = np.arange(0, len(parts["train"]), args.stride)
         parts["train"], t_train = parts["train"].subset(keep), t_train[keep]
+    if args.extra_data:  # the training runs of a second recording of the same runs
+        extra = load_dataset(args.extra_data)
+        _same_runs(data, extra)
+        more = _parts(extra, args.omega_band, keep_zero_train=linear)["train"]
+        g = extra.meta["generator"]
+        xstep = g["dt"] * g["record_every"]
+        t_more = _sample_times(more, xstep, 0.0 if linear else xstep)
+        if args.stride > 1:
+            keep = np.arange(0, len(more), args.stride)
+            more, t_more = more.subset(keep), t_more[keep]
+        parts["train"] = _concat(parts["train"], more)
+        t_train = np.concatenate([t_train, t_more])
     if "early" in v:  # the samples of the first t_early seconds taken `times` times
         t_early, times = v["early"]
         idx = np.concatenate([np.arange(len(t_train))]
                              + [np.flatnonzero(t_train < t_early)] * (times - 1))
         parts["train"] = parts["train"].subset(np.sort(idx))
-    if args.extra_data:  # the training runs of a second recording of the same runs
-        extra = load_dataset(args.extra_data)
-        _same_runs(data, extra)
-        more = _parts(extra, args.omega_band, keep_zero_train=linear)["train"]
-        if args.stride > 1:
-            more = more.subset(np.arange(0, len(more), args.stride))
-        parts["train"] = _concat(parts["train"], more)
     config = make_config(v["preset"], N=data.N, **v["config"])
     opts = {"epochs": args.epochs, "batch_size": 512, "lr": 2e-3, "lr_final": 1e-6,
             "test_fraction": 0.02, "seed": 0, **v["options"]}
@@ -437,10 +458,16 @@ def cmd_cost(args: argparse.Namespace) -> dict:
             except ValueError:
                 pass
         times.update({k: [] for k in nets if k not in times})
+    priors = _coarse_priors() if args.prior else {}
+    times.update({k: [] for k in priors})
+    cb, rb = c[None], np.array([2.0])
     for _ in range(args.rounds):
         for k, net in nets.items():
             times[k].append(per_call_us(lambda n=net: n.gains(c, 2.0), reps=500))
         times["exact"].append(per_call_us(lambda: solver.gain(c, 2.0), reps=500))
+        for k, (prior, patch) in priors.items():
+            with patch():
+                times[k].append(per_call_us(lambda p=prior: p(cb, rb), reps=200))
     out = {k: float(np.median(v)) for k, v in times.items()}
     print("| model | us per call (torch, batch 1) | / exact |")
     print("|---|---|---|")
@@ -448,6 +475,29 @@ def cmd_cost(args: argparse.Namespace) -> dict:
         print(f"| {k} | {v:.1f} | {v / out['exact']:.2f} |")
     if args.out:
         Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+def _coarse_priors() -> dict:
+    """The coarse prior (``coarse_N = 10`` on grid ``N``, batch 1) three ways, each with the
+    context that selects its solve: the C march (the default), the CasADi compiled gains
+    (``KernelSolver.gain``, the solve before the C march) and the plain-numpy march."""
+    import contextlib
+    from unittest import mock
+
+    from hyperno.discretize import KernelSolver
+    from hyperno.learn._scaled import CoarsePrior
+
+    def no_march():
+        return mock.patch("hyperno.discretize.kernels._march.march_c", lambda *a, **k: None)
+
+    out = {}
+    for name, backend, patch in (("coarse prior, C march", "compiled", contextlib.nullcontext),
+                                 ("coarse prior, CasADi gains", "compiled", no_march),
+                                 ("coarse prior, numpy march", "numpy", no_march)):
+        prior = CoarsePrior(N=N, coarse_N=10, lam=1.0, mu=1.0)
+        prior._solver = KernelSolver(1.0, 1.0, 10, backend=backend)
+        out[name] = (prior, patch)
     return out
 
 
@@ -557,6 +607,9 @@ def main() -> None:
     co.add_argument("--out", default=None)
     co.add_argument("--numpy", action="store_true",
                     help="also each model on NetworkKernels' numpy backend")
+    co.add_argument("--prior", action="store_true",
+                    help="also the coarse prior alone (coarse_N = 10, batch 1): C march, "
+                         "CasADi gains, numpy march")
     o = sub.add_parser("ood", help="the out-of-distribution check on held-out and wider-box "
                                    "estimates")
     o.add_argument("--data", required=True)

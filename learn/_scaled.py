@@ -174,6 +174,13 @@ class CoarsePrior:
     joint norm of the coarse gains interpolated to the fine grid, and ``u0`` (B, 2, N+1), those
     gains divided by their norm. The solver is built (and compiled, or loaded from the cache)
     on first use.
+
+    Each coarse solve is the hand-written C march of the kernel scheme
+    (:func:`hyperno.discretize.kernels._march.march_c`, the numpy scheme bit for bit; about
+    8 us at ``coarse_N = 10`` against 27 us for the CasADi gains and 880 us for the numpy
+    march), after the solver's own input checks; where it is not available, or its gains are
+    not finite, the call goes through :meth:`~hyperno.discretize.KernelSolver.gain` (which
+    raises on overflow).
     """
 
     def __init__(self, *, N: int, coarse_N: int, lam: float, mu: float) -> None:
@@ -189,12 +196,24 @@ class CoarsePrior:
             from hyperno.discretize import KernelSolver
 
             self._solver = KernelSolver(self.lam, self.mu, self.coarse_N)
-        gain = self._solver.gain  # type: ignore[attr-defined]
-        cc = c @ self.to_coarse.T
-        g = np.stack([np.stack(gain(cc[b], float(r[b]))) for b in range(len(r))])
+        cc = np.ascontiguousarray(c @ self.to_coarse.T)
+        g = np.stack([self._gain(cc[b], float(r[b])) for b in range(len(r))])
         y0 = g @ self.to_fine.T
         n0 = np.maximum(_joint_norm(y0), 1e-300)
         return np.log(n0), y0 / n0[:, None, None]
+
+    def _gain(self, c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
+        """The coarse gains ``[Ku(1, .), Km(1, .)]``, (2, coarse_N+1), of ``c`` (4, coarse_N+1)."""
+        from hyperno.discretize.kernels._march import march_c
+
+        solver = self._solver
+        c, _ = solver._check_inputs(c, r, None, 0.0)  # type: ignore[attr-defined]
+        last = march_c(solver.scheme, c, r, None)  # type: ignore[attr-defined]
+        if last is not None:
+            g = np.stack(last)[:, ::-1]  # storage order: position k is xi_{N-k}
+            if np.isfinite(g).all():
+                return g
+        return np.stack(solver.gain(c, r))  # type: ignore[attr-defined]
 
 
 def linear_prior_matrix(N: int, *, lam: float = 1.0, mu: float = 1.0,

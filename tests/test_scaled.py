@@ -86,6 +86,33 @@ def test_coarse_prior_is_the_exact_coarse_solve(data) -> None:
         np.testing.assert_allclose(u0[b], y0 / np.linalg.norm(y0), atol=1e-12)
 
 
+def test_coarse_prior_runs_the_c_march_and_equals_the_numpy_scheme(data, monkeypatch) -> None:
+    """The prior's coarse solves are the C march (no KernelSolver.gain call), equal to the
+    plain-numpy scheme's gains on the coarse grid (an independent implementation) to round-off;
+    non-finite coarse gains go through KernelSolver.gain, which raises."""
+    from hyperno.discretize.kernels._solver import KernelOverflowError
+
+    prior = CoarsePrior(N=N, coarse_N=10, lam=1.0, mu=1.0)
+    prior(data.c[:1], data.r[:1])  # builds the solver
+    calls = []
+    monkeypatch.setattr(type(prior._solver), "gain",
+                        lambda self, *a, **k: calls.append(a) or (_ for _ in ()).throw(
+                            AssertionError("the CasADi gains were called")))
+    ell0, u0 = prior(data.c[:20], data.r[:20])
+    assert not calls
+    monkeypatch.undo()
+    ref = CoarsePrior(N=N, coarse_N=10, lam=1.0, mu=1.0)
+    ref._solver = KernelSolver(1.0, 1.0, 10, backend="numpy")
+    monkeypatch.setattr("hyperno.discretize.kernels._march.march_c", lambda *a, **k: None)
+    ell1, u1 = ref(data.c[:20], data.r[:20])
+    np.testing.assert_allclose(ell0, ell1, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u0, u1, rtol=0, atol=1e-12)
+    assert np.ptp(ell0) > 2.0  # gains over orders of magnitude: not a trivial comparison
+    monkeypatch.undo()
+    with pytest.raises(KernelOverflowError):
+        prior(1e200 * np.ones((1, 4, N + 1)), np.array([5.0]))
+
+
 def test_training_loss_falls(trained, data) -> None:
     """With the prior the training loss falls; without it (the network must learn the
     magnitudes from the mean log-norm up) the held-out error falls too."""
