@@ -388,6 +388,23 @@ def cmd_ship(args: argparse.Namespace) -> Path:
     return path
 
 
+WINDOWS = ((0.0, 0.5), (0.5, 1.0), (1.0, 2.0), (2.0, 5.0), (5.0, np.inf))
+"""The time windows (s) of the error-by-time-in-run table of ``evaluate``."""
+
+
+def _by_window(e: np.ndarray, t: np.ndarray) -> dict:
+    """Per-window statistics of the per-sample errors ``e`` at times ``t`` in their runs:
+    samples, median, max and the share of samples over 1e-2 (the max target)."""
+    out = {}
+    for a, b in WINDOWS:
+        w = e[(t >= a) & (t < b)]
+        if w.size:
+            out[f"[{a:g}, {b:g})"] = {"samples": int(w.size), "median": float(np.median(w)),
+                                      "max": float(w.max()),
+                                      "over_1e-2": float(np.mean(w > 1e-2))}
+    return out
+
+
 def cmd_evaluate(args: argparse.Namespace) -> dict:
     """Held-out errors of a checkpoint on the split of ``--data`` (as ``train`` reports)."""
     import torch
@@ -413,12 +430,17 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         t = _sample_times(parts[k], step, step)  # (the t = 0 sample was dropped)
         for t0 in (2.0, 5.0):
             res[f"{k}_after_{t0:g}s"] = _errors(ck.model, parts[k].subset(t >= t0), floor)
+        res[f"{k}_by_time"] = _by_window(gain_errors(ck.model, parts[k], floor=floor), t)
     if args.extra_data:
         extra = load_dataset(args.extra_data)
         _same_runs(data, extra)
         ex = _parts(extra, args.omega_band, keep_zero_train=False)
+        g = extra.meta["generator"]
+        xstep = g["dt"] * g["record_every"]
         for k in ("test_trajectories", "test_family"):
             res[f"{k}_extra"] = _errors(ck.model, ex[k], floor)
+            res[f"{k}_extra_by_time"] = _by_window(gain_errors(ck.model, ex[k], floor=floor),
+                                                   _sample_times(ex[k], xstep, xstep))
     # the t = 0 samples (zero estimates, zero gains): the largest absolute gain error
     full = holdout_split(data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0)
     zero = [p.subset(np.abs(p.c).max(axis=(1, 2)) + np.abs(p.r) == 0) for p in full.values()]
