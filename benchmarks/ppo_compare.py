@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
@@ -67,14 +66,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="folder of the table and the figure")
     p.add_argument("--smoke", action="store_true")
     args = p.parse_args(argv)
-    from hyperno._validation import MissingExtraError
+    from hyperno._bench import missing_extra_exit
     from hyperno.rl import require_rl
 
-    try:
-        require_rl("benchmarks/ppo_compare.py")  # the check of `hyperno rl`: one line, exit 2
-    except MissingExtraError as exc:
-        print(f"ppo_compare: {exc}", file=sys.stderr)
-        return 2
+    # the check of `hyperno rl`: one line on stderr, exit 2
+    rc = missing_extra_exit("ppo_compare", require_rl, "benchmarks/ppo_compare.py")
+    if rc is not None:
+        return rc
 
     from hyperno.rl._compare import compare, figure, table
 

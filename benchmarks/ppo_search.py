@@ -23,7 +23,6 @@ import json
 import logging
 import os
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -45,14 +44,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="leave out configuration 0, the untuned defaults (sampled ones only)")
     p.add_argument("--smoke", action="store_true")
     args = p.parse_args(argv)
-    from hyperno._validation import MissingExtraError
+    from hyperno._bench import missing_extra_exit
     from hyperno.rl import require_rl
 
-    try:
-        require_rl("benchmarks/ppo_search.py")  # the check of `hyperno rl`: one line, exit 2
-    except MissingExtraError as exc:
-        print(f"ppo_search: {exc}", file=sys.stderr)
-        return 2
+    # the check of `hyperno rl`: one line on stderr, exit 2
+    rc = missing_extra_exit("ppo_search", require_rl, "benchmarks/ppo_search.py")
+    if rc is not None:
+        return rc
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
 
     import torch
