@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from hyperno.learn._sampling import GENERATORS
@@ -45,7 +47,8 @@ def add_subcommand(subparsers: Any) -> argparse.ArgumentParser:
     d.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="Dask distributed scheduler address (needs hyperno[cluster])")
     d.add_argument("--shard-size", type=_int_at_least(1), default=None,
-                   help="draws per shard (default: 1 trajectory, or 256 functions)")
+                   help="draws per shard (default: 1 trajectory for --set paper and arz, 16 "
+                        "runs for loop, 256 functions for theorem and family)")
     d.add_argument("--lam", type=_positive_float, default=None,
                    help="transport speed (default 1; the ARZ set fixes its own)")
     d.add_argument("--mu", type=_positive_float, default=None,
@@ -122,14 +125,32 @@ def run_dataset(args: argparse.Namespace) -> int:
                        mu=args.mu, kernel_form=args.kernel_form, full=args.full,
                        seed=args.seed, shard_size=args.shard_size)
     check_output_dir(args.out, what="--out")
+    before = _shards_written(args.out)
     try:
         out = generate_dataset(args.out, spec, workers=args.workers, scheduler=args.scheduler,
                                progress=not args.no_progress)
     except ImportError as exc:  # --scheduler without dask[distributed]
         raise CLIError(str(exc)) from exc
+    except KeyboardInterrupt:
+        print(f"hyperno: interrupted: {_shards_written(args.out)} of {spec.n_shards} shards "
+              f"are written in {args.out}; run the same command to resume (finished shards "
+              "are kept, not redone).", file=sys.stderr)
+        return 130
     manifest = read_manifest(out)
+    took = f"{time.perf_counter() - t0:.1f} s"
+    if before:
+        took += f" for the {spec.n_shards - before} shards this run wrote; {before} were there"
     print(f"{out}: {manifest['n_samples']} samples of set {args.set_name} in {spec.n_shards} "
           f"shards, N = {spec.N}, {'full triangles and ' if spec.full else ''}gains "
-          f"({time.perf_counter() - t0:.1f} s)")
+          f"({took})")
     print(f"content hash {manifest['content_hash']}")
     return 0
+
+
+def _shards_written(out: str | Path) -> int:
+    """How many finished shard files the dataset folder ``out`` holds (0 where it does not
+    exist); shards are written atomically, so each counted file is complete."""
+    from hyperno.learn._dataset import SHARD_PATTERN
+
+    folder = Path(out)
+    return len(list(folder.glob(SHARD_PATTERN.replace("{:05d}", "[0-9]" * 5))))

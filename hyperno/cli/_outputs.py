@@ -182,8 +182,9 @@ def refuse_existing(paths: list[Path], *, what: str, overwrite: bool) -> None:
     there = [p for p in paths if p.exists()]
     if there:
         more = f" (and {len(there) - 1} more)" if len(there) > 1 else ""
-        raise FileExistsError(f"{what}: {there[0]}{more} exists; pass --overwrite to replace "
-                              "it, or choose another path.")
+        verb, it = ("exist", "them") if len(there) > 1 else ("exists", "it")
+        raise FileExistsError(f"{what}: {there[0]}{more} {verb}; pass --overwrite to replace "
+                              f"{it}, or choose another path.")
 
 
 def strict_json(data: object) -> str:

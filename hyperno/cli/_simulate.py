@@ -83,6 +83,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     scheme = args.scheme or "upwind2"
     names = ["open-loop", args.controller] if args.controller != "open-loop" else ["open-loop"]
     plant = sc.arz.to_plant2x2() if arz else sc.plant
+    # the run's own time checks (T a whole number of steps dt, ...), before any compile
+    from hyperno.discretize.loop._driver import check_timing
+
+    check_timing(T, dt, 1, 0.0)
     check_simulation_size(T, dt, N, arz=arz, runs=len(names), available=available_memory())
     provider = net = None
     if args.controller == no.NO:  # the network's loop beside the exact-kernel adaptive loop
