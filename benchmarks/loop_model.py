@@ -132,10 +132,18 @@ def _parts(data, omega_band, keep_zero_train: bool) -> dict:
             for k, p in parts.items()}
 
 
-def _errors(model, part, floor: float) -> dict:
+def _gain_errors(model, part, floor: float) -> np.ndarray:
+    """Per-sample relative gain errors of ``part`` (``gain_errors``; empty for an empty part,
+    e.g. no sample after t = 5 s in short runs)."""
     from hyperno.learn._train import gain_errors
 
-    e = gain_errors(model, part, floor=floor)
+    return gain_errors(model, part, floor=floor) if len(part) else np.zeros(0)
+
+
+def _errors(model, part, floor: float) -> dict:
+    e = _gain_errors(model, part, floor)
+    if not e.size:
+        return {"median": None, "p99": None, "max": None, "samples": 0, "trajectories": 0}
     return {"median": float(np.median(e)), "p99": float(np.quantile(e, 0.99)),
             "max": float(e.max()), "samples": int(e.size),
             "trajectories": int(np.unique(part.group).size)}
@@ -405,6 +413,25 @@ def _by_window(e: np.ndarray, t: np.ndarray) -> dict:
     return out
 
 
+def _new_draws(model, data, new, floor: float) -> dict:
+    """Errors of ``model`` on every run of the loop set ``new`` (t = 0 samples dropped), which
+    must come from another root seed than the training's set ``data`` (so that no run is one
+    the training saw), with the per-window table."""
+    from hyperno.learn import drop_zero_gains
+
+    if new.meta["seed"] == data.meta["seed"]:
+        raise SystemExit(f"--new-draws must be a loop set of another --seed than --data (both "
+                         f"{data.meta['seed']}): its runs would be the training's.")
+    part = drop_zero_gains(new)
+    g = new.meta["generator"]
+    step = g["dt"] * g["record_every"]
+    out = _errors(model, part, floor)
+    out["by_time"] = _by_window(_gain_errors(model, part, floor),
+                                _sample_times(part, step, step))
+    out["dataset"] = new.meta["content_hash"]
+    return out
+
+
 def cmd_evaluate(args: argparse.Namespace) -> dict:
     """Held-out errors of a checkpoint on the split of ``--data`` (as ``train`` reports)."""
     import torch
@@ -430,7 +457,7 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         t = _sample_times(parts[k], step, step)  # (the t = 0 sample was dropped)
         for t0 in (2.0, 5.0):
             res[f"{k}_after_{t0:g}s"] = _errors(ck.model, parts[k].subset(t >= t0), floor)
-        res[f"{k}_by_time"] = _by_window(gain_errors(ck.model, parts[k], floor=floor), t)
+        res[f"{k}_by_time"] = _by_window(_gain_errors(ck.model, parts[k], floor), t)
     if args.extra_data:
         extra = load_dataset(args.extra_data)
         _same_runs(data, extra)
@@ -439,8 +466,11 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         xstep = g["dt"] * g["record_every"]
         for k in ("test_trajectories", "test_family"):
             res[f"{k}_extra"] = _errors(ck.model, ex[k], floor)
-            res[f"{k}_extra_by_time"] = _by_window(gain_errors(ck.model, ex[k], floor=floor),
+            res[f"{k}_extra_by_time"] = _by_window(_gain_errors(ck.model, ex[k], floor),
                                                    _sample_times(ex[k], xstep, xstep))
+    for key, path in (("new_draws", args.new_draws), ("new_draws_extra", args.new_draws_extra)):
+        if path:  # a loop set of another seed: every run is new (plant, initial state, gains)
+            res[key] = _new_draws(ck.model, data, load_dataset(path), floor)
     # the t = 0 samples (zero estimates, zero gains): the largest absolute gain error
     full = holdout_split(data, omega_band=tuple(args.omega_band), test_fraction=0.1, seed=0)
     zero = [p.subset(np.abs(p.c).max(axis=(1, 2)) + np.abs(p.r) == 0) for p in full.values()]
@@ -576,6 +606,20 @@ def smoke() -> None:
                                 extra_data=None)
         cmd_train(ns)
         cmd_report(argparse.Namespace(out=tmp))
+        new = Path(tmp) / "new"  # new draws: another root seed
+        assert cli(["dataset", "--set", "loop", "--n", "8", "--N", str(N), "--T", "4",
+                    "--seed", "1", "--out", str(new), "--workers", "1", "--no-progress"]) == 0
+        ev = argparse.Namespace(data=str(data), model=str(Path(tmp) / "base.pt"),
+                                omega_band=[4.0, 8.0], out=str(Path(tmp) / "eval.json"),
+                                extra_data=None, new_draws=str(new), new_draws_extra=None)
+        res = cmd_evaluate(ev)
+        assert res["new_draws"]["trajectories"] == 8 and res["new_draws"]["by_time"]
+        try:
+            cmd_evaluate(argparse.Namespace(**{**vars(ev), "new_draws": str(data)}))
+        except SystemExit as exc:
+            assert "another --seed" in str(exc)
+        else:
+            raise AssertionError("--new-draws of the training's own seed was accepted")
         cmd_loop(argparse.Namespace(model=str(Path(tmp) / "base.pt"), omega=[2.0], T=2.0,
                                     on_ood="fallback", out=tmp, figure=None))
 
@@ -614,6 +658,11 @@ def main() -> None:
     e.add_argument("--extra-data", default=None,
                    help="also the errors on the held-out runs of this recording of the same "
                         "runs (the early transient densely)")
+    e.add_argument("--new-draws", default=None,
+                   help="also the errors on every run of this loop set of another --seed (new "
+                        "plants, initial states and update gains: draws no training saw)")
+    e.add_argument("--new-draws-extra", default=None,
+                   help="the same for its dense first-2-s recording")
     s = sub.add_parser("ship", help="write learn/pretrained/NAME.pt and NAME.json")
     s.add_argument("--model", required=True)
     s.add_argument("--data", required=True)
