@@ -72,6 +72,6 @@ def test_the_codegen_build_hint_runs_as_printed_in_a_folder_with_a_space(tmp_pat
                          capture_output=True, text=True)
     assert (out / "example").is_file() and run.stdout.strip()
     assert main(["codegen", "--N", "10", "--out", str(out)]) == 2  # now they exist
-    assert "exists; pass --overwrite" in _one_error_line(capsys)
+    assert "(and 3 more) exist; pass --overwrite to replace them" in _one_error_line(capsys)
     assert main(["codegen", "--N", "10", "--out", str(out), "--overwrite"]) == 0
     assert Path(out / "example.c").read_text().count(m[1]) == 1  # the hint in example.c too
