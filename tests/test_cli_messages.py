@@ -1,72 +1,101 @@
-"""What a new user hit in the fourth trial of 2026-12-22: the run's time checks of ``simulate``
-come before any compile, the existing-output error agrees in number, and an interrupted
-``hyperno dataset`` says how far it got and that rerunning resumes."""
+"""One clear line for what a new user gets wrong (issue 17, section 2): a file that is not a
+checkpoint given as ``--model``, and ``rl train --out`` on a file or into a dataset folder."""
 
 from __future__ import annotations
 
-from pathlib import Path
+import fractions
+import json
 
+import numpy as np
 import pytest
 
-from hyperno.cli import main
-from hyperno.cli._outputs import refuse_existing
+from hyperno.cli._main import main
+
+torch = pytest.importorskip("torch")
 
 
-def test_refused_outputs_agree_in_number(tmp_path: Path) -> None:
-    a, b = tmp_path / "a.png", tmp_path / "b.png"
-    a.write_text("x")
-    with pytest.raises(FileExistsError, match=r"a\.png exists; pass --overwrite to replace it,"):
-        refuse_existing([a, b], what="--plot", overwrite=False)
-    b.write_text("x")
-    with pytest.raises(FileExistsError,
-                       match=r"a\.png \(and 1 more\) exist; pass --overwrite to replace them,"):
-        refuse_existing([a, b], what="--plot", overwrite=False)
+def _one_error_line(capsys: pytest.CaptureFixture) -> str:
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hyperno: error: "), lines
+    return lines[0]
 
 
-def test_simulate_checks_T_and_dt_before_any_compile(monkeypatch: pytest.MonkeyPatch,
-                                                     capsys: pytest.CaptureFixture) -> None:
-    """T not a whole number of steps dt: exit 2 with the driver's message, and no compile (nor
-    its notice) before it."""
-    import hyperno.cli._simulate as sim
-
-    announced: list[int] = []
-    monkeypatch.setattr(sim, "_announce_compile", lambda N: announced.append(N))
-    assert main(["simulate", "--T", "1", "--dt", "0.3"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "T = 1.0 is not a whole number of steps dt = 0.3" in err[0], err
-    assert announced == [] and "compiling" not in err[0]
+def _not_checkpoints(tmp_path):
+    text = tmp_path / "t.pt"
+    text.write_text("hello\n")
+    js = tmp_path / "j.pt"
+    js.write_text(json.dumps({"format": "hyperno-deeponet"}))
+    raw = tmp_path / "r.pt"
+    raw.write_bytes(np.random.default_rng(0).bytes(2000))
+    obj = tmp_path / "o.pt"  # a real torch file whose pickle needs a class: not plain data
+    torch.save({"x": fractions.Fraction(1, 3)}, obj)
+    return [text, js, raw, obj]
 
 
-def test_an_interrupted_dataset_says_how_far_it_got_and_resumes(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
-    """Ctrl-C after two of four shards: exit 130, stderr counts the shards written and says to
-    rerun; the rerun writes only the other two and says so; the content hash equals that of
-    an uninterrupted run."""
-    import hyperno.learn._dataset as ds
+@pytest.mark.parametrize("command", [
+    ["simulate", "--controller", "adaptive-no", "--N", "20", "--T", "0.1", "--model"],
+    ["codegen", "--model"],
+])
+def test_a_file_that_is_not_a_checkpoint_is_one_line(command, tmp_path, capsys) -> None:
+    for path in _not_checkpoints(tmp_path):
+        argv = command + [str(path)]
+        if command[0] == "codegen":
+            argv += ["--out", str(tmp_path / "c")]
+        assert main(argv) == 2, path
+        msg = _one_error_line(capsys)
+        assert f"checkpoint {path} cannot be read" in msg, msg
+        assert "not a checkpoint written by 'hyperno train'" in msg, msg
+        # torch's advice to load with weights_only=False would run the file's code: not given
+        assert "weights_only" not in msg, msg
+    assert not (tmp_path / "c").exists()
 
-    argv = ["dataset", "--set", "family", "--n", "8", "--N", "8", "--shard-size", "2",
-            "--workers", "1", "--no-progress", "--out"]
-    write, calls = ds.write_shard, []
 
-    def interrupt_after_two(directory, spec, index, arrays):  # noqa: ANN001, ANN202
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        calls.append(index)
-        return write(directory, spec, index, arrays)
+def test_rl_train_out_must_be_a_folder_of_its_own(tmp_path, capsys) -> None:
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["rl", "train", "--out", str(f), "--timesteps", "64"]) == 2
+    msg = _one_error_line(capsys)
+    assert f"--out {f} cannot be used as a folder" in msg and "Errno" not in msg
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "manifest.json").write_text("{}")
+    assert main(["rl", "train", "--out", str(ds), "--timesteps", "64"]) == 2
+    assert f"--out {ds} holds a dataset" in _one_error_line(capsys)
+    assert sorted(p.name for p in ds.iterdir()) == ["manifest.json"]  # no seed0/ inside
 
-    monkeypatch.setattr(ds, "write_shard", interrupt_after_two)
-    out = tmp_path / "d"
-    assert main([*argv, str(out)]) == 130
-    err = capsys.readouterr().err
-    assert f"interrupted: 2 of 4 shards are written in {out}; run the same command to resume" \
-        in err, err
-    monkeypatch.setattr(ds, "write_shard", write)
-    assert main([*argv, str(out)]) == 0
-    resumed = capsys.readouterr().out
-    assert "for the 2 shards this run wrote; 2 were there" in resumed, resumed
-    assert main([*argv, str(tmp_path / "fresh")]) == 0
-    fresh = capsys.readouterr().out
-    assert "were there" not in fresh
-    hashes = [line for text in (resumed, fresh) for line in text.splitlines()
-              if line.startswith("content hash")]
-    assert len(hashes) == 2 and hashes[0] == hashes[1]
+
+def _all_parsers():
+    from hyperno.cli._main import build_parser
+
+    todo, seen = [build_parser()], []
+    while todo:
+        p = todo.pop()
+        seen.append(p)
+        for a in p._actions:
+            if isinstance(getattr(a, "choices", None), dict):
+                todo.extend(a.choices.values())
+    return seen
+
+
+def test_no_help_states_its_default_twice() -> None:
+    """``dataset --help`` printed "(default 0) (default: 0)"."""
+    for p in _all_parsers():
+        for line in p.format_help().split("\n  -"):
+            flat = " ".join(line.split())
+            assert not ("(default " in flat and "(default: " in flat), (p.prog, flat)
+
+
+def test_dataset_n_names_every_set() -> None:
+    from hyperno.learn._sampling import GENERATORS
+
+    p = next(p for p in _all_parsers() if p.prog.endswith(" dataset"))
+    helptext = " ".join(next(a for a in p._actions if a.dest == "n").help.split())
+    for name in GENERATORS:
+        assert f"({name})" in helptext, (name, helptext)
+
+
+def test_kernel_says_what_residual_is_acceptable(capsys) -> None:
+    assert main(["kernel", "--N", "20", "--backend", "numpy"]) == 0
+    out = capsys.readouterr().out
+    assert "residual of the corrected kernel PDEs" in out
+    assert "acceptable: a second-order residual, about 4x smaller each time N doubles" in out
