@@ -176,6 +176,27 @@ def _mlp_torch(layers: list[tuple[torch.Tensor, torch.Tensor]], act: str,
     return x, run
 
 
+def _mlp_numpy(layers: list[tuple[torch.Tensor, torch.Tensor]], act: str,
+               readout: tuple[torch.Tensor, torch.Tensor], n_in: int
+               ) -> tuple[NDArray[np.float32], Callable[[], NDArray[np.float32]]]:
+    """:func:`_mlp_torch` with numpy's matrix-vector products on the same float32 weights
+    (copied here): the input buffer ``x`` (n_in,) float32 and ``run()``, which returns a new
+    output array (n_out,) float32."""
+    x = np.zeros(n_in, dtype=np.float32)
+    act_np = _ACT_NP[act]
+    w_np = [(W.detach().T.numpy().copy(), b.detach().numpy().copy()) for W, b in layers]
+    M, m0 = readout
+    M_np, m0_np = M.detach().numpy().copy(), m0.detach().numpy().copy()
+
+    def run() -> NDArray[np.float32]:
+        h = x
+        for w, b in w_np:
+            h = act_np(h @ w + b)
+        return h @ M_np + m0_np
+
+    return x, run
+
+
 def _scaled_parts(model: ScaledGainNet) -> dict:
     r"""The cached evaluation of a ``scaled`` model without a coarse prior, float32 arrays.
 
@@ -218,19 +239,8 @@ def _scaled_runner(parts: dict, backend: str) -> Callable[[NDArray[np.float64], 
     mean, std, linear = parts["mean"], parts["std"], parts["linear"]
     n = mean.size
     n_in = n + (linear is not None)
-    if backend == "torch":
-        x, mlp = _mlp_torch(parts["layers"], parts["act"], (parts["M"], parts["m0"]), n_in)
-    else:  # the same float32 weights, numpy's matrix-vector products
-        x = np.zeros(n_in, dtype=np.float32)
-        act_np = _ACT_NP[parts["act"]]
-        w_np = [(W.T.numpy().copy(), b.numpy().copy()) for W, b in parts["layers"]]
-        M_np, m0_np = parts["M"].numpy().copy(), parts["m0"].numpy().copy()
-
-        def mlp() -> NDArray[np.float32]:
-            h = x
-            for w, b in w_np:
-                h = act_np(h @ w + b)
-            return h @ M_np + m0_np
+    mlp_of = _mlp_torch if backend == "torch" else _mlp_numpy  # the same float32 weights
+    x, mlp = mlp_of(parts["layers"], parts["act"], (parts["M"], parts["m0"]), n_in)
     xv = x[:n]
     xr = np.zeros(n)  # (c, r) in float64, for J x and q
     J, qm, qs, qmin = linear if linear is not None else (None, 0.0, 1.0, 0.0)
@@ -286,19 +296,8 @@ def _gain_runner(parts: dict, backend: str) -> Callable[[NDArray[np.float64], fl
     """``run(c, r)``: the gains (2 (N+1),) float64 of a ``gain`` model (:func:`_gain_parts`), in
     float32 with torch or numpy (the same weights and the same explicit normalization)."""
     mean, std = parts["mean"], parts["std"]
-    if backend == "torch":
-        x, mlp = _mlp_torch(parts["layers"], parts["act"], (parts["M"], parts["m0"]), mean.size)
-    else:
-        x = np.zeros(mean.size, dtype=np.float32)
-        act_np = _ACT_NP[parts["act"]]
-        w_np = [(W.T.numpy().copy(), b.numpy().copy()) for W, b in parts["layers"]]
-        M_np, m0_np = parts["M"].numpy().copy(), parts["m0"].numpy().copy()
-
-        def mlp() -> NDArray[np.float32]:
-            h = x
-            for w, b in w_np:
-                h = act_np(h @ w + b)
-            return h @ M_np + m0_np
+    mlp_of = _mlp_torch if backend == "torch" else _mlp_numpy  # the same float32 weights
+    x, mlp = mlp_of(parts["layers"], parts["act"], (parts["M"], parts["m0"]), mean.size)
 
     def run(c: NDArray[np.float64], r: float) -> NDArray[np.float64]:
         x[:-1] = c.ravel()
