@@ -264,19 +264,26 @@ def _scaled_runner(parts: dict, backend: str) -> Callable[[NDArray[np.float64], 
     return run
 
 
+def _folded_readout(model: GainDeepONet | PaperDeepONet,
+                    heads: list[tuple[torch.Tensor, torch.Tensor]]
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The model's cached trunk on the last row (``readout(gains_only=True)``: (2, F, N+1),
+    (2, N+1)) folded with the two linear heads ``(A (F, hidden), a (F,))`` into one readout
+    ``M`` (hidden, 2 (N+1)) and ``m0`` (2 (N+1),), in float64 then float32."""
+    W, w0 = model.readout(gains_only=True)
+    blocks = [A.T.double() @ W[k].double() for k, (A, _) in enumerate(heads)]
+    offsets = [a.double() @ W[k].double() + w0[k].double() for k, (_, a) in enumerate(heads)]
+    return torch.cat(blocks, dim=1).float(), torch.cat(offsets).float()
+
+
 def _gain_parts(model: GainDeepONet) -> dict:
     """The cached evaluation of a ``gain`` model: the float32 input statistics, the branch
     layers ``(W (out, in), b)`` (an input PCA folded into the first, in float64 then float32)
     and the readout ``M`` (width, 2 (N+1)), ``m0``: the POD trunk, the heads and the target
     statistics folded into one matrix."""
-    W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
     head, p = model.head, model.config.n_basis
-    blocks, offsets = [], []
-    for k in range(2):
-        A, a = head.weight[k * p:(k + 1) * p], head.bias[k * p:(k + 1) * p]
-        blocks.append(A.T.double() @ W[k].double())  # (hidden, N+1)
-        offsets.append(a.double() @ W[k].double() + w0[k].double())
-    M, m0 = torch.cat(blocks, dim=1).float(), torch.cat(offsets).float()
+    M, m0 = _folded_readout(model, [(head.weight[k * p:(k + 1) * p], head.bias[k * p:(k + 1) * p])
+                                    for k in range(2)])
     layers = [m for m in model.body if isinstance(m, torch.nn.Linear)]
     std = torch.cat([model.c_std.flatten(), model.r_stats[1:2]]).double()
     mean = torch.cat([model.c_mean.flatten(), model.r_stats[0:1]]).double()
@@ -312,13 +319,8 @@ def _paper_runner(model: PaperDeepONet) -> Callable[[NDArray[np.float64], float]
                                                    NDArray[np.float64]]:
     """``run(c, r)`` of a ``paper`` model: the conv branch in torch, then the cached readout
     (the trunk on the last row, the two heads and the target statistics in one matrix)."""
-    W, w0 = model.readout(gains_only=True)  # (2, F, N+1), (2, N+1): the cached trunk
-    blocks, offsets = [], []
-    for k, head in enumerate((model.head_u, model.head_m)):
-        blocks.append(head.weight.T.double() @ W[k].double())  # (hidden, N+1)
-        offsets.append(head.bias.double() @ W[k].double() + w0[k].double())
-    M = torch.cat(blocks, dim=1).float().detach()
-    m0 = torch.cat(offsets).float().detach()
+    M, m0 = (t.detach() for t in _folded_readout(
+        model, [(h.weight, h.bias) for h in (model.head_u, model.head_m)]))
     n1 = model.config.N + 1
 
     @torch.no_grad()
