@@ -338,6 +338,14 @@ def write_shard(directory: Path, spec: DatasetSpec, index: int,
     return h
 
 
+def shards_present(directory: str | os.PathLike, n_shards: int) -> int:
+    """How many of the shard files ``0 .. n_shards - 1`` the folder ``directory`` holds (0 where
+    it does not exist). Shards are written atomically, so each one present is complete (its
+    contents are checked when the dataset is loaded or its generation resumed)."""
+    folder = Path(directory)
+    return sum((folder / SHARD_PATTERN.format(i)).exists() for i in range(n_shards))
+
+
 def _write_manifest(directory: Path, manifest: dict) -> None:
     text = json.dumps(manifest, indent=1, sort_keys=True, allow_nan=False) + "\n"
     _atomic_write(directory / MANIFEST, lambda f: f.write(text.encode()))
@@ -637,10 +645,9 @@ def load_dataset(path: str | os.PathLike, *, full: bool | None = None,
         raise DatasetError(f"{mpath} holds an invalid spec ({type(exc).__name__}: {exc})."
                            ) from None
     if not manifest["complete"]:
-        missing = [i for i in range(spec.n_shards)
-                   if not (directory / SHARD_PATTERN.format(i)).exists()]
+        missing = spec.n_shards - shards_present(directory, spec.n_shards)
         raise DatasetError(f"{directory} is incomplete: its generation was interrupted "
-                           f"({len(missing)} of {spec.n_shards} shards missing); run "
+                           f"({missing} of {spec.n_shards} shards missing); run "
                            "`hyperno dataset` again with the same arguments to finish it.")
     if full and not spec.full:
         raise DatasetError(f"{directory} holds gains only (it was generated without --full); "

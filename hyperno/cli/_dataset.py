@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from hyperno.learn._sampling import GENERATORS
@@ -119,22 +118,24 @@ def run_dataset(args: argparse.Namespace) -> int:
     """Run ``hyperno dataset``; print a summary. Errors (a bad option value, an unusable
     --out, a malformed dataset) are reported by :func:`hyperno.cli._main.main` in one line."""
     from hyperno.learn import DatasetSpec, generate_dataset, read_manifest
+    from hyperno.learn._dataset import shards_present
 
     t0 = time.perf_counter()
     spec = DatasetSpec(generator=_generator(args), n=args.n, N=args.N, lam=args.lam,
                        mu=args.mu, kernel_form=args.kernel_form, full=args.full,
                        seed=args.seed, shard_size=args.shard_size)
     check_output_dir(args.out, what="--out")
-    before = _shards_written(args.out)
+    before = shards_present(args.out, spec.n_shards)
     try:
         out = generate_dataset(args.out, spec, workers=args.workers, scheduler=args.scheduler,
                                progress=not args.no_progress)
     except ImportError as exc:  # --scheduler without dask[distributed]
         raise CLIError(str(exc)) from exc
     except KeyboardInterrupt:
-        print(f"hyperno: interrupted: {_shards_written(args.out)} of {spec.n_shards} shards "
-              f"are written in {args.out}; run the same command to resume (finished shards "
-              "are kept, not redone).", file=sys.stderr)
+        done = shards_present(args.out, spec.n_shards)
+        print(f"hyperno: interrupted: {done} of {spec.n_shards} shards are written in "
+              f"{args.out}; run the same command to resume (finished shards are kept, not "
+              "redone).", file=sys.stderr)
         return 130
     manifest = read_manifest(out)
     took = f"{time.perf_counter() - t0:.1f} s"
@@ -145,12 +146,3 @@ def run_dataset(args: argparse.Namespace) -> int:
           f"({took})")
     print(f"content hash {manifest['content_hash']}")
     return 0
-
-
-def _shards_written(out: str | Path) -> int:
-    """How many finished shard files the dataset folder ``out`` holds (0 where it does not
-    exist); shards are written atomically, so each counted file is complete."""
-    from hyperno.learn._dataset import SHARD_PATTERN
-
-    folder = Path(out)
-    return len(list(folder.glob(SHARD_PATTERN.replace("{:05d}", "[0-9]" * 5))))
