@@ -60,6 +60,8 @@ def test_an_interrupted_dataset_says_how_far_it_got_and_resumes(
     err = capsys.readouterr().err
     assert f"interrupted: 2 of 4 shards are written in {out}; run the same command to resume" \
         in err, err
+    with pytest.raises(ds.DatasetError, match=r"interrupted \(2 of 4 shards missing\)"):
+        ds.load_dataset(out)
     monkeypatch.setattr(ds, "write_shard", write)
     assert main([*argv, str(out)]) == 0
     resumed = capsys.readouterr().out
