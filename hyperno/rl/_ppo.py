@@ -285,8 +285,8 @@ def _callback(curve: Path, t_prior: float, t_start: float, cfg: PPOConfig, save:
             elapsed = t_prior + time.perf_counter() - t_start
             if max_seconds is not None and elapsed >= max_seconds:
                 return False
-            cpu = cpu_prior + time.process_time() - cpu_start
-            return max_cpu_seconds is None or cpu < max_cpu_seconds
+            return (max_cpu_seconds is None
+                    or cpu_prior + time.process_time() - cpu_start < max_cpu_seconds)
 
         def _on_rollout_end(self) -> None:
             if self.model.num_timesteps - self.last_ckpt >= cfg.checkpoint_every:
