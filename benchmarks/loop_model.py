@@ -140,13 +140,18 @@ def _gain_errors(model, part, floor: float) -> np.ndarray:
     return gain_errors(model, part, floor=floor) if len(part) else np.zeros(0)
 
 
-def _errors(model, part, floor: float) -> dict:
-    e = _gain_errors(model, part, floor)
+def _stats(e: np.ndarray, group: np.ndarray) -> dict:
+    """Median, p99, max of the per-sample errors ``e`` of samples of trajectories ``group``,
+    and how many samples and trajectories (None statistics for no sample)."""
     if not e.size:
         return {"median": None, "p99": None, "max": None, "samples": 0, "trajectories": 0}
     return {"median": float(np.median(e)), "p99": float(np.quantile(e, 0.99)),
             "max": float(e.max()), "samples": int(e.size),
-            "trajectories": int(np.unique(part.group).size)}
+            "trajectories": int(np.unique(group).size)}
+
+
+def _errors(model, part, floor: float) -> dict:
+    return _stats(_gain_errors(model, part, floor), part.group)
 
 
 def call_cost_us(model) -> float:
@@ -425,9 +430,9 @@ def _new_draws(model, data, new, floor: float) -> dict:
     part = drop_zero_gains(new)
     g = new.meta["generator"]
     step = g["dt"] * g["record_every"]
-    out = _errors(model, part, floor)
-    out["by_time"] = _by_window(_gain_errors(model, part, floor),
-                                _sample_times(part, step, step))
+    e = _gain_errors(model, part, floor)
+    out = _stats(e, part.group)
+    out["by_time"] = _by_window(e, _sample_times(part, step, step))
     out["dataset"] = new.meta["content_hash"]
     return out
 
@@ -451,13 +456,15 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
            "train_seconds": ck.history.get("seconds", [0.0])[-1] if ck.history else None}
     step = data.meta["generator"]["dt"] * data.meta["generator"]["record_every"]
     for k in ("test_trajectories", "test_family"):
-        res[k] = _errors(ck.model, parts[k], floor)
-        conv = parts[k].subset(~np.isin(parts[k].group, list(blew)))
-        res[f"{k}_converging"] = _errors(ck.model, conv, floor)
-        t = _sample_times(parts[k], step, step)  # (the t = 0 sample was dropped)
+        part = parts[k]
+        e = _gain_errors(ck.model, part, floor)  # once; every row below is a subset of it
+        res[k] = _stats(e, part.group)
+        conv = ~np.isin(part.group, list(blew))
+        res[f"{k}_converging"] = _stats(e[conv], part.group[conv])
+        t = _sample_times(part, step, step)  # (the t = 0 sample was dropped)
         for t0 in (2.0, 5.0):
-            res[f"{k}_after_{t0:g}s"] = _errors(ck.model, parts[k].subset(t >= t0), floor)
-        res[f"{k}_by_time"] = _by_window(_gain_errors(ck.model, parts[k], floor), t)
+            res[f"{k}_after_{t0:g}s"] = _stats(e[t >= t0], part.group[t >= t0])
+        res[f"{k}_by_time"] = _by_window(e, t)
     if args.extra_data:
         extra = load_dataset(args.extra_data)
         _same_runs(data, extra)
@@ -465,9 +472,9 @@ def cmd_evaluate(args: argparse.Namespace) -> dict:
         g = extra.meta["generator"]
         xstep = g["dt"] * g["record_every"]
         for k in ("test_trajectories", "test_family"):
-            res[f"{k}_extra"] = _errors(ck.model, ex[k], floor)
-            res[f"{k}_extra_by_time"] = _by_window(_gain_errors(ck.model, ex[k], floor),
-                                                   _sample_times(ex[k], xstep, xstep))
+            e = _gain_errors(ck.model, ex[k], floor)
+            res[f"{k}_extra"] = _stats(e, ex[k].group)
+            res[f"{k}_extra_by_time"] = _by_window(e, _sample_times(ex[k], xstep, xstep))
     for key, path in (("new_draws", args.new_draws), ("new_draws_extra", args.new_draws_extra)):
         if path:  # a loop set of another seed: every run is new (plant, initial state, gains)
             res[key] = _new_draws(ck.model, data, load_dataset(path), floor)
